@@ -1,0 +1,285 @@
+"""Single, double and DMC cart-poles as pure MJX environments.
+
+One class, :class:`CartPole`, serves all five registered tasks; what differs
+between them lives in their :class:`CartPoleConfig` (see
+``mjx_envs.registry`` for the per-task defaults and why they were chosen).
+
+Physics: the MJCF in ``assets/`` (written for this project, geometry after
+Gymnasium / DMC) is stepped by ``mjx.step`` ``n_substeps`` times per control
+step inside a ``lax.scan``; ``dt = physics_dt_s * n_substeps``.
+
+Trimming for speed (measured in ``bench/env_throughput.py``): contacts are off
+in every model (nothing collides). When the episode ends at the rail
+(``end_at_rail``), the slider's joint limit can never act before the episode
+is over, so the whole constraint stage is switched off; otherwise the limit
+is one scalar constraint and the solver runs CG with ``solver_iterations``
+iterations and no warm start.
+
+Time limit: ``step`` never ends an episode on time. The limit is
+``episode_length`` control steps, applied by the time-limit wrapper
+(``brax.envs.training.wrap(env, episode_length=env.episode_length)``, as
+``mjx_envs.wrap_for_training`` does) so that learners can tell a time-out
+(truncation, bootstrapped) from a termination.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Dict, Optional, Tuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+
+from mjx_envs import initial_states as inits
+from mjx_envs import rewards as rw
+from mjx_envs._mjx import mjx
+from mjx_envs.base import MjxEnv, State
+
+ASSETS = os.path.join(os.path.dirname(__file__), "assets")
+
+# model name -> (asset file, family)
+MODELS = {
+    "cartpole": ("cartpole.xml", "single"),
+    "double_cartpole": ("double_cartpole.xml", "double"),
+    "cartpole_dmc": ("cartpole_dmc.xml", "dmc"),
+}
+_REWARDS = {"single": rw.SINGLE, "double": rw.DOUBLE, "dmc": rw.DMC}
+_INITS = {"single": inits.SINGLE, "double": inits.DOUBLE, "dmc": inits.DMC}
+
+
+@dataclasses.dataclass(frozen=True)
+class CartPoleConfig:
+  """Configuration of one cart-pole task. Units are in the field names."""
+
+  model: str = "cartpole"
+  """MJCF asset: 'cartpole' (single), 'double_cartpole' or 'cartpole_dmc'."""
+  reward: str = "balance"
+  """Reward by name (Table 2 rows; 'dmc_smooth' for the DMC model)."""
+  init: str = "balance_3"
+  """Initial-state distribution by name (Table 3, Table 1, §2.4.3)."""
+  physics_dt_s: float = 0.01
+  """Physics (MuJoCo) time step, seconds."""
+  n_substeps: int = 4
+  """Physics steps per control step (control period = physics_dt_s * n_substeps)."""
+  episode_seconds: float = 15.0
+  """Time limit, seconds (applied by the time-limit wrapper, see module doc)."""
+  angle_limit_rad: Optional[float] = None
+  """Balance end rule: episode ends when |θ1| (wrapped) exceeds this; None = no rule."""
+  min_tip_height_m: Optional[float] = None
+  """Double balance end rule (Table 2): ends when the tip height y drops below; None = off."""
+  end_at_rail: bool = True
+  """End the episode when |x| > rail_limit_m (else the slider's joint limit stops the cart)."""
+  rail_limit_m: float = 1.0
+  """Cart position at which the rail end rule fires, metres."""
+  solver_iterations: int = 1
+  """Constraint solver iterations (only used when the joint limit is simulated)."""
+  ls_iterations: int = 1
+  """Solver line-search iterations (only used when the joint limit is simulated)."""
+
+  def family(self) -> str:
+    return MODELS[self.model][1]
+
+  def validate(self) -> "CartPoleConfig":
+    """Raise ValueError naming the field for any value out of range."""
+    if self.model not in MODELS:
+      raise ValueError(f"model={self.model!r}: expected one of {sorted(MODELS)}")
+    fam = self.family()
+    if self.reward not in _REWARDS[fam]:
+      raise ValueError(
+          f"reward={self.reward!r} is not a reward of model {self.model!r}; "
+          f"valid: {sorted(_REWARDS[fam])}")
+    if self.init not in _INITS[fam]:
+      raise ValueError(
+          f"init={self.init!r} is not an initial state of model {self.model!r}; "
+          f"valid: {sorted(_INITS[fam])}")
+    for name in ("physics_dt_s", "episode_seconds", "rail_limit_m"):
+      v = getattr(self, name)
+      if not (isinstance(v, (int, float)) and v > 0):
+        raise ValueError(f"{name}={v!r}: expected a number > 0")
+    if self.physics_dt_s > 0.05:
+      raise ValueError(f"physics_dt_s={self.physics_dt_s}: expected <= 0.05 s "
+                       "(larger steps are unstable for these pendulums)")
+    for name in ("n_substeps", "solver_iterations", "ls_iterations"):
+      v = getattr(self, name)
+      if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+        raise ValueError(f"{name}={v!r}: expected an integer >= 1")
+    if self.angle_limit_rad is not None:
+      if not self.angle_limit_rad > 0:
+        raise ValueError(f"angle_limit_rad={self.angle_limit_rad}: expected > 0 or None")
+      spec = _INITS[fam][self.init]
+      reach = abs(spec.center[1]) + spec.max_abs_theta1()
+      if reach >= self.angle_limit_rad:
+        raise ValueError(
+            f"angle_limit_rad={self.angle_limit_rad} does not contain the starts of "
+            f"init={self.init!r} (|θ1| up to {reach:.3f} rad): expected a limit "
+            f"> {reach:.3f}, or None to switch the angle rule off")
+    if self.min_tip_height_m is not None and fam != "double":
+      raise ValueError("min_tip_height_m: only the double cart-pole has a tip height rule")
+    if not isinstance(self.end_at_rail, bool):
+      raise ValueError(f"end_at_rail={self.end_at_rail!r}: expected True or False")
+    return self
+
+
+def load_mj_model(config: CartPoleConfig) -> mujoco.MjModel:
+  """The native MuJoCo model exactly as the env simulates it (trims applied)."""
+  path = os.path.join(ASSETS, MODELS[config.model][0])
+  m = mujoco.MjModel.from_xml_path(path)
+  m.opt.timestep = config.physics_dt_s
+  dis = mujoco.mjtDisableBit
+  m.opt.disableflags |= int(dis.mjDSBL_CONTACT)
+  if config.end_at_rail:
+    # The episode is over before the slider limit could push back.
+    m.opt.disableflags |= int(dis.mjDSBL_CONSTRAINT)
+  else:
+    m.opt.solver = int(mujoco.mjtSolver.mjSOL_CG)
+    m.opt.iterations = config.solver_iterations
+    m.opt.ls_iterations = config.ls_iterations
+    m.opt.disableflags |= int(dis.mjDSBL_WARMSTART)
+  return m
+
+
+class CartPole(MjxEnv):
+  """Cart-pole (single or double) on a rail, one horizontal force on the cart.
+
+  Action: shape ``(1,)`` in [-1, 1] (clipped), mapped linearly onto the
+  motor's ctrl range: ±3 (×100 gear = ±300 N) single, ±1 (×500 = ±500 N)
+  double, ±1 (×10 = ±10 N) DMC.
+
+  Observation (angles wrapped to (-π, π], 0 = upright):
+    single / DMC: ``[x, ẋ, θ, θ̇, sin θ, cos θ]``;
+    double: ``[x, ẋ, θ1, θ̇1, θ2, θ̇2, sin θ1, cos θ1, sin θ2, cos θ2, y]``
+    with θ2 relative to link 1 and y the tip height above the hinge.
+  """
+
+  def __init__(self, config: CartPoleConfig):
+    self.config = config.validate()
+    self.family = config.family()
+    self.mj_model = load_mj_model(config)
+    self.mjx_model = mjx.put_model(self.mj_model)
+    self._data0 = mjx.make_data(self.mjx_model)
+    self._reward_fn = _REWARDS[self.family][config.reward]
+    self._init = _INITS[self.family][config.init]
+    self.n_joints = self.mj_model.nq
+    lo, hi = self.mj_model.actuator_ctrlrange[0]
+    self._ctrl_mid, self._ctrl_half = float(lo + hi) / 2, float(hi - lo) / 2
+    # Link lengths from the model itself, for the analytic tip height.
+    tip = self.mj_model.site("tip")
+    if self.family == "double":
+      self._l1 = float(self.mj_model.body("pole2").pos[2])
+    else:
+      self._l1 = float(tip.pos[2])
+    self._l2 = float(tip.pos[2]) if self.family == "double" else 0.0
+    self._hinge_z = float(self.mj_model.body("cart").pos[2])
+    self._goal_tip = rw.GOAL_TIP_HEIGHT_M.get((self.family, config.reward))
+
+  # ---- sizes and rates -------------------------------------------------
+  @property
+  def action_size(self) -> int:
+    return 1
+
+  @property
+  def dt(self) -> float:
+    """Control period, seconds."""
+    return self.config.physics_dt_s * self.config.n_substeps
+
+  @property
+  def episode_length(self) -> int:
+    """Time limit in control steps."""
+    return int(round(self.config.episode_seconds / self.dt))
+
+  @property
+  def ctrl_range(self) -> Tuple[float, float]:
+    """Motor ctrl range the action [-1, 1] maps onto (times the gear = N)."""
+    return (self._ctrl_mid - self._ctrl_half, self._ctrl_mid + self._ctrl_half)
+
+  # ---- pure core -------------------------------------------------------
+  def tip_height(self, qpos: jax.Array) -> jax.Array:
+    """Height of the pole tip above the cart's hinge, metres (y of Table 2)."""
+    th1 = qpos[1]
+    y = self._l1 * jnp.cos(th1)
+    if self.family == "double":
+      y = y + self._l2 * jnp.cos(th1 + qpos[2])
+    return y
+
+  def pole_state(self, qpos, qvel, ctrl) -> rw.PoleState:
+    zero = jnp.zeros_like(qpos[0])
+    double = self.family == "double"
+    return rw.PoleState(
+        x=qpos[0], x_dot=qvel[0],
+        theta1=rw.wrap_angle(qpos[1]), theta1_dot=qvel[1],
+        theta2=rw.wrap_angle(qpos[2]) if double else zero,
+        theta2_dot=qvel[2] if double else zero,
+        tip_height_m=self.tip_height(qpos), ctrl=ctrl)
+
+  def _obs(self, qpos, qvel) -> jax.Array:
+    th = rw.wrap_angle(qpos[1:])
+    parts = [qpos[:1], qvel[:1]]
+    for i in range(th.shape[0]):
+      parts += [th[i:i + 1], qvel[1 + i:2 + i]]
+    parts += [jnp.stack([jnp.sin(t), jnp.cos(t)]) for t in th]
+    if self.family == "double":
+      parts.append(self.tip_height(qpos)[None])
+    return jnp.concatenate(parts)
+
+  def _ends(self, s: rw.PoleState) -> Dict[str, jax.Array]:
+    c = self.config
+    f = lambda b: b.astype(jnp.float32)
+    ends = {}
+    if c.end_at_rail:
+      ends["end/rail"] = f(jnp.abs(s.x) > c.rail_limit_m)
+    if c.angle_limit_rad is not None:
+      ends["end/angle"] = f(jnp.abs(s.theta1) > c.angle_limit_rad)
+    if c.min_tip_height_m is not None:
+      ends["end/tip_height"] = f(s.tip_height_m < c.min_tip_height_m)
+    if self._goal_tip is not None:
+      ends["end/goal"] = f(s.tip_height_m > self._goal_tip)
+    return ends
+
+  def _evaluate(self, qpos, qvel, ctrl, nan):
+    s = self.pole_state(qpos, qvel, ctrl)
+    terms = self._reward_fn(s)
+    reward = rw.combine(self.config.reward, terms)
+    ends = self._ends(s)
+    metrics = {f"reward/{k}": v for k, v in terms.items()}
+    metrics.update(ends)
+    metrics["end/nan"] = nan.astype(jnp.float32)
+    done = jnp.max(jnp.stack(list(ends.values()) + [metrics["end/nan"]]))
+    return reward, done, metrics
+
+  def reset(self, rng: jax.Array) -> State:
+    x0 = self._init.sample(rng)
+    n = self.n_joints
+    data = self._data0.replace(qpos=x0[:n], qvel=x0[n:])
+    data = mjx.forward(self.mjx_model, data)
+    ctrl = jnp.zeros((1,), jnp.float32)
+    reward, done, metrics = self._evaluate(data.qpos, data.qvel, ctrl, jnp.bool_(False))
+    return State(data, self._obs(data.qpos, data.qvel), jnp.zeros(()) * reward,
+                 jnp.zeros(()) * done, metrics, {})
+
+  def step(self, state: State, action: jax.Array) -> State:
+    action = jnp.asarray(action)
+    if action.shape != (self.action_size,):
+      raise ValueError(
+          f"action has shape {action.shape}; expected ({self.action_size},) "
+          "per env (vmap the env for a batch)")
+    bad_action = ~jnp.all(jnp.isfinite(action))
+    a = jnp.where(bad_action, 0.0, jnp.clip(action, -1.0, 1.0))
+    data = state.data.replace(ctrl=self._ctrl_mid + self._ctrl_half * a)
+
+    def substep(d, _):
+      return mjx.step(self.mjx_model, d), None
+
+    data, _ = jax.lax.scan(substep, data, None, length=self.config.n_substeps)
+    bad_phys = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)))
+    nan = bad_action | bad_phys
+    # Keep the state finite: fall back to the last good qpos/qvel. The
+    # episode ends here (flagged end/nan); the auto-reset replaces it.
+    qpos = jnp.where(nan, state.data.qpos, data.qpos)
+    qvel = jnp.where(nan, state.data.qvel, data.qvel)
+    data = data.replace(qpos=qpos, qvel=qvel)
+    reward, done, metrics = self._evaluate(qpos, qvel, a, nan)
+    reward = jnp.where(nan, 0.0, reward)
+    return state.replace(data=data, obs=self._obs(qpos, qvel), reward=reward,
+                         done=done, metrics=metrics)

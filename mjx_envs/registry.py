@@ -1,0 +1,85 @@
+"""Registry of tasks: ``make(name, **overrides)`` and ``names()``.
+
+Each task has exactly one default config, here. Why each default:
+
+* ``cartpole_balance`` — Table 2 balance reward (positive per step, so ending
+  early is always worse than surviving), Table 3 level (3) starts (the hardest
+  level; the training issue evaluates at it), angle rule 0.6 rad: it must
+  contain every level-(3) start (|θ| ≤ 0.3 rad, moving at up to 1.8 rad/s, which
+  carries the pole to ≈ 0.35 rad before the cart can stop it); Table 2's own
+  0.15 rad only contains level (1). 15 s episodes (§2.5.1).
+* ``cartpole_swingup`` — Table 2 swing-up (2): dense, centred on the cart
+  (-0.2 x^2), with a bonus upright; starts from Table 1's noise (any angle,
+  moving) so that every part of the state space is visited from the first
+  update; swing-up (1) has no cart term and drives the cart into the rail.
+  Both swing-up rewards are negative most of the time, so ending the episode
+  would be a reward for the learner: the rail is a real joint limit here (as in
+  the report, which penalises |x| > 0.95 by -20 instead of ending). 10 s.
+* ``double_cartpole_balance`` — Table 2 double balance with its own end rule
+  (y < 1.02 m), Table 3 double-balance starts, rail ends the episode. 15 s.
+* ``double_cartpole_swingup`` — Table 2 double swing-up (2), a dense penalty
+  on both absolute link angles (row 5's -1 per step is a sparse
+  reach-the-top reward, kept selectable for a thrower), hanging starts with
+  §2.4.3 thrower noise, rail as a joint limit. 15 s.
+* ``cartpole_swingup_dmc`` — DeepMind Control Suite's cartpole swing-up as
+  it is there: ±1.8 m rail as a joint limit, smooth reward, 10 ms control
+  step, 1000-step episodes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, Dict, List
+
+from mjx_envs.cartpole import CartPole, CartPoleConfig
+
+_DEFAULTS: Dict[str, Callable[[], CartPoleConfig]] = {
+    "cartpole_balance": lambda: CartPoleConfig(
+        model="cartpole", reward="balance", init="balance_3",
+        physics_dt_s=0.01, n_substeps=4, episode_seconds=15.0,
+        angle_limit_rad=0.6, end_at_rail=True),
+    "cartpole_swingup": lambda: CartPoleConfig(
+        model="cartpole", reward="swingup_2", init="swingup_noise",
+        physics_dt_s=0.01, n_substeps=4, episode_seconds=10.0,
+        angle_limit_rad=None, end_at_rail=False),
+    "double_cartpole_balance": lambda: CartPoleConfig(
+        model="double_cartpole", reward="balance", init="balance",
+        physics_dt_s=0.01, n_substeps=5, episode_seconds=15.0,
+        min_tip_height_m=1.02, end_at_rail=True),
+    "double_cartpole_swingup": lambda: CartPoleConfig(
+        model="double_cartpole", reward="swingup_2", init="thrower",
+        physics_dt_s=0.01, n_substeps=5, episode_seconds=15.0,
+        end_at_rail=False),
+    "cartpole_swingup_dmc": lambda: CartPoleConfig(
+        model="cartpole_dmc", reward="dmc_smooth", init="dmc",
+        physics_dt_s=0.01, n_substeps=1, episode_seconds=10.0,
+        end_at_rail=False, rail_limit_m=1.8),
+}
+
+
+def names() -> List[str]:
+  """Registered task names, sorted."""
+  return sorted(_DEFAULTS)
+
+
+def default_config(name: str) -> CartPoleConfig:
+  """A fresh copy of the task's default config (frozen, never shared state)."""
+  if name not in _DEFAULTS:
+    raise ValueError(f"unknown env {name!r}; valid names: {', '.join(names())}")
+  return _DEFAULTS[name]()
+
+
+def make(name: str, **overrides) -> CartPole:
+  """Build task ``name`` with its default config, fields replaced by ``overrides``.
+
+  Raises:
+    ValueError: unknown name (lists the valid names), unknown override key
+      (lists the valid keys), or a value out of range (names the field).
+  """
+  cfg = default_config(name)
+  valid = [f.name for f in dataclasses.fields(cfg)]
+  unknown = sorted(set(overrides) - set(valid))
+  if unknown:
+    raise ValueError(
+        f"unknown override(s) {unknown} for env {name!r}; valid keys: {', '.join(valid)}")
+  return CartPole(dataclasses.replace(cfg, **overrides))

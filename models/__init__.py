@@ -1,0 +1,1 @@
+"""Flax networks and learned models (policies, values, dynamics). Filled by later issues."""
