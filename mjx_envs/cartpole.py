@@ -249,14 +249,24 @@ class CartPole(MjxEnv):
     return reward, done, metrics
 
   def reset(self, rng: jax.Array) -> State:
+    """A start drawn from the config's initial-state distribution."""
     x0 = self._init.sample(rng)
     n = self.n_joints
-    data = self._data0.replace(qpos=x0[:n], qvel=x0[n:])
+    return self.reset_to(x0[:n], x0[n:])
+
+  def reset_to(self, qpos: jax.Array, qvel: jax.Array) -> State:
+    """A start at a given state: qpos = (x, θ1[, θ2]), qvel likewise (SI units)."""
+    qpos = jnp.asarray(qpos, jnp.float32)
+    qvel = jnp.asarray(qvel, jnp.float32)
+    if qpos.shape != (self.n_joints,) or qvel.shape != (self.n_joints,):
+      raise ValueError(f"qpos {qpos.shape} / qvel {qvel.shape}: expected ({self.n_joints},) each")
+    data = self._data0.replace(qpos=qpos, qvel=qvel)
     data = mjx.forward(self.mjx_model, data)
     ctrl = jnp.zeros((1,), jnp.float32)
     reward, done, metrics = self._evaluate(data.qpos, data.qvel, ctrl, jnp.bool_(False))
-    return State(data, self._obs(data.qpos, data.qvel), jnp.zeros(()) * reward,
-                 jnp.zeros(()) * done, metrics, {})
+    del reward, done  # a start is not a transition
+    zero = jnp.zeros((), jnp.float32)
+    return State(data, self._obs(data.qpos, data.qvel), zero, zero, metrics, {})
 
   def step(self, state: State, action: jax.Array) -> State:
     action = jnp.asarray(action)
@@ -276,8 +286,9 @@ class CartPole(MjxEnv):
     nan = bad_action | bad_phys
     # Keep the state finite: fall back to the last good qpos/qvel. The
     # episode ends here (flagged end/nan); the auto-reset replaces it.
-    qpos = jnp.where(nan, state.data.qpos, data.qpos)
-    qvel = jnp.where(nan, state.data.qvel, data.qvel)
+    safe = lambda v: jnp.nan_to_num(v, nan=0.0, posinf=0.0, neginf=0.0)
+    qpos = jnp.where(nan, safe(state.data.qpos), data.qpos)
+    qvel = jnp.where(nan, safe(state.data.qvel), data.qvel)
     data = data.replace(qpos=qpos, qvel=qvel)
     reward, done, metrics = self._evaluate(qpos, qvel, a, nan)
     reward = jnp.where(nan, 0.0, reward)
