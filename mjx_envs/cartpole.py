@@ -292,5 +292,7 @@ class CartPole(MjxEnv):
     data = data.replace(qpos=qpos, qvel=qvel)
     reward, done, metrics = self._evaluate(qpos, qvel, a, nan)
     reward = jnp.where(nan, 0.0, reward)
+    # Keep keys that wrappers put into metrics (Brax's EvalWrapper adds one).
+    metrics = {**state.metrics, **metrics}
     return state.replace(data=data, obs=self._obs(qpos, qvel), reward=reward,
                          done=done, metrics=metrics)

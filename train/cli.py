@@ -1,0 +1,92 @@
+"""A frozen dataclass config parsed into a CLI whose ``--help`` is its documentation.
+
+Every field carries ``metadata={"help": ...}`` (meaning and unit). Per-env
+tuned defaults are applied *before* parsing, so ``--help`` shows the values
+a run with that ``--env`` would use. Values are validated before anything is
+compiled.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import typing
+from typing import Any, Dict, Optional, Sequence, Type, TypeVar
+
+C = TypeVar("C")
+
+
+def _parse_bool(s: str) -> bool:
+  v = s.strip().lower()
+  if v in ("1", "true", "yes", "on"):
+    return True
+  if v in ("0", "false", "no", "off"):
+    return False
+  raise argparse.ArgumentTypeError(f"expected true/false, got {s!r}")
+
+
+def _parse_ints(s: str):
+  try:
+    return tuple(int(v) for v in s.replace("x", ",").split(",") if v.strip())
+  except ValueError as e:
+    raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {s!r}") from e
+
+
+def _arg_type(tp):
+  origin = typing.get_origin(tp)
+  args = typing.get_args(tp)
+  if origin is typing.Union and type(None) in args:  # Optional[X]
+    inner = [a for a in args if a is not type(None)][0]
+    base = _arg_type(inner)
+    return lambda s: None if s.strip().lower() in ("none", "") else base(s)
+  if tp is bool:
+    return _parse_bool
+  if origin is tuple:
+    return _parse_ints
+  if tp in (int, float, str):
+    return tp
+  return str
+
+
+def build_parser(cls: Type[C], defaults: C, prog: str, description: str) -> argparse.ArgumentParser:
+  p = argparse.ArgumentParser(prog=prog, description=description,
+                              formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+  hints = typing.get_type_hints(cls)
+  for f in dataclasses.fields(cls):
+    flag = "--" + f.name.replace("_", "-")
+    default = getattr(defaults, f.name)
+    shown = ",".join(map(str, default)) if isinstance(default, tuple) else default
+    p.add_argument(flag, dest=f.name, type=_arg_type(hints[f.name]), default=default,
+                   metavar=f.metadata.get("metavar", f.name.upper()),
+                   help=f"{f.metadata.get('help', '')} [default: {shown}]".replace("%", "%%"))
+  return p
+
+
+def parse(cls: Type[C], defaults: C, argv: Optional[Sequence[str]], prog: str, description: str) -> C:
+  p = build_parser(cls, defaults, prog, description)
+  # Suppress argparse's own "(default: ...)" since the help text has it.
+  p.formatter_class = argparse.HelpFormatter
+  ns = p.parse_args(argv)
+  return dataclasses.replace(defaults, **vars(ns))
+
+
+def to_dict(cfg: Any) -> Dict[str, Any]:
+  return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def from_dict(cls: Type[C], d: Dict[str, Any]) -> C:
+  """Rebuild a config from ``config.json``; unknown or missing keys are errors."""
+  names = {f.name for f in dataclasses.fields(cls)}
+  unknown = sorted(set(d) - names)
+  missing = sorted(names - set(d))
+  if unknown or missing:
+    raise ValueError(f"config does not match {cls.__name__}: unknown keys {unknown}, "
+                     f"missing keys {missing}")
+  hints = typing.get_type_hints(cls)
+  kw = {}
+  for k, v in d.items():
+    if typing.get_origin(hints[k]) is tuple and v is not None:
+      v = tuple(v)
+    kw[k] = v
+  return cls(**kw)

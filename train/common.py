@@ -1,0 +1,272 @@
+"""The shell shared by the training entry points: config → run folder → progress → eval.
+
+``Run`` owns everything impure around a Brax training call: it validates the
+config before anything compiles, creates ``runs/<env>-<algo>-<timestamp>/``
+with a complete ``config.json``, appends ``metrics.jsonl`` and saves an
+orbax checkpoint at each evaluation (atomically), drives the progress bar,
+and at the end evaluates the policy with :mod:`train.evaluate`, plots the
+reward curve and renders videos.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import math
+import os
+import sys
+import time
+from typing import Any, Callable, Dict, Optional, Sequence, Tuple, Type
+
+import mjx_envs
+from train import cli
+from train import io as run_io
+
+# Final evaluation per task: (init, seconds); None = the env's own.
+EVAL_DEFAULTS: Dict[str, Tuple[Optional[str], Optional[float]]] = {
+    "cartpole_balance": ("balance_3", 15.0),
+    "cartpole_swingup": ("swingup_noise", 10.0),
+    "double_cartpole_balance": ("balance", 30.0),
+    "double_cartpole_swingup": ("swingup_noise", 25.0),
+    "cartpole_swingup_dmc": ("dmc", 10.0),
+}
+# Deterministic start used for rollout.mp4.
+VIDEO_INIT = {"cartpole_swingup": "swingup", "double_cartpole_swingup": "swingup"}
+
+
+def env_overrides(cfg) -> Dict[str, Any]:
+  over = {}
+  for k in ("init", "reward", "episode_seconds"):
+    v = getattr(cfg, k, None)
+    if v is not None:
+      over[k] = v
+  return over
+
+
+def validate_common(cfg) -> None:
+  """Checks shared by every algorithm config; raises ValueError naming the field."""
+  if cfg.env not in mjx_envs.names():
+    raise ValueError(f"env={cfg.env!r}: unknown; valid names: {', '.join(mjx_envs.names())}")
+  ints = ("num_timesteps", "num_envs", "num_eval_envs", "eval_episodes")
+  for k in ints:
+    v = getattr(cfg, k)
+    if not (isinstance(v, int) and v >= 1):
+      raise ValueError(f"{k}={v!r}: expected an integer >= 1")
+  if not (isinstance(cfg.num_evals, int) and cfg.num_evals >= 2):
+    raise ValueError(f"num_evals={cfg.num_evals!r}: expected an integer >= 2 (one at step 0, one at the end)")
+  if not 0 < cfg.discounting <= 1:
+    raise ValueError(f"discounting={cfg.discounting}: expected in (0, 1]")
+  if not cfg.learning_rate > 0:
+    raise ValueError(f"learning_rate={cfg.learning_rate}: expected > 0")
+  if cfg.eval_seconds is not None and not cfg.eval_seconds > 0:
+    raise ValueError(f"eval_seconds={cfg.eval_seconds}: expected > 0")
+  if cfg.resume is not None and not os.path.isfile(os.path.join(cfg.resume, "config.json")):
+    raise ValueError(f"resume={cfg.resume!r}: not a run folder (no config.json)")
+  # Env overrides are checked by building the env's config (no compile).
+  try:
+    mjx_envs.default_config(cfg.env)
+    over = env_overrides(cfg)
+    dataclasses.replace(mjx_envs.default_config(cfg.env), **over).validate()
+    if cfg.eval_init is not None:
+      dataclasses.replace(mjx_envs.default_config(cfg.env), **{**over, "init": cfg.eval_init}).validate()
+  except ValueError as e:
+    raise ValueError(f"env overrides: {e}") from None
+
+
+def parse_cli(cls: Type, defaults_for: Callable[[str], Any], argv: Optional[Sequence[str]],
+              prog: str, description: str):
+  """Parse ``--env`` first so that ``--help`` and defaults are the env's tuned ones."""
+  import argparse  # pylint: disable=g-import-not-at-top
+  argv = list(sys.argv[1:] if argv is None else argv)
+  pre = argparse.ArgumentParser(add_help=False)
+  pre.add_argument("--env", default=cls().env)
+  known, _ = pre.parse_known_args(argv)
+  if known.env not in mjx_envs.names():
+    print(f"{prog}: error: --env {known.env!r}: unknown; valid names: {', '.join(mjx_envs.names())}",
+          file=sys.stderr)
+    raise SystemExit(2)
+  cfg = cli.parse(cls, defaults_for(known.env), argv, prog=prog, description=description)
+  try:
+    return cfg.validate()
+  except ValueError as e:
+    print(f"{prog}: error: {e}", file=sys.stderr)
+    raise SystemExit(2) from None
+
+
+class Run:
+  """One training run's folder and its impure outer loop."""
+
+  def __init__(self, algo: str, cfg, run_dir: str, start_step: int, restore, wall_offset: float,
+               quiet: bool):
+    self.algo, self.cfg, self.run_dir = algo, cfg, run_dir
+    self.start_step, self.restore, self.wall_offset = start_step, restore, wall_offset
+    self.quiet = quiet
+    self.env = mjx_envs.make(cfg.env, **env_overrides(cfg))
+    self.metrics_path = os.path.join(run_dir, "metrics.jsonl")
+    self.t0 = time.perf_counter()
+    self._calls = []
+    self._bar = None
+    self.compile_s = None
+
+  # ---- construction --------------------------------------------------
+  @classmethod
+  def start(cls, algo: str, cfg, quiet: bool = False) -> "Run":
+    cfg = cfg.validate()
+    if cfg.resume:
+      return cls._resume(algo, cfg, quiet)
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    run_dir = os.path.join(cfg.out, f"{cfg.env}-{algo}-{stamp}")
+    n = 1
+    while os.path.exists(run_dir):
+      n += 1
+      run_dir = os.path.join(cfg.out, f"{cfg.env}-{algo}-{stamp}-{n}")
+    os.makedirs(run_dir)
+    run = cls(algo, cfg, run_dir, 0, None, 0.0, quiet)
+    run._write_config()
+    return run
+
+  @classmethod
+  def _resume(cls, algo: str, cfg, quiet: bool) -> "Run":
+    import json  # pylint: disable=g-import-not-at-top
+    from train import policies  # pylint: disable=g-import-not-at-top
+    run_dir = cfg.resume
+    with open(os.path.join(run_dir, "config.json")) as f:
+      saved = json.load(f)
+    if saved.get("algo") != algo:
+      raise ValueError(f"resume={run_dir!r} is a {saved.get('algo')} run, not {algo}")
+    saved_cfg = cli.from_dict(type(cfg), saved["config"])
+    cfg = dataclasses.replace(saved_cfg, resume=run_dir)
+    ck = run_io.latest_checkpoint(run_dir)
+    if ck is None:
+      step, restore = 0, None
+    else:
+      step, restore = ck[0], policies.restore_params(run_io.load_checkpoint(ck[1]))
+    rows = [r for r in run_io.read_jsonl(os.path.join(run_dir, "metrics.jsonl")) if r["step"] <= step]
+    tmp = os.path.join(run_dir, "metrics.jsonl.tmp")
+    with open(tmp, "w") as f:
+      for r in rows:
+        f.write(json.dumps(r, sort_keys=True) + "\n")
+    os.replace(tmp, os.path.join(run_dir, "metrics.jsonl"))
+    wall = rows[-1]["wall_s"] if rows else 0.0
+    run = cls(algo, cfg, run_dir, step, restore, wall, quiet)
+    if not quiet:
+      print(f"resuming {run_dir} from step {step:,}")
+    return run
+
+  def _write_config(self) -> None:
+    import jax  # pylint: disable=g-import-not-at-top
+    import brax  # pylint: disable=g-import-not-at-top
+    import mujoco  # pylint: disable=g-import-not-at-top
+    cfg = dataclasses.replace(self.cfg, resume=None)
+    run_io.write_json(os.path.join(self.run_dir, "config.json"), {
+        "algo": self.algo,
+        "config": cli.to_dict(cfg),
+        "env": cfg.env,
+        "env_overrides": env_overrides(cfg),
+        "env_config": dataclasses.asdict(self.env.config),
+        "versions": {"jax": jax.__version__, "brax": brax.__version__, "mujoco": mujoco.__version__},
+        "created": datetime.datetime.now().isoformat(timespec="seconds"),
+    })
+
+  # ---- what the Brax call needs --------------------------------------
+  def remaining(self) -> Tuple[int, int]:
+    """(env steps still to train, num_evals for the Brax call)."""
+    interval = self.cfg.num_timesteps / (self.cfg.num_evals - 1)
+    left = max(0, self.cfg.num_timesteps - self.start_step)
+    evals_left = max(1, int(round(left / interval)))
+    return left, evals_left + 1
+
+  def train_seed(self) -> int:
+    # A resumed run must not replay the exact env randomness of its start.
+    return int(self.cfg.seed) + int(self.start_step)
+
+  def progress(self, step: int, metrics: Dict[str, Any]) -> None:
+    now = time.perf_counter() - self.t0
+    self._calls.append(now)
+    abs_step = self.start_step + int(step)
+    if len(self._calls) == 3:
+      c = self._calls
+      self.compile_s = max(0.0, c[0] + (c[1] - c[0]) - (c[2] - c[1]))
+    row = {"step": abs_step, "wall_s": self.wall_offset + now}
+    for k, v in metrics.items():
+      try:
+        row[k] = float(v)
+      except (TypeError, ValueError):
+        continue
+    row["eval_reward"] = row.get("eval/episode_reward", float("nan"))
+    row["eval_reward_std"] = row.get("eval/episode_reward_std", float("nan"))
+    if not (self.start_step and step == 0):  # the resume point is already logged
+      run_io.append_jsonl(self.metrics_path, row)
+    self._update_bar(abs_step, row)
+
+  def _update_bar(self, abs_step: int, row: Dict[str, Any]) -> None:
+    if self.quiet:
+      return
+    if self._bar is None:
+      from tqdm.auto import tqdm  # pylint: disable=g-import-not-at-top
+      self._bar = tqdm(total=self.cfg.num_timesteps, initial=self.start_step, unit="step",
+                       unit_scale=True, dynamic_ncols=True, desc=f"{self.cfg.env} {self.algo}",
+                       bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} "
+                                  "[{elapsed}<{remaining}, {rate_fmt}] {postfix}")
+    if abs_step > self._bar.total:  # Brax rounds the run up to whole epochs
+      self._bar.total = abs_step
+    self._bar.update(max(0, abs_step - self._bar.n))
+    post = f"eval reward {row['eval_reward']:.1f}"
+    if self.compile_s is not None:
+      post += f", compile ≈{self.compile_s:.0f}s"
+    self._bar.set_postfix_str(post)
+
+  def checkpoint(self, step: int, make_policy, params) -> None:
+    del make_policy
+    run_io.save_checkpoint(self.run_dir, self.start_step + int(step), params)
+
+  # ---- the end -------------------------------------------------------
+  def finish(self, params) -> Tuple[str, Dict[str, Any]]:
+    from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+    from train import plots  # pylint: disable=g-import-not-at-top
+    from train import policies  # pylint: disable=g-import-not-at-top
+
+    if self._bar is not None:
+      self._bar.close()
+    train_wall = self.wall_offset + (time.perf_counter() - self.t0)
+    cfg, env = self.cfg, self.env
+    rows = run_io.read_jsonl(self.metrics_path)
+    if rows:
+      plots.reward_curve(rows, os.path.join(self.run_dir, "reward_curve.png"),
+                         f"{cfg.env} — {self.algo.upper()}")
+    policy = policies.make_policy(self.algo, cfg, env.observation_size, env.action_size, params)
+    d_init, d_secs = EVAL_DEFAULTS.get(cfg.env, (None, None))
+    init = cfg.eval_init or d_init
+    secs = cfg.eval_seconds or d_secs
+    over = env_overrides(cfg)
+    res = ev.evaluate_policy(cfg.env, over, policy, episodes=cfg.eval_episodes, init=init,
+                             seconds=secs, seed=cfg.seed + 10_000)
+    result = ev._public(res)  # pylint: disable=protected-access
+    ck = run_io.latest_checkpoint(self.run_dir)
+    result.update(env=cfg.env, algo=self.algo, checkpoint_step=ck[0] if ck else None,
+                  train_wall_s=train_wall, compile_s=self.compile_s)
+    if env.family == "single" and not ev.is_balance(cfg.env):
+      result["report_protocol"] = {}
+      for tag, ini, s, rep in ev.REPORT_PROTOCOL:
+        r = ev.evaluate_policy(cfg.env, over, policy, episodes=20, init=ini, seconds=s,
+                               seed=cfg.seed + 20_000)
+        result["report_protocol"][tag] = {**ev._public(r), "report_success_rate": rep}  # pylint: disable=protected-access
+    if cfg.video:
+      result["videos"] = ev.write_videos(res, self.run_dir)
+      vid_init = VIDEO_INIT.get(cfg.env, init)
+      one = ev.evaluate_policy(cfg.env, over, policy, episodes=1, init=vid_init, seconds=secs,
+                               seed=cfg.seed)
+      from train import video  # pylint: disable=g-import-not-at-top
+      if video.render_available() is None:
+        import numpy as np  # pylint: disable=g-import-not-at-top
+        tr = one["_traj"]
+        q = np.concatenate([tr["qpos0"][0][None], tr["qpos"][0]], axis=0)
+        result["videos"]["rollout"] = os.path.basename(video.render_qpos(
+            one["_env"].mj_model, q, one["_env"].dt, os.path.join(self.run_dir, "rollout.mp4")))
+    run_io.write_json(os.path.join(self.run_dir, "eval.json"), result)
+    if not self.quiet:
+      print(ev.format_result(result))
+      print(f"wall time {train_wall:.0f} s (training incl. compile; compile ≈ "
+            f"{self.compile_s if self.compile_s is not None else float('nan'):.0f} s); "
+            f"run folder: {self.run_dir}")
+    return self.run_dir, result

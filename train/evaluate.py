@@ -1,0 +1,262 @@
+"""Evaluate a trained run: ``python -m train.evaluate RUN_DIR``.
+
+Implements the report's test protocol (§2.5.1) at any episode count, every
+episode in one vmapped, jitted rollout:
+
+* swing-up tasks: an episode succeeds when the pole(s) are upright
+  continuously for the final 5 s (single: |θ| < 0.2 rad; double: tip height
+  > 0.95 × its maximum) and the cart never reached the rail (|x| within
+  1 cm of the joint limit, or the rail end rule fired);
+* balance tasks: an episode succeeds when it never terminated.
+
+``--protocol report`` runs the report's three swing-up tests (20 still
+starts over 10 s; 20 Table 1 noise starts over 10 s; the same over 30 s;
+the report: 100 % / 90 % / 100 %) with ``--episodes`` each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from typing import Any, Dict, Optional
+
+import train  # noqa: F401  (picks the GL backend before mujoco is imported)
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import mjx_envs
+from train import io as run_io
+from train import policies
+
+UPRIGHT_RAD = 0.2
+DOUBLE_TIP_FRACTION = 0.95
+HOLD_S = 5.0
+RAIL_MARGIN_M = 0.01
+
+
+def is_balance(env_name: str) -> bool:
+  return "balance" in env_name
+
+
+def load_run(run_dir: str):
+  """(algo, algo config, env name, env overrides, params, step) of a run folder."""
+  path = os.path.join(run_dir, "config.json")
+  if not os.path.exists(path):
+    raise FileNotFoundError(f"{run_dir}: no config.json; expected a run folder written by train.ppo/train.sac")
+  with open(path) as f:
+    saved = json.load(f)
+  algo = saved.get("algo")
+  if algo == "ppo":
+    from train.ppo import PPOConfig as Cfg  # pylint: disable=g-import-not-at-top
+  elif algo == "sac":
+    from train.sac import SACConfig as Cfg  # pylint: disable=g-import-not-at-top
+  else:
+    raise ValueError(f"{path}: algo={algo!r}, expected 'ppo' or 'sac'")
+  from train import cli  # pylint: disable=g-import-not-at-top
+  cfg = cli.from_dict(Cfg, saved["config"])
+  ck = run_io.latest_checkpoint(run_dir)
+  if ck is None:
+    raise FileNotFoundError(f"{run_dir}: no complete checkpoint under {run_io.CKPT_DIR}/")
+  step, ck_path = ck
+  params = policies.restore_params(run_io.load_checkpoint(ck_path))
+  return algo, cfg, saved["env"], saved["env_overrides"], params, step
+
+
+def rollout(env, policy, key: jax.Array, episodes: int, n_steps: int) -> Dict[str, np.ndarray]:
+  """Run ``episodes`` episodes of ``n_steps`` control steps, vmapped.
+
+  An episode that terminates is frozen there (``alive`` goes to 0).
+  Returns arrays shaped (episodes, n_steps, ...).
+  """
+
+  def one(k):
+    k0, k1 = jax.random.split(k)
+    s = env.reset(k0)
+
+    def body(carry, kk):
+      s, alive = carry
+      a, _ = policy(s.obs, kk)
+      a = jnp.clip(a, -1.0, 1.0)
+      s2 = env.step(s, a)
+      # frozen after the end: keep the last state
+      s2 = jax.tree.map(lambda new, old: jnp.where(alive, new, old), s2, s)
+      out = dict(qpos=s2.data.qpos, action=a, reward=s2.reward * alive,
+                 done=s2.done * alive, alive=alive)
+      return (s2, alive * (1.0 - s2.done)), out
+
+    _, out = jax.lax.scan(body, (s, jnp.float32(1.0)), jax.random.split(k1, n_steps))
+    out["qpos0"] = s.data.qpos
+    return out
+
+  fn = jax.jit(jax.vmap(one))
+  out = fn(jax.random.split(key, episodes))
+  return jax.tree.map(np.asarray, out)
+
+
+def score(env_name: str, env, traj: Dict[str, np.ndarray]) -> Dict[str, Any]:
+  """Success, returns, time to upright and jitter from a batch of trajectories."""
+  q = traj["qpos"]
+  B, T = q.shape[:2]
+  dt = env.dt
+  alive = traj["alive"]
+  ever_done = traj["done"].max(axis=1) > 0
+  theta1 = np.arctan2(np.sin(q[..., 1]), np.cos(q[..., 1]))
+  if env.family == "double":
+    tip = env._l1 * np.cos(q[..., 1]) + env._l2 * np.cos(q[..., 1] + q[..., 2])
+    upright = tip > DOUBLE_TIP_FRACTION * (env._l1 + env._l2)
+  else:
+    upright = np.abs(theta1) < UPRIGHT_RAD
+  upright = upright & (alive > 0)
+  rail_lim = env.mj_model.jnt_range[0, 1] if not env.config.end_at_rail else env.config.rail_limit_m
+  rail = np.any(np.abs(q[..., 0]) >= rail_lim - RAIL_MARGIN_M, axis=1)
+  if env.config.end_at_rail:
+    rail = rail | (ever_done & np.any(np.abs(q[..., 0]) > env.config.rail_limit_m, axis=1))
+  # Start of the final upright streak (T if not upright at the end).
+  not_up = ~upright
+  last_bad = np.where(not_up.any(axis=1), T - 1 - np.argmax(not_up[:, ::-1], axis=1), -1)
+  streak_start = last_bad + 1
+  if is_balance(env_name):
+    success = ~ever_done
+  else:
+    hold = int(round(HOLD_S / dt))
+    if hold > T:
+      raise ValueError(f"seconds={T * dt:.1f}: a swing-up test needs at least {HOLD_S} s")
+    success = (streak_start <= T - hold) & ~rail & ~ever_done
+  t_up = streak_start * dt
+  a = traj["action"][..., 0]
+  da = np.abs(np.diff(a, axis=1))
+  both_alive = (alive[:, 1:] * alive[:, :-1]) > 0
+  jitter = float(da[both_alive].mean()) if both_alive.any() else float("nan")
+  gear = float(env.mj_model.actuator_gear[0, 0])
+  half = (env.ctrl_range[1] - env.ctrl_range[0]) / 2
+  returns = traj["reward"].sum(axis=1)
+  med = float(np.median(t_up[success])) if success.any() else None
+  return {
+      "success_rate": float(success.mean()),
+      "episodes": int(B),
+      "seconds": float(T * dt),
+      "mean_return": float(returns.mean()),
+      "std_return": float(returns.std()),
+      "median_time_to_upright_s": med,
+      "action_jitter": jitter,
+      "action_jitter_N": jitter * half * gear,
+      "rail_rate": float(rail.mean()),
+      "terminated_rate": float(ever_done.mean()),
+      "_success": success, "_returns": returns,
+  }
+
+
+def evaluate_policy(env_name: str, env_overrides: Dict[str, Any], policy, *, episodes: int = 200,
+                    init: Optional[str] = None, seconds: Optional[float] = None,
+                    seed: int = 0) -> Dict[str, Any]:
+  over = dict(env_overrides)
+  if init is not None:
+    over["init"] = init
+  env = mjx_envs.make(env_name, **over)
+  seconds = env.config.episode_seconds if seconds is None else float(seconds)
+  n_steps = int(round(seconds / env.dt))
+  t0 = time.perf_counter()
+  traj = rollout(env, policy, jax.random.PRNGKey(seed), episodes, n_steps)
+  res = score(env_name, env, traj)
+  res.update(init=env.config.init, seed=seed, eval_wall_s=time.perf_counter() - t0)
+  res["_traj"] = traj
+  res["_env"] = env
+  return res
+
+
+REPORT_PROTOCOL = (  # §2.5.1 (report's result in the last column)
+    ("still_10s", "swingup", 10.0, 1.00),
+    ("table1_noise_10s", "swingup_noise", 10.0, 0.90),
+    ("table1_noise_30s", "swingup_noise", 30.0, 1.00),
+)
+
+
+def _public(res: Dict[str, Any]) -> Dict[str, Any]:
+  return {k: v for k, v in res.items() if not k.startswith("_")}
+
+
+def write_videos(res: Dict[str, Any], run_dir: str, prefix: str = "episode") -> Dict[str, str]:
+  from train import video  # pylint: disable=g-import-not-at-top
+  why = video.render_available()
+  if why:
+    print(f"[video] skipped: {why}")
+    return {}
+  env, traj = res["_env"], res["_traj"]
+  rets = res["_returns"]
+  order = np.argsort(rets)
+  picks = {"median": int(order[len(order) // 2]), "worst": int(order[0])}
+  out = {}
+  for tag, i in picks.items():
+    q = np.concatenate([traj["qpos0"][i][None], traj["qpos"][i]], axis=0)
+    path = video.render_qpos(env.mj_model, q, env.dt, os.path.join(run_dir, f"{prefix}_{tag}.mp4"))
+    out[tag] = os.path.basename(path)
+  return out
+
+
+def evaluate_run(run_dir: str, *, episodes: int = 200, init: Optional[str] = None,
+                 seconds: Optional[float] = None, seed: int = 0, protocol: bool = False,
+                 videos: bool = True, out_name: str = "eval.json") -> Dict[str, Any]:
+  algo, cfg, env_name, overrides, params, step = load_run(run_dir)
+  env = mjx_envs.make(env_name, **overrides)
+  policy = policies.make_policy(algo, cfg, env.observation_size, env.action_size, params)
+  res = evaluate_policy(env_name, overrides, policy, episodes=episodes, init=init,
+                        seconds=seconds, seed=seed)
+  result = _public(res)
+  result.update(env=env_name, algo=algo, checkpoint_step=step)
+  if protocol:
+    if env.family != "single" or is_balance(env_name):
+      raise ValueError(f"--protocol report is the single-pole swing-up protocol; {env_name} is not one")
+    result["report_protocol"] = {}
+    for tag, ini, secs, report in REPORT_PROTOCOL:
+      r = evaluate_policy(env_name, overrides, policy, episodes=episodes, init=ini, seconds=secs, seed=seed)
+      result["report_protocol"][tag] = {**_public(r), "report_success_rate": report}
+  if videos:
+    result["videos"] = write_videos(res, run_dir)
+  run_io.write_json(os.path.join(run_dir, out_name), result)
+  return result
+
+
+def main(argv=None) -> int:
+  p = argparse.ArgumentParser(prog="python -m train.evaluate", description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("run_dir", help="run folder written by train.ppo / train.sac")
+  p.add_argument("--episodes", type=int, default=200, help="episodes per test (vmapped)")
+  p.add_argument("--init", default=None, help="initial-state name (default: the run's env init)")
+  p.add_argument("--seconds", type=float, default=None, help="episode length, s (default: the env's)")
+  p.add_argument("--seed", type=int, default=0, help="PRNG seed of the starts")
+  p.add_argument("--protocol", choices=["none", "report"], default="none",
+                 help="'report': also run the report's three swing-up tests (§2.5.1)")
+  p.add_argument("--no-videos", action="store_true", help="skip the median/worst episode videos")
+  a = p.parse_args(argv)
+  if a.episodes < 1:
+    p.error(f"--episodes {a.episodes}: expected >= 1")
+  if a.seconds is not None and not a.seconds > 0:
+    p.error(f"--seconds {a.seconds}: expected > 0")
+  if not os.path.isdir(a.run_dir):
+    p.error(f"{a.run_dir}: not a folder")
+  res = evaluate_run(a.run_dir, episodes=a.episodes, init=a.init, seconds=a.seconds, seed=a.seed,
+                     protocol=a.protocol == "report", videos=not a.no_videos)
+  print(format_result(res))
+  return 0
+
+
+def format_result(res: Dict[str, Any]) -> str:
+  lines = [f"{res['env']} ({res['algo']}, checkpoint at {res['checkpoint_step']:,} steps): "
+           f"success {100 * res['success_rate']:.1f} % of {res['episodes']} "
+           f"({res['init']} starts, {res['seconds']:.0f} s), mean return {res['mean_return']:.1f}, "
+           f"median time to upright {res['median_time_to_upright_s']} s, "
+           f"action jitter {res['action_jitter']:.3f}"]
+  for tag, r in res.get("report_protocol", {}).items():
+    lines.append(f"  report test {tag}: success {100 * r['success_rate']:.1f} % "
+                 f"(report: {100 * r['report_success_rate']:.0f} %)")
+  return "\n".join(lines)
+
+
+if __name__ == "__main__":
+  sys.exit(main())

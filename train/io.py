@@ -1,0 +1,116 @@
+"""Run-folder I/O: atomic writes, metrics log, checkpoints that are never half-written."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from typing import Any, Dict, List, Optional, Tuple
+
+import numpy as np
+
+CKPT_DIR = "checkpoints"
+
+
+def _jsonable(x):
+  if isinstance(x, dict):
+    return {str(k): _jsonable(v) for k, v in x.items()}
+  if isinstance(x, (list, tuple)):
+    return [_jsonable(v) for v in x]
+  if isinstance(x, (np.floating, np.integer)):
+    return x.item()
+  if isinstance(x, np.ndarray) or hasattr(x, "__array__"):
+    a = np.asarray(x)
+    return a.item() if a.ndim == 0 else a.tolist()
+  if isinstance(x, float) and not np.isfinite(x):
+    return None
+  return x
+
+
+def write_json(path: str, obj: Any) -> None:
+  """Write JSON atomically (temp file in the same folder, then rename)."""
+  d = os.path.dirname(os.path.abspath(path))
+  fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".json")
+  try:
+    with os.fdopen(fd, "w") as f:
+      json.dump(_jsonable(obj), f, indent=2, sort_keys=True)
+      f.flush()
+      os.fsync(f.fileno())
+    os.replace(tmp, path)
+  except BaseException:
+    if os.path.exists(tmp):
+      os.unlink(tmp)
+    raise
+
+
+def append_jsonl(path: str, obj: Dict[str, Any]) -> None:
+  """Append one line; a line is written whole with one write call."""
+  line = json.dumps(_jsonable(obj), sort_keys=True) + "\n"
+  with open(path, "a") as f:
+    f.write(line)
+    f.flush()
+    os.fsync(f.fileno())
+
+
+def read_jsonl(path: str) -> List[Dict[str, Any]]:
+  out = []
+  if not os.path.exists(path):
+    return out
+  with open(path) as f:
+    for line in f:
+      line = line.strip()
+      if not line:
+        continue
+      try:
+        out.append(json.loads(line))
+      except json.JSONDecodeError:
+        break  # a line cut by a kill: everything before it is good
+  return out
+
+
+def save_checkpoint(run_dir: str, step: int, params: Any) -> str:
+  """Save ``params`` with orbax under ``checkpoints/<step>``, atomically.
+
+  Orbax writes into a temporary folder; only a complete checkpoint is renamed
+  into place, so a run killed at any instant leaves either the previous set of
+  checkpoints or the new one, never a half-written one.
+  """
+  import orbax.checkpoint as ocp  # pylint: disable=g-import-not-at-top
+
+  root = os.path.join(os.path.abspath(run_dir), CKPT_DIR)
+  os.makedirs(root, exist_ok=True)
+  final = os.path.join(root, f"{int(step):012d}")
+  if os.path.exists(final):
+    return final
+  tmp = tempfile.mkdtemp(dir=root, prefix=".tmp-")
+  shutil.rmtree(tmp)
+  ocp.PyTreeCheckpointer().save(tmp, params)
+  os.replace(tmp, final)
+  return final
+
+
+def list_checkpoints(run_dir: str) -> List[Tuple[int, str]]:
+  root = os.path.join(run_dir, CKPT_DIR)
+  if not os.path.isdir(root):
+    return []
+  out = []
+  for name in os.listdir(root):
+    if name.isdigit() and len(name) == 12:
+      out.append((int(name), os.path.join(root, name)))
+  return sorted(out)
+
+
+def latest_checkpoint(run_dir: str) -> Optional[Tuple[int, str]]:
+  ck = list_checkpoints(run_dir)
+  return ck[-1] if ck else None
+
+
+def load_checkpoint(path: str) -> Any:
+  """Restore a params pytree saved by :func:`save_checkpoint` (as NumPy arrays)."""
+  import orbax.checkpoint as ocp  # pylint: disable=g-import-not-at-top
+
+  ckptr = ocp.PyTreeCheckpointer()
+  meta = ckptr.metadata(path).item_metadata
+  restore_args = __import__("jax").tree.map(lambda _: ocp.RestoreArgs(restore_type=np.ndarray), meta)
+  return ckptr.restore(path, ocp.args.PyTreeRestore(restore_args=restore_args), item=None)

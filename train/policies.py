@@ -1,0 +1,61 @@
+"""Rebuild a trained policy from a run folder's config and checkpoint."""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Callable, Tuple
+
+import jax
+import numpy as np
+from brax.training import types as brax_types
+from brax.training.acme import running_statistics
+
+
+def as_normalizer(d: Any):
+  """Orbax restores the running-statistics state as a dict; make it a state again."""
+  if isinstance(d, running_statistics.RunningStatisticsState):
+    return d
+  d = dict(d)
+  c = d["count"]
+  if isinstance(c, dict) and "hi" in c:
+    d["count"] = brax_types.UInt64(hi=np.asarray(c["hi"]), lo=np.asarray(c["lo"]))
+  return running_statistics.RunningStatisticsState(**d)
+
+
+def restore_params(raw: Any) -> Tuple:
+  """(normalizer, policy[, value/q]) from what :func:`train.io.load_checkpoint` gives."""
+  raw = list(raw) if isinstance(raw, (list, tuple)) else [raw[k] for k in sorted(raw, key=int)]
+  raw[0] = as_normalizer(raw[0])
+  return tuple(raw)
+
+
+def _preprocess(normalize: bool):
+  return running_statistics.normalize if normalize else (lambda x, y: x)
+
+
+def ppo_networks(cfg, obs_size: int, act_size: int):
+  from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
+  return ppo_nets.make_ppo_networks(
+      obs_size, act_size, preprocess_observations_fn=_preprocess(cfg.normalize_observations),
+      policy_hidden_layer_sizes=tuple(cfg.policy_hidden), value_hidden_layer_sizes=tuple(cfg.value_hidden))
+
+
+def sac_networks(cfg, obs_size: int, act_size: int):
+  from brax.training.agents.sac import networks as sac_nets  # pylint: disable=g-import-not-at-top
+  return sac_nets.make_sac_networks(
+      obs_size, act_size, preprocess_observations_fn=_preprocess(cfg.normalize_observations),
+      hidden_layer_sizes=tuple(cfg.hidden))
+
+
+def make_policy(algo: str, cfg, obs_size: int, act_size: int, params: Tuple,
+                deterministic: bool = True) -> Callable:
+  """``policy(obs, key) -> (action, extras)`` for ``algo`` in {'ppo', 'sac'}."""
+  if algo == "ppo":
+    from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
+    nets = ppo_networks(cfg, obs_size, act_size)
+    return ppo_nets.make_inference_fn(nets)(tuple(params[:2]), deterministic=deterministic)
+  if algo == "sac":
+    from brax.training.agents.sac import networks as sac_nets  # pylint: disable=g-import-not-at-top
+    nets = sac_networks(cfg, obs_size, act_size)
+    return sac_nets.make_inference_fn(nets)(tuple(params[:2]), deterministic=deterministic)
+  raise ValueError(f"algo={algo!r}: expected 'ppo' or 'sac'")
