@@ -200,13 +200,15 @@ def main(argv=None) -> int:
   print(f"# {time.strftime('%Y-%m-%d %H:%M:%S')} | {platform.node()} | {n_cores()} cores "
         f"| {platform.processor() or platform.machine()} | jax {jax.__version__} "
         f"({jax.default_backend()}) | mujoco {mujoco.__version__} | native threads "
-        f"{args.threads} | {steps} control steps | amplitude {args.amplitude}", flush=True)
+        f"{args.threads} | {steps} control steps | amplitude {args.amplitude} | load average "
+        f"{os.getloadavg()[0]:.2f}", flush=True)
   t0 = time.perf_counter()
   rows = []
   for name in envs:
     rows += bench_env(name, batches, steps, args.repeats, args.amplitude, args.threads)
   print(table(rows))
-  print(f"# total wall time {time.perf_counter() - t0:.0f} s")
+  print(f"# total wall time {time.perf_counter() - t0:.0f} s | load average (1, 5, 15 min) "
+        f"{', '.join(f'{x:.2f}' for x in os.getloadavg())} (this run counts as ~1-2)")
   if not all(r["ok"] for r in rows):
     print("# WARNING: some rollouts diverged (ok = NO): the native timing then includes "
           "MuJoCo's resets; lower --amplitude or --steps", file=sys.stderr)

@@ -127,6 +127,18 @@ def load_mj_model(config: CartPoleConfig) -> mujoco.MjModel:
   path = os.path.join(ASSETS, MODELS[config.model][0])
   m = mujoco.MjModel.from_xml_path(path)
   m.opt.timestep = config.physics_dt_s
+  # Sparse mass matrix in MJX. Same physics: native MuJoCo always factors M
+  # sparsely (this flag only picks the constraint-Jacobian layout there), and
+  # MJX's sparse path is the same L'DL factorisation, unrolled into scalar ops
+  # instead of a batched LAPACK Cholesky (+ cho_solve) per step, twice with
+  # Euler's implicit damping. bench/env_throughput.py, 2 CPU cores, batch
+  # 4096, 50 control steps, MJX physics steps/s dense -> sparse: double
+  # cart-pole 0.70M -> 0.90M (balance), 0.57M -> 0.81M (swing-up); cart-pole
+  # 1.23M -> 1.51M (balance), 0.90M -> 1.32M (swing-up); DMC 0.85M -> 1.32M.
+  # Disabling Euler damping on top gained nothing measurable (<= 2%, and its
+  # effect is not negligible here: max ||dt M^-1 D|| = 2e-2 single, 5e-3
+  # double), and so did filterparent/midphase/refsafe/sensor/clampctrl.
+  m.opt.jacobian = int(mujoco.mjtJacobian.mjJAC_SPARSE)
   dis = mujoco.mjtDisableBit
   m.opt.disableflags |= int(dis.mjDSBL_CONTACT)
   if config.end_at_rail:

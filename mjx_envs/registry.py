@@ -8,13 +8,17 @@ Each task has exactly one default config, here. Why each default:
   contain every level-(3) start (|θ| ≤ 0.3 rad, moving at up to 1.8 rad/s, which
   carries the pole to ≈ 0.35 rad before the cart can stop it); Table 2's own
   0.15 rad only contains level (1). 15 s episodes (§2.5.1).
-* ``cartpole_swingup`` — Table 2 swing-up (2): dense, centred on the cart
-  (-0.2 x^2), with a bonus upright; starts from Table 1's noise (any angle,
-  moving) so that every part of the state space is visited from the first
-  update; swing-up (1) has no cart term and drives the cart into the rail.
-  Both swing-up rewards are negative most of the time, so ending the episode
-  would be a reward for the learner: the rail is a real joint limit here (as in
-  the report, which penalises |x| > 0.95 by -20 instead of ending). 10 s.
+* ``cartpole_swingup`` — ``swingup_1_alive``: Table 2 swing-up (1),
+  ``2·exp(cos θ) - θ^2``, plus 10 per step, with the rail as an end rule.
+  Measured with PPO (same settings, 6 M steps, 200 Table 1 starts): row (1)
+  as printed swings up in 100 % of episodes but, with the rail as a joint
+  limit, the learner bounces the cart off the stop to pump energy (71 % of
+  episodes touch it); row (2) learns slower (38 % upright) and bounces too
+  (71 %); rows (1) + 10 with the rail ending the episode: 100 % success, no
+  rail contact. The +10 keeps every step's reward positive, so ending at the
+  rail is always a loss (row (1) is negative when hanging, which would make
+  ending early attractive). Starts from Table 1's noise (any angle, moving)
+  so that every part of the state space is seen from the first update. 10 s.
 * ``double_cartpole_balance`` — Table 2 double balance with its own end rule
   (y < 1.02 m), Table 3 double-balance starts, rail ends the episode. 15 s.
 * ``double_cartpole_swingup`` — Table 2 double swing-up (2), a dense penalty
@@ -39,9 +43,9 @@ _DEFAULTS: Dict[str, Callable[[], CartPoleConfig]] = {
         physics_dt_s=0.01, n_substeps=4, episode_seconds=15.0,
         angle_limit_rad=0.6, end_at_rail=True),
     "cartpole_swingup": lambda: CartPoleConfig(
-        model="cartpole", reward="swingup_2", init="swingup_noise",
+        model="cartpole", reward="swingup_1_alive", init="swingup_noise",
         physics_dt_s=0.01, n_substeps=4, episode_seconds=10.0,
-        angle_limit_rad=None, end_at_rail=False),
+        angle_limit_rad=None, end_at_rail=True),
     "double_cartpole_balance": lambda: CartPoleConfig(
         model="double_cartpole", reward="balance", init="balance",
         physics_dt_s=0.01, n_substeps=5, episode_seconds=15.0,

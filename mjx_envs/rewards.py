@@ -71,6 +71,36 @@ def swingup_2(s: PoleState) -> Terms:
   }
 
 
+def swingup_1_rail(s: PoleState) -> Terms:
+  """Table 2 row 2 with row 3's rail restriction: ``2·exp(cos θ) - θ^2``, -20 if |x| > 0.95.
+
+  Not a row of its own: row 2 alone says nothing about the cart, and PPO
+  trained on it swings up every time but drives the cart into the rail in
+  most episodes (measured: 71 % of 200 Table 1 starts); row 3's -20 penalty
+  near the rail is the report's own remedy for that.
+  """
+  return {
+      "exp_cos": 2.0 * jnp.exp(jnp.cos(s.theta1)),
+      "theta": -s.theta1**2,
+      "rail": jnp.where(jnp.abs(s.x) > 0.95, -20.0, 0.0),
+  }
+
+
+def swingup_1_alive(s: PoleState) -> Terms:
+  """Table 2 row 2 plus 10 per step: ``10 + 2·exp(cos θ) - θ^2`` (always > 0.86).
+
+  Not a row of its own. With every step's reward positive, an episode that
+  ends at the rail always loses reward, so the rail can be an end rule
+  (``end_at_rail``) instead of a joint limit the learner bounces off; row 2
+  as printed is negative when hanging, which makes ending early attractive.
+  """
+  return {
+      "alive": 10.0 * jnp.ones_like(s.x),
+      "exp_cos": 2.0 * jnp.exp(jnp.cos(s.theta1)),
+      "theta": -s.theta1**2,
+  }
+
+
 def double_balance(s: PoleState) -> Terms:
   """Table 2 row 4: ``10 - 0.08x^2 - 10(y-2)^2 - 0.008θ̇1^2 - 0.04θ̇2^2``.
 
@@ -136,6 +166,8 @@ SINGLE: Dict[str, RewardFn] = {
     "balance": balance,
     "swingup_1": swingup_1,
     "swingup_2": swingup_2,
+    "swingup_1_rail": swingup_1_rail,
+    "swingup_1_alive": swingup_1_alive,
 }
 DOUBLE: Dict[str, RewardFn] = {
     "balance": double_balance,

@@ -47,6 +47,14 @@ def test_swingup_2_by_hand():
   assert _r("swingup_2", "single", _ps(t1=3 * math.pi)) == pytest.approx(-1.8 * math.pi**2, rel=1e-5)
 
 
+def test_swingup_1_variants_by_hand():
+  # + 10 per step: 10 + 2.4330514 ; hanging: 10 + 2/e - π² = 0.8655845 > 0
+  assert _r("swingup_1_alive", "single", _ps(t1=1.0)) == pytest.approx(12.4330514, abs=1e-5)
+  assert _r("swingup_1_alive", "single", _ps(t1=math.pi)) == pytest.approx(0.8655845, abs=1e-5)
+  # row 3's rail penalty on row 2: 2.4330514 - 20
+  assert _r("swingup_1_rail", "single", _ps(x=-0.97, t1=1.0)) == pytest.approx(-17.5669486, abs=1e-5)
+
+
 def test_double_balance_by_hand():
   # y = 0.6 cos 0.1 + 0.6 cos(0.1 - 0.2) = 1.1940050
   # 10 - 0.08*0.09 - 10 (y-2)^2 - 0.008*1 - 0.04*4 = 3.3285206
@@ -72,7 +80,7 @@ def test_dmc_smooth_by_hand():
 
 
 def test_env_reward_terms_are_logged_and_sum_to_reward():
-  env = mjx_envs.make("cartpole_swingup")
+  env = mjx_envs.make("cartpole_swingup", reward="swingup_2", end_at_rail=False)
   s = env.reset_to(jnp.array([0.2, 2.5]), jnp.array([0.1, 1.0]))
   s = jax.jit(env.step)(s, jnp.array([0.3]))
   terms = {k: v for k, v in s.metrics.items() if k.startswith("reward/")}
@@ -120,7 +128,7 @@ def test_rail_rule():
   s = _one_step(env, [-0.5, 0.0], [0.0, 0.0])
   assert float(s.done) == 0.0
   # Swing-up: the rail is a real joint limit, no end rule; the cart stays on it.
-  sw = mjx_envs.make("cartpole_swingup")
+  sw = mjx_envs.make("cartpole_swingup", reward="swingup_2", end_at_rail=False)
   assert "end/rail" not in sw.reset(jax.random.PRNGKey(0)).metrics
   s = sw.reset_to(jnp.array([0.9, 0.0]), jnp.array([3.0, 0.0]))
   step = jax.jit(sw.step)

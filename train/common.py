@@ -16,7 +16,7 @@ import math
 import os
 import sys
 import time
-from typing import Any, Callable, Dict, Optional, Sequence, Tuple, Type
+from typing import Any, Callable, Dict, NamedTuple, Optional, Sequence, Tuple, Type
 
 import mjx_envs
 from train import cli
@@ -221,7 +221,7 @@ class Run:
     run_io.save_checkpoint(self.run_dir, self.start_step + int(step), params)
 
   # ---- the end -------------------------------------------------------
-  def finish(self, params) -> Tuple[str, Dict[str, Any]]:
+  def finish(self, params) -> "TrainResult":
     from train import evaluate as ev  # pylint: disable=g-import-not-at-top
     from train import plots  # pylint: disable=g-import-not-at-top
     from train import policies  # pylint: disable=g-import-not-at-top
@@ -269,4 +269,10 @@ class Run:
       print(f"wall time {train_wall:.0f} s (training incl. compile; compile ≈ "
             f"{self.compile_s if self.compile_s is not None else float('nan'):.0f} s); "
             f"run folder: {self.run_dir}")
-    return self.run_dir, result
+    return TrainResult(self.run_dir, result, params)
+
+
+class TrainResult(NamedTuple):
+  run_dir: str
+  eval: Dict[str, Any]
+  params: Any

@@ -6,7 +6,7 @@ The numbers were tuned on 2 CPU cores (see BENCHMARKS.md for the runs).
 
 PPO = {
     "cartpole_balance": dict(num_timesteps=1_000_000),
-    "cartpole_swingup": dict(num_timesteps=8_000_000),
+    "cartpole_swingup": dict(num_timesteps=3_000_000),
     "double_cartpole_balance": dict(num_timesteps=5_000_000),
     "double_cartpole_swingup": dict(num_timesteps=20_000_000),
     "cartpole_swingup_dmc": dict(num_timesteps=10_000_000, discounting=0.995, unroll_length=30),

@@ -80,7 +80,7 @@ def defaults_for(env: str) -> PPOConfig:
 
 
 def train_ppo(cfg: PPOConfig, quiet: bool = False):
-  """Run PPO per ``cfg``; returns (run_dir, eval result dict)."""
+  """Run PPO per ``cfg``; returns a TrainResult (run_dir, eval, params)."""
   from brax.training.agents.ppo import train as ppo  # pylint: disable=g-import-not-at-top
   run = common.Run.start("ppo", cfg, quiet=quiet)
   env = run.env

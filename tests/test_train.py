@@ -1,0 +1,189 @@
+"""Training shell: a tiny PPO run really learns; checkpoints, resume, config, CLI errors."""
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from train import cli, common, evaluate, policies
+from train import io as run_io
+from train import ppo, sac
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+# Small enough to compile and train within the test budget, big enough to learn.
+TINY = dict(env="cartpole_balance", num_timesteps=245_760, num_envs=64, batch_size=64,
+            num_minibatches=4, unroll_length=20, num_updates_per_batch=4, num_evals=3,
+            num_eval_envs=32, eval_episodes=64, video=False, init="balance_1", seed=0)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+  out = tmp_path_factory.mktemp("runs")
+  cfg = dataclasses.replace(ppo.defaults_for("cartpole_balance"), out=str(out), **TINY)
+  return cfg, ppo.train_ppo(cfg, quiet=True)
+
+
+def test_short_ppo_run_learns_to_balance(tiny_run):
+  cfg, res = tiny_run
+  rows = run_io.read_jsonl(os.path.join(res.run_dir, "metrics.jsonl"))
+  first, last = rows[0]["eval_reward"], rows[-1]["eval_reward"]
+  # A random policy keeps level-(1) starts up for ~1 s (reward ≈ 20); the
+  # 15 s maximum is ≈ 375. The threshold needs a policy that balances.
+  assert first < 100
+  assert last > 250, f"eval reward {first:.1f} -> {last:.1f}"
+  assert res.eval["mean_return"] > 250
+
+
+def test_run_folder_is_complete(tiny_run):
+  cfg, res = tiny_run
+  files = set(os.listdir(res.run_dir))
+  assert {"config.json", "metrics.jsonl", "reward_curve.png", "eval.json", "checkpoints"} <= files
+  ev = json.load(open(os.path.join(res.run_dir, "eval.json")))
+  for k in ("success_rate", "episodes", "mean_return", "median_time_to_upright_s", "action_jitter"):
+    assert k in ev
+  assert ev["episodes"] == 64
+  steps = [s for s, _ in run_io.list_checkpoints(res.run_dir)]
+  rows = run_io.read_jsonl(os.path.join(res.run_dir, "metrics.jsonl"))
+  assert steps == [r["step"] for r in rows] and len(steps) == cfg.num_evals
+  assert not [n for n in os.listdir(os.path.join(res.run_dir, "checkpoints")) if n.startswith(".")]
+
+
+def test_config_json_reloads_to_equal_config(tiny_run):
+  cfg, res = tiny_run
+  saved = json.load(open(os.path.join(res.run_dir, "config.json")))
+  assert saved["algo"] == "ppo"
+  assert cli.from_dict(ppo.PPOConfig, saved["config"]) == cfg
+  assert saved["env_config"]["init"] == "balance_1"
+
+
+def test_checkpoint_reloads_to_identical_actions(tiny_run):
+  cfg, res = tiny_run
+  algo, cfg2, env_name, over, params, step = evaluate.load_run(res.run_dir)
+  import mjx_envs
+  env = mjx_envs.make(env_name, **over)
+  p_mem = policies.make_policy("ppo", cfg, env.observation_size, 1, res.params)
+  p_disk = policies.make_policy(algo, cfg2, env.observation_size, 1, params)
+  obs = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(5), 64)).obs
+  a1, _ = jax.jit(p_mem)(obs, jax.random.PRNGKey(0))
+  a2, _ = jax.jit(p_disk)(obs, jax.random.PRNGKey(0))
+  np.testing.assert_array_equal(np.asarray(a1), np.asarray(a2))
+  assert np.asarray(a1).std() > 0  # the policy depends on the state
+
+
+def test_resume_keeps_the_step_counter(tiny_run, tmp_path):
+  import shutil
+  cfg, res = tiny_run
+  run_dir = str(tmp_path / "run")
+  shutil.copytree(res.run_dir, run_dir)
+  # Pretend the run was killed after its second evaluation.
+  ckpts = run_io.list_checkpoints(run_dir)
+  keep_step = ckpts[1][0]
+  shutil.rmtree(ckpts[-1][1])
+  rows = run_io.read_jsonl(os.path.join(run_dir, "metrics.jsonl"))
+  with open(os.path.join(run_dir, "metrics.jsonl"), "w") as f:
+    for r in rows[:2]:
+      f.write(json.dumps(r) + "\n")
+    f.write('{"step": 9')  # a line cut by the kill
+  resumed = dataclasses.replace(cfg, resume=run_dir, out="ignored")
+  r2 = ppo.train_ppo(resumed, quiet=True)
+  steps = [r["step"] for r in run_io.read_jsonl(os.path.join(run_dir, "metrics.jsonl"))]
+  assert steps[:2] == [0, keep_step]
+  assert steps == sorted(steps) and steps[-1] >= cfg.num_timesteps
+  assert run_io.latest_checkpoint(run_dir)[0] == steps[-1]
+  assert r2.eval["checkpoint_step"] == steps[-1]
+
+
+def test_sigkill_loses_at_most_one_interval_and_no_half_checkpoint(tmp_path):
+  out = tmp_path / "runs"
+  cmd = [sys.executable, "-m", "train.ppo", "--env", "cartpole_balance", "--out", str(out),
+         "--num-timesteps", str(10 * 40_960), "--num-envs", "64", "--batch-size", "64",
+         "--num-minibatches", "4", "--unroll-length", "20", "--num-updates-per-batch", "2",
+         "--num-evals", "11", "--num-eval-envs", "16", "--video", "false"]
+  proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+  try:
+    deadline = time.time() + 400
+    run_dir = None
+    while time.time() < deadline:
+      runs = list(out.glob("*")) if out.exists() else []
+      if runs and len(run_io.list_checkpoints(str(runs[0]))) >= 3:
+        run_dir = str(runs[0])
+        break
+      time.sleep(0.2)
+    assert run_dir, "no checkpoints appeared"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+  finally:
+    if proc.poll() is None:
+      proc.kill()
+  ckpts = run_io.list_checkpoints(run_dir)
+  for step, path in ckpts:  # every checkpoint in place is whole
+    policies.restore_params(run_io.load_checkpoint(path))
+  rows = run_io.read_jsonl(os.path.join(run_dir, "metrics.jsonl"))
+  assert rows and ckpts[-1][0] >= rows[-1]["step"] - 40_960  # at most one interval lost
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["--num-envs", "0"], "num_envs"),
+    (["--discounting", "1.5"], "discounting"),
+    (["--env", "cartpole_swingup_v9"], "cartpole_balance"),  # lists the valid names
+    (["--init", "nowhere"], "init"),
+    (["--batch-size", "100", "--num-envs", "256"], "multiple of num_envs"),
+    (["--num-timesteps", "ten"], "num-timesteps"),
+])
+def test_bad_cli_values_fail_fast_with_the_field(argv, field, capsys):
+  t = time.perf_counter()
+  with pytest.raises(SystemExit) as e:
+    ppo.main(argv)
+  assert e.value.code == 2
+  assert field in capsys.readouterr().err
+  assert time.perf_counter() - t < 5  # before any compile
+
+
+def test_help_lists_every_field_with_its_meaning(capsys):
+  with pytest.raises(SystemExit):
+    ppo.main(["--env", "cartpole_swingup", "--help"])
+  text = capsys.readouterr().out
+  for f in dataclasses.fields(ppo.PPOConfig):
+    assert "--" + f.name.replace("_", "-") in text
+  assert "8000000" in text  # the env's tuned default is what --help shows
+  with pytest.raises(SystemExit):
+    sac.main(["--help"])
+  text = capsys.readouterr().out
+  for f in dataclasses.fields(sac.SACConfig):
+    assert "--" + f.name.replace("_", "-") in text
+
+
+def test_atomic_json_leaves_no_half_file(tmp_path):
+  p = tmp_path / "x.json"
+  run_io.write_json(str(p), {"a": 1})
+  with pytest.raises(TypeError):
+    run_io.write_json(str(p), {"a": object()})
+  assert json.load(open(p)) == {"a": 1}
+  assert os.listdir(tmp_path) == ["x.json"]
+
+
+def test_same_command_runs_on_two_devices(tmp_path):
+  """Brax pmaps over every local device; two forced CPU devices stand in for two GPUs."""
+  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+  code = (
+      "import jax, json, sys; assert jax.local_device_count() == 2, jax.devices();"
+      "from train import ppo; sys.exit(ppo.main(sys.argv[1:]))")
+  cmd = [sys.executable, "-c", code, "--env", "cartpole_balance", "--out", str(tmp_path),
+         "--num-timesteps", "81920", "--num-envs", "64", "--batch-size", "64",
+         "--num-minibatches", "4", "--unroll-length", "20", "--num-updates-per-batch", "2",
+         "--num-evals", "2", "--num-eval-envs", "16", "--eval-episodes", "16", "--video", "false"]
+  p = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+  assert p.returncode == 0, p.stderr[-3000:]
+  (run_dir,) = list(tmp_path.glob("cartpole_balance-ppo-*"))
+  ev = json.load(open(run_dir / "eval.json"))
+  assert ev["checkpoint_step"] >= 81920
+  assert "success" in p.stdout and str(run_dir) in p.stdout

@@ -1,0 +1,144 @@
+"""Train a policy with Brax SAC: ``python -m train.sac --env cartpole_balance``.
+
+Same shell as :mod:`train.ppo` (run folder, progress, checkpoints, final
+evaluation). Brax's SAC has no parameter callback; it writes its own
+checkpoint into a staging folder just before each evaluation's progress
+call, and the progress call moves it into ``checkpoints/<step>`` atomically.
+
+Resume (``--resume RUN_DIR``) restores the observation normaliser and the
+policy and keeps the env-step counter; Brax's SAC does not checkpoint its
+Q networks, optimisers or replay buffer, so those start afresh (the replay
+buffer refills during ``min_replay_size`` steps).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import shutil
+import sys
+from typing import Optional, Tuple
+
+import train  # noqa: F401  (GL backend before mujoco)
+from train import common
+from train import defaults as per_env
+from train import io as run_io
+
+
+@dataclasses.dataclass(frozen=True)
+class SACConfig:
+  """Brax SAC run. Every field is a CLI flag."""
+
+  env: str = dataclasses.field(default="cartpole_balance", metadata={"help": "registered env name (mjx_envs.names())"})
+  num_timesteps: int = dataclasses.field(default=200_000, metadata={"help": "total env (control) steps to train for"})
+  seed: int = dataclasses.field(default=0, metadata={"help": "PRNG seed (same seed, same run on CPU)"})
+  num_envs: int = dataclasses.field(default=64, metadata={"help": "parallel envs feeding the replay buffer"})
+  num_evals: int = dataclasses.field(default=11, metadata={"help": "evaluations (and checkpoints) over the run, including the one at step 0"})
+  out: str = dataclasses.field(default="runs", metadata={"help": "folder under which runs/<env>-sac-<timestamp>/ is created"})
+  resume: Optional[str] = dataclasses.field(default=None, metadata={"help": "run folder to continue from its last checkpoint"})
+  init: Optional[str] = dataclasses.field(default=None, metadata={"help": "env initial-state name for training (None: the env's default)"})
+  reward: Optional[str] = dataclasses.field(default=None, metadata={"help": "env reward name (None: the env's default)"})
+  episode_seconds: Optional[float] = dataclasses.field(default=None, metadata={"help": "training episode length, seconds (None: the env's default)"})
+  batch_size: int = dataclasses.field(default=256, metadata={"help": "transitions per gradient step"})
+  grad_updates_per_step: int = dataclasses.field(default=8, metadata={"help": "gradient steps per batch of num_envs env steps"})
+  learning_rate: float = dataclasses.field(default=1e-3, metadata={"help": "Adam learning rate (actor, critic, temperature)"})
+  discounting: float = dataclasses.field(default=0.99, metadata={"help": "discount factor per control step (0, 1]"})
+  reward_scaling: float = dataclasses.field(default=1.0, metadata={"help": "multiplier on rewards before learning"})
+  tau: float = dataclasses.field(default=0.005, metadata={"help": "target-network Polyak rate (0, 1]"})
+  min_replay_size: int = dataclasses.field(default=8192, metadata={"help": "transitions collected before learning starts"})
+  max_replay_size: Optional[int] = dataclasses.field(default=None, metadata={"help": "replay capacity, transitions (None: num_timesteps)"})
+  normalize_observations: bool = dataclasses.field(default=True, metadata={"help": "running mean/std observation normaliser"})
+  hidden: Tuple[int, ...] = dataclasses.field(default=(128, 128), metadata={"help": "actor and critic MLP hidden sizes"})
+  num_eval_envs: int = dataclasses.field(default=128, metadata={"help": "episodes per periodic evaluation"})
+  eval_episodes: int = dataclasses.field(default=200, metadata={"help": "episodes of the final evaluation"})
+  eval_init: Optional[str] = dataclasses.field(default=None, metadata={"help": "initial state of the final evaluation (None: per-task)"})
+  eval_seconds: Optional[float] = dataclasses.field(default=None, metadata={"help": "episode length of the final evaluation, s (None: per-task)"})
+  video: bool = dataclasses.field(default=True, metadata={"help": "render rollout.mp4 and the eval videos"})
+
+  def validate(self) -> "SACConfig":
+    common.validate_common(self)
+    c = self
+    for k in ("batch_size", "grad_updates_per_step"):
+      if getattr(c, k) < 1:
+        raise ValueError(f"{k}={getattr(c, k)}: expected >= 1")
+    if not 0 < c.tau <= 1:
+      raise ValueError(f"tau={c.tau}: expected in (0, 1]")
+    if not 0 <= c.min_replay_size < c.num_timesteps:
+      raise ValueError(f"min_replay_size={c.min_replay_size}: expected in [0, num_timesteps={c.num_timesteps})")
+    if c.max_replay_size is not None and c.max_replay_size < c.batch_size:
+      raise ValueError(f"max_replay_size={c.max_replay_size}: expected >= batch_size={c.batch_size}")
+    return self
+
+
+def defaults_for(env: str) -> SACConfig:
+  return dataclasses.replace(SACConfig(env=env), **per_env.SAC.get(env, {}))
+
+
+def train_sac(cfg: SACConfig, quiet: bool = False):
+  """Run SAC per ``cfg``; returns a TrainResult (run_dir, eval, params)."""
+  from brax.training.agents.sac import networks as sac_nets  # pylint: disable=g-import-not-at-top
+  from brax.training.agents.sac import train as sac  # pylint: disable=g-import-not-at-top
+
+  run = common.Run.start("sac", cfg, quiet=quiet)
+  env = run.env
+  staging = os.path.join(run.run_dir, ".staging")
+
+  def network_factory(obs_size, act_size, preprocess_observations_fn):
+    return sac_nets.make_sac_networks(obs_size, act_size,
+                                      preprocess_observations_fn=preprocess_observations_fn,
+                                      hidden_layer_sizes=tuple(cfg.hidden))
+
+  def progress(step, metrics):
+    # Brax saved its checkpoint for `step` just before this call: move it.
+    src = os.path.join(staging, f"{int(step):012d}")
+    if step and os.path.isdir(src):
+      dst_root = os.path.join(run.run_dir, run_io.CKPT_DIR)
+      os.makedirs(dst_root, exist_ok=True)
+      dst = os.path.join(dst_root, f"{run.start_step + int(step):012d}")
+      if not os.path.exists(dst):
+        tmp = os.path.join(dst_root, f".tmp-{int(step)}")
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.copytree(src, tmp)
+        os.replace(tmp, dst)
+      shutil.rmtree(src, ignore_errors=True)
+    run.progress(step, metrics)
+
+  restore_path = None
+  if run.start_step:
+    restore_path = run_io.latest_checkpoint(run.run_dir)[1]
+  steps_left, num_evals = run.remaining()
+  _, params, _ = sac.train(
+      environment=env,
+      num_timesteps=steps_left,
+      episode_length=env.episode_length,
+      num_envs=cfg.num_envs,
+      num_eval_envs=cfg.num_eval_envs,
+      learning_rate=cfg.learning_rate,
+      discounting=cfg.discounting,
+      seed=run.train_seed(),
+      batch_size=cfg.batch_size,
+      num_evals=num_evals,
+      normalize_observations=cfg.normalize_observations,
+      reward_scaling=cfg.reward_scaling,
+      tau=cfg.tau,
+      min_replay_size=min(cfg.min_replay_size, max(0, steps_left - 1)),
+      max_replay_size=cfg.max_replay_size,
+      grad_updates_per_step=cfg.grad_updates_per_step,
+      network_factory=network_factory,
+      progress_fn=progress,
+      checkpoint_logdir=staging,
+      restore_checkpoint_path=restore_path,
+  )
+  shutil.rmtree(staging, ignore_errors=True)
+  return run.finish(params)
+
+
+def main(argv=None) -> int:
+  cfg = common.parse_cli(SACConfig, defaults_for, argv, prog="python -m train.sac",
+                         description=__doc__.split("\n\n")[0])
+  train_sac(cfg)
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
