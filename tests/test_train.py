@@ -154,7 +154,7 @@ def test_help_lists_every_field_with_its_meaning(capsys):
   text = capsys.readouterr().out
   for f in dataclasses.fields(ppo.PPOConfig):
     assert "--" + f.name.replace("_", "-") in text
-  assert "8000000" in text  # the env's tuned default is what --help shows
+  assert "3000000" in text  # the env's tuned default (train/defaults.py) is what --help shows
   with pytest.raises(SystemExit):
     sac.main(["--help"])
   text = capsys.readouterr().out

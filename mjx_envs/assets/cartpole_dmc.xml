@@ -11,6 +11,7 @@
   </option>
   <visual>
     <global offwidth="640" offheight="480"/>
+    <headlight ambient="0.35 0.35 0.35" diffuse="0.5 0.5 0.5"/>
   </visual>
   <default>
     <geom contype="0" conaffinity="0" rgba="0.7 0.5 0.3 1"/>

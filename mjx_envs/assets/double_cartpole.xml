@@ -17,6 +17,7 @@
   </option>
   <visual>
     <global offwidth="640" offheight="480"/>
+    <headlight ambient="0.35 0.35 0.35" diffuse="0.5 0.5 0.5"/>
   </visual>
   <default>
     <joint damping="0.05"/>
