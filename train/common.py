@@ -30,8 +30,6 @@ EVAL_DEFAULTS: Dict[str, Tuple[Optional[str], Optional[float]]] = {
     "double_cartpole_swingup": ("swingup_noise", 25.0),
     "cartpole_swingup_dmc": ("dmc", 10.0),
 }
-# Deterministic start used for rollout.mp4.
-VIDEO_INIT = {"cartpole_swingup": "swingup", "double_cartpole_swingup": "swingup"}
 
 
 def env_overrides(cfg) -> Dict[str, Any]:
@@ -245,20 +243,21 @@ class Run:
     ck = run_io.latest_checkpoint(self.run_dir)
     result.update(env=cfg.env, algo=self.algo, checkpoint_step=ck[0] if ck else None,
                   train_wall_s=train_wall, compile_s=self.compile_s)
+    protocol = {}
     if env.family == "single" and not ev.is_balance(cfg.env):
-      result["report_protocol"] = {}
+      # The report's three tests (§2.5.1), at the final evaluation's episode count.
       for tag, ini, s, rep in ev.REPORT_PROTOCOL:
-        r = ev.evaluate_policy(cfg.env, over, policy, episodes=20, init=ini, seconds=s,
-                               seed=cfg.seed + 20_000)
-        result["report_protocol"][tag] = {**ev._public(r), "report_success_rate": rep}  # pylint: disable=protected-access
+        protocol[tag] = ev.evaluate_policy(cfg.env, over, policy, episodes=cfg.eval_episodes,
+                                           init=ini, seconds=s, seed=cfg.seed + 20_000)
+        result.setdefault("report_protocol", {})[tag] = {
+            **ev._public(protocol[tag]), "report_success_rate": rep}  # pylint: disable=protected-access
     if cfg.video:
       result["videos"] = ev.write_videos(res, self.run_dir)
-      vid_init = VIDEO_INIT.get(cfg.env, init)
-      one = ev.evaluate_policy(cfg.env, over, policy, episodes=1, init=vid_init, seconds=secs,
-                               seed=cfg.seed)
       from train import video  # pylint: disable=g-import-not-at-top
       if video.render_available() is None:
         import numpy as np  # pylint: disable=g-import-not-at-top
+        # rollout.mp4: from the still start where the task has one.
+        one = protocol.get("still_10s", res)
         tr = one["_traj"]
         q = np.concatenate([tr["qpos0"][0][None], tr["qpos"][0]], axis=0)
         result["videos"]["rollout"] = os.path.basename(video.render_qpos(

@@ -68,16 +68,14 @@ def load_run(run_dir: str):
   return algo, cfg, saved["env"], saved["env_overrides"], params, step
 
 
-def rollout(env, policy, key: jax.Array, episodes: int, n_steps: int) -> Dict[str, np.ndarray]:
-  """Run ``episodes`` episodes of ``n_steps`` control steps, vmapped.
+def _rollout_fn(env, policy, n_steps: int):
+  """jit(vmap) of one episode from a given start (qpos, qvel) of ``n_steps`` control steps.
 
   An episode that terminates is frozen there (``alive`` goes to 0).
-  Returns arrays shaped (episodes, n_steps, ...).
   """
 
-  def one(k):
-    k0, k1 = jax.random.split(k)
-    s = env.reset(k0)
+  def one(q0, v0, k):
+    s = env.reset_to(q0, v0)
 
     def body(carry, kk):
       s, alive = carry
@@ -90,13 +88,39 @@ def rollout(env, policy, key: jax.Array, episodes: int, n_steps: int) -> Dict[st
                  done=s2.done * alive, alive=alive)
       return (s2, alive * (1.0 - s2.done)), out
 
-    _, out = jax.lax.scan(body, (s, jnp.float32(1.0)), jax.random.split(k1, n_steps))
+    _, out = jax.lax.scan(body, (s, jnp.float32(1.0)), jax.random.split(k, n_steps))
     out["qpos0"] = s.data.qpos
     return out
 
-  fn = jax.jit(jax.vmap(one))
-  out = fn(jax.random.split(key, episodes))
-  return jax.tree.map(np.asarray, out)
+  return jax.jit(jax.vmap(one))
+
+
+# (id(policy), env name, overrides without init, n_steps) -> (env, fn, policy)
+_CACHE: Dict[Any, Any] = {}
+
+
+def rollout(env_name: str, overrides: Dict[str, Any], policy, key: jax.Array, episodes: int,
+            n_steps: int, init: Optional[str] = None):
+  """Episodes from ``init`` starts (default: the env's), one compiled program per horizon.
+
+  Starts are drawn outside the compiled rollout, so tests that differ only
+  in their initial state (the report's still / noisy starts) share it.
+  Returns (env with that init, dict of arrays shaped (episodes, n_steps, ...)).
+  """
+  base = {k: v for k, v in overrides.items() if k != "init"}
+  init_name = init or overrides.get("init")
+  # Physics, rewards and end rules do not depend on the start distribution.
+  ck = (id(policy), env_name, tuple(sorted(base.items())), n_steps)
+  if ck not in _CACHE:
+    env0 = mjx_envs.make(env_name, **base)
+    _CACHE[ck] = (env0, _rollout_fn(env0, policy, n_steps), policy)
+  env0, fn, _ = _CACHE[ck]
+  env = mjx_envs.make(env_name, **({**base, "init": init_name} if init_name else base))
+  k_start, k_act = jax.random.split(key)
+  x0 = jax.vmap(env._init.sample)(jax.random.split(k_start, episodes))  # pylint: disable=protected-access
+  n = env.n_joints
+  out = fn(x0[:, :n], x0[:, n:], jax.random.split(k_act, episodes))
+  return env, jax.tree.map(np.asarray, out)
 
 
 def score(env_name: str, env, traj: Dict[str, np.ndarray]) -> Dict[str, Any]:
@@ -158,11 +182,12 @@ def evaluate_policy(env_name: str, env_overrides: Dict[str, Any], policy, *, epi
   over = dict(env_overrides)
   if init is not None:
     over["init"] = init
-  env = mjx_envs.make(env_name, **over)
+  env = mjx_envs.make(env_name, **over)  # validates init and overrides
   seconds = env.config.episode_seconds if seconds is None else float(seconds)
   n_steps = int(round(seconds / env.dt))
   t0 = time.perf_counter()
-  traj = rollout(env, policy, jax.random.PRNGKey(seed), episodes, n_steps)
+  env, traj = rollout(env_name, env_overrides, policy, jax.random.PRNGKey(seed), episodes,
+                      n_steps, init=init)
   res = score(env_name, env, traj)
   res.update(init=env.config.init, seed=seed, eval_wall_s=time.perf_counter() - t0)
   res["_traj"] = traj

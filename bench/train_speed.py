@@ -1,0 +1,130 @@
+"""Training-speed targets of the training issue, each run as a fresh process.
+
+Every row runs ``python -m train.<algo> --env ENV`` on its default config
+(plus the overrides shown) in a new process, so the wall time includes
+compilation as a user sees it, and reads the run's ``eval.json``.
+Peak memory is the child's maximum resident set size.
+
+    python bench/train_speed.py                   # every row
+    python bench/train_speed.py --only cartpole_swingup
+    python bench/train_speed.py --peer            # + MuJoCo Playground's CartpoleSwingup, if installed
+
+The peer (``--peer``) trains MuJoCo Playground's ``CartpoleSwingup``
+(``impl="jax"``) with Brax PPO at the CPU-sized config quoted in the issue
+(512 envs, 64x64 networks, 16 minibatches x 8 updates, discount 0.995) in
+the same run, and reports the wall time at which its eval reward first
+reaches ours; the ratio is ours / peer at equal reward.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+
+ROWS = [
+    # (algo, env, extra CLI args, target text, check(eval) -> bool, wall target s)
+    ("ppo", "cartpole_balance", [], "100 % of 200 level-(3) starts, <= 60 s",
+     lambda e: e["success_rate"] >= 1.0, 60),
+    ("ppo", "cartpole_swingup", [], ">= 99 % of 200 Table 1 starts (10 s), <= 180 s",
+     lambda e: e["success_rate"] >= 0.99, 180),
+    ("ppo", "double_cartpole_balance", [], "100 % of 200 noisy starts held 30 s, <= 300 s",
+     lambda e: e["success_rate"] >= 1.0, 300),
+    ("ppo", "cartpole_swingup_dmc", [], "episode reward >= 840 / 1000",
+     lambda e: e["mean_return"] >= 840, None),
+    ("sac", "cartpole_balance", [], "learns (success reported beside PPO)",
+     lambda e: e["success_rate"] > 0.5, None),
+    ("sac", "cartpole_swingup_dmc", [], "learns (reward reported beside PPO)",
+     lambda e: e["mean_return"] > 400, None),
+]
+
+
+def run_row(algo, env, extra, out_root):
+  out = tempfile.mkdtemp(dir=out_root, prefix=f"{env}-{algo}-")
+  cmd = [sys.executable, "-m", f"train.{algo}", "--env", env, "--out", out, "--video", "false", *extra]
+  before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+  t0 = time.perf_counter()
+  p = subprocess.run(cmd, capture_output=True, text=True)
+  wall = time.perf_counter() - t0
+  peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+  if p.returncode != 0:
+    print(p.stderr[-3000:], file=sys.stderr)
+    raise SystemExit(f"{' '.join(cmd)} failed")
+  (run_dir,) = [os.path.join(out, d) for d in os.listdir(out)]
+  with open(os.path.join(run_dir, "eval.json")) as f:
+    ev = json.load(f)
+  # ru_maxrss of RUSAGE_CHILDREN is the max over children so far; runs are
+  # sequential, so a growth means this child set a new maximum.
+  return ev, wall, max(peak_kb, before) / 1024 ** 2, run_dir
+
+
+def peer_curve(target_reward: float, budget_s: float):
+  """Wall time at which Playground's CartpoleSwingup first reaches ``target_reward``."""
+  try:
+    from mujoco_playground import registry, wrapper  # pylint: disable=g-import-not-at-top
+  except ImportError:
+    return None, "mujoco_playground not installed (pip install playground)"
+  import functools  # pylint: disable=g-import-not-at-top
+  from brax.training.agents.ppo import networks as ppo_networks  # pylint: disable=g-import-not-at-top
+  from brax.training.agents.ppo import train as ppo  # pylint: disable=g-import-not-at-top
+  env = registry.load("CartpoleSwingup", config_overrides={"impl": "jax"})
+  t0 = time.perf_counter()
+  hit = {}
+
+  def progress(step, m):
+    r = float(m["eval/episode_reward"])
+    print(f"  peer {time.perf_counter() - t0:7.1f}s  {step:>9,d} steps  reward {r:7.1f}", flush=True)
+    if r >= target_reward and "t" not in hit:
+      hit["t"] = time.perf_counter() - t0
+
+  ppo.train(environment=env, num_timesteps=int(budget_s * 8000), num_evals=20, episode_length=1000,
+            num_envs=512, batch_size=512, num_minibatches=16, num_updates_per_batch=8,
+            unroll_length=30, discounting=0.995, learning_rate=1e-3, entropy_cost=1e-2,
+            reward_scaling=10.0, normalize_observations=True, seed=0,
+            network_factory=functools.partial(ppo_networks.make_ppo_networks,
+                                              policy_hidden_layer_sizes=(64, 64),
+                                              value_hidden_layer_sizes=(64, 64)),
+            wrap_env_fn=wrapper.wrap_for_brax_training, progress_fn=progress)
+  return hit.get("t"), None
+
+
+def main():
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--only", nargs="*", default=None, help="env names to run (default: all rows)")
+  p.add_argument("--algo", choices=["ppo", "sac"], default=None, help="only this algorithm")
+  p.add_argument("--peer", action="store_true", help="also time MuJoCo Playground's CartpoleSwingup")
+  a = p.parse_args()
+  out_root = tempfile.mkdtemp(prefix="train_speed-")
+  print(f"{'algo':4} {'env':24} {'success':>8} {'return':>8} {'wall s':>7} {'compile s':>9} "
+        f"{'steps':>10} {'peak GB':>7}  target")
+  results = {}
+  for algo, env, extra, target, check, wall_target in ROWS:
+    if a.only and env not in a.only:
+      continue
+    if a.algo and algo != a.algo:
+      continue
+    ev, wall, peak_gb, run_dir = run_row(algo, env, extra, out_root)
+    ok = check(ev) and (wall_target is None or ev["train_wall_s"] <= wall_target) and peak_gb <= 4.0
+    results[(algo, env)] = (ev, wall)
+    print(f"{algo:4} {env:24} {100 * ev['success_rate']:7.1f}% {ev['mean_return']:8.1f} "
+          f"{ev['train_wall_s']:7.1f} {ev['compile_s'] or float('nan'):9.1f} "
+          f"{ev['checkpoint_step']:>10,d} {peak_gb:7.2f}  {target}: {'MET' if ok else 'NOT MET'} "
+          f"(process wall incl. final eval {wall:.0f} s; {run_dir})", flush=True)
+  if a.peer and ("ppo", "cartpole_swingup_dmc") in results:
+    ev, _ = results[("ppo", "cartpole_swingup_dmc")]
+    t_peer, why = peer_curve(min(ev["mean_return"], 820.0), budget_s=600)
+    if why:
+      print(f"peer: skipped ({why})")
+    else:
+      print(f"peer CartpoleSwingup reached {min(ev['mean_return'], 820.0):.0f} after "
+            f"{t_peer if t_peer else float('nan'):.0f} s; ours trained in {ev['train_wall_s']:.0f} s "
+            f"-> ratio ours/peer {ev['train_wall_s'] / t_peer if t_peer else float('nan'):.2f}")
+
+
+if __name__ == "__main__":
+  main()
