@@ -187,3 +187,17 @@ def test_same_command_runs_on_two_devices(tmp_path):
   ev = json.load(open(run_dir / "eval.json"))
   assert ev["checkpoint_step"] >= 81920
   assert "success" in p.stdout and str(run_dir) in p.stdout
+
+
+def test_sac_run_writes_a_complete_folder(tmp_path):
+  cfg = dataclasses.replace(
+      sac.defaults_for("cartpole_balance"), out=str(tmp_path), num_timesteps=12_288,
+      num_envs=64, min_replay_size=2048, batch_size=128, grad_updates_per_step=1, num_evals=3,
+      num_eval_envs=16, eval_episodes=16, video=False, hidden=(32, 32))
+  res = sac.train_sac(cfg, quiet=True)
+  steps = [s for s, _ in run_io.list_checkpoints(res.run_dir)]
+  assert len(steps) == 2 and steps[-1] >= 12_288 - 2048
+  assert not os.path.exists(os.path.join(res.run_dir, ".staging"))
+  algo, cfg2, *_ , params, step = evaluate.load_run(res.run_dir)
+  assert algo == "sac" and cfg2 == cfg and step == steps[-1]
+  assert res.eval["episodes"] == 16

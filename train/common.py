@@ -184,7 +184,8 @@ class Run:
     abs_step = self.start_step + int(step)
     if len(self._calls) == 3:
       c = self._calls
-      self.compile_s = max(0.0, c[0] + (c[1] - c[0]) - (c[2] - c[1]))
+      # time to the 2nd call minus one steady interval (the 2nd-3rd)
+      self.compile_s = min(c[1], max(0.0, c[1] - (c[2] - c[1])))
     row = {"step": abs_step, "wall_s": self.wall_offset + now}
     for k, v in metrics.items():
       try:

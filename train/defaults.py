@@ -5,9 +5,13 @@ The numbers were tuned on 2 CPU cores (see BENCHMARKS.md for the runs).
 """
 
 PPO = {
-    "cartpole_balance": dict(num_timesteps=1_000_000),
+    # 15 s episodes of level-(3) starts; the eval reward plateaus after ~0.3 M
+    # steps (longer runs, gamma 0.99, lr 3e-4 or 128x128 nets: same 87-90 %).
+    "cartpole_balance": dict(num_timesteps=600_000),
+    # 100 % of 200 Table 1 starts at 3.3 M steps (eval reward saturates ~1 M).
     "cartpole_swingup": dict(num_timesteps=3_000_000),
-    "double_cartpole_balance": dict(num_timesteps=5_000_000),
+    # lr 1e-3 collapsed mid-run (eval reward 1070 -> 33); 3e-4 with gamma 0.99 is stable.
+    "double_cartpole_balance": dict(num_timesteps=5_000_000, learning_rate=3e-4, discounting=0.99),
     "double_cartpole_swingup": dict(num_timesteps=20_000_000),
     "cartpole_swingup_dmc": dict(num_timesteps=10_000_000, discounting=0.995, unroll_length=30),
 }

@@ -84,10 +84,10 @@ def train_ppo(cfg: PPOConfig, quiet: bool = False):
   from brax.training.agents.ppo import train as ppo  # pylint: disable=g-import-not-at-top
   run = common.Run.start("ppo", cfg, quiet=quiet)
   env = run.env
-  def network_factory(obs_size, act_size, preprocess_observations_fn):
+  def network_factory(observation_size, action_size, preprocess_observations_fn):
     from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
     return ppo_nets.make_ppo_networks(
-        obs_size, act_size, preprocess_observations_fn=preprocess_observations_fn,
+        observation_size, action_size, preprocess_observations_fn=preprocess_observations_fn,
         policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
         value_hidden_layer_sizes=tuple(cfg.value_hidden))
 

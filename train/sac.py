@@ -83,8 +83,8 @@ def train_sac(cfg: SACConfig, quiet: bool = False):
   env = run.env
   staging = os.path.join(run.run_dir, ".staging")
 
-  def network_factory(obs_size, act_size, preprocess_observations_fn):
-    return sac_nets.make_sac_networks(obs_size, act_size,
+  def network_factory(observation_size, action_size, preprocess_observations_fn):
+    return sac_nets.make_sac_networks(observation_size, action_size,
                                       preprocess_observations_fn=preprocess_observations_fn,
                                       hidden_layer_sizes=tuple(cfg.hidden))
 
