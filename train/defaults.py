@@ -13,7 +13,13 @@ PPO = {
     # lr 1e-3 collapsed mid-run (eval reward 1070 -> 33); 3e-4 with gamma 0.99 is stable.
     "double_cartpole_balance": dict(num_timesteps=5_000_000, learning_rate=3e-4, discounting=0.99),
     "double_cartpole_swingup": dict(num_timesteps=20_000_000),
-    "cartpole_swingup_dmc": dict(num_timesteps=10_000_000, discounting=0.995, unroll_length=30),
+    # The CPU-sized peer config of the training issue (512 envs, 64x64,
+    # 16 minibatches x 8 updates, gamma 0.995), reward scaling 10 as in
+    # Playground's recipe. Measured: 825 after 11.8 M steps, still rising;
+    # reward-scaling 1 or 256 envs stayed near 240 at 6 M steps.
+    "cartpole_swingup_dmc": dict(num_timesteps=16_000_000, discounting=0.995, unroll_length=30,
+                                 num_envs=512, batch_size=512, num_minibatches=16,
+                                 num_updates_per_batch=8, entropy_cost=1e-2, reward_scaling=10.0),
 }
 
 SAC = {
