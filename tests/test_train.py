@@ -67,7 +67,8 @@ def test_config_json_reloads_to_equal_config(tiny_run):
 
 def test_checkpoint_reloads_to_identical_actions(tiny_run):
   cfg, res = tiny_run
-  algo, cfg2, env_name, over, params, step = evaluate.load_run(res.run_dir)
+  # the final evaluation scored (and returned) the best checkpoint
+  algo, cfg2, env_name, over, params, step = evaluate.load_run(res.run_dir, res.eval["checkpoint_step"])
   import mjx_envs
   env = mjx_envs.make(env_name, **over)
   p_mem = policies.make_policy("ppo", cfg, env.observation_size, 1, res.params)
@@ -99,7 +100,9 @@ def test_resume_keeps_the_step_counter(tiny_run, tmp_path):
   assert steps[:2] == [0, keep_step]
   assert steps == sorted(steps) and steps[-1] >= cfg.num_timesteps
   assert run_io.latest_checkpoint(run_dir)[0] == steps[-1]
-  assert r2.eval["checkpoint_step"] == steps[-1]
+  assert r2.eval["last_step"] == steps[-1]
+  best = max(run_io.read_jsonl(os.path.join(run_dir, "metrics.jsonl")), key=lambda r: (r["eval_reward"], r["step"]))
+  assert r2.eval["checkpoint_step"] == best["step"]
 
 
 def test_sigkill_loses_at_most_one_interval_and_no_half_checkpoint(tmp_path):

@@ -76,10 +76,17 @@ def to_dict(cfg: Any) -> Dict[str, Any]:
 
 
 def from_dict(cls: Type[C], d: Dict[str, Any]) -> C:
-  """Rebuild a config from ``config.json``; unknown or missing keys are errors."""
-  names = {f.name for f in dataclasses.fields(cls)}
-  unknown = sorted(set(d) - names)
-  missing = sorted(names - set(d))
+  """Rebuild a config from ``config.json``.
+
+  Unknown keys are errors; a key missing from an older run's file (a field
+  added since) takes the field's current default; a missing key without a
+  default is an error.
+  """
+  fields = {f.name: f for f in dataclasses.fields(cls)}
+  unknown = sorted(set(d) - set(fields))
+  missing = sorted(k for k in set(fields) - set(d)
+                   if fields[k].default is dataclasses.MISSING
+                   and fields[k].default_factory is dataclasses.MISSING)
   if unknown or missing:
     raise ValueError(f"config does not match {cls.__name__}: unknown keys {unknown}, "
                      f"missing keys {missing}")

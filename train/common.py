@@ -56,6 +56,8 @@ def validate_common(cfg) -> None:
     raise ValueError(f"discounting={cfg.discounting}: expected in (0, 1]")
   if not cfg.learning_rate > 0:
     raise ValueError(f"learning_rate={cfg.learning_rate}: expected > 0")
+  if cfg.final_checkpoint not in ("best", "last"):
+    raise ValueError(f"final_checkpoint={cfg.final_checkpoint!r}: expected 'best' or 'last'")
   if cfg.eval_seconds is not None and not cfg.eval_seconds > 0:
     raise ValueError(f"eval_seconds={cfg.eval_seconds}: expected > 0")
   if cfg.resume is not None and not os.path.isfile(os.path.join(cfg.resume, "config.json")):
@@ -233,6 +235,12 @@ class Run:
     if rows:
       plots.reward_curve(rows, os.path.join(self.run_dir, "reward_curve.png"),
                          f"{cfg.env} — {self.algo.upper()}")
+    ck_step, ck_path = ev.pick_checkpoint(self.run_dir, cfg.final_checkpoint)
+    if cfg.final_checkpoint != "last":
+      # PPO on these tasks can collapse late in a run (measured: double
+      # balance, eval reward 1077 -> 117 at the last of 17 evaluations); the
+      # run folder keeps every evaluation's checkpoint, so score the best.
+      params = policies.restore_params(run_io.load_checkpoint(ck_path))
     policy = policies.make_policy(self.algo, cfg, env.observation_size, env.action_size, params)
     d_init, d_secs = EVAL_DEFAULTS.get(cfg.env, (None, None))
     init = cfg.eval_init or d_init
@@ -241,8 +249,9 @@ class Run:
     res = ev.evaluate_policy(cfg.env, over, policy, episodes=cfg.eval_episodes, init=init,
                              seconds=secs, seed=cfg.seed + 10_000)
     result = ev._public(res)  # pylint: disable=protected-access
-    ck = run_io.latest_checkpoint(self.run_dir)
-    result.update(env=cfg.env, algo=self.algo, checkpoint_step=ck[0] if ck else None,
+    result.update(env=cfg.env, algo=self.algo, checkpoint_step=ck_step,
+                  checkpoint=cfg.final_checkpoint,
+                  last_step=run_io.latest_checkpoint(self.run_dir)[0],
                   train_wall_s=train_wall, compile_s=self.compile_s)
     protocol = {}
     if env.family == "single" and not ev.is_balance(cfg.env):

@@ -44,7 +44,28 @@ def is_balance(env_name: str) -> bool:
   return "balance" in env_name
 
 
-def load_run(run_dir: str):
+def pick_checkpoint(run_dir: str, which="best"):
+  """(step, path) of a run's checkpoint: 'last', 'best' (highest periodic eval
+  reward in metrics.jsonl among the checkpoints present) or a step number."""
+  ckpts = dict(run_io.list_checkpoints(run_dir))
+  if not ckpts:
+    raise FileNotFoundError(f"{run_dir}: no complete checkpoint under {run_io.CKPT_DIR}/")
+  if which == "last":
+    step = max(ckpts)
+  elif which == "best":
+    rows = [r for r in run_io.read_jsonl(os.path.join(run_dir, "metrics.jsonl"))
+            if r.get("step") in ckpts and r.get("eval_reward") is not None
+            and math.isfinite(r["eval_reward"])]
+    # ties go to the later checkpoint
+    step = max(rows, key=lambda r: (r["eval_reward"], r["step"]))["step"] if rows else max(ckpts)
+  else:
+    step = int(which)
+    if step not in ckpts:
+      raise ValueError(f"checkpoint={which!r}: no such step; have {sorted(ckpts)}")
+  return step, ckpts[step]
+
+
+def load_run(run_dir: str, which="last"):
   """(algo, algo config, env name, env overrides, params, step) of a run folder."""
   path = os.path.join(run_dir, "config.json")
   if not os.path.exists(path):
@@ -60,10 +81,7 @@ def load_run(run_dir: str):
     raise ValueError(f"{path}: algo={algo!r}, expected 'ppo' or 'sac'")
   from train import cli  # pylint: disable=g-import-not-at-top
   cfg = cli.from_dict(Cfg, saved["config"])
-  ck = run_io.latest_checkpoint(run_dir)
-  if ck is None:
-    raise FileNotFoundError(f"{run_dir}: no complete checkpoint under {run_io.CKPT_DIR}/")
-  step, ck_path = ck
+  step, ck_path = pick_checkpoint(run_dir, which)
   params = policies.restore_params(run_io.load_checkpoint(ck_path))
   return algo, cfg, saved["env"], saved["env_overrides"], params, step
 
@@ -226,8 +244,9 @@ def write_videos(res: Dict[str, Any], run_dir: str, prefix: str = "episode") -> 
 
 def evaluate_run(run_dir: str, *, episodes: int = 200, init: Optional[str] = None,
                  seconds: Optional[float] = None, seed: int = 0, protocol: bool = False,
-                 videos: bool = True, out_name: str = "eval.json") -> Dict[str, Any]:
-  algo, cfg, env_name, overrides, params, step = load_run(run_dir)
+                 videos: bool = True, out_name: str = "eval.json",
+                 checkpoint: str = "best") -> Dict[str, Any]:
+  algo, cfg, env_name, overrides, params, step = load_run(run_dir, checkpoint)
   env = mjx_envs.make(env_name, **overrides)
   policy = policies.make_policy(algo, cfg, env.observation_size, env.action_size, params)
   res = evaluate_policy(env_name, overrides, policy, episodes=episodes, init=init,
@@ -258,6 +277,8 @@ def main(argv=None) -> int:
   p.add_argument("--protocol", choices=["none", "report"], default="none",
                  help="'report': also run the report's three swing-up tests (§2.5.1)")
   p.add_argument("--no-videos", action="store_true", help="skip the median/worst episode videos")
+  p.add_argument("--checkpoint", default="best",
+                 help="'best' (highest periodic eval reward), 'last', or a step number")
   a = p.parse_args(argv)
   if a.episodes < 1:
     p.error(f"--episodes {a.episodes}: expected >= 1")
@@ -266,7 +287,8 @@ def main(argv=None) -> int:
   if not os.path.isdir(a.run_dir):
     p.error(f"{a.run_dir}: not a folder")
   res = evaluate_run(a.run_dir, episodes=a.episodes, init=a.init, seconds=a.seconds, seed=a.seed,
-                     protocol=a.protocol == "report", videos=not a.no_videos)
+                     protocol=a.protocol == "report", videos=not a.no_videos,
+                     checkpoint=a.checkpoint)
   print(format_result(res))
   return 0
 
