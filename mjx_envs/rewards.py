@@ -87,7 +87,7 @@ def swingup_1_rail(s: PoleState) -> Terms:
 
 
 def swingup_1_alive(s: PoleState) -> Terms:
-  """Table 2 row 2 plus 10 per step: ``10 + 2·exp(cos θ) - θ^2`` (always > 0.86).
+  """Table 2 row 2 plus 10 per step: ``10 + 2·exp(cos θ) - θ^2`` (always > 0.866).
 
   Not a row of its own. With every step's reward positive, an episode that
   ends at the rail always loses reward, so the rail can be an end rule

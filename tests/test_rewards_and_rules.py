@@ -48,9 +48,9 @@ def test_swingup_2_by_hand():
 
 
 def test_swingup_1_variants_by_hand():
-  # + 10 per step: 10 + 2.4330514 ; hanging: 10 + 2/e - π² = 0.8655845 > 0
+  # + 10 per step: 10 + 2.4330514 ; hanging: 10 + 2/e - π² = 10 + 0.7357589 - 9.8696044 = 0.8661545 > 0
   assert _r("swingup_1_alive", "single", _ps(t1=1.0)) == pytest.approx(12.4330514, abs=1e-5)
-  assert _r("swingup_1_alive", "single", _ps(t1=math.pi)) == pytest.approx(0.8655845, abs=1e-5)
+  assert _r("swingup_1_alive", "single", _ps(t1=math.pi)) == pytest.approx(0.8661545, abs=1e-5)
   # row 3's rail penalty on row 2: 2.4330514 - 20
   assert _r("swingup_1_rail", "single", _ps(x=-0.97, t1=1.0)) == pytest.approx(-17.5669486, abs=1e-5)
 
