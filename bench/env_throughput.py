@@ -13,7 +13,8 @@ For every registered env and batch size this measures, in the same process:
 
 Both count *physics* steps (MJX: batch x control steps x n_substeps). Compile
 time is excluded: each side is run once to warm up, then the best of
-``--repeats`` (3) timed runs is kept. The native output buffer is allocated
+``--repeats`` (3) timed runs is kept, MJX and native taking turns so that
+both see the same load on the machine. The native output buffer is allocated
 once, outside the timing.
 
 Actions: ``a_i(t) = A cos(w_i t)``, t the control time in seconds, w_i spread
@@ -25,8 +26,21 @@ seconds under full-range forcing, and native MuJoCo then resets the diverged
 data (changing its workload); at A = 0.2 every trajectory stays bounded for
 well over the default horizon (checked each run, column ``ok``).
 
+Cores: XLA runs one CPU device's program mostly on one thread (measured:
+1.0-1.6 cores busy), so by default MJX uses about one core while native
+uses all of them. To give MJX every core, as
+``train.ppo`` can (Brax pmaps over local devices), split the host into
+several XLA devices; the batch is then sharded over them:
+
+    XLA_FLAGS=--xla_force_host_platform_device_count=2 .venv/bin/python bench/env_throughput.py
+
+Column ``cores busy``: CPU time / wall time of the best run of each side,
+i.e. how many cores it kept busy; native below its thread count (or MJX below
+its device count) means other processes were competing for the machine and
+the row is not a clean measurement.
+
 Check: at the first batch size of each env, one control step of MJX and of
-native from the same starts are compared (column ``1-step |dq|``: max abs
+native from the same starts are compared (column ``1-step max abs dq``: max abs
 difference in qpos, qvel; float32 vs float64, so ~1e-6 is agreement).
 
     .venv/bin/python bench/env_throughput.py            # full table
@@ -41,12 +55,13 @@ import os
 import platform
 import sys
 import time
-from typing import Dict, List
+from typing import Dict, List, Tuple
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from mujoco import rollout
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -78,13 +93,21 @@ def actions(omega: jax.Array, t: jax.Array, dt: float, amplitude: float) -> jax.
   return (amplitude * jnp.cos(omega * (t * dt)))[:, None]
 
 
-def best_of(fn, repeats: int) -> float:
-  fn()  # warm-up (for MJX the compile already happened, this is the first run)
-  best = float("inf")
+def best_of_interleaved(fns, repeats: int) -> List[Tuple[float, float]]:
+  """(best wall time, CPU time / wall time of that run) of each function: one
+  warm-up each, then ``repeats`` rounds that run them in turn, so that both
+  sides see the same machine load. CPU/wall is the number of cores the run
+  kept busy: below the threads it has, other processes were competing."""
+  for fn in fns:
+    fn()  # warm-up (for MJX the compile already happened: this is its first run)
+  best = [(float("inf"), 0.0)] * len(fns)
   for _ in range(repeats):
-    t0 = time.perf_counter()
-    fn()
-    best = min(best, time.perf_counter() - t0)
+    for i, fn in enumerate(fns):
+      t0, c0 = time.perf_counter(), time.process_time()
+      fn()
+      wall = time.perf_counter() - t0
+      if wall < best[i][0]:
+        best[i] = (wall, (time.process_time() - c0) / wall)
   return best
 
 
@@ -128,25 +151,31 @@ def bench_env(name: str, batches: List[int], steps: int, repeats: int,
   for bi, batch in enumerate(batches):
     s0 = reset(jax.random.split(jax.random.PRNGKey(0), batch))
     omega = jnp.asarray(omegas(batch))
+    ndev = jax.local_device_count()
+    if ndev > 1:  # split the batch over the devices (no communication in the scan)
+      if batch % ndev:
+        raise SystemExit(f"batch {batch} is not a multiple of the {ndev} JAX devices")
+      shard = NamedSharding(Mesh(np.array(jax.local_devices()), ("batch",)), P("batch"))
+      s0, omega = jax.device_put((s0, omega), shard)
     # --- MJX
     t0 = time.perf_counter()
     compiled = jax.jit(roll).lower(s0, omega).compile()
     compile_s = time.perf_counter() - t0
-    mjx_s = best_of(lambda: jax.block_until_ready(compiled(s0, omega)), repeats)
-    qpos_j, qvel_j, nan_j = (np.asarray(x) for x in compiled(s0, omega))
     # --- native, same starts and ctrl
     init = native_initial_state(m, np.asarray(s0.data.qpos, np.float64),
                                 np.asarray(s0.data.qvel, np.float64))
     a = np.asarray(act_table(omega), np.float64)                   # (batch, steps)
     ctrl = np.repeat(mid + half * a, nsub, axis=1)[..., None]      # (batch, steps*nsub, 1)
     out = np.empty((batch, steps * nsub, mujoco.mj_stateSize(m, spec)))
+    run_mjx = lambda: jax.block_until_ready(compiled(s0, omega))
     run_native = lambda: rollout.rollout(m, datas, init, ctrl, state=out)
-    nat_s = best_of(run_native, repeats)
+    (mjx_s, mjx_cpu), (nat_s, nat_cpu) = best_of_interleaved([run_mjx, run_native], repeats)
+    qpos_j, qvel_j, nan_j = (np.asarray(x) for x in compiled(s0, omega))
     ok = (np.all(np.isfinite(out)) and np.abs(out[..., iv]).max() < BOUND
           and np.abs(qvel_j).max() < BOUND and not nan_j.any())
     row = dict(env=name, batch=batch, steps=steps, nsub=nsub, compile_s=compile_s,
                mjx=batch * steps * nsub / mjx_s, native=batch * steps * nsub / nat_s,
-               ok=bool(ok), dq=None)
+               ok=bool(ok), dq=None, mjx_cpu=mjx_cpu, nat_cpu=nat_cpu)
     row["ratio"] = row["mjx"] / row["native"]
     if bi == 0:  # equivalence: one control step, MJX vs native
       s1 = step1(s0, actions(omega, jnp.float32(0.0), env.dt, amplitude))
@@ -161,12 +190,14 @@ def bench_env(name: str, batches: List[int], steps: int, repeats: int,
 
 
 def table(rows: List[Dict]) -> str:
-  lines = ["| env | batch | MJX physics steps/s | native steps/s | MJX/native | 1-step max abs dq | ok |",
-           "|---|---:|---:|---:|---:|---:|:-:|"]
+  lines = ["| env | batch | MJX physics steps/s | native steps/s | MJX/native "
+           "| cores busy MJX / native | 1-step max abs dq | ok |",
+           "|---|---:|---:|---:|---:|:-:|---:|:-:|"]
   for r in rows:
     dq = f"{r['dq']:.1e}" if r["dq"] is not None else ""
     lines.append(f"| {r['env']} | {r['batch']} | {r['mjx']:,.0f} | {r['native']:,.0f} | "
-                 f"{r['ratio']:.2f}x | {dq} | {'yes' if r['ok'] else 'NO'} |")
+                 f"{r['ratio']:.2f}x | {r['mjx_cpu']:.1f} / {r['nat_cpu']:.1f} | {dq} | "
+                 f"{'yes' if r['ok'] else 'NO'} |")
   return "\n".join(lines)
 
 
@@ -199,7 +230,7 @@ def main(argv=None) -> int:
 
   print(f"# {time.strftime('%Y-%m-%d %H:%M:%S')} | {platform.node()} | {n_cores()} cores "
         f"| {platform.processor() or platform.machine()} | jax {jax.__version__} "
-        f"({jax.default_backend()}) | mujoco {mujoco.__version__} | native threads "
+        f"({jax.default_backend()}, {jax.local_device_count()} device(s) for MJX) | mujoco {mujoco.__version__} | native threads "
         f"{args.threads} | {steps} control steps | amplitude {args.amplitude} | load average "
         f"{os.getloadavg()[0]:.2f}", flush=True)
   t0 = time.perf_counter()

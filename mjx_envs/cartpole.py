@@ -131,13 +131,17 @@ def load_mj_model(config: CartPoleConfig) -> mujoco.MjModel:
   # sparsely (this flag only picks the constraint-Jacobian layout there), and
   # MJX's sparse path is the same L'DL factorisation, unrolled into scalar ops
   # instead of a batched LAPACK Cholesky (+ cho_solve) per step, twice with
-  # Euler's implicit damping. bench/env_throughput.py, 2 CPU cores, batch
-  # 4096, 50 control steps, MJX physics steps/s dense -> sparse: double
-  # cart-pole 0.70M -> 0.90M (balance), 0.57M -> 0.81M (swing-up); cart-pole
-  # 1.23M -> 1.51M (balance), 0.90M -> 1.32M (swing-up); DMC 0.85M -> 1.32M.
-  # Disabling Euler damping on top gained nothing measurable (<= 2%, and its
-  # effect is not negligible here: max ||dt M^-1 D|| = 2e-2 single, 5e-3
-  # double), and so did filterparent/midphase/refsafe/sensor/clampctrl.
+  # Euler's implicit damping. Measured (bench/env_throughput.py, 2 CPU cores,
+  # batch 4096, 50 control steps, one XLA device; see BENCHMARKS.md), MJX
+  # physics steps/s dense -> sparse and MJX/native: cartpole_balance 1.19M ->
+  # 1.63M (1.03x -> 1.17x), cartpole_swingup 1.11M -> 1.75M (0.87x -> 1.34x),
+  # cartpole_swingup_dmc 0.91M -> 1.11M (0.77x -> 1.03x),
+  # double_cartpole_balance 0.79M -> 1.06M (0.65x -> 1.04x),
+  # double_cartpole_swingup 0.56M -> 1.02M (0.49x -> 0.85x).
+  # Tried on top, no measurable gain (so not applied): disabling Euler damping
+  # (also not negligible here: max ||dt M^-1 D|| = 2e-2 single, 5e-3 double;
+  # 9e-6 DMC), clampctrl (the env clips already), filterparent, midphase,
+  # refsafe, sensor, frictionloss, equality; Newton instead of CG is slower.
   m.opt.jacobian = int(mujoco.mjtJacobian.mjJAC_SPARSE)
   dis = mujoco.mjtDisableBit
   m.opt.disableflags |= int(dis.mjDSBL_CONTACT)
