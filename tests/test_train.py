@@ -9,11 +9,10 @@ import sys
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from train import cli, common, evaluate, policies
+from train import cli, evaluate, policies
 from train import io as run_io
 from train import ppo, sac
 

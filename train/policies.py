@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import functools
 from typing import Any, Callable, Tuple
 
-import jax
 import numpy as np
 from brax.training import types as brax_types
 from brax.training.acme import running_statistics
