@@ -139,7 +139,7 @@ class Run:
     if ck is None:
       step, restore = 0, None
     else:
-      step, restore = ck[0], policies.restore_params(run_io.load_checkpoint(ck[1]))
+      step, restore = ck[0], policies.restore_for(algo, run_io.load_checkpoint(ck[1]))
     rows = [r for r in run_io.read_jsonl(os.path.join(run_dir, "metrics.jsonl")) if r["step"] <= step]
     tmp = os.path.join(run_dir, "metrics.jsonl.tmp")
     with open(tmp, "w") as f:
@@ -239,7 +239,7 @@ class Run:
       # PPO on these tasks can collapse late in a run (measured: double
       # balance, eval reward 1077 -> 117 at the last of 17 evaluations); the
       # run folder keeps every evaluation's checkpoint, so score the best.
-      params = policies.restore_params(run_io.load_checkpoint(ck_path))
+      params = policies.restore_for(self.algo, run_io.load_checkpoint(ck_path))
     policy = policies.make_policy(self.algo, cfg, env.observation_size, env.action_size, params)
     d_init, d_secs = EVAL_DEFAULTS.get(cfg.env, (None, None))
     init = cfg.eval_init or d_init

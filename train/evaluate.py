@@ -73,16 +73,11 @@ def load_run(run_dir: str, which="last"):
   with open(path) as f:
     saved = json.load(f)
   algo = saved.get("algo")
-  if algo == "ppo":
-    from train.ppo import PPOConfig as Cfg  # pylint: disable=g-import-not-at-top
-  elif algo == "sac":
-    from train.sac import SACConfig as Cfg  # pylint: disable=g-import-not-at-top
-  else:
-    raise ValueError(f"{path}: algo={algo!r}, expected 'ppo' or 'sac'")
+  mod = policies.algo_module(algo, where=path)
   from train import cli  # pylint: disable=g-import-not-at-top
-  cfg = cli.from_dict(Cfg, saved["config"])
+  cfg = cli.from_dict(mod.CONFIG_CLS, saved["config"])
   step, ck_path = pick_checkpoint(run_dir, which)
-  params = policies.restore_params(run_io.load_checkpoint(ck_path))
+  params = policies.restore_for(algo, run_io.load_checkpoint(ck_path))
   return algo, cfg, saved["env"], saved["env_overrides"], params, step
 
 

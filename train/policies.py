@@ -45,9 +45,36 @@ def sac_networks(cfg, obs_size: int, act_size: int):
       hidden_layer_sizes=tuple(cfg.hidden))
 
 
+def algo_module(algo: Any, where: str = "config.json"):
+  """The training module ``train.<algo>`` of a run folder's ``algo``.
+
+  Every algorithm module exposes ``CONFIG_CLS`` (its frozen config dataclass); modules
+  other than PPO/SAC also expose ``make_policy(cfg, obs_size, act_size, params,
+  deterministic)`` and may expose ``restore_params(raw)``. This is how
+  ``train.evaluate`` works on any run folder without knowing every algorithm.
+  """
+  import importlib  # pylint: disable=g-import-not-at-top
+  if not isinstance(algo, str) or not algo.isidentifier():
+    raise ValueError(f"{where}: algo={algo!r}, expected the name of a train.<algo> module")
+  try:
+    mod = importlib.import_module(f"train.{algo}")
+  except ModuleNotFoundError as e:
+    raise ValueError(f"{where}: algo={algo!r}: no module train.{algo}") from e
+  if not hasattr(mod, "CONFIG_CLS"):
+    raise ValueError(f"{where}: algo={algo!r}: train.{algo} is not a training entry point")
+  return mod
+
+
+def restore_for(algo: str, raw: Any) -> Tuple:
+  """Params of a run of ``algo`` from a restored checkpoint (module hook or the Brax layout)."""
+  if algo in ("ppo", "sac"):
+    return restore_params(raw)
+  return getattr(algo_module(algo), "restore_params", restore_params)(raw)
+
+
 def make_policy(algo: str, cfg, obs_size: int, act_size: int, params: Tuple,
                 deterministic: bool = True) -> Callable:
-  """``policy(obs, key) -> (action, extras)`` for ``algo`` in {'ppo', 'sac'}."""
+  """``policy(obs, key) -> (action, extras)`` for a run of ``algo``."""
   if algo == "ppo":
     from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
     nets = ppo_networks(cfg, obs_size, act_size)
@@ -56,4 +83,5 @@ def make_policy(algo: str, cfg, obs_size: int, act_size: int, params: Tuple,
     from brax.training.agents.sac import networks as sac_nets  # pylint: disable=g-import-not-at-top
     nets = sac_networks(cfg, obs_size, act_size)
     return sac_nets.make_inference_fn(nets)(tuple(params[:2]), deterministic=deterministic)
-  raise ValueError(f"algo={algo!r}: expected 'ppo' or 'sac'")
+  mod = algo_module(algo)
+  return mod.make_policy(cfg, obs_size, act_size, params, deterministic=deterministic)

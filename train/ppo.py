@@ -76,6 +76,9 @@ class PPOConfig:
     return self
 
 
+CONFIG_CLS = PPOConfig
+
+
 def defaults_for(env: str) -> PPOConfig:
   return dataclasses.replace(PPOConfig(env=env), **per_env.PPO.get(env, {}))
 

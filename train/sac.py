@@ -71,6 +71,9 @@ class SACConfig:
     return self
 
 
+CONFIG_CLS = SACConfig
+
+
 def defaults_for(env: str) -> SACConfig:
   return dataclasses.replace(SACConfig(env=env), **per_env.SAC.get(env, {}))
 
