@@ -1,0 +1,347 @@
+"""Float64 NumPy reference of the filter, written literally, plus synthetic test data.
+
+:func:`filter_reference` is the report's filter as printed: the 12-state A, B (eq. (9)), the
+14-row z, H (eqs. (19)-(20)), the 14x14 solve of eq. (23), updates (24)-(25), Q and R of
+eqs. (26)-(27), with the same physical corrections as :mod:`estimator.filter` (specific force,
+dt^2/2, body-frame gyro, P_r in eq. (19)'s second row). It never touches JAX, so it is the oracle
+for the JAX scan and the "straightforward NumPy loop" baseline of ``bench/ekf_throughput.py``.
+
+:func:`synthetic_batch` builds kinematically consistent walking data: a smooth base trajectory,
+feet fixed on the ground in stance and on smooth arcs in swing, joint angles by inverse
+kinematics of the model's own legs, IMU readings from the analytic motion, optional noise.
+"""
+
+from __future__ import annotations
+
+from typing import Dict, Optional
+
+import numpy as np
+
+from estimator import kinematics
+
+G_WORLD = np.array([0.0, 0.0, -9.81])
+
+
+def params_dict(params) -> Dict[str, float]:
+  """FilterParams -> {name: float} (plus the static fields), for the NumPy code."""
+  out = {}
+  for k in ("q_pos", "q_vel", "q_foot_l", "q_foot_r", "r_pos", "r_vel", "r_height_l",
+            "r_height_r", "foot_height_m", "swing_scale", "ramp_s", "force_full_n", "p0_pos",
+            "p0_vel", "p0_foot"):
+    out[k] = float(np.asarray(getattr(params, k)))
+  out["decimation"] = int(params.decimation)
+  out["decimation_mode"] = str(params.decimation_mode)
+  return out
+
+
+def quat_to_mat(q: np.ndarray) -> np.ndarray:
+  q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+  w, x, y, z = np.moveaxis(q, -1, 0)
+  r = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+                2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+                2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1)
+  return r.reshape(q.shape[:-1] + (3, 3))
+
+
+def mat_to_quat(R: np.ndarray) -> np.ndarray:
+  """(..., 3, 3) -> (..., 4) wxyz with w >= 0 (Shepperd's method, vectorised)."""
+  R = np.asarray(R, np.float64)
+  flat = R.reshape(-1, 3, 3)
+  out = np.zeros((flat.shape[0], 4))
+  for n, m in enumerate(flat):
+    tr = np.trace(m)
+    if tr > 0:
+      s = 2.0 * np.sqrt(1.0 + tr)
+      out[n] = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+    else:
+      i = int(np.argmax(np.diag(m)))
+      j, k = (i + 1) % 3, (i + 2) % 3
+      s = 2.0 * np.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k])
+      qv = np.zeros(4)
+      qv[0] = (m[k, j] - m[j, k]) / s
+      qv[1 + i] = 0.25 * s
+      qv[1 + j] = (m[j, i] + m[i, j]) / s
+      qv[1 + k] = (m[k, i] + m[i, k]) / s
+      out[n] = qv
+  out *= np.where(out[:, :1] < 0, -1.0, 1.0)
+  return out.reshape(R.shape[:-2] + (4,))
+
+
+def make_inputs_reference(params, traj: Dict[str, np.ndarray], dt: float) -> Dict[str, np.ndarray]:
+  """The measurement model for one trajectory (no batch axis), in NumPy float64."""
+  p = params_dict(params)
+  R = quat_to_mat(np.asarray(traj["imu_quat"], np.float64))
+  acc = np.asarray(traj["acc"], np.float64)
+  gyro = np.asarray(traj["gyro"], np.float64)
+  u = np.einsum("tij,tj->ti", R, acc) + G_WORLD  # eq. (5), specific force + gravity
+  pb, vb = kinematics.foot_pos_vel_body(np.asarray(traj["q"], np.float64),
+                                        np.asarray(traj["qd"], np.float64))
+  z_pos = -np.einsum("tij,tlj->tli", R, pb)
+  z_vel = -np.einsum("tij,tlj->tli", R, np.cross(gyro[:, None, :], pb) + vb)
+  contact = np.asarray(traj["contact"], np.float64)
+  T = contact.shape[0]
+  trust = contact.copy()
+  ramp = np.ones_like(contact)
+  if p["ramp_s"] > 0:
+    for leg in range(2):
+      n = 10 ** 7
+      for t in range(T):
+        n = n + 1 if contact[t, leg] > 0.5 else 0
+        ramp[t, leg] = min(n * dt / p["ramp_s"], 1.0)
+  force_w = np.ones_like(contact)
+  if p["force_full_n"] > 0:
+    force_w = np.clip(np.asarray(traj["contact_force"], np.float64) / p["force_full_n"], 0, 1)
+  trust = contact * np.minimum(ramp, force_w)
+  mask = np.asarray(traj["mask"], bool)
+  fresh = np.asarray(traj["joint_fresh"], bool)
+  on_grid = (np.arange(T) % p["decimation"]) == 0
+  update = mask & fresh & on_grid
+  predict = mask & (on_grid if p["decimation_mode"] == "filter_dt" else True)
+  return dict(u=u, z_pos=z_pos, z_vel=z_vel, trust=trust, valid=mask, update=update,
+              predict=predict, dt=dt)
+
+
+def filter_reference(params, traj: Dict[str, np.ndarray], dt: float = 1e-3,
+                     inputs: Optional[Dict[str, np.ndarray]] = None):
+  """The literal 12-state filter over one trajectory. Returns dict of x (T, 12), P (T, 12, 12),
+  nis (T,), nis_dof (T,), loglik (T,) with the same conventions as :mod:`estimator.filter`."""
+  p = params_dict(params)
+  inp = inputs if inputs is not None else make_inputs_reference(params, traj, dt)
+  T = inp["u"].shape[0]
+  I3, Z3 = np.eye(3), np.zeros((3, 3))
+  H = np.block([[I3, Z3, -I3, Z3], [I3, Z3, Z3, -I3], [Z3, I3, Z3, Z3], [Z3, I3, Z3, Z3],
+                [np.zeros((1, 6)), np.array([[0, 0, 1]]), np.zeros((1, 3))],
+                [np.zeros((1, 9)), np.array([[0, 0, 1]])]])  # eq. (20)
+  # initial state (same convention as filter.initial_state)
+  zp0, w0 = inp["z_pos"][0], inp["trust"][0]
+  w_eff = w0 / w0.sum() if w0.sum() > 0 else np.full(2, 0.5)
+  p0 = np.array([0.0, 0.0, p["foot_height_m"] + np.sum(w_eff * zp0[:, 2])])
+  x = np.concatenate([p0, np.zeros(3), p0 - zp0[0], p0 - zp0[1]])
+  P = np.diag(np.repeat([p["p0_pos"], p["p0_vel"], p["p0_foot"], p["p0_foot"]], 3))
+  xs, Ps = np.zeros((T, 12)), np.zeros((T, 12, 12))
+  nis, dof, ll = np.zeros(T), np.zeros(T), np.zeros(T)
+  for t in range(T):
+    if not inp["valid"][t]:
+      xs[t], Ps[t] = x, P
+      continue
+    dt_t = dt if inp["predict"][t] else 0.0
+    gate = 1.0 + (1.0 - inp["trust"][t]) * p["swing_scale"]
+    A = np.eye(12)
+    A[0:3, 3:6] = dt_t * I3  # eq. (9)
+    B = np.vstack([0.5 * dt_t ** 2 * I3, dt_t * I3, Z3, Z3])  # eq. (9), dt^2/2 (report: I_3)
+    Q = np.diag(dt_t * np.concatenate([np.full(3, p["q_pos"]), np.full(3, p["q_vel"]),
+                                       np.full(3, p["q_foot_l"] * gate[0]),
+                                       np.full(3, p["q_foot_r"] * gate[1])]))  # eq. (26)
+    x = A @ x + B @ inp["u"][t]  # eq. (21)
+    P = A @ P @ A.T + Q  # eq. (22)
+    if inp["update"][t]:
+      z = np.concatenate([inp["z_pos"][t, 0], inp["z_pos"][t, 1], inp["z_vel"][t, 0],
+                          inp["z_vel"][t, 1], [p["foot_height_m"]] * 2])  # eq. (19)
+      r = np.concatenate([np.full(3, p["r_pos"] * gate[0]), np.full(3, p["r_pos"] * gate[1]),
+                          np.full(3, p["r_vel"] * gate[0]), np.full(3, p["r_vel"] * gate[1]),
+                          [p["r_height_l"] * gate[0], p["r_height_r"] * gate[1]]])  # eq. (27)
+      S = H @ P @ H.T + np.diag(r)
+      K = np.linalg.solve(S, H @ P).T  # eq. (23): P H^T S^-1 (S symmetric)
+      nu = z - H @ x
+      x = x + K @ nu  # eq. (24)
+      P = (np.eye(12) - K @ H) @ P  # eq. (25)
+      P = 0.5 * (P + P.T)
+      # Sequential decomposition of the joint innovation (row order of eq. (19)): the in-contact
+      # rows' share of the NIS and log-likelihood.
+      L = np.linalg.cholesky(S)
+      w = np.linalg.solve(L, nu)
+      foot = np.array([0] * 3 + [1] * 3 + [0] * 3 + [1] * 3 + [0, 1])
+      act = inp["trust"][t][foot] > 0
+      nis[t] = np.sum(w[act] ** 2)
+      ll[t] = np.sum(-0.5 * (np.log(2 * np.pi * np.diag(L)[act] ** 2) + w[act] ** 2))
+      dof[t] = act.sum()
+    xs[t], Ps[t] = x, P
+  return dict(x=xs, P=Ps, nis=nis, nis_dof=dof, loglik=ll)
+
+
+# ----------------------------------------------------------------------------------------------
+# Synthetic, kinematically consistent walking data.
+
+def _rot_zyx(yaw, pitch, roll):
+  cy, sy, cp, sp, cr, sr = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
+  R = np.empty(np.shape(yaw) + (3, 3))
+  R[..., 0, 0] = cy * cp
+  R[..., 0, 1] = cy * sp * sr - sy * cr
+  R[..., 0, 2] = cy * sp * cr + sy * sr
+  R[..., 1, 0] = sy * cp
+  R[..., 1, 1] = sy * sp * sr + cy * cr
+  R[..., 1, 2] = sy * sp * cr - cy * sr
+  R[..., 2, 0] = -sp
+  R[..., 2, 1] = cp * sr
+  R[..., 2, 2] = cp * cr
+  return R
+
+
+def _softplus(x):
+  return np.logaddexp(0.0, x)
+
+
+class _Walk:
+  """Analytic base pose and feet of one synthetic walk (functions of time)."""
+
+  def __init__(self, rng, h, t_stand=0.4, step_s=0.33, dsup_s=0.05):
+    self.h = h
+    self.v = rng.uniform(0.2, 0.6)
+    self.sway = rng.uniform(0.01, 0.03)
+    self.yaw_amp = rng.uniform(0.0, 0.2)
+    self.yaw_per = rng.uniform(3.0, 6.0)
+    self.z0 = rng.uniform(0.56, 0.59)
+    self.tilt = rng.uniform(0.0, 0.04, size=2)
+    self.t0, self.Ts, self.sw = t_stand, step_s, step_s - dsup_s
+    self.offset = np.array([[-0.07, 0.095], [-0.07, -0.095]])
+
+  def base(self, t):
+    t = np.asarray(t, np.float64)
+    s = self.v * 0.25 * (_softplus((t - self.t0 - 0.5) / 0.25) - _softplus((-self.t0 - 0.5) / 0.25))
+    ramp = 1.0 / (1.0 + np.exp(-(t - self.t0 - 0.3) / 0.1))
+    ph = np.pi * (t - self.t0) / self.Ts
+    pos = np.stack([s, self.sway * ramp * np.sin(ph), self.z0 + 0.008 * ramp * np.cos(2 * ph)], -1)
+    yaw = self.yaw_amp * np.sin(2 * np.pi * t / self.yaw_per)
+    pitch = self.tilt[0] * ramp * np.sin(2 * ph + 0.3)
+    roll = self.tilt[1] * ramp * np.sin(ph)
+    return pos, _rot_zyx(yaw, pitch, roll), yaw
+
+  def stances(self, leg, t_end):
+    """[(t_on, t_off)] stance intervals of a foot."""
+    first_off = self.t0 + leg * self.Ts
+    out = [(-1.0, first_off)]
+    t = first_off + self.sw
+    while t < t_end + 2 * self.Ts:
+      out.append((t, t + 2 * self.Ts - self.sw))
+      t = t + 2 * self.Ts
+    return out
+
+  def foothold(self, leg, t_on, t_off):
+    tm = 0.0 if t_on < 0 else 0.5 * (t_on + t_off)
+    pos, _, yaw = self.base(tm)
+    c, s = np.cos(yaw), np.sin(yaw)
+    off = self.offset[leg]
+    return np.array([pos[0] + c * off[0] - s * off[1], pos[1] + s * off[0] + c * off[1], self.h])
+
+  def feet(self, t):
+    """World foot positions (T, 2, 3) and contact flags (T, 2)."""
+    t = np.asarray(t, np.float64)
+    pf = np.zeros(t.shape + (2, 3))
+    contact = np.zeros(t.shape + (2,))
+    for leg in range(2):
+      st = self.stances(leg, float(t.max()))
+      holds = [self.foothold(leg, a, b) for a, b in st]
+      for k, (a, b) in enumerate(st):
+        on = (t >= a) & (t < b)
+        pf[on, leg] = holds[k]
+        contact[on, leg] = 1.0
+        if k + 1 < len(st):
+          a2 = st[k + 1][0]
+          sw = (t >= b) & (t < a2)
+          u = (t[sw] - b) / (a2 - b)
+          sm = u * u * (3 - 2 * u)
+          pf[sw, leg] = holds[k] + sm[:, None] * (holds[k + 1] - holds[k])
+          pf[sw, leg, 2] = self.h + 0.07 * np.sin(np.pi * u) ** 2
+    return pf, contact
+
+
+def _ik(target_body: np.ndarray, iters: int = 30) -> np.ndarray:
+  """Joint angles (N, 6) putting both feet at target_body (N, 2, 3), Newton from q = 0."""
+  q = np.zeros(target_body.shape[:-2] + (6,))
+  chain = kinematics.default_chain()
+  for _ in range(iters):
+    p = kinematics.foot_pos_body(q, chain)
+    J = kinematics.foot_jacobian_body(q, chain)
+    for leg in range(2):
+      idx = chain.jnt_index[leg]
+      Jl = J[..., leg, :, :][..., idx]
+      dq = np.linalg.solve(Jl, (target_body[..., leg, :] - p[..., leg, :])[..., None])[..., 0]
+      q[..., idx] += dq
+  return q
+
+
+def synthetic_trajectory(seed: int, seconds: float = 4.0, dt: float = 1e-3, h: float = 0.03,
+                         noise: Optional[Dict[str, float]] = None) -> Dict[str, np.ndarray]:
+  """One consistent walk, 1/dt Hz. ``noise`` std devs: acc (m/s^2), gyro (rad/s), quat (rad),
+  q (rad), qd (rad/s); all zero by default (noise-free, kinematically exact)."""
+  rng = np.random.default_rng(seed)
+  walk = _Walk(rng, h)
+  n = int(round(seconds / dt))
+  t = np.arange(n) * dt
+  eps = 1e-4
+  pos, R, _ = walk.base(t)
+  pp, Rp, _ = walk.base(t + eps)
+  pm, Rm, _ = walk.base(t - eps)
+  vel = (pp - pm) / (2 * eps)
+  acc_w = (pp - 2 * pos + pm) / eps ** 2
+  Rdot = (Rp - Rm) / (2 * eps)
+  W = np.einsum("tji,tjk->tik", R, Rdot)  # R^T Rdot = [w_body]x
+  gyro = np.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], -1)
+  pf, contact = walk.feet(t)
+  pfp, _ = walk.feet(t + eps)
+  pfm, _ = walk.feet(t - eps)
+  vf = (pfp - pfm) / (2 * eps)
+  vf[contact > 0.5] = 0.0
+  pb = np.einsum("tji,tlj->tli", R, pf - pos[:, None, :])
+  vrel = np.einsum("tji,tlj->tli", R, vf - vel[:, None, :]) - np.cross(gyro[:, None, :], pb)
+  q = _ik(pb)
+  J = kinematics.foot_jacobian_body(q)
+  chain = kinematics.default_chain()
+  qd = np.zeros_like(q)
+  for leg in range(2):
+    idx = chain.jnt_index[leg]
+    qd[:, idx] = np.linalg.solve(J[:, leg][..., idx], vrel[:, leg][..., None])[..., 0]
+  acc_b = np.einsum("tji,tj->ti", R, acc_w - G_WORLD)
+  quat = mat_to_quat(R)
+  out = dict(t=t, imu_quat=quat.copy(), gyro=gyro.copy(), acc=acc_b.copy(), q=q.copy(),
+             qd=qd.copy(), contact=contact, contact_force=contact * 14.96 * 9.81 /
+             np.maximum(contact.sum(-1, keepdims=True), 1.0), true_pos=pos, true_vel=vel,
+             true_quat=quat, true_foot_pos=pf)
+  nz = {"acc": 0.0, "gyro": 0.0, "quat": 0.0, "q": 0.0, "qd": 0.0, **(noise or {})}
+  out["acc"] = out["acc"] + nz["acc"] * rng.standard_normal(acc_b.shape)
+  out["gyro"] = out["gyro"] + nz["gyro"] * rng.standard_normal(gyro.shape)
+  out["q"] = out["q"] + nz["q"] * rng.standard_normal(q.shape)
+  out["qd"] = out["qd"] + nz["qd"] * rng.standard_normal(qd.shape)
+  if nz["quat"] > 0:
+    dth = nz["quat"] * rng.standard_normal((n, 3))
+    half = 0.5 * dth
+    dq = np.concatenate([np.ones((n, 1)), half], -1)
+    dq /= np.linalg.norm(dq, axis=-1, keepdims=True)
+    w1, v1 = quat[:, :1], quat[:, 1:]
+    w2, v2 = dq[:, :1], dq[:, 1:]
+    out["imu_quat"] = np.concatenate([w1 * w2 - np.sum(v1 * v2, -1, keepdims=True),
+                                      w1 * v2 + w2 * v1 + np.cross(v1, v2)], -1)
+  return out
+
+
+DEFAULT_NOISE = {"acc": 0.1, "gyro": 0.005, "quat": 0.002, "q": 2e-4, "qd": 0.02}
+
+
+def synthetic_batch(n: int = 4, seconds: float = 4.0, seed: int = 0, dt: float = 1e-3,
+                    noise: Optional[Dict[str, float]] = None, lengths=None, dtype=np.float32):
+  """A padded :class:`estimator.data.Batch` of ``n`` synthetic walks (``lengths`` in steps,
+  default all full); padding holds the last sample, like :func:`estimator.data.load`."""
+  from estimator.data import Batch  # pylint: disable=g-import-not-at-top
+  T = int(round(seconds / dt))
+  lengths = np.full(n, T) if lengths is None else np.asarray(lengths)
+  trajs = [synthetic_trajectory(seed * 1000 + i, seconds, dt, noise=noise) for i in range(n)]
+  fields = ("imu_quat", "gyro", "acc", "q", "qd", "contact", "contact_force", "true_pos",
+            "true_vel", "true_quat", "true_foot_pos")
+  arr = {k: np.stack([tr[k] for tr in trajs]).astype(dtype) for k in fields}
+  t = np.stack([tr["t"] for tr in trajs])
+  mask = np.arange(T)[None, :] < lengths[:, None]
+  for b in range(n):
+    L = lengths[b]
+    for k in fields:
+      arr[k][b, L:] = arr[k][b, L - 1]
+  return Batch(t=t, mask=mask, joint_fresh=mask.copy(), lengths=lengths,
+               names=[f"synthetic_{seed}_{i}" for i in range(n)],
+               meta={"dt_s": dt, "source": "synthetic", "noise": dict(noise or {})},
+               traj_attrs=[{} for _ in range(n)], **arr)
+
+
+def traj_dict(batch, b: int) -> Dict[str, np.ndarray]:
+  """Trajectory ``b`` of a Batch as a dict of float64 arrays (for the reference)."""
+  keys = ("imu_quat", "gyro", "acc", "q", "qd", "contact", "contact_force", "joint_fresh", "mask")
+  return {k: np.asarray(getattr(batch, k)[b], np.float64 if k not in ("joint_fresh", "mask") else bool)
+          for k in keys}
