@@ -62,7 +62,7 @@ class RecordConfig:
   noise_scale: float = _f(1.0, "multiplies every sensor-noise figure (0 = clean sensors)")
   controller_sensors: str = _f("noisy", "what the controller reads: 'noisy' (as recorded) or 'clean'")
   joint_rate_hz: float = _f(1000.0, "joint/contact stream rate, Hz (must divide the 1000 Hz physics rate)")
-  chunk_seconds: float = _f(1.0, "simulated seconds per jitted chunk (bounds host memory)")
+  chunk_seconds: float = _f(5.0, "simulated seconds per jitted chunk (bounds host memory: ~0.9 MB per episode-second)")
   compression: str = _f("gzip", "HDF5 compression: 'gzip' or 'none'")
 
   def validate(self) -> "RecordConfig":
@@ -142,17 +142,39 @@ class Recorder:
     return {"quat": row["quat"], "gyro": row["gyro"], "q": row["q"], "qd": row["qd"],
             "contact": row["contact"], "time": row["time"]}
 
-  def _make_init(self):
-    cfg, mx, ctl, wcfg, noise = self.cfg, self.mx, self.ctl, self.wcfg, self.noise
+  def _initial_data(self, ep_np):
+    """Batched MJX data of the perturbed starts, built with native MuJoCo.
 
-    def init_one(friction, qpos_noise, qvel_noise, nkey):
-      m = mx.replace(geom_friction=mx.geom_friction.at[:, 0].set(friction))
-      d = mjx.make_data(m)
-      qpos = jp.asarray(bm.stand_qpos(), d.qpos.dtype).at[7:].add(qpos_noise)
-      d = d.replace(qpos=qpos, qvel=d.qvel.at[6:].set(qvel_noise))
-      d = mjx.forward(m, d)
-      # a still robot's clean readings; flags from the true touch force
-      clean = sensors.readout(m, d)
+    ``mj_forward`` per episode on the host costs microseconds, where a jitted
+    ``vmap(mjx.forward)`` would cost a second full compile of the pipeline and
+    ``mjx.put_data`` per episode ~80 ms. Only the state and the quantities the
+    first readout uses are per episode; ``mjx.step`` recomputes the rest.
+    """
+    import mujoco  # pylint: disable=g-import-not-at-top
+    m = bm.load_model()
+    n = self.cfg.episodes
+    qpos, qvel = np.zeros((n, m.nq)), np.zeros((n, m.nv))
+    sens, sites = np.zeros((n, m.nsensordata)), np.zeros((n, m.nsite, 3))
+    d = mujoco.MjData(m)
+    for i in range(n):
+      m.geom_friction[:, 0] = ep_np["friction"][i]
+      mujoco.mj_resetData(m, d)
+      d.qpos[:] = bm.stand_qpos()
+      d.qpos[7:] += ep_np["qpos_noise"][i]
+      d.qvel[6:] = ep_np["qvel_noise"][i]
+      mujoco.mj_forward(m, d)
+      qpos[i], qvel[i], sens[i], sites[i] = d.qpos, d.qvel, d.sensordata, d.site_xpos
+    d0 = mjx.put_data(m, d)
+    batched = jax.tree_util.tree_map(lambda x: jp.broadcast_to(x, (n,) + x.shape), d0)
+    f32 = d0.qpos.dtype
+    return batched.replace(qpos=jp.asarray(qpos, f32), qvel=jp.asarray(qvel, f32),
+                           sensordata=jp.asarray(sens, f32), site_xpos=jp.asarray(sites, f32))
+
+  def _make_init(self):
+    mx, ctl, wcfg, noise = self.mx, self.ctl, self.wcfg, self.noise
+
+    def init_one(d, nkey):
+      clean = sensors.readout(mx, d)
       ns = sensors.init_noise(noise, jax.random.fold_in(nkey, 0))
       row, ns = sensors.corrupt(noise, ns, clean, jax.random.fold_in(nkey, 1))
       row = {**row, "time": jp.zeros(()), "clean_contact":
@@ -160,8 +182,8 @@ class Recorder:
       return {"d": d, "cs": ctl.init_state(wcfg), "ns": ns, "row": row,
               "alive": jp.ones((), bool), "n": jp.zeros((), jp.int32)}
 
-    def init(ep):
-      return jax.vmap(init_one)(ep["friction"], ep["qpos_noise"], ep["qvel_noise"], ep["noise_key"])
+    def init(d, ep):
+      return jax.vmap(init_one)(d, ep["noise_key"])
     return init
 
   def _make_chunk(self):
@@ -231,7 +253,7 @@ class Recorder:
     }
     names = [f"traj_{i:04d}" for i in range(cfg.episodes)]
     t0 = time.perf_counter()
-    carry = self._init_fn(ep)
+    carry = self._init_fn(self._initial_data(ep_np), ep)
     bar = None
     if progress:
       from tqdm.auto import tqdm  # pylint: disable=g-import-not-at-top
