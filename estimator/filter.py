@@ -167,12 +167,17 @@ def quat_to_mat(q):
   return jnp.stack(r, axis=-1).reshape(q.shape[:-1] + (3, 3))
 
 
+def _matvec(M, v):
+  """(..., 3, 3) @ (..., 3) without einsum (XLA CPU runs tiny batched dots slowly)."""
+  return jnp.sum(M * v[..., None, :], axis=-1)
+
+
 def _steps_since_touchdown(contact):
   """(..., T) 0/1 -> steps since the current stance began (large if in contact from the start)."""
   T = contact.shape[-1]
   idx = jnp.arange(T)
   off = jnp.where(contact > 0.5, -(10 ** 7), idx)
-  last_off = jax.lax.cummax(off, axis=contact.ndim - 1)
+  last_off = jax.lax.associative_scan(jnp.maximum, off, axis=contact.ndim - 1)  # cummax (faster on CPU)
   return idx - last_off
 
 
@@ -192,13 +197,28 @@ def make_inputs(params: FilterParams, batch, dtype=jnp.float32, chain=None) -> I
   fresh = jnp.asarray(batch.joint_fresh, bool)
   meta = getattr(batch, "meta", None) or {}
   dt = float(meta.get("dt_s", meta.get("dt", DEFAULT_DT_S)))
-  R = quat_to_mat(quat / jnp.linalg.norm(quat, axis=-1, keepdims=True))
+  # Everything below is written on components (lists of (B, T) arrays) and stacked once at
+  # the end: on XLA CPU this is ~3x faster than (..., 3, 3) products (see kinematics.py).
+  comp = lambda a, n: [a[..., i] for i in range(n)]
+  qw, qx, qy, qz = comp(quat / jnp.linalg.norm(quat, axis=-1, keepdims=True), 4)
+  R = [[1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
+       [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
+       [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)]]
+  mv = lambda v: [R[i][0] * v[0] + R[i][1] * v[1] + R[i][2] * v[2] for i in range(3)]
+  a_b, w_b = comp(acc, 3), comp(gyro, 3)
   # eq. (5), physically exact: the IMU's specific force plus gravity.
-  u_world = jnp.einsum("...ij,...j->...i", R, acc) + jnp.asarray(G_WORLD, dtype)
-  p_b, v_b = kinematics.foot_pos_vel_body(q, qd, chain, xp=jnp)  # (..., 2, 3)
-  z_pos = -jnp.einsum("...ij,...lj->...li", R, p_b)  # eqs. (11)-(12)
-  w_x_p = jnp.cross(gyro[..., None, :], p_b)  # body-frame rate (eqs. (14)-(15))
-  z_vel = -jnp.einsum("...ij,...lj->...li", R, w_x_p + v_b)
+  u_world = [a + g for a, g in zip(mv(a_b), G_WORLD)]
+  p_b, v_b = kinematics.foot_pos_vel_components(jnp, comp(q, 6), comp(qd, 6), chain)
+  z_pos, z_vel = [], []
+  for leg in range(2):
+    z_pos.append([-c for c in mv(p_b[leg])])  # eqs. (11)-(12)
+    wxp = kinematics._cross(w_b, p_b[leg])  # body-frame rate (eqs. (14)-(15))
+    z_vel.append([-c for c in mv(kinematics._vadd(wxp, v_b[leg]))])
+  u_world, z_pos, z_vel = kinematics.materialize(jnp, (u_world, z_pos, z_vel))
+  like = acc[..., 0]
+  u_world = kinematics._stack(jnp, u_world, like)
+  z_pos = jnp.stack([kinematics._stack(jnp, z, like) for z in z_pos], axis=-2)
+  z_vel = jnp.stack([kinematics._stack(jnp, z, like) for z in z_vel], axis=-2)
   trust = contact
   steps = jnp.moveaxis(_steps_since_touchdown(jnp.moveaxis(contact, -1, -2)), -2, -1)
   ramp = jnp.where(params.ramp_s > 0,

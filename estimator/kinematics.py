@@ -119,43 +119,136 @@ def default_chain() -> LegChain:
   return chain_from_model(biped_model.load_model())
 
 
+# The chain is evaluated on lists of components (each a Python float or an array (...)), so
+# that every operation is elementwise over the batch and the constant zeros and ones of the
+# MJCF's axes and frames drop out symbolically. XLA runs such code as a few fused loops; the
+# same chain written with (..., 3, 3) matrix products was ~10x slower on CPU.
+
+def _is(a, v):
+  return isinstance(a, float) and a == v
+
+
+def _mul(a, b):
+  if _is(a, 0.0) or _is(b, 0.0):
+    return 0.0
+  if _is(a, 1.0):
+    return b
+  if _is(b, 1.0):
+    return a
+  return a * b
+
+
+def _add(*terms):
+  out = 0.0
+  for t in terms:
+    if _is(t, 0.0):
+      continue
+    out = t if _is(out, 0.0) else out + t
+  return out
+
+
+def _neg(a):
+  return 0.0 if _is(a, 0.0) else -a
+
+
+def _mv(M, v):
+  return [_add(*[_mul(M[i][j], v[j]) for j in range(3)]) for i in range(3)]
+
+
+def _mm(M, N):
+  return [[_add(*[_mul(M[i][k], N[k][j]) for k in range(3)]) for j in range(3)] for i in range(3)]
+
+
+def _vadd(a, b):
+  return [_add(x, y) for x, y in zip(a, b)]
+
+
+def _vsub(a, b):
+  return [_add(x, _neg(y)) for x, y in zip(a, b)]
+
+
+def _cross(a, b):
+  return [_add(_mul(a[1], b[2]), _neg(_mul(a[2], b[1]))),
+          _add(_mul(a[2], b[0]), _neg(_mul(a[0], b[2]))),
+          _add(_mul(a[0], b[1]), _neg(_mul(a[1], b[0])))]
+
+
+def _const(a):
+  a = np.asarray(a, np.float64)
+  return [float(x) for x in a] if a.ndim == 1 else [[float(x) for x in r] for r in a]
+
+
+def _sincos(xp, a):
+  """sin, cos; in float32 JAX a polynomial (Taylor to degree 17/18 after reduction to [-pi, pi],
+  error < 2e-7 for |a| <= pi, ~10x faster than XLA CPU's sin/cos, which dominated the measurement model)."""
+  if xp is np or a.dtype != np.float32:
+    return xp.sin(a), xp.cos(a)
+  a = a - (2 * np.pi) * xp.round(a * (1 / (2 * np.pi)))
+  x2 = a * a
+  s = 1.0 / 355687428096000.0  # 1/17!
+  for n in (15, 13, 11, 9, 7, 5, 3):
+    s = s * (-x2) + 1.0 / float(np.prod(np.arange(1, n + 1)))
+  s = (s * (-x2) + 1.0) * a
+  c = 1.0 / 6402373705728000.0  # 1/18!, Horner in -x^2
+  for n in (16, 14, 12, 10, 8, 6, 4, 2):
+    c = c * (-x2) + 1.0 / float(np.prod(np.arange(1, n + 1)))
+  c = c * (-x2) + 1.0
+  return s, c
+
+
 def _axis_rot(xp, axis: np.ndarray, angle):
-  """Rodrigues: rotation by ``angle`` (...,) about the unit ``axis`` (3,) -> (..., 3, 3)."""
-  c = xp.cos(angle)[..., None, None]
-  s = xp.sin(angle)[..., None, None]
-  k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-  return c * np.eye(3) + s * k + (1.0 - c) * np.outer(axis, axis)
+  """Rodrigues: rotation by ``angle`` (...) about the unit ``axis`` (3,), as 3x3 components."""
+  s, c = _sincos(xp, angle)
+  a = [float(x) for x in axis]
+  k = [[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]]
+  coord = [i for i in range(3) if abs(a[i]) == 1.0]
+  if coord:  # a coordinate axis: the exact rotation, its ones and zeros kept symbolic
+    i = coord[0]
+    out = [[(1.0 if r == cc else 0.0) if (r == i or cc == i) else (c if r == cc else 0.0)
+            for cc in range(3)] for r in range(3)]
+    for r in range(3):
+      for cc in range(3):
+        if k[r][cc] != 0.0:
+          out[r][cc] = s if k[r][cc] > 0 else -s
+    return out
+  one_c = 1.0 - c
+  return [[_add(c if r == cc else 0.0, _mul(k[r][cc], s), _mul(a[r] * a[cc], one_c))
+           for cc in range(3)] for r in range(3)]
 
 
-def _leg_frames(xp, chain: LegChain, q, leg: int):
-  """Foot position, joint anchors and axes of one leg in the IMU frame.
+def _leg_components(xp, chain: LegChain, q, leg: int):
+  """Foot position, joint anchors and axes of one leg in the IMU frame, as components.
 
-  q: (..., 6). Returns p_foot (..., 3), anchors (..., 3, 3), axes (..., 3, 3) (joint-major).
+  q: (..., 6). Returns p_foot [3], anchors [3 joints][3], axes [3 joints][3].
   """
-  dtype = q.dtype
-  rot = xp.broadcast_to(xp.asarray(np.eye(3), dtype=dtype), q.shape[:-1] + (3, 3))
-  pos = xp.zeros(q.shape[:-1] + (3,), dtype=dtype)
+  rot = _const(np.eye(3))
+  pos = [0.0, 0.0, 0.0]
   anchors, axes = [], []
   for k in range(3):
-    pos = pos + xp.einsum("...ij,j->...i", rot, xp.asarray(chain.body_pos[leg, k], dtype=dtype))
-    rot = xp.einsum("...ij,jk->...ik", rot, xp.asarray(chain.body_rot[leg, k], dtype=dtype))
-    jpos = xp.asarray(chain.jnt_pos[leg, k], dtype=dtype)
-    anchor = pos + xp.einsum("...ij,j->...i", rot, jpos)
-    axis_w = xp.einsum("...ij,j->...i", rot, xp.asarray(chain.jnt_axis[leg, k], dtype=dtype))
-    r_j = _axis_rot(xp, chain.jnt_axis[leg, k], q[..., int(chain.jnt_index[leg, k])])
-    rot = xp.einsum("...ij,...jk->...ik", rot, r_j)
-    pos = anchor - xp.einsum("...ij,j->...i", rot, jpos)  # rotate about the anchor
+    pos = _vadd(pos, _mv(rot, _const(chain.body_pos[leg, k])))
+    rot = _mm(rot, _const(chain.body_rot[leg, k]))
+    jpos = _const(chain.jnt_pos[leg, k])
+    anchor = _vadd(pos, _mv(rot, jpos))
+    axes.append(_mv(rot, _const(chain.jnt_axis[leg, k])))
+    rot = _mm(rot, _axis_rot(xp, chain.jnt_axis[leg, k], q[..., int(chain.jnt_index[leg, k])]))
+    pos = _vsub(anchor, _mv(rot, jpos))  # rotate about the anchor
     anchors.append(anchor)
-    axes.append(axis_w)
-  p_foot = pos + xp.einsum("...ij,j->...i", rot, xp.asarray(chain.site_pos[leg], dtype=dtype))
-  return p_foot, xp.stack(anchors, axis=-2), xp.stack(axes, axis=-2)
+  p_foot = _vadd(pos, _mv(rot, _const(chain.site_pos[leg])))
+  return p_foot, anchors, axes
+
+
+def _stack(xp, comps, like):
+  """Components (floats or arrays shaped like ``like``) -> array (..., n)."""
+  return xp.stack([xp.broadcast_to(xp.asarray(c, like.dtype), like.shape) for c in comps], axis=-1)
 
 
 def foot_pos_body(q, chain: LegChain | None = None, xp=None):
   """Foot sphere centres in the base/IMU frame. q: (..., 6) -> (..., 2, 3) (L, R), metres."""
   xp = xp or _namespace(q)
   chain = chain or default_chain()
-  return xp.stack([_leg_frames(xp, chain, q, leg)[0] for leg in range(N_LEGS)], axis=-2)
+  like = q[..., 0]
+  return xp.stack([_stack(xp, _leg_components(xp, chain, q, leg)[0], like)
+                   for leg in range(N_LEGS)], axis=-2)
 
 
 def foot_jacobian_body(q, chain: LegChain | None = None, xp=None):
@@ -163,15 +256,54 @@ def foot_jacobian_body(q, chain: LegChain | None = None, xp=None):
   own three columns. Column j is ``a_j x (p_foot - o_j)`` (revolute joint)."""
   xp = xp or _namespace(q)
   chain = chain or default_chain()
+  like = q[..., 0]
   legs = []
   for leg in range(N_LEGS):
-    p, anchors, axes = _leg_frames(xp, chain, q, leg)
-    cols = xp.cross(axes, p[..., None, :] - anchors)  # (..., 3 joints, 3)
-    full = [xp.zeros(q.shape[:-1] + (3,), dtype=q.dtype)] * N_JOINTS
+    p, anchors, axes = _leg_components(xp, chain, q, leg)
+    full = [[0.0] * N_JOINTS for _ in range(3)]
     for k in range(3):
-      full[int(chain.jnt_index[leg, k])] = cols[..., k, :]
-    legs.append(xp.stack(full, axis=-1))
+      col = _cross(axes[k], _vsub(p, anchors[k]))
+      for i in range(3):
+        full[i][int(chain.jnt_index[leg, k])] = col[i]
+    legs.append(xp.stack([_stack(xp, row, like) for row in full], axis=-2))
   return xp.stack(legs, axis=-3)
+
+
+def foot_pos_vel_components(xp, q, qd, chain: LegChain | None = None):
+  """Like :func:`foot_pos_vel_body` on component lists: q, qd are 6 arrays each (JOINTS order);
+  returns p[leg][3], v[leg][3] (floats or arrays)."""
+  chain = chain or default_chain()
+  qv = _Components(q)
+  ps, vs = [], []
+  for leg in range(N_LEGS):
+    p, anchors, axes = _leg_components(xp, chain, qv, leg)
+    v = [0.0, 0.0, 0.0]
+    for k in range(3):
+      col = _cross(axes[k], _vsub(p, anchors[k]))
+      qdk = qd[int(chain.jnt_index[leg, k])]
+      v = _vadd(v, [_mul(ci, qdk) for ci in col])
+    ps.append(p)
+    vs.append(v)
+  return ps, vs
+
+
+class _Components:
+  """Lets ``q[..., j]`` read component j of a list (the chain code indexes q that way)."""
+
+  def __init__(self, comps):
+    self.comps = comps
+
+  def __getitem__(self, idx):
+    return self.comps[idx[-1]]
+
+
+def materialize(xp, comps):
+  """An optimisation barrier on the array components (JAX only): XLA otherwise fuses a long
+  elementwise chain into every stacked output and evaluates it once per output component."""
+  if xp is np:
+    return comps
+  import jax  # pylint: disable=g-import-not-at-top
+  return jax.lax.optimization_barrier(comps)
 
 
 def foot_pos_vel_body(q, qd, chain: LegChain | None = None, xp=None):
@@ -181,15 +313,12 @@ def foot_pos_vel_body(q, qd, chain: LegChain | None = None, xp=None):
   ``v_foot_body = J(q) qd`` (the report's ^B P and ^B V of eqs. (10)-(15)).
   """
   xp = xp or _namespace(q)
-  chain = chain or default_chain()
-  ps, vs = [], []
-  for leg in range(N_LEGS):
-    p, anchors, axes = _leg_frames(xp, chain, q, leg)
-    cols = xp.cross(axes, p[..., None, :] - anchors)  # (..., 3, 3)
-    qd_leg = xp.stack([qd[..., int(chain.jnt_index[leg, k])] for k in range(3)], axis=-1)
-    ps.append(p)
-    vs.append(xp.einsum("...ki,...k->...i", cols, qd_leg))
-  return xp.stack(ps, axis=-2), xp.stack(vs, axis=-2)
+  like = q[..., 0]
+  ps, vs = foot_pos_vel_components(xp, [q[..., j] for j in range(N_JOINTS)],
+                                   [qd[..., j] for j in range(N_JOINTS)], chain)
+  ps, vs = materialize(xp, (ps, vs))
+  return (xp.stack([_stack(xp, p, like) for p in ps], axis=-2),
+          xp.stack([_stack(xp, v, like) for v in vs], axis=-2))
 
 
 def _namespace(x):
