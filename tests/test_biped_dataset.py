@@ -144,7 +144,5 @@ def test_iter_chunks_covers_every_trajectory(tmp_path):
 
 def test_example_dataset_loads():
   p = os.path.join(os.path.dirname(__file__), "..", "examples", "biped_small.h5")
-  if not os.path.exists(p):
-    pytest.skip("examples/biped_small.h5 not generated yet")
   b = data.load(p)
   assert b.has_truth and len(b.names) >= 2 and os.path.getsize(p) <= 5 * 2 ** 20

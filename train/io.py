@@ -28,6 +28,16 @@ def _jsonable(x):
   return x
 
 
+def default_mode() -> int:
+  """The permission bits a plain ``open()`` would give a new file (0o666 minus the umask).
+
+  ``tempfile.mkstemp`` creates files 0o600; files renamed into place get these instead.
+  """
+  um = os.umask(0)
+  os.umask(um)
+  return 0o666 & ~um
+
+
 def write_json(path: str, obj: Any) -> None:
   """Write JSON atomically (temp file in the same folder, then rename)."""
   d = os.path.dirname(os.path.abspath(path))
@@ -37,6 +47,7 @@ def write_json(path: str, obj: Any) -> None:
       json.dump(_jsonable(obj), f, indent=2, sort_keys=True)
       f.flush()
       os.fsync(f.fileno())
+    os.chmod(tmp, default_mode())
     os.replace(tmp, path)
   except BaseException:
     if os.path.exists(tmp):

@@ -137,6 +137,8 @@ class Writer:
   def close(self) -> str:
     if not self._closed:
       self.f.close()
+      from train.io import default_mode  # pylint: disable=g-import-not-at-top
+      os.chmod(self.tmp, default_mode())
       os.replace(self.tmp, self.path)
       self._closed = True
     return self.path
