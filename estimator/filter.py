@@ -411,13 +411,32 @@ def batch_dt(batch) -> float:
 
 
 def run_filter(params: FilterParams, batch, dtype=jnp.float32, return_cov: bool = False,
-               unroll: int = 1) -> Estimates:
+               unroll: int = 1, shard: Optional[bool] = None) -> Estimates:
   """``jit(vmap(lax.scan))`` of the filter over a padded Batch (B, T, ...); pure in its arrays.
 
   float64 needs ``with jax.enable_x64(True):`` around the call (and the params).
+  ``shard`` (default: when there are several devices) splits the batch over ``jax.devices()``
+  (trajectories are independent: no communication); B is padded to a multiple of the device
+  count with masked copies, which are dropped from the result.
   """
   dtype = jnp.dtype(dtype)
   if dtype == jnp.float64 and not jax.config.jax_enable_x64:
     raise ValueError("run_filter(dtype=float64) needs 64-bit JAX: call it inside "
                      "`with jax.enable_x64(True):`")
-  return _run(params, sensor_arrays(batch), batch_dt(batch), return_cov, dtype, unroll)
+  arrays = sensor_arrays(batch)
+  devices = jax.devices()
+  if shard is None:
+    shard = len(devices) > 1
+  B = int(np.shape(arrays["mask"])[0])
+  if shard and len(devices) > 1:
+    pad = (-B) % len(devices)
+    if pad:
+      arrays = {k: np.concatenate([np.asarray(v), np.repeat(np.asarray(v)[-1:], pad, 0)])
+                for k, v in arrays.items()}
+      arrays["mask"][B:] = False
+    mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
+    spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+    arrays = jax.device_put(arrays, spec)
+    est = _run(params, arrays, batch_dt(batch), return_cov, dtype, unroll)
+    return jax.tree_util.tree_map(lambda a: a[:B], est)
+  return _run(params, arrays, batch_dt(batch), return_cov, dtype, unroll)

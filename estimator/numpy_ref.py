@@ -159,6 +159,93 @@ def filter_reference(params, traj: Dict[str, np.ndarray], dt: float = 1e-3,
   return dict(x=xs, P=Ps, nis=nis, nis_dof=dof, loglik=ll)
 
 
+def dense_posterior_mean(params, inputs: Dict[str, np.ndarray], x0: np.ndarray, P0: np.ndarray):
+  """E[x_k | all z] for one trajectory by dense Gaussian conditioning (the smoother's oracle).
+
+  Unknowns X = (x_-1, x_0, ..., x_T-1): prior x_-1 ~ N(x0, P0), x_k = A x_k-1 + B u_k + w_k
+  (Q_k), z_k = H x_k + v_k (R_k), with the same A, B, Q, H, R, z as :func:`filter_reference`
+  (every step predicted and updated). Solves the (12 (T+1))^2 information system.
+  """
+  p = params_dict(params)
+  u, zp, zv, tr, zh = (np.asarray(inputs[k], np.float64) for k in
+                       ("u_world", "z_pos", "z_vel", "trust", "z_height"))
+  dt = float(np.asarray(inputs["dt_s"]))
+  T = u.shape[0]
+  n = 12 * (T + 1)
+  Lam, eta = np.zeros((n, n)), np.zeros(n)
+  I3, Z3 = np.eye(3), np.zeros((3, 3))
+  H = np.block([[I3, Z3, -I3, Z3], [I3, Z3, Z3, -I3], [Z3, I3, Z3, Z3], [Z3, I3, Z3, Z3],
+                [np.zeros((1, 6)), np.array([[0, 0, 1]]), np.zeros((1, 3))],
+                [np.zeros((1, 9)), np.array([[0, 0, 1]])]])
+  A = np.eye(12)
+  A[0:3, 3:6] = dt * I3
+  B = np.vstack([0.5 * dt * dt * I3, dt * I3, Z3, Z3])
+  P0i = np.linalg.inv(P0)
+  Lam[:12, :12] += P0i
+  eta[:12] += P0i @ x0
+  for k in range(T):
+    g = 1.0 + (1.0 - tr[k]) * p["swing_scale"]
+    Qi = np.diag(1.0 / (dt * np.concatenate([np.full(3, p["q_pos"]), np.full(3, p["q_vel"]),
+                                             np.full(3, p["q_foot_l"] * g[0]),
+                                             np.full(3, p["q_foot_r"] * g[1])])))
+    a, b = slice(12 * k, 12 * k + 12), slice(12 * k + 12, 12 * k + 24)
+    M = np.hstack([-A, np.eye(12)])  # x_k - A x_k-1
+    idx = np.r_[12 * k:12 * k + 24]
+    Lam[np.ix_(idx, idx)] += M.T @ Qi @ M
+    eta[idx] += M.T @ Qi @ (B @ u[k])
+    del a
+    z = np.concatenate([zp[k, 0], zp[k, 1], zv[k, 0], zv[k, 1], zh[k]])
+    r = np.concatenate([np.full(3, p["r_pos"] * g[0]), np.full(3, p["r_pos"] * g[1]),
+                        np.full(3, p["r_vel"] * g[0]), np.full(3, p["r_vel"] * g[1]),
+                        [p["r_height_l"] * g[0], p["r_height_r"] * g[1]]])
+    Lam[b, b] += H.T @ np.diag(1.0 / r) @ H
+    eta[b] += H.T @ (z / r)
+  X = np.linalg.solve(Lam, eta).reshape(T + 1, 12)
+  return X[1:]
+
+
+def simulate_linear_gaussian(params, n_runs: int, T: int, seed: int, dt: float = 1e-3):
+  """Truth and measurements drawn from exactly the model the filter assumes (eqs. (8), (18),
+  (26), (27)) with a walking contact pattern (150-step stances, 10-step double support).
+
+  Returns dict: inputs (the fields of ``estimator.filter.Inputs``, leading N), x0 (12,) and
+  P0 (12, 12) of the prior the truth is drawn from, truth (N, T, 12).
+  """
+  p = params_dict(params)
+  rng = np.random.default_rng(seed)
+  t = np.arange(T)
+  contact = np.stack([(t // 150) % 2 == 0, (t // 150) % 2 == 1], -1).astype(float)
+  contact[(t % 150) < 10] = 1.0  # double support at each switch
+  gate = 1.0 + (1.0 - contact) * p["swing_scale"]
+  u = rng.normal(0, 2.0, (n_runs, T, 3))
+  P0 = np.diag(np.repeat([p["p0_pos"], p["p0_vel"], p["p0_foot"], p["p0_foot"]], 3))
+  x_hat0 = np.concatenate([[0, 0, 0.6], [0, 0, 0], [0, 0.1, 0.03], [0, -0.1, 0.03]])
+  x = x_hat0 + rng.multivariate_normal(np.zeros(12), P0, n_runs)
+  truth = np.zeros((n_runs, T, 12))
+  z_pos = np.zeros((n_runs, T, 2, 3))
+  z_vel = np.zeros((n_runs, T, 2, 3))
+  z_h = np.zeros((n_runs, T, 2))
+  for k in range(T):
+    q = dt * np.concatenate([np.full(3, p["q_pos"]), np.full(3, p["q_vel"]),
+                             np.full(3, p["q_foot_l"] * gate[k, 0]), np.full(3, p["q_foot_r"] * gate[k, 1])])
+    x[:, 0:3] += dt * x[:, 3:6] + 0.5 * dt * dt * u[:, k]
+    x[:, 3:6] += dt * u[:, k]
+    x += rng.normal(size=x.shape) * np.sqrt(q)
+    truth[:, k] = x
+    for leg in range(2):
+      foot = x[:, 6 + 3 * leg:9 + 3 * leg]
+      z_pos[:, k, leg] = x[:, 0:3] - foot + rng.normal(size=(n_runs, 3)) * np.sqrt(p["r_pos"] * gate[k, leg])
+      z_vel[:, k, leg] = x[:, 3:6] + rng.normal(size=(n_runs, 3)) * np.sqrt(p["r_vel"] * gate[k, leg])
+      r_h = p["r_height_l" if leg == 0 else "r_height_r"] * gate[k, leg]
+      z_h[:, k, leg] = foot[:, 2] + rng.normal(size=n_runs) * np.sqrt(r_h)  # eq. (16)
+  inputs = dict(dt_s=np.full(n_runs, dt), valid=np.ones((n_runs, T), bool),
+                predict=np.ones((n_runs, T), bool), update=np.ones((n_runs, T), bool),
+                u_world=u, z_pos=z_pos, z_vel=z_vel,
+                trust=np.broadcast_to(contact, (n_runs, T, 2)).copy(), z_height=z_h)
+  return dict(inputs=inputs, x0=x_hat0, P0=P0, truth=truth)
+
+
+
 # ----------------------------------------------------------------------------------------------
 # Synthetic, kinematically consistent walking data.
 

@@ -163,41 +163,8 @@ def test_decimation_bug_costs_velocity_accuracy():
 # ---- consistency on the filter's own linear-Gaussian model --------------------------------------
 
 def _simulate_lg(params, n_runs, T, seed):
-  """Truth and measurements drawn from exactly the model the filter assumes (eqs. (8), (18),
-  (26), (27)) with a walking contact pattern; returns (Inputs, x0, P0, truth (N, T, 12))."""
-  p = nr.params_dict(params)
-  rng = np.random.default_rng(seed)
-  dt = 1e-3
-  t = np.arange(T)
-  contact = np.stack([(t // 150) % 2 == 0, (t // 150) % 2 == 1], -1).astype(float)
-  contact[(t % 150) < 10] = 1.0  # double support at each switch
-  gate = 1.0 + (1.0 - contact) * p["swing_scale"]
-  u = rng.normal(0, 2.0, (n_runs, T, 3))
-  P0 = np.diag(np.repeat([p["p0_pos"], p["p0_vel"], p["p0_foot"], p["p0_foot"]], 3))
-  x_hat0 = np.concatenate([[0, 0, 0.6], [0, 0, 0], [0, 0.1, 0.03], [0, -0.1, 0.03]])
-  x = x_hat0 + rng.multivariate_normal(np.zeros(12), P0, n_runs)
-  truth = np.zeros((n_runs, T, 12))
-  z_pos = np.zeros((n_runs, T, 2, 3))
-  z_vel = np.zeros((n_runs, T, 2, 3))
-  z_h = np.zeros((n_runs, T, 2))
-  for k in range(T):
-    q = dt * np.concatenate([np.full(3, p["q_pos"]), np.full(3, p["q_vel"]),
-                             np.full(3, p["q_foot_l"] * gate[k, 0]), np.full(3, p["q_foot_r"] * gate[k, 1])])
-    x[:, 0:3] += dt * x[:, 3:6] + 0.5 * dt * dt * u[:, k]
-    x[:, 3:6] += dt * u[:, k]
-    x += rng.normal(size=x.shape) * np.sqrt(q)
-    truth[:, k] = x
-    for leg in range(2):
-      foot = x[:, 6 + 3 * leg:9 + 3 * leg]
-      z_pos[:, k, leg] = x[:, 0:3] - foot + rng.normal(size=(n_runs, 3)) * np.sqrt(p["r_pos"] * gate[k, leg])
-      z_vel[:, k, leg] = x[:, 3:6] + rng.normal(size=(n_runs, 3)) * np.sqrt(p["r_vel"] * gate[k, leg])
-      r_h = p["r_height_l" if leg == 0 else "r_height_r"] * gate[k, leg]
-      z_h[:, k, leg] = foot[:, 2] + rng.normal(size=n_runs) * np.sqrt(r_h)  # eq. (16)
-  inputs = F.Inputs(dt_s=np.full(n_runs, dt), valid=np.ones((n_runs, T), bool),
-                    predict=np.ones((n_runs, T), bool), update=np.ones((n_runs, T), bool),
-                    u_world=u, z_pos=z_pos, z_vel=z_vel,
-                    trust=np.broadcast_to(contact, (n_runs, T, 2)).copy(), z_height=z_h)
-  return inputs, x_hat0, P0, truth
+  sim = nr.simulate_linear_gaussian(params, n_runs, T, seed)
+  return F.Inputs(**sim["inputs"]), sim["x0"], sim["P0"], sim["truth"]
 
 
 def test_filter_is_consistent_on_a_linear_gaussian_model():
