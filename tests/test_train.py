@@ -203,3 +203,25 @@ def test_sac_run_writes_a_complete_folder(tmp_path):
   algo, cfg2, *_ , params, step = evaluate.load_run(res.run_dir)
   assert algo == "sac" and cfg2 == cfg and step == steps[-1]
   assert res.eval["episodes"] == 16
+  _assert_export_matches(res.run_dir, "last")
+
+
+def _assert_export_matches(run_dir, which):
+  """The NumPy export gives the JAX policy's deterministic action to 1e-5."""
+  from train import export
+  import mjx_envs
+  algo, cfg, env_name, over, params, _ = evaluate.load_run(run_dir, which)
+  env = mjx_envs.make(env_name, **over)
+  pol = policies.make_policy(algo, cfg, env.observation_size, env.action_size, params)
+  obs = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), 256)).obs
+  obs = obs * np.linspace(0.5, 3.0, 256)[:, None]  # also off the training distribution
+  a_jax = np.asarray(jax.jit(pol)(obs, jax.random.PRNGKey(0))[0])
+  path = export.export_run(run_dir, checkpoint=which)
+  a_np = export.numpy_policy(export.load(path))(np.asarray(obs))
+  assert a_np.shape == a_jax.shape and np.abs(a_jax).max() > 0.05
+  np.testing.assert_allclose(a_np, a_jax, atol=1e-5)
+
+
+def test_numpy_export_gives_the_same_actions(tiny_run):
+  _, res = tiny_run
+  _assert_export_matches(res.run_dir, str(res.eval["checkpoint_step"]))
