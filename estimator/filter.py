@@ -12,7 +12,12 @@ Physically exact where the report is loose (each marked at the line):
 * eq. (9): ``B``'s position block is ``dt^2/2 I`` (the report's ``I_3`` is dimensionally wrong);
 * eqs. (14)-(15): the angular velocity in ``omega x p_foot_body`` is the *body-frame* gyro rate;
 * eq. (19): its second row is ``-R p_r`` (the report repeats ``p_l``);
-* eq. (17): ``h`` is this model's foot-sphere radius (0.03 m), not the report's URDF value.
+* eq. (17): ``h`` is this model's foot-sphere radius (0.03 m), not the report's URDF value;
+* eqs. (6)-(7), (13)-(15): the foot is a sphere of radius r that *rolls*: its contact point is
+  at rest, its centre (the kinematic foot point) moves at ``w_shank x (r e_z)``. With
+  ``roll_radius_m = r`` that velocity is added to the leg-odometry rows and to the stance
+  feet's prediction (a known input); ``roll_radius_m = 0`` is the report's fixed point foot.
+  On the recorded walks this is a ~10 % velocity scale bias in x (measured, notes/issue5.md).
 
 Structure, the lever for speed: with a diagonal R (eq. 27), a diagonal Q (eq. 26) and every H
 row (eq. 20) touching one world axis only, the 12x12 covariance stays block-diagonal *by axis*
@@ -70,6 +75,7 @@ class FilterParams:
   p0_pos: jax.Array       # initial variances: base position (m^2) ...
   p0_vel: jax.Array       # ... base velocity ((m/s)^2) ...
   p0_foot: jax.Array      # ... feet (m^2)
+  roll_radius_m: jax.Array  # rolling foot-sphere radius (0: the report's fixed point foot)
   decimation: int = flax.struct.field(pytree_node=False, default=1)
   # "update": predict every step, measurement update only every `decimation` steps (the
   # issue's reading of report §1.3.2); "filter_dt": the whole filter only every `decimation`
@@ -97,7 +103,7 @@ def report_defaults(**overrides) -> FilterParams:
   """
   kw = dict(q_pos=1.0, q_vel=9.8, q_foot_l=0.002, q_foot_r=0.002, r_pos=0.001, r_vel=0.1,
             r_height_l=0.01, r_height_r=0.01, foot_height_m=0.03, swing_scale=1e4, ramp_s=0.0,
-            force_full_n=0.0, p0_pos=1e-4, p0_vel=0.01, p0_foot=1e-4)
+            force_full_n=0.0, p0_pos=1e-4, p0_vel=0.01, p0_foot=1e-4, roll_radius_m=0.0)
   kw.update(overrides)
   return _make(**kw)
 
@@ -110,7 +116,7 @@ def cheetah_defaults(**overrides) -> FilterParams:
   kw = dict(q_pos=0.02 / 20.0, q_vel=9.8 * 0.02 / 20.0, q_foot_l=0.002, q_foot_r=0.002,
             r_pos=0.001, r_vel=0.1, r_height_l=0.001, r_height_r=0.001, foot_height_m=0.03,
             swing_scale=100.0, ramp_s=0.06, force_full_n=0.0, p0_pos=1e-4, p0_vel=0.01,
-            p0_foot=1e-4)
+            p0_foot=1e-4, roll_radius_m=0.0)
   kw.update(overrides)
   return _make(**kw)
 
@@ -127,6 +133,7 @@ class Inputs(NamedTuple):
     z_pos: (T, 2, 3) eqs. (11)-(12) ``-R p_foot_body`` = p - p_foot, world, m.
     z_vel: (T, 2, 3) eqs. (14)-(15) ``-R (w x p_foot_body + v_foot_body)``, world, m/s.
     trust: (T, 2) foot trust in [0, 1] (0 in the air).
+    u_foot: (T, 2, 3) known foot-point velocity (the rolling sphere's centre), world, m/s.
     z_height: (T, 2) eq. (16) foot-height pseudo-measurement (``h`` of eq. (17) for a real
       robot on flat ground; a field so that a simulation can feed drawn values).
   """
@@ -139,6 +146,7 @@ class Inputs(NamedTuple):
   z_vel: jax.Array
   trust: jax.Array
   z_height: jax.Array
+  u_foot: Optional[jax.Array] = None
 
 
 class Estimates(NamedTuple):
@@ -208,17 +216,24 @@ def make_inputs(params: FilterParams, batch, dtype=jnp.float32, chain=None) -> I
   a_b, w_b = comp(acc, 3), comp(gyro, 3)
   # eq. (5), physically exact: the IMU's specific force plus gravity.
   u_world = [a + g for a, g in zip(mv(a_b), G_WORLD)]
-  p_b, v_b = kinematics.foot_pos_vel_components(jnp, comp(q, 6), comp(qd, 6), chain)
-  z_pos, z_vel = [], []
+  p_b, v_b, w_rel = kinematics.foot_pos_vel_components(jnp, comp(q, 6), comp(qd, 6), chain,
+                                                       omega=True)
+  r_roll = jnp.asarray(params.roll_radius_m, dtype)
+  z_pos, z_vel, u_foot = [], [], []
   for leg in range(2):
     z_pos.append([-c for c in mv(p_b[leg])])  # eqs. (11)-(12)
     wxp = kinematics._cross(w_b, p_b[leg])  # body-frame rate (eqs. (14)-(15))
-    z_vel.append([-c for c in mv(kinematics._vadd(wxp, v_b[leg]))])
-  u_world, z_pos, z_vel = kinematics.materialize(jnp, (u_world, z_pos, z_vel))
+    # rolling sphere: centre velocity w_shank,world x (r e_z) = r (w_y, -w_x, 0)
+    w_shank = mv(kinematics._vadd(w_b, w_rel[leg]))
+    roll = [r_roll * w_shank[1], -r_roll * w_shank[0], 0.0 * w_shank[2]]
+    u_foot.append(roll)
+    z_vel.append([-c + rc for c, rc in zip(mv(kinematics._vadd(wxp, v_b[leg])), roll)])
+  u_world, z_pos, z_vel, u_foot = kinematics.materialize(jnp, (u_world, z_pos, z_vel, u_foot))
   like = acc[..., 0]
   u_world = kinematics._stack(jnp, u_world, like)
   z_pos = jnp.stack([kinematics._stack(jnp, z, like) for z in z_pos], axis=-2)
   z_vel = jnp.stack([kinematics._stack(jnp, z, like) for z in z_vel], axis=-2)
+  u_foot = jnp.stack([kinematics._stack(jnp, z, like) for z in u_foot], axis=-2)
   trust = contact
   steps = jnp.moveaxis(_steps_since_touchdown(jnp.moveaxis(contact, -1, -2)), -2, -1)
   ramp = jnp.where(params.ramp_s > 0,
@@ -237,7 +252,8 @@ def make_inputs(params: FilterParams, batch, dtype=jnp.float32, chain=None) -> I
   lead = mask.shape[:-1]
   return Inputs(dt_s=jnp.full(lead, dt, dtype), valid=mask, predict=predict, update=update,
                 u_world=u_world, z_pos=z_pos, z_vel=z_vel, trust=trust,
-                z_height=jnp.broadcast_to(jnp.asarray(params.foot_height_m, dtype), trust.shape))
+                z_height=jnp.broadcast_to(jnp.asarray(params.foot_height_m, dtype), trust.shape),
+                u_foot=u_foot)
 
 
 def initial_state(params: FilterParams, inputs: Inputs):
@@ -295,13 +311,14 @@ def _joseph_update(x, P, i, j, z, r, active):
 def _step(params: FilterParams, carry, inp):
   """One filter step for one trajectory. carry: x (3, 4), P (3, 4, 4) per axis."""
   x, P = carry
-  dt_s, valid, do_pred, do_upd, u, z_pos, z_vel, trust, z_h = inp
+  dt_s, valid, do_pred, do_upd, u, z_pos, z_vel, trust, z_h, u_foot = inp
   dtype = x.dtype
   one = jnp.ones((), dtype)
   gate = one + (one - trust) * params.swing_scale  # (2,) variance inflation of each foot
   # ---- prediction, eqs. (21)-(22) with A, B of eq. (9) -----------------------------------
   dtp = jnp.where(do_pred & valid, dt_s, 0.0)
   xp = x.at[:, 0].add(dtp * x[:, 1] + 0.5 * dtp * dtp * u).at[:, 1].add(dtp * u)  # B: dt^2/2, dt
+  xp = xp.at[:, 2:4].add(dtp * jnp.swapaxes(u_foot, 0, 1))  # rolling feet (0 for a point foot)
   # A P A^T for A = [[1, dt], [0, 1]] on the (p, v) pair of each axis
   Pp = P.at[:, 0, :].add(dtp * P[:, 1, :])
   Pp = Pp.at[:, :, 0].add(dtp * Pp[:, :, 1])
@@ -361,7 +378,8 @@ def filter_trajectory(params: FilterParams, inputs: Inputs, return_cov: bool = F
   """The filter over one trajectory's :class:`Inputs` (no batch axis): ``lax.scan`` over time."""
   x0, P0 = initial_state(params, inputs) if init is None else init
   xs = (jnp.broadcast_to(inputs.dt_s, inputs.valid.shape), inputs.valid, inputs.predict,
-        inputs.update, inputs.u_world, inputs.z_pos, inputs.z_vel, inputs.trust, inputs.z_height)
+        inputs.update, inputs.u_world, inputs.z_pos, inputs.z_vel, inputs.trust, inputs.z_height,
+        jnp.zeros_like(inputs.z_pos) if inputs.u_foot is None else inputs.u_foot)
 
   def step(carry, inp):
     carry, (x, P, nis, dof, ll) = _step(params, carry, inp)
@@ -440,3 +458,29 @@ def run_filter(params: FilterParams, batch, dtype=jnp.float32, return_cov: bool 
     est = _run(params, arrays, batch_dt(batch), return_cov, dtype, unroll)
     return jax.tree_util.tree_map(lambda a: a[:B], est)
   return _run(params, arrays, batch_dt(batch), return_cov, dtype, unroll)
+
+
+PRESETS = {"report": report_defaults, "cheetah": cheetah_defaults}
+
+
+def params_to_dict(params: FilterParams) -> dict:
+  """JSON-able dict of every field (floats, plus the static ones)."""
+  out = {k: float(np.asarray(getattr(params, k))) for k in FilterParams.__dataclass_fields__
+         if k not in ("decimation", "decimation_mode", "joseph")}
+  out.update(decimation=int(params.decimation), decimation_mode=str(params.decimation_mode),
+             joseph=bool(params.joseph))
+  return out
+
+
+def params_from_dict(d: dict) -> FilterParams:
+  """Inverse of :func:`params_to_dict`; ``{"base": "report"|"cheetah", field: value, ...}`` with
+  any subset of fields (the rest from the preset, default ``cheetah``)."""
+  d = dict(d)
+  base = d.pop("base", "cheetah")
+  if base not in PRESETS:
+    raise ValueError(f"params base={base!r}: expected one of {sorted(PRESETS)}")
+  unknown = sorted(set(d) - set(FilterParams.__dataclass_fields__))
+  if unknown:
+    raise ValueError(f"unknown filter parameter(s) {unknown}; valid: "
+                     f"{sorted(FilterParams.__dataclass_fields__)}")
+  return PRESETS[base](**d)

@@ -269,22 +269,26 @@ def foot_jacobian_body(q, chain: LegChain | None = None, xp=None):
   return xp.stack(legs, axis=-3)
 
 
-def foot_pos_vel_components(xp, q, qd, chain: LegChain | None = None):
+def foot_pos_vel_components(xp, q, qd, chain: LegChain | None = None, omega: bool = False):
   """Like :func:`foot_pos_vel_body` on component lists: q, qd are 6 arrays each (JOINTS order);
-  returns p[leg][3], v[leg][3] (floats or arrays)."""
+  returns p[leg][3], v[leg][3] (floats or arrays) and, with ``omega``, the last link's angular
+  velocity relative to the base, in the base frame, w[leg][3] (sum of axis_j qd_j)."""
   chain = chain or default_chain()
   qv = _Components(q)
-  ps, vs = [], []
+  ps, vs, ws = [], [], []
   for leg in range(N_LEGS):
     p, anchors, axes = _leg_components(xp, chain, qv, leg)
     v = [0.0, 0.0, 0.0]
+    w = [0.0, 0.0, 0.0]
     for k in range(3):
       col = _cross(axes[k], _vsub(p, anchors[k]))
       qdk = qd[int(chain.jnt_index[leg, k])]
       v = _vadd(v, [_mul(ci, qdk) for ci in col])
+      w = _vadd(w, [_mul(ai, qdk) for ai in axes[k]])
     ps.append(p)
     vs.append(v)
-  return ps, vs
+    ws.append(w)
+  return (ps, vs, ws) if omega else (ps, vs)
 
 
 class _Components:

@@ -27,7 +27,7 @@ def params_dict(params) -> Dict[str, float]:
   out = {}
   for k in ("q_pos", "q_vel", "q_foot_l", "q_foot_r", "r_pos", "r_vel", "r_height_l",
             "r_height_r", "foot_height_m", "swing_scale", "ramp_s", "force_full_n", "p0_pos",
-            "p0_vel", "p0_foot"):
+            "p0_vel", "p0_foot", "roll_radius_m"):
     out[k] = float(np.asarray(getattr(params, k)))
   out["decimation"] = int(params.decimation)
   out["decimation_mode"] = str(params.decimation_mode)
@@ -74,10 +74,31 @@ def make_inputs_reference(params, traj: Dict[str, np.ndarray], dt: float) -> Dic
   acc = np.asarray(traj["acc"], np.float64)
   gyro = np.asarray(traj["gyro"], np.float64)
   u = np.einsum("tij,tj->ti", R, acc) + G_WORLD  # eq. (5), specific force + gravity
-  pb, vb = kinematics.foot_pos_vel_body(np.asarray(traj["q"], np.float64),
-                                        np.asarray(traj["qd"], np.float64))
+  q, qd = np.asarray(traj["q"], np.float64), np.asarray(traj["qd"], np.float64)
+  pb, vb = kinematics.foot_pos_vel_body(q, qd)
   z_pos = -np.einsum("tij,tlj->tli", R, pb)
   z_vel = -np.einsum("tij,tlj->tli", R, np.cross(gyro[:, None, :], pb) + vb)
+  # rolling foot sphere: the shank's world angular velocity x (r e_z), r = roll_radius_m
+  chain = kinematics.default_chain()
+  assert np.allclose(chain.body_rot, np.eye(3)), "the reference assumes unrotated link frames"
+  u_foot = np.zeros_like(z_vel)
+  for leg in range(2):
+    w_rel = np.zeros((q.shape[0], 3))
+    for k in range(3):  # the joint axes in the base frame, from the model directly
+      j = int(chain.jnt_index[leg, k])
+      axis = chain.jnt_axis[leg, k]
+      rot = np.eye(3)
+      for kk in range(k):  # rotations of the earlier joints of this leg
+        jj = int(chain.jnt_index[leg, kk])
+        a = chain.jnt_axis[leg, kk]
+        c, s = np.cos(q[:, jj]), np.sin(q[:, jj])
+        K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+        rot = rot @ (c[:, None, None] * np.eye(3) + s[:, None, None] * K
+                     + (1 - c)[:, None, None] * np.outer(a, a))
+      w_rel += np.einsum("...ij,j->...i", rot, axis) * qd[:, j:j + 1]
+    w_world = np.einsum("tij,tj->ti", R, gyro + w_rel)
+    u_foot[:, leg] = p["roll_radius_m"] * np.cross(w_world, np.array([0.0, 0.0, 1.0]))
+  z_vel = z_vel + u_foot
   contact = np.asarray(traj["contact"], np.float64)
   T = contact.shape[0]
   trust = contact.copy()
@@ -98,7 +119,7 @@ def make_inputs_reference(params, traj: Dict[str, np.ndarray], dt: float) -> Dic
   update = mask & fresh & on_grid
   predict = mask & (on_grid if p["decimation_mode"] == "filter_dt" else True)
   return dict(u=u, z_pos=z_pos, z_vel=z_vel, trust=trust, valid=mask, update=update,
-              predict=predict, dt=dt)
+              predict=predict, dt=dt, u_foot=u_foot)
 
 
 def filter_reference(params, traj: Dict[str, np.ndarray], dt: float = 1e-3,
@@ -133,6 +154,7 @@ def filter_reference(params, traj: Dict[str, np.ndarray], dt: float = 1e-3,
                                        np.full(3, p["q_foot_l"] * gate[0]),
                                        np.full(3, p["q_foot_r"] * gate[1])]))  # eq. (26)
     x = A @ x + B @ inp["u"][t]  # eq. (21)
+    x[6:12] += dt_t * inp["u_foot"][t].reshape(6)  # rolling feet
     P = A @ P @ A.T + Q  # eq. (22)
     if inp["update"][t]:
       z = np.concatenate([inp["z_pos"][t, 0], inp["z_pos"][t, 1], inp["z_vel"][t, 0],

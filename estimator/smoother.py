@@ -46,13 +46,14 @@ def smooth_trajectory(params: F.FilterParams, inputs: F.Inputs, est: F.Estimates
 
   def back(carry, k_inputs):
     xs_next, Ps_next = carry
-    x_k, P_k, dt1, gate1, u1 = k_inputs  # dt, gate, u of step k+1
+    x_k, P_k, dt1, gate1, u1, uf1 = k_inputs  # dt, gate, u, u_foot of step k+1
     A = jnp.eye(4, dtype=dtype).at[0, 1].set(dt1)
     q = dt1 * jnp.stack([params.q_pos * one, params.q_vel * one, params.q_foot_l * gate1[0],
                          params.q_foot_r * gate1[1]])
     P_pred = jnp.einsum("ab,cbd,ed->cae", A, P_k, A) + jnp.diag(q)[None]
     x_pred = jnp.einsum("ab,cb->ca", A, x_k)
     x_pred = x_pred.at[:, 0].add(0.5 * dt1 * dt1 * u1).at[:, 1].add(dt1 * u1)
+    x_pred = x_pred.at[:, 2:4].add(dt1 * jnp.swapaxes(uf1, 0, 1))
     # G^T = P_pred^{-1} A P_k (P_pred symmetric positive definite)
     AP = jnp.einsum("ab,cbd->cad", A, P_k)
     Gt = jnp.linalg.solve(P_pred, AP)
@@ -63,7 +64,8 @@ def smooth_trajectory(params: F.FilterParams, inputs: F.Inputs, est: F.Estimates
     return (xs, Ps), (xs, Ps)
 
   xs_last, Ps_last = x_f[-1], P_f[-1]
-  seq = (x_f[:-1], P_f[:-1], dt[1:], gate[1:], inputs.u_world[1:])
+  u_foot = jnp.zeros_like(inputs.z_pos) if inputs.u_foot is None else inputs.u_foot
+  seq = (x_f[:-1], P_f[:-1], dt[1:], gate[1:], inputs.u_world[1:], u_foot[1:])
   _, (xs, Ps) = jax.lax.scan(back, (xs_last, Ps_last), seq, reverse=True)
   xs = jnp.concatenate([xs, xs_last[None]], 0)
   Ps = jnp.concatenate([Ps, Ps_last[None]], 0)

@@ -123,7 +123,7 @@ def test_filter_equals_float64_numpy_reference(make):
 def test_reference_agreement_with_options():
   """Force ramp, Joseph form and both decimation modes, on one trajectory each."""
   b = _noisy_batch()
-  _compare(F.cheetah_defaults(force_full_n=60.0, joseph=True), b, (0,))
+  _compare(F.cheetah_defaults(force_full_n=60.0, joseph=True, roll_radius_m=0.03), b, (0,))
   _compare(F.report_defaults(decimation=7), b, (1,))
   _compare(F.report_defaults(decimation=5, decimation_mode="filter_dt"), b, (2,))
 
