@@ -374,8 +374,11 @@ def full_cov(P_axes):
 
 
 def filter_trajectory(params: FilterParams, inputs: Inputs, return_cov: bool = False,
-                      init=None, unroll: int = 1) -> Estimates:
-  """The filter over one trajectory's :class:`Inputs` (no batch axis): ``lax.scan`` over time."""
+                      init=None, unroll: int = 1, remat: bool = False) -> Estimates:
+  """The filter over one trajectory's :class:`Inputs` (no batch axis): ``lax.scan`` over time.
+
+  ``remat`` recomputes each step in the backward pass (``jax.checkpoint``): gradients through
+  a long scan then store only the carry per step."""
   x0, P0 = initial_state(params, inputs) if init is None else init
   xs = (jnp.broadcast_to(inputs.dt_s, inputs.valid.shape), inputs.valid, inputs.predict,
         inputs.update, inputs.u_world, inputs.z_pos, inputs.z_vel, inputs.trust, inputs.z_height,
@@ -385,15 +388,18 @@ def filter_trajectory(params: FilterParams, inputs: Inputs, return_cov: bool = F
     carry, (x, P, nis, dof, ll) = _step(params, carry, inp)
     return carry, (x, P if return_cov else None, nis, dof, ll)
 
+  if remat:
+    step = jax.checkpoint(step)
+
   _, (x, P, nis, dof, ll) = jax.lax.scan(step, (x0, P0), xs, unroll=unroll)
   return Estimates(x=axes_to_state(x), P_axes=P, nis=nis, nis_dof=dof, loglik=ll)
 
 
 def filter_inputs(params: FilterParams, inputs: Inputs, return_cov: bool = False,
-                  unroll: int = 1) -> Estimates:
+                  unroll: int = 1, remat: bool = False) -> Estimates:
   """The filter over a padded batch of :class:`Inputs` (leading B): ``vmap(lax.scan)``."""
   return jax.vmap(functools.partial(filter_trajectory, params, return_cov=return_cov,
-                                    unroll=unroll))(inputs)
+                                    unroll=unroll, remat=remat))(inputs)
 
 
 @functools.partial(jax.jit, static_argnames=("meta_dt", "return_cov", "dtype", "unroll"))

@@ -1,0 +1,190 @@
+"""Throughput of the batched JAX filter against a NumPy loop and filterpy, in one run.
+
+    python bench/ekf_throughput.py [--data examples/biped_small.h5] [--batch 256] [--seconds 20]
+
+Prints ratios against baselines measured in the same run (the machine may be shared: absolute
+numbers are noisy, ratios less so) and a Markdown table for BENCHMARKS.md:
+
+* batch replay: f32, B trajectories x T steps at 1 kHz, sensor arrays -> estimates (measurement
+  model + scan), compile excluded; best of 3;
+* the same on 2 XLA host devices (the batch sharded; a subprocess with
+  ``--xla_force_host_platform_device_count=2``);
+* NumPy: :func:`estimator.numpy_ref.filter_reference` (literal 12-state/14-row filter, one
+  trajectory, float64) and a filterpy ``KalmanFilter`` loop with the same A, B, H, Q, R;
+* compile time of the batch program; per-step latency of one trajectory (B = 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def _data(path, B, T):
+  from estimator import numpy_ref as nr  # pylint: disable=g-import-not-at-top
+  if path and os.path.exists(path):
+    from estimator import data as D  # pylint: disable=g-import-not-at-top
+    b = D.load(path)
+    src = path
+  else:
+    b = nr.synthetic_batch(4, 5.0, seed=1, noise=nr.DEFAULT_NOISE)
+    src = "synthetic (4 x 5 s)"
+  b0, t0 = b.mask.shape
+  reps_t = int(np.ceil(T / t0))
+  reps_b = int(np.ceil(B / b0))
+  out = {}
+  for k, v in b._asdict().items():
+    if isinstance(v, np.ndarray) and v.ndim >= 2 and v.shape[:2] == (b0, t0):
+      v = np.tile(v, (reps_b, reps_t) + (1,) * (v.ndim - 2))[:B, :T]
+      out[k] = v
+  out["mask"] = np.ones((B, T), bool)
+  out["joint_fresh"] = np.ones((B, T), bool)
+  return b._replace(**out, names=[f"b{i}" for i in range(B)], lengths=np.full(B, T)), b, src
+
+
+def _best(f, reps=3):
+  best = 1e9
+  for _ in range(reps):
+    t0 = time.perf_counter()
+    f()
+    best = min(best, time.perf_counter() - t0)
+  return best
+
+
+def _jax_batch(batch):
+  import jax  # pylint: disable=g-import-not-at-top
+  from estimator import filter as F  # pylint: disable=g-import-not-at-top
+  p = F.cheetah_defaults(roll_radius_m=0.03)
+  t0 = time.perf_counter()
+  jax.block_until_ready(F.run_filter(p, batch).x)
+  first = time.perf_counter() - t0
+  run = _best(lambda: jax.block_until_ready(F.run_filter(p, batch).x))
+  return first - run, run
+
+
+def _numpy_ref(traj, n):
+  from estimator import filter as F  # pylint: disable=g-import-not-at-top
+  from estimator import numpy_ref as nr  # pylint: disable=g-import-not-at-top
+  t = {k: v[:n] for k, v in traj.items()}
+  p = F.cheetah_defaults(roll_radius_m=0.03)
+  return _best(lambda: nr.filter_reference(p, t), reps=2) / n
+
+
+def _filterpy(traj, n):
+  """filterpy.kalman.KalmanFilter with the report's A, B, H (eqs. (9), (20)) and diagonal Q, R;
+  measurements prepared once (as the JAX filter's are), the loop is predict/update."""
+  from filterpy.kalman import KalmanFilter  # pylint: disable=g-import-not-at-top
+  from estimator import filter as F  # pylint: disable=g-import-not-at-top
+  from estimator import numpy_ref as nr  # pylint: disable=g-import-not-at-top
+  p = F.cheetah_defaults(roll_radius_m=0.03)
+  t = {k: v[:n] for k, v in traj.items()}
+  inp = nr.make_inputs_reference(p, t, 1e-3)
+  pd = nr.params_dict(p)
+  dt = 1e-3
+  I3, Z3 = np.eye(3), np.zeros((3, 3))
+  kf = KalmanFilter(dim_x=12, dim_z=14, dim_u=3)
+  kf.F = np.eye(12)
+  kf.F[0:3, 3:6] = dt * I3
+  kf.B = np.vstack([0.5 * dt * dt * I3, dt * I3, Z3, Z3])
+  kf.H = np.block([[I3, Z3, -I3, Z3], [I3, Z3, Z3, -I3], [Z3, I3, Z3, Z3], [Z3, I3, Z3, Z3],
+                   [np.zeros((1, 6)), np.array([[0, 0, 1]]), np.zeros((1, 3))],
+                   [np.zeros((1, 9)), np.array([[0, 0, 1]])]])
+  kf.P = np.eye(12) * 1e-4
+
+  def loop():
+    for k in range(n):
+      g = 1.0 + (1.0 - inp["trust"][k]) * pd["swing_scale"]
+      kf.Q = np.diag(dt * np.concatenate([np.full(3, pd["q_pos"]), np.full(3, pd["q_vel"]),
+                                          np.full(3, pd["q_foot_l"] * g[0]), np.full(3, pd["q_foot_r"] * g[1])]))
+      kf.R = np.diag(np.concatenate([np.full(3, pd["r_pos"] * g[0]), np.full(3, pd["r_pos"] * g[1]),
+                                     np.full(3, pd["r_vel"] * g[0]), np.full(3, pd["r_vel"] * g[1]),
+                                     [pd["r_height_l"] * g[0], pd["r_height_r"] * g[1]]]))
+      kf.predict(u=inp["u"][k])
+      z = np.concatenate([inp["z_pos"][k].ravel(), inp["z_vel"][k].ravel(), [pd["foot_height_m"]] * 2])
+      kf.update(z)
+
+  return _best(loop, reps=2) / n
+
+
+_TWO_DEV = """
+import sys, json, numpy as np
+sys.path.insert(0, {root!r})
+sys.argv = ['x']
+import bench.ekf_throughput as E
+import jax
+batch, _, _ = E._data({data!r}, {B}, {T})
+c, r = E._jax_batch(batch)
+print(json.dumps({{'devices': jax.device_count(), 'run_s': r}}))
+"""
+
+
+def main(argv=None):
+  ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+  ap.add_argument("--data", default="examples/biped_small.h5")
+  ap.add_argument("--batch", type=int, default=256)
+  ap.add_argument("--seconds", type=float, default=20.0)
+  ap.add_argument("--numpy-steps", type=int, default=1000)
+  ap.add_argument("--json", default=None)
+  a = ap.parse_args(argv)
+  import jax  # pylint: disable=g-import-not-at-top
+  T = int(round(a.seconds * 1000))
+  batch, small, src = _data(a.data, a.batch, T)
+  n_steps = a.batch * T
+  print(f"data: {src}, tiled to {a.batch} x {T}; {os.cpu_count()} cores, "
+        f"{jax.device_count()} device(s); load average {os.getloadavg()[0]:.1f}")
+  compile_s, run_s = _jax_batch(batch)
+  jax_sps = n_steps / run_s
+  print(f"JAX batch (1 device): {run_s:.2f} s -> {jax_sps / 1e6:.2f} M steps/s; compile {compile_s:.2f} s")
+  one, _, _ = _data(a.data, 1, T)
+  _, run1 = _jax_batch(one)
+  lat_us = run1 / T * 1e6
+  print(f"single trajectory: {lat_us:.2f} us/step")
+  from estimator import numpy_ref as nr  # pylint: disable=g-import-not-at-top
+  traj = nr.traj_dict(small, 0)
+  np_step = _numpy_ref(traj, a.numpy_steps)
+  print(f"NumPy reference loop: {np_step * 1e6:.1f} us/step -> {1 / np_step:.0f} steps/s")
+  try:
+    fp_step = _filterpy(traj, a.numpy_steps)
+    print(f"filterpy loop: {fp_step * 1e6:.1f} us/step -> {1 / fp_step:.0f} steps/s")
+  except ImportError:
+    fp_step = None
+    print("filterpy not installed: skipped")
+  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+  root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+  r = subprocess.run([sys.executable, "-c", _TWO_DEV.format(root=root, data=a.data, B=a.batch, T=T)],
+                     env=env, capture_output=True, text=True, cwd=root)
+  two = json.loads(r.stdout.strip().splitlines()[-1]) if r.returncode == 0 else None
+  two_sps = n_steps / two["run_s"] if two else float("nan")
+  print(f"JAX batch (2 host devices): {two_sps / 1e6:.2f} M steps/s" if two else f"2-device run failed: {r.stderr[-500:]}")
+  res = {"batch": a.batch, "steps_per_traj": T, "data": src, "cores": os.cpu_count(),
+         "load_average": os.getloadavg()[0], "jax_steps_per_s": jax_sps,
+         "jax_2dev_steps_per_s": two_sps, "compile_s": compile_s, "single_traj_us_per_step": lat_us,
+         "numpy_ref_steps_per_s": 1 / np_step,
+         "filterpy_steps_per_s": (1 / fp_step) if fp_step else None,
+         "ratio_jax_vs_numpy_ref": jax_sps * np_step,
+         "ratio_jax_vs_filterpy": (jax_sps * fp_step) if fp_step else None,
+         "ratio_2dev_vs_1dev": two_sps / jax_sps}
+  print("\n| measure | value | target |\n|---|---|---|")
+  print(f"| batch replay, f32, {a.batch} x {a.seconds:g} s, 1 device | {jax_sps / 1e6:.2f} M steps/s | >= 2 M |")
+  print(f"| same, batch sharded on 2 XLA host devices | {two_sps / 1e6:.2f} M steps/s ({res['ratio_2dev_vs_1dev']:.2f}x) | |")
+  print(f"| vs NumPy literal loop (float64, 14x14 solve) | {res['ratio_jax_vs_numpy_ref']:.0f}x | >= 100x |")
+  if fp_step:
+    print(f"| vs filterpy KalmanFilter loop | {res['ratio_jax_vs_filterpy']:.0f}x | >= 100x |")
+  print(f"| compile (batch program) | {compile_s:.1f} s | <= 5 s |")
+  print(f"| per-step latency, one trajectory | {lat_us:.2f} us | <= 5 us |")
+  if a.json:
+    with open(a.json, "w") as fh:
+      json.dump(res, fh, indent=1)
+  return res
+
+
+if __name__ == "__main__":
+  main()
