@@ -29,3 +29,42 @@ SAC = {
     "double_cartpole_swingup": dict(num_timesteps=1_000_000),
     "cartpole_swingup_dmc": dict(num_timesteps=300_000),
 }
+
+# ---- issue 7: the report's other algorithms (measured in ALGORITHMS.md) ----
+# Generic defaults live in each config; these are the per-task budgets.
+DQN = {
+    "cartpole_balance": dict(num_timesteps=200_000),
+    "cartpole_swingup": dict(num_timesteps=300_000),
+    "double_cartpole_balance": dict(num_timesteps=300_000),
+    "double_cartpole_swingup": dict(num_timesteps=500_000),
+}
+
+DDPG = {
+    "cartpole_balance": dict(num_timesteps=100_000),
+    "cartpole_swingup": dict(num_timesteps=300_000),
+    "double_cartpole_balance": dict(num_timesteps=300_000),
+    "double_cartpole_swingup": dict(num_timesteps=500_000),
+}
+
+A2C = {
+    "cartpole_balance": dict(num_timesteps=1_000_000),
+    "cartpole_swingup": dict(num_timesteps=3_000_000),
+    "double_cartpole_balance": dict(num_timesteps=3_000_000, learning_rate=3e-4, discounting=0.99),
+    "double_cartpole_swingup": dict(num_timesteps=5_000_000),
+}
+
+# Throw-catch (train.throw_catch): the catcher's curriculum is Table 3
+# levels (1) -> (3) for the single pole; the double pole has one Table 3
+# row, so its curriculum is that row, then the §2.4.3 catcher starts. The
+# hand-over region lies inside the last level's starts.
+THROW_CATCH = {
+    "cartpole_swingup": dict(catcher_curriculum="balance_1,balance_2,balance_3",
+                             catcher_steps_per_level=300_000, num_timesteps=2_000_000,
+                             handover_theta_rad=0.3, handover_omega_rad_s=1.8,
+                             hold_init="thrower"),
+    "double_cartpole_swingup": dict(catcher_curriculum="balance,catcher",
+                                    catcher_steps_per_level=1_000_000, num_timesteps=10_000_000,
+                                    handover_theta_rad=0.2, handover_omega_rad_s=1.5,
+                                    discounting=0.99, learning_rate=3e-4,
+                                    hold_init="swingup_noise"),
+}

@@ -1,0 +1,126 @@
+"""Throw-catch (issue 7): the hand-over rule, the composite policy, a tiny run end to end."""
+
+import dataclasses
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mjx_envs
+from train import evaluate, policies, throw_catch
+from train import io as run_io
+
+
+def test_handover_rule_single_and_double_by_hand():
+  # single: [x, ẋ, θ, θ̇, sin θ, cos θ]
+  obs = jnp.array([[0.9, 2.0, 0.1, 1.0, 0, 1],    # inside
+                   [0.0, 0.0, 0.35, 0.0, 0, 1],   # angle too large
+                   [0.0, 0.0, -0.1, -2.0, 0, 1],  # too fast
+                   [0.0, 0.0, 3.0, 0.0, 0, 1]])   # hanging
+  np.testing.assert_array_equal(np.asarray(throw_catch.in_catch_region(obs, 0.3, 1.8)),
+                                [True, False, False, False])
+  # double: [x, ẋ, θ1, θ̇1, θ2, θ̇2, sin θ1, cos θ1, sin θ2, cos θ2, y]
+  base = np.zeros(11, np.float32)
+  rows = []
+  for i, v in [(None, 0), (4, 0.25), (5, 1.6), (3, -1.6), (2, 0.19)]:
+    r = base.copy()
+    if i is not None:
+      r[i] = v
+    rows.append(r)
+  np.testing.assert_array_equal(np.asarray(throw_catch.in_catch_region(jnp.asarray(rows), 0.2, 1.5)),
+                                [True, False, False, False, True])
+
+
+def test_composite_plays_catcher_inside_and_thrower_outside():
+  from brax.training.acme import running_statistics, specs
+  from brax.training.agents.ppo import networks as ppo_nets
+  cfg = throw_catch.ThrowCatchConfig(policy_hidden=(8,), value_hidden=(8,))
+  nets = ppo_nets.make_ppo_networks(6, 1, preprocess_observations_fn=running_statistics.normalize,
+                                    policy_hidden_layer_sizes=(8,), value_hidden_layer_sizes=(8,))
+  norm = running_statistics.init_state(specs.Array((6,), jnp.float32))
+  k = jax.random.split(jax.random.PRNGKey(0), 3)
+  pt, pc, pv = nets.policy_network.init(k[0]), nets.policy_network.init(k[1]), nets.value_network.init(k[2])
+  params = (norm, pt, pv, norm, pc)
+  pol = throw_catch.make_policy(cfg, 6, 1, params)
+  thrower = ppo_nets.make_inference_fn(nets)((norm, pt), deterministic=True)
+  catcher = ppo_nets.make_inference_fn(nets)((norm, pc), deterministic=True)
+  obs = jnp.array([[0.0, 0.0, 0.1, 0.5, 0.1, 1.0], [0.0, 0.0, 2.0, 0.5, 0.9, -0.4]])
+  a, extras = jax.jit(pol)(obs, jax.random.PRNGKey(1))
+  np.testing.assert_array_equal(np.asarray(extras["catcher"]), [True, False])
+  np.testing.assert_array_equal(np.asarray(a[0]), np.asarray(catcher(obs, None)[0][0]))
+  np.testing.assert_array_equal(np.asarray(a[1]), np.asarray(thrower(obs, None)[0][1]))
+  assert float(a[0, 0]) != float(a[1, 0])
+
+
+@pytest.mark.parametrize("argv,field", [
+    (["--env", "cartpole_balance"], "env"),
+    (["--catcher-curriculum", "balance_1,nope"], "catcher_curriculum"),
+    (["--handover-theta-rad", "0"], "handover_theta_rad"),
+    (["--hold-min-s", "99"], "hold_min_s"),
+])
+def test_bad_values_fail_fast_with_the_field(argv, field, capsys):
+  with pytest.raises(SystemExit):
+    throw_catch.main(argv)
+  assert field in capsys.readouterr().err
+
+
+def test_curriculum_trains_levels_in_order_each_warm_started(tmp_path, monkeypatch):
+  """train_catcher calls PPO once per level, on that level's starts, from the previous level's params."""
+  from brax.training.agents.ppo import train as ppo
+  calls = []
+
+  def fake_train(environment, num_timesteps, restore_params, progress_fn, **kw):
+    calls.append((environment.config.init, num_timesteps, restore_params))
+    progress_fn(0, {"eval/episode_reward": 1.0})
+    progress_fn(num_timesteps, {"eval/episode_reward": 2.0})
+    return None, ("norm", f"policy@{environment.config.init}", "value"), {}
+
+  monkeypatch.setattr(ppo, "train", fake_train)
+  cfg = throw_catch.ThrowCatchConfig(catcher_curriculum="balance_1, balance_2,balance_3",
+                                     catcher_steps_per_level=1000)
+  params, steps, _ = throw_catch.train_catcher(cfg, str(tmp_path))
+  assert [c[0] for c in calls] == ["balance_1", "balance_2", "balance_3"]
+  assert [c[2] for c in calls] == [None, ("norm", "policy@balance_1", "value"),
+                                   ("norm", "policy@balance_2", "value")]
+  assert params[1] == "policy@balance_3" and steps == 3000
+  rows = run_io.read_jsonl(os.path.join(tmp_path, "catcher_metrics.jsonl"))
+  assert [(r["level"], r["step"]) for r in rows] == [
+      ("balance_1", 0), ("balance_1", 1000), ("balance_2", 1000), ("balance_2", 2000),
+      ("balance_3", 2000), ("balance_3", 3000)]
+  # the double pole's curriculum runs on the double balance task
+  calls.clear()
+  throw_catch.train_catcher(throw_catch.defaults_for("double_cartpole_swingup"), str(tmp_path))
+  assert [c[0] for c in calls] == ["balance", "catcher"]
+
+
+def test_tiny_throw_catch_run_folder_evaluates_like_any_run(tmp_path):
+  # One curriculum level (each level is a PPO compile; the order and
+  # warm start are tested above without compiling).
+  cfg = dataclasses.replace(
+      throw_catch.defaults_for("cartpole_swingup"), out=str(tmp_path),
+      catcher_curriculum="balance_1", catcher_steps_per_level=20_480, num_timesteps=40_960,
+      num_envs=64, batch_size=64, num_minibatches=4, num_updates_per_batch=2, num_evals=2,
+      num_eval_envs=16, eval_episodes=16, hold_episodes=8, hold_seconds=10.0, hold_min_s=5.0,
+      video=False)
+  res = throw_catch.train_throw_catch(cfg, quiet=True)
+  files = set(os.listdir(res.run_dir))
+  assert {"config.json", "metrics.jsonl", "eval.json", "catcher_metrics.jsonl", "catcher_eval.json",
+          "checkpoints"} <= files
+  levels = {r["level"] for r in run_io.read_jsonl(os.path.join(res.run_dir, "catcher_metrics.jsonl"))}
+  assert levels == {"balance_1"}
+  ev = json.load(open(os.path.join(res.run_dir, "eval.json")))
+  assert ev["algo"] == "throw_catch" and ev["hold_test"]["episodes"] == 8
+  assert ev["catcher"]["curriculum"] == ["balance_1"]
+  # train.evaluate reloads the composite from the checkpoint to identical actions
+  algo, cfg2, env_name, over, params, _ = evaluate.load_run(res.run_dir, res.eval["checkpoint_step"])
+  assert algo == "throw_catch" and len(params) == 5
+  env = mjx_envs.make(env_name, **over)
+  obs = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), 32)).obs
+  a1, _ = jax.jit(policies.make_policy(algo, cfg2, env.observation_size, 1, res.params))(obs, None)
+  a2, _ = jax.jit(policies.make_policy(algo, cfg2, env.observation_size, 1, params))(obs, None)
+  np.testing.assert_array_equal(np.asarray(a1), np.asarray(a2))
+  out = evaluate.evaluate_run(res.run_dir, episodes=8, videos=False, out_name="eval2.json")
+  assert out["episodes"] == 8 and 0.0 <= out["success_rate"] <= 1.0

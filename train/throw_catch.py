@@ -1,0 +1,354 @@
+"""Throw-catch swing-up (report §2.3.1, §2.4.3, Fig. 5): ``python -m train.throw_catch --env cartpole_swingup``.
+
+Two agents share the swing-up: a **catcher** (balance policy) and a
+**thrower** (swing-up policy), joined by a hand-over rule: the catcher acts
+whenever the pole(s) are in its region, ``|θ_i| < handover_theta_rad`` and
+``|θ̇_i| < handover_omega_rad_s`` for every link (θ2 relative to link 1, as
+observed), the thrower everywhere else. The rule is a pure function of the
+observation, so the composite is an ordinary ``policy(obs, key)`` that
+``train.evaluate`` vmaps like any other run's.
+
+Training, both with Brax PPO (the same trainer as :mod:`train.ppo`; the
+report's own choice for the catch phase; its DDPG thrower is
+``python -m train.ddpg`` if wanted):
+
+1. catcher, on the family's balance task (``cartpole_balance`` /
+   ``double_cartpole_balance``) with the report's curriculum (§2.4.3,
+   Table 3 levels (1) → (2) → (3)): ``catcher_curriculum`` lists the
+   initial-state names in order, each trained for
+   ``catcher_steps_per_level`` steps, warm-started from the previous level
+   (normaliser, policy, value);
+2. thrower, on the swing-up task with the frozen catcher *in the loop*
+   (:class:`HandOver`: inside the region the catcher's action replaces the
+   thrower's), so the thrower learns to deliver states the catcher holds;
+   the training reward is the swing-up task's.
+
+Run folder as any run (``runs/<env>-throw_catch-<stamp>/``): metrics.jsonl
+and checkpoints are the thrower phase's (each checkpoint holds both agents:
+``(thrower normaliser, thrower policy, thrower value, catcher normaliser,
+catcher policy)``); the catcher phase logs to ``catcher_metrics.jsonl`` and
+its final-level evaluation to ``catcher_eval.json``. ``eval.json`` adds a
+``hold_test``: ``hold_episodes`` hanging starts over ``hold_seconds``,
+success = upright (``train.evaluate``'s criterion) for the last
+``hold_min_s`` without touching the rail.
+
+Resume (``--resume RUN_DIR``): the catcher and the thrower come from the last
+checkpoint and only the thrower phase continues.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+from typing import Optional, Tuple
+
+import train  # noqa: F401  (GL backend before mujoco)
+from train import common
+from train import defaults as per_env
+
+CATCHER_ENV = {"cartpole_swingup": "cartpole_balance",
+               "double_cartpole_swingup": "double_cartpole_balance"}
+
+
+@dataclasses.dataclass(frozen=True)
+class ThrowCatchConfig:
+  """Throw-catch run. Every field is a CLI flag (``--handover-theta-rad`` ...)."""
+
+  env: str = dataclasses.field(default="cartpole_swingup", metadata={"help": "swing-up task: cartpole_swingup or double_cartpole_swingup"})
+  num_timesteps: int = dataclasses.field(default=2_000_000, metadata={"help": "thrower env steps (with the catcher in the loop)"})
+  catcher_curriculum: str = dataclasses.field(default="balance_1,balance_2,balance_3", metadata={"help": "catcher's initial-state names in training order, comma-separated (Table 3 levels)"})
+  catcher_steps_per_level: int = dataclasses.field(default=300_000, metadata={"help": "catcher env steps per curriculum level"})
+  handover_theta_rad: float = dataclasses.field(default=0.3, metadata={"help": "hand-over region: |θ_i| below this for every link, rad"})
+  handover_omega_rad_s: float = dataclasses.field(default=1.8, metadata={"help": "hand-over region: |θ̇_i| below this for every link, rad/s"})
+  seed: int = dataclasses.field(default=0, metadata={"help": "PRNG seed (same seed, same run on CPU)"})
+  num_envs: int = dataclasses.field(default=256, metadata={"help": "parallel envs in the training batch (both phases)"})
+  num_evals: int = dataclasses.field(default=11, metadata={"help": "evaluations (and checkpoints) of the thrower phase, including the one at its step 0"})
+  out: str = dataclasses.field(default="runs", metadata={"help": "folder under which runs/<env>-throw_catch-<timestamp>/ is created"})
+  resume: Optional[str] = dataclasses.field(default=None, metadata={"help": "run folder to continue the thrower phase from its last checkpoint"})
+  init: Optional[str] = dataclasses.field(default=None, metadata={"help": "thrower's initial-state name (None: the swing-up env's default)"})
+  reward: Optional[str] = dataclasses.field(default=None, metadata={"help": "thrower's reward name (None: the swing-up env's default)"})
+  episode_seconds: Optional[float] = dataclasses.field(default=None, metadata={"help": "thrower's training episode length, s (None: the env's default)"})
+  unroll_length: int = dataclasses.field(default=20, metadata={"help": "PPO: control steps per env per rollout segment"})
+  batch_size: int = dataclasses.field(default=256, metadata={"help": "PPO: segments per SGD minibatch"})
+  num_minibatches: int = dataclasses.field(default=8, metadata={"help": "PPO: minibatches per rollout batch"})
+  num_updates_per_batch: int = dataclasses.field(default=8, metadata={"help": "PPO: passes over each rollout batch"})
+  discounting: float = dataclasses.field(default=0.97, metadata={"help": "PPO: discount factor per control step (0, 1] (both phases)"})
+  gae_lambda: float = dataclasses.field(default=0.95, metadata={"help": "PPO: GAE lambda [0, 1]"})
+  learning_rate: float = dataclasses.field(default=1e-3, metadata={"help": "PPO: Adam learning rate"})
+  entropy_cost: float = dataclasses.field(default=1e-3, metadata={"help": "PPO: entropy bonus coefficient"})
+  clipping_epsilon: float = dataclasses.field(default=0.3, metadata={"help": "PPO: ratio clip"})
+  reward_scaling: float = dataclasses.field(default=0.1, metadata={"help": "PPO: multiplier on rewards before learning"})
+  normalize_observations: bool = dataclasses.field(default=True, metadata={"help": "running mean/std observation normaliser (each agent its own)"})
+  policy_hidden: Tuple[int, ...] = dataclasses.field(default=(64, 64), metadata={"help": "policy MLP hidden sizes (both agents)"})
+  value_hidden: Tuple[int, ...] = dataclasses.field(default=(64, 64), metadata={"help": "value MLP hidden sizes (both agents)"})
+  num_eval_envs: int = dataclasses.field(default=128, metadata={"help": "episodes per periodic evaluation"})
+  eval_episodes: int = dataclasses.field(default=200, metadata={"help": "episodes of the final evaluation (train.evaluate protocol)"})
+  eval_init: Optional[str] = dataclasses.field(default=None, metadata={"help": "initial state of the final evaluation (None: per-task, see train.common)"})
+  eval_seconds: Optional[float] = dataclasses.field(default=None, metadata={"help": "episode length of the final evaluation, s (None: per-task)"})
+  hold_episodes: int = dataclasses.field(default=100, metadata={"help": "hold test: hanging starts (0: skip the test)"})
+  hold_init: str = dataclasses.field(default="swingup_noise", metadata={"help": "hold test: initial-state name of the hanging starts"})
+  hold_seconds: float = dataclasses.field(default=30.0, metadata={"help": "hold test: episode length, s"})
+  hold_min_s: float = dataclasses.field(default=20.0, metadata={"help": "hold test: upright for at least this long at the end of the episode, s"})
+  video: bool = dataclasses.field(default=True, metadata={"help": "render rollout.mp4 and the eval videos"})
+  final_checkpoint: str = dataclasses.field(default="best", metadata={"help": "checkpoint the final evaluation scores: 'best' (highest periodic eval reward) or 'last'"})
+
+  def levels(self) -> Tuple[str, ...]:
+    return tuple(s.strip() for s in self.catcher_curriculum.split(",") if s.strip())
+
+  def validate(self) -> "ThrowCatchConfig":
+    import mjx_envs  # pylint: disable=g-import-not-at-top
+    c = self
+    if c.env not in CATCHER_ENV:
+      raise ValueError(f"env={c.env!r}: expected a swing-up task, one of {', '.join(CATCHER_ENV)}")
+    common.validate_common(c)
+    if not c.levels():
+      raise ValueError(f"catcher_curriculum={c.catcher_curriculum!r}: expected one or more initial-state names")
+    for lvl in c.levels():
+      try:
+        dataclasses.replace(mjx_envs.default_config(CATCHER_ENV[c.env]), init=lvl).validate()
+      except ValueError as e:
+        raise ValueError(f"catcher_curriculum: level {lvl!r} on {CATCHER_ENV[c.env]}: {e}") from None
+    if not (isinstance(c.catcher_steps_per_level, int) and c.catcher_steps_per_level >= 1):
+      raise ValueError(f"catcher_steps_per_level={c.catcher_steps_per_level!r}: expected an integer >= 1")
+    if not c.handover_theta_rad > 0:
+      raise ValueError(f"handover_theta_rad={c.handover_theta_rad}: expected > 0")
+    if not c.handover_omega_rad_s > 0:
+      raise ValueError(f"handover_omega_rad_s={c.handover_omega_rad_s}: expected > 0")
+    if c.unroll_length < 1 or c.batch_size < 1 or c.num_minibatches < 1 or c.num_updates_per_batch < 1:
+      raise ValueError("unroll_length, batch_size, num_minibatches, num_updates_per_batch: expected >= 1")
+    if (c.batch_size * c.num_minibatches) % c.num_envs:
+      raise ValueError(f"batch_size*num_minibatches = {c.batch_size * c.num_minibatches} must be a "
+                       f"multiple of num_envs = {c.num_envs} (Brax PPO's rollout layout)")
+    if not 0 <= c.gae_lambda <= 1:
+      raise ValueError(f"gae_lambda={c.gae_lambda}: expected in [0, 1]")
+    if not c.clipping_epsilon > 0:
+      raise ValueError(f"clipping_epsilon={c.clipping_epsilon}: expected > 0")
+    if c.entropy_cost < 0:
+      raise ValueError(f"entropy_cost={c.entropy_cost}: expected >= 0")
+    if not (isinstance(c.hold_episodes, int) and c.hold_episodes >= 0):
+      raise ValueError(f"hold_episodes={c.hold_episodes!r}: expected an integer >= 0")
+    if not 0 < c.hold_min_s <= c.hold_seconds:
+      raise ValueError(f"hold_min_s={c.hold_min_s}: expected in (0, hold_seconds={c.hold_seconds}]")
+    try:
+      dataclasses.replace(mjx_envs.default_config(c.env), **{**common.env_overrides(c), "init": c.hold_init}).validate()
+    except ValueError as e:
+      raise ValueError(f"hold_init={c.hold_init!r}: {e}") from None
+    return self
+
+
+CONFIG_CLS = ThrowCatchConfig
+
+
+def defaults_for(env: str) -> ThrowCatchConfig:
+  return dataclasses.replace(ThrowCatchConfig(env=env), **getattr(per_env, "THROW_CATCH", {}).get(env, {}))
+
+
+# ---- the pure core: hand-over rule and composite policy -----------------
+def in_catch_region(obs, theta_rad: float, omega_rad_s: float):
+  """Hand-over rule on observations ``(..., O)`` -> bool ``(...)``.
+
+  Observation layout (``mjx_envs.cartpole``): ``[x, ẋ, θ1, θ̇1, (θ2, θ̇2,) ...]``
+  with θ2 relative to link 1; single poles have 6 entries, doubles 11.
+  """
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  n_links = 2 if obs.shape[-1] == 11 else 1
+  ok = jnp.ones(obs.shape[:-1], bool)
+  for i in range(n_links):
+    ok = ok & (jnp.abs(obs[..., 2 + 2 * i]) < theta_rad) & (jnp.abs(obs[..., 3 + 2 * i]) < omega_rad_s)
+  return ok
+
+
+def _ppo_policy(cfg, obs_size, act_size, norm, pol, deterministic):
+  from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
+  from train import policies  # pylint: disable=g-import-not-at-top
+  nets = ppo_nets.make_ppo_networks(
+      obs_size, act_size,
+      preprocess_observations_fn=policies._preprocess(cfg.normalize_observations),  # pylint: disable=protected-access
+      policy_hidden_layer_sizes=tuple(cfg.policy_hidden), value_hidden_layer_sizes=tuple(cfg.value_hidden))
+  return ppo_nets.make_inference_fn(nets)((norm, pol), deterministic=deterministic)
+
+
+def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool = True):
+  """The composite ``policy(obs, key) -> (action, extras)``: catcher inside the region, thrower outside.
+
+  ``params = (thrower normaliser, thrower policy, thrower value, catcher
+  normaliser, catcher policy)``. The catcher always plays its mode.
+  """
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  thrower = _ppo_policy(cfg, obs_size, act_size, params[0], params[1], deterministic)
+  catcher = _ppo_policy(cfg, obs_size, act_size, params[3], params[4], True)
+
+  def policy(obs, key):
+    a_t, extras = thrower(obs, key)
+    a_c, _ = catcher(obs, key)
+    use = in_catch_region(obs, cfg.handover_theta_rad, cfg.handover_omega_rad_s)
+    return jnp.where(use[..., None], a_c, a_t), {"catcher": use}
+
+  return policy
+
+
+def restore_params(raw):
+  """The 5-tuple from a checkpoint, both normalisers as running-statistics states."""
+  from train import policies  # pylint: disable=g-import-not-at-top
+  raw = list(raw) if isinstance(raw, (list, tuple)) else [raw[k] for k in sorted(raw, key=int)]
+  raw[0] = policies.as_normalizer(raw[0])
+  raw[3] = policies.as_normalizer(raw[3])
+  return tuple(raw)
+
+
+def _make_handover_env(env, catcher_policy, cfg):
+  from brax.envs import base as brax_base  # pylint: disable=g-import-not-at-top
+  import jax  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+
+  class HandOver(brax_base.Wrapper):
+    """The swing-up env with the frozen catcher acting inside its region."""
+
+    def step(self, state, action):
+      a_c, _ = catcher_policy(state.obs, jax.random.PRNGKey(0))
+      use = in_catch_region(state.obs, cfg.handover_theta_rad, cfg.handover_omega_rad_s)
+      return self.env.step(state, jnp.where(use[..., None], a_c, action))
+
+  return HandOver(env)
+
+
+# ---- the impure shell --------------------------------------------------------
+def _ppo_kwargs(cfg):
+  return dict(
+      num_envs=cfg.num_envs, unroll_length=cfg.unroll_length, batch_size=cfg.batch_size,
+      num_minibatches=cfg.num_minibatches, num_updates_per_batch=cfg.num_updates_per_batch,
+      discounting=cfg.discounting, gae_lambda=cfg.gae_lambda, learning_rate=cfg.learning_rate,
+      entropy_cost=cfg.entropy_cost, clipping_epsilon=cfg.clipping_epsilon,
+      reward_scaling=cfg.reward_scaling, normalize_observations=cfg.normalize_observations,
+      num_eval_envs=cfg.num_eval_envs)
+
+
+def _network_factory(cfg):
+  def factory(observation_size, action_size, preprocess_observations_fn):
+    from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
+    return ppo_nets.make_ppo_networks(
+        observation_size, action_size, preprocess_observations_fn=preprocess_observations_fn,
+        policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
+        value_hidden_layer_sizes=tuple(cfg.value_hidden))
+  return factory
+
+
+def train_catcher(cfg: ThrowCatchConfig, run_dir: str, quiet: bool = True):
+  """The curriculum (levels in order, each warm-started); returns (normaliser, policy, value)."""
+  import time  # pylint: disable=g-import-not-at-top
+  from brax.training.agents.ppo import train as ppo  # pylint: disable=g-import-not-at-top
+  import mjx_envs  # pylint: disable=g-import-not-at-top
+  from train import io as run_io  # pylint: disable=g-import-not-at-top
+
+  log = os.path.join(run_dir, "catcher_metrics.jsonl")
+  params, done_steps, t0 = None, 0, time.perf_counter()
+  for li, lvl in enumerate(cfg.levels()):
+    env = mjx_envs.make(CATCHER_ENV[cfg.env], init=lvl)
+
+    def progress(step, metrics, lvl=lvl, base=done_steps):
+      row = {"level": lvl, "step": base + int(step), "wall_s": time.perf_counter() - t0,
+             "eval_reward": float(metrics.get("eval/episode_reward", float("nan")))}
+      run_io.append_jsonl(log, row)
+      if not quiet:
+        print(f"catcher level {lvl}: step {row['step']:,} eval reward {row['eval_reward']:.1f}")
+
+    _, params, _ = ppo.train(
+        environment=env, num_timesteps=cfg.catcher_steps_per_level, num_evals=3,
+        episode_length=env.episode_length, network_factory=_network_factory(cfg),
+        seed=cfg.seed + 1000 * (li + 1), restore_params=params, progress_fn=progress,
+        **_ppo_kwargs(cfg))
+    done_steps += cfg.catcher_steps_per_level
+  return params, done_steps, time.perf_counter() - t0
+
+
+def hold_test(cfg: ThrowCatchConfig, policy, seed: int):
+  """Hanging starts over ``hold_seconds``: upright for the last ``hold_min_s`` and never at the rail."""
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+  over = common.env_overrides(cfg)
+  res = ev.evaluate_policy(cfg.env, over, policy, episodes=cfg.hold_episodes, init=cfg.hold_init,
+                           seconds=cfg.hold_seconds, seed=seed)
+  env, traj = res["_env"], res["_traj"]
+  q, alive = traj["qpos"], traj["alive"] > 0
+  if env.family == "double":
+    tip = env._l1 * np.cos(q[..., 1]) + env._l2 * np.cos(q[..., 1] + q[..., 2])  # pylint: disable=protected-access
+    up = tip > ev.DOUBLE_TIP_FRACTION * (env._l1 + env._l2)  # pylint: disable=protected-access
+  else:
+    up = np.abs(np.arctan2(np.sin(q[..., 1]), np.cos(q[..., 1]))) < ev.UPRIGHT_RAD
+  up = up & alive
+  T = up.shape[1]
+  hold = int(round(cfg.hold_min_s / env.dt))
+  held = up[:, T - hold:].all(axis=1)
+  rail_lim = env.mj_model.jnt_range[0, 1] if not env.config.end_at_rail else env.config.rail_limit_m
+  rail = np.any(np.abs(q[..., 0]) >= rail_lim - ev.RAIL_MARGIN_M, axis=1)
+  ok = held & ~rail & (traj["done"].max(axis=1) == 0)
+  return {"episodes": int(cfg.hold_episodes), "init": cfg.hold_init, "seconds": cfg.hold_seconds,
+          "hold_min_s": cfg.hold_min_s, "success_rate": float(ok.mean()),
+          "upright_held_rate": float(held.mean()), "rail_rate": float(rail.mean()),
+          "action_jitter": res["action_jitter"], "seed": seed}
+
+
+def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
+  """Catcher curriculum, then the thrower with the catcher in the loop; returns a TrainResult."""
+  from brax.training.agents.ppo import train as ppo  # pylint: disable=g-import-not-at-top
+  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+  from train import io as run_io  # pylint: disable=g-import-not-at-top
+
+  run = common.Run.start("throw_catch", cfg, quiet=quiet)
+  cfg = run.cfg
+  env = run.env
+  obs_size, act_size = env.observation_size, env.action_size
+  if run.restore is not None:
+    catcher = tuple(run.restore[3:5])
+    thrower_restore = tuple(run.restore[:3])
+    catcher_info = {"resumed": True}
+  else:
+    c_params, c_steps, c_wall = train_catcher(cfg, run.run_dir, quiet=quiet)
+    catcher = (c_params[0], c_params[1])
+    thrower_restore = None
+    c_pol = _ppo_policy(cfg, obs_size, act_size, catcher[0], catcher[1], True)
+    lvl = cfg.levels()[-1]
+    c_env = CATCHER_ENV[cfg.env]
+    r = ev.evaluate_policy(c_env, {}, c_pol, episodes=cfg.eval_episodes, init=lvl, seed=cfg.seed + 30_000)
+    catcher_info = {**ev._public(r), "env": c_env, "level": lvl, "env_steps": c_steps,  # pylint: disable=protected-access
+                    "train_wall_s": c_wall, "curriculum": list(cfg.levels())}
+    run_io.write_json(os.path.join(run.run_dir, "catcher_eval.json"), catcher_info)
+    if not quiet:
+      print(f"catcher ({c_env}, {' -> '.join(cfg.levels())}, {c_steps:,} steps, {c_wall:.0f} s): "
+            f"success {100 * r['success_rate']:.1f} % of {r['episodes']} {lvl} starts")
+  catcher_policy = _ppo_policy(cfg, obs_size, act_size, catcher[0], catcher[1], True)
+  henv = _make_handover_env(env, catcher_policy, cfg)
+
+  def checkpoint(step, make_policy_fn, params):
+    del make_policy_fn
+    run.checkpoint(step, None, tuple(params[:3]) + tuple(catcher))
+
+  steps_left, num_evals = run.remaining()
+  _, t_params, _ = ppo.train(
+      environment=henv, num_timesteps=steps_left, num_evals=num_evals,
+      episode_length=env.episode_length, network_factory=_network_factory(cfg),
+      seed=run.train_seed(), restore_params=thrower_restore, progress_fn=run.progress,
+      policy_params_fn=checkpoint, **_ppo_kwargs(cfg))
+  result = run.finish(tuple(t_params[:3]) + tuple(catcher))
+  if cfg.hold_episodes:
+    pol = make_policy(cfg, obs_size, act_size, result.params)
+    result.eval["hold_test"] = hold_test(cfg, pol, seed=cfg.seed + 40_000)
+    result.eval["catcher"] = catcher_info
+    run_io.write_json(os.path.join(run.run_dir, "eval.json"), result.eval)
+    if not quiet:
+      h = result.eval["hold_test"]
+      print(f"hold test: {100 * h['success_rate']:.1f} % of {h['episodes']} {h['init']} starts upright "
+            f"for the last {h['hold_min_s']:.0f} of {h['seconds']:.0f} s")
+  return result
+
+
+def main(argv=None) -> int:
+  cfg = common.parse_cli(ThrowCatchConfig, defaults_for, argv, prog="python -m train.throw_catch",
+                         description=__doc__.split("\n\n")[0])
+  train_throw_catch(cfg)
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
