@@ -234,7 +234,7 @@ def make_inputs(params: FilterParams, batch, dtype=jnp.float32, chain=None) -> I
   z_pos = jnp.stack([kinematics._stack(jnp, z, like) for z in z_pos], axis=-2)
   z_vel = jnp.stack([kinematics._stack(jnp, z, like) for z in z_vel], axis=-2)
   u_foot = jnp.stack([kinematics._stack(jnp, z, like) for z in u_foot], axis=-2)
-  trust = contact
+  # contact trust: the flag times the optional touch-down ramp and contact-force ramp
   steps = jnp.moveaxis(_steps_since_touchdown(jnp.moveaxis(contact, -1, -2)), -2, -1)
   ramp = jnp.where(params.ramp_s > 0,
                    jnp.clip(steps.astype(dtype) * dt / jnp.maximum(params.ramp_s, 1e-12), 0.0, 1.0),
@@ -243,12 +243,12 @@ def make_inputs(params: FilterParams, batch, dtype=jnp.float32, chain=None) -> I
                       jnp.clip(f(batch.contact_force) / jnp.maximum(params.force_full_n, 1e-12), 0.0, 1.0),
                       1.0)
   trust = contact * jnp.minimum(ramp, force_w)
-  T = mask.shape[-1]
-  on_grid = (jnp.arange(T) % params.decimation) == 0
-  update = mask & fresh & on_grid
-  predict = mask & (on_grid if params.decimation_mode == "filter_dt" else True)
   if params.decimation_mode not in ("update", "filter_dt"):
     raise ValueError(f"decimation_mode={params.decimation_mode!r}: expected 'update' or 'filter_dt'")
+  T = mask.shape[-1]
+  on_grid = (jnp.arange(T) % params.decimation) == 0  # report §1.3.2
+  update = mask & fresh & on_grid
+  predict = mask & (on_grid if params.decimation_mode == "filter_dt" else True)
   lead = mask.shape[:-1]
   return Inputs(dt_s=jnp.full(lead, dt, dtype), valid=mask, predict=predict, update=update,
                 u_world=u_world, z_pos=z_pos, z_vel=z_vel, trust=trust,
