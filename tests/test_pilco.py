@@ -1,0 +1,163 @@
+"""Model-based swing-up: the dynamics model, gradients through it, the loop, the run folder."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mjx_envs
+from models import dynamics as dyn
+from train import pilco
+
+
+def test_model_fits_a_known_linear_system():
+  # s' = A s + B a, a stable linear system (oracle); the model predicts the
+  # delta, so it must learn (A - I) s + B a to a small fraction of its spread.
+  rng = np.random.default_rng(0)
+  A = np.eye(3) + 0.05 * rng.standard_normal((3, 3))
+  B = rng.standard_normal((3, 1))
+  s = rng.uniform(-1, 1, (6000, 3)).astype(np.float32)
+  a = rng.uniform(-1, 1, (6000, 1)).astype(np.float32)
+  s2 = (s @ A.T + a @ B.T).astype(np.float32)
+  cfg = dyn.DynamicsConfig(hidden=(32, 32), iterations=1500, batch_size=256, ensemble_size=2)
+  params, losses = dyn.fit(cfg, jax.random.PRNGKey(0), s[:5000], a[:5000], s2[:5000])
+  assert float(losses[-1]) < 0.05 * float(losses[0])
+  rmse = dyn.one_step_rmse(cfg, params, s[5000:], a[5000:], s2[5000:])
+  spread = (s2 - s)[5000:].std(0)
+  assert np.all(rmse < 0.05 * spread), (rmse, spread)
+  # every member learnt it, not only the mean
+  per = np.asarray(dyn.predict_all(cfg, params, jnp.asarray(s[5000:]), jnp.asarray(a[5000:])))
+  assert per.shape == (2, 1000, 3)
+  assert np.all(np.sqrt(((per - s2[5000:]) ** 2).mean(1)) < 0.08 * spread)
+
+
+def test_features_are_periodic_in_angle_dims():
+  s = jnp.array([0.3, 1.0, -2.0])
+  f1 = dyn.features(s, jnp.zeros(1), (1, 2))
+  f2 = dyn.features(s + jnp.array([0.0, 2 * np.pi, -2 * np.pi]), jnp.zeros(1), (1, 2))
+  np.testing.assert_allclose(f1, f2, atol=1e-5)
+  assert f1.shape == (3 - 2 + 4 + 1,)
+
+
+def test_fit_is_deterministic_and_weights_select_data():
+  s = jnp.linspace(-1, 1, 200)[:, None]
+  a = jnp.zeros((200, 1))
+  cfg = dyn.DynamicsConfig(hidden=(8,), iterations=300, batch_size=32)
+  # targets differ on the two halves; weight only the first half
+  s2 = jnp.where(s < 0, s + 0.5, s - 0.5)
+  w = jnp.where(s[:, 0] < 0, 1.0, 0.0)
+  p1, l1 = dyn.fit(cfg, jax.random.PRNGKey(3), s, a, s2, weights=w)
+  p2, l2 = dyn.fit(cfg, jax.random.PRNGKey(3), s, a, s2, weights=w)
+  np.testing.assert_array_equal(l1, l2)
+  left = dyn.one_step_rmse(cfg, p1, s[:100], a[:100], s2[:100])
+  right = dyn.one_step_rmse(cfg, p1, s[100:], a[100:], s2[100:])
+  assert left[0] < 0.5 * right[0]
+
+
+def test_dynamics_config_errors_name_the_field():
+  for kw, field in [(dict(hidden=()), "hidden"), (dict(learning_rate=0.0), "learning_rate"),
+                    (dict(ensemble_size=0), "ensemble_size"), (dict(angle_dims=(1, 1)), "angle_dims")]:
+    with pytest.raises(ValueError, match=field):
+      dyn.DynamicsConfig(**kw).validate()
+  with pytest.raises(ValueError, match="weights"):
+    dyn.fit(dyn.DynamicsConfig(hidden=(4,), iterations=1), jax.random.PRNGKey(0),
+            jnp.zeros((3, 1)), jnp.zeros((3, 1)), jnp.zeros((3, 1)), weights=jnp.zeros(3))
+
+
+@pytest.fixture(scope="module")
+def env():
+  return mjx_envs.make("double_cartpole_swingup")
+
+
+def test_obs_from_state_is_the_envs_observation(env):
+  geom = pilco.Geometry(env)
+  for q, v in [([0.1, 2.5, -3.0], [0.2, 1.0, -2.0]), ([-0.4, -3.3, 7.0], [1.0, -5.0, 3.0])]:
+    st = jax.jit(env.reset_to)(jnp.array(q), jnp.array(v))
+    s = jnp.concatenate([st.data.qpos, st.data.qvel])
+    np.testing.assert_allclose(pilco.obs_from_state(geom, s), st.obs, atol=1e-5)
+    e = pilco.state_from_obs(st.obs)
+    np.testing.assert_allclose(jnp.sin(e[1:3]), jnp.sin(s[1:3]), atol=1e-5)
+
+
+def test_gradient_through_model_rollout_matches_finite_differences(env):
+  cfg = pilco.PILCOConfig(model_hidden=(16,), policy_hidden=(8,), ensemble_size=2,
+                          lqr_switch=1e-6, cost_width_m=1.0)
+  geom = pilco.Geometry(env)
+  model = dyn.init(cfg.dynamics_config(), jax.random.PRNGKey(1), 6, 1)
+  swing = pilco.init_swing(cfg, jax.random.PRNGKey(2))
+  # larger output weights than the init so the action really varies with the params
+  swing = jax.tree.map(lambda x: x * 30.0 if x.ndim == 2 and x.shape[1] == 1 else x, swing)
+  K, P = jnp.zeros((1, 6)), jnp.eye(6)
+  s0 = pilco.hanging_starts(jax.random.PRNGKey(3), 4, 0.1)
+
+  def loss(sw):
+    return pilco.model_cost(cfg, geom, model, {"swing": sw, "K": K, "P": P}, s0, 10)
+
+  g = jax.grad(loss)(swing)
+  flat, unravel = jax.flatten_util.ravel_pytree(swing)
+  gflat = jax.flatten_util.ravel_pytree(g)[0]
+  v = jax.random.normal(jax.random.PRNGKey(4), flat.shape)
+  v = v / jnp.linalg.norm(v)
+  eps = 1e-2
+  fd = (loss(unravel(flat + eps * v)) - loss(unravel(flat - eps * v))) / (2 * eps)
+  an = jnp.dot(gflat, v)
+  assert abs(float(an)) > 1e-4  # the directional derivative is not trivially zero
+  np.testing.assert_allclose(float(an), float(fd), rtol=2e-2)
+
+
+def test_lqr_on_a_known_system():
+  # double integrator, dt = 0.1: the closed loop must be stable and K match
+  # the Riccati fixed point (P = Q + A'PA - A'PB(R+B'PB)^-1 B'PA).
+  A = np.array([[1.0, 0.1], [0.0, 1.0]])
+  B = np.array([[0.005], [0.1]])
+  K, P = pilco.lqr(A, B, (1.0, 1.0), 1.0)
+  assert np.all(np.abs(np.linalg.eigvals(A - B @ K)) < 1)
+  resid = 1.0 * np.eye(2) + A.T @ P @ A - A.T @ P @ B @ np.linalg.solve(1.0 + B.T @ P @ B, B.T @ P @ A) - P
+  assert np.abs(resid).max() < 1e-3 * np.abs(P).max()
+
+
+TINY = dict(random_samples=4000, model_iterations=300, model_refit_iterations=50, policy_first_steps=60,
+            policy_steps=0, iterations=1, trial_seconds=0.5, policy_batch=8, horizon_s=0.5,
+            policy_hidden=(16,), model_hidden=(32,), ensemble_size=2, policy_lr=3e-3,
+            eval_episodes=3, hold_seconds=1.0, eval_seconds=5.0, upper_bound=False, video=False)
+
+
+def test_short_loop_lowers_the_model_cost(env):
+  cfg = pilco.PILCOConfig(**{**TINY, "iterations": 2, "policy_steps": 30})
+  out = pilco.run_loop(cfg, env, jax.random.PRNGKey(0))
+  h = out["history"]
+  assert len(h) == 2 and h[-1]["interaction_s"] == pytest.approx(1.0)
+  # the policy search lowers the cost it optimises, from the untrained policy
+  assert h[0]["model_cost_after"] < h[0]["model_cost_before"] - 0.01, h[0]
+  assert out["trials"][0][0].shape == (11, 6)
+
+
+def test_run_folder_and_train_evaluate(tmp_path):
+  from train import evaluate as ev
+  cfg = pilco.PILCOConfig(out=str(tmp_path), **TINY)
+  res = pilco.train_pilco(cfg, quiet=True)
+  e = res.eval
+  for k in ("success_rate", "episodes", "mean_return", "median_time_to_upright_s", "action_jitter",
+            "hold_test", "interaction_s", "model_quality"):
+    assert k in e
+  assert e["interaction_s"] == pytest.approx(0.5)
+  for h in ("10_steps", "50_steps", "100_steps"):
+    assert set(e["model_quality"]["open_loop"]["controller"][h]) == {
+        "x", "theta1", "theta2", "x_dot", "theta1_dot", "theta2_dot"}
+  again = ev.evaluate_run(res.run_dir, episodes=3, seconds=5.0, videos=False, out_name="eval2.json")
+  # same checkpoint, same starts (seed) -> same scores as the run's own evaluation
+  assert again["algo"] == "pilco"
+  e2 = ev.evaluate_run(res.run_dir, episodes=3, seconds=5.0, seed=10_000, videos=False,
+                       out_name="eval3.json")
+  assert e2["mean_return"] == pytest.approx(e["mean_return"], rel=1e-5)
+
+
+def test_config_errors_name_the_field():
+  for kw, field in [(dict(env="cartpole_swingup"), "env"), (dict(cost="nope"), "cost"),
+                    (dict(trial_weight=1.0), "trial_weight"), (dict(lqr_q=(1.0,)), "lqr_q"),
+                    (dict(policy_batch=0), "policy_batch"), (dict(horizon_s=-1.0), "horizon_s"),
+                    (dict(eval_init="nope"), "init"), (dict(rail_soft_m=1.5), "rail_soft_m")]:
+    with pytest.raises(ValueError, match=field):
+      pilco.PILCOConfig(**kw).validate()

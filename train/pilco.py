@@ -1,0 +1,828 @@
+"""Model-based double swing-up: ``python -m train.pilco --env double_cartpole_swingup``.
+
+The report's §2.7.1 route (Fig. 9), made to work: a Flax MLP dynamics model
+(:mod:`models.dynamics`, hidden 128 and 64, Adam 1e-3, 2000 iterations,
+2×10⁵ random state-action samples labelled by one vmapped MJX step) and a
+feedback controller optimised *through* it, PILCO-style (Deisenroth &
+Rasmussen 2011): the cost of a batch of model rollouts from hanging starts
+is differentiated with respect to the policy parameters (backpropagation
+through time), with a known cost (PILCO's saturating cost on the tip's
+distance from upright, or Table 2 row 6) instead of the report's learned
+reward. The loop is PILCO's: collect a trial on the real system → refit the
+model → improve the policy, counting the seconds of interaction data used
+beyond the initial random set.
+
+The controller is an observation policy that :mod:`train.evaluate` runs as
+it is: a small MLP on the observation swings the poles up, and a linear
+quadratic regulator (LQR), from the learned model linearised at upright,
+takes over inside its basin (``e' P e < lqr_switch``, ``P`` the Riccati
+solution). The hand-over is part of the optimised policy: model rollouts
+run the same switched controller, so the swing-up learns to deliver the
+poles into the LQR's basin.
+
+State ``s = (x, θ1, θ2, ẋ, θ̇1, θ̇2)`` = ``concat(qpos, qvel)`` of the env
+(angles raw, 0 = upright, θ2 relative to link 1); the env's observation
+``[x, ẋ, θ1, θ̇1, θ2, θ̇2, sin θ1, cos θ1, sin θ2, cos θ2, y]`` is a function of it
+(:func:`obs_from_state`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from typing import Any, Callable, Dict, Optional, Tuple
+
+import train  # noqa: F401  (GL backend before mujoco)
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+import mjx_envs
+from models import dynamics as dyn
+from train import io as run_io
+
+N_STATE = 6
+ANGLE_DIMS = (1, 2)
+
+
+@dataclasses.dataclass(frozen=True)
+class PILCOConfig:
+  """Model-based swing-up run (collect → fit → improve). Every field is a CLI flag."""
+
+  env: str = dataclasses.field(default="double_cartpole_swingup", metadata={"help": "registered env name (only the double cart-pole swing-up is supported)"})
+  seed: int = dataclasses.field(default=0, metadata={"help": "PRNG seed (same seed, same run on CPU)"})
+  out: str = dataclasses.field(default="runs", metadata={"help": "folder under which runs/<env>-pilco-<timestamp>/ is created"})
+  resume: Optional[str] = dataclasses.field(default=None, metadata={"help": "not supported for this algorithm (must be None); kept for the shared run shell"})
+  # --- initial random data and the model
+  random_samples: int = dataclasses.field(default=200_000, metadata={"help": "random (state, action) samples labelled by one MJX step (report: 2e5); not counted as interaction"})
+  random_x_m: float = dataclasses.field(default=0.9, metadata={"help": "random states: cart position U(-r, r), m"})
+  random_xdot: float = dataclasses.field(default=3.0, metadata={"help": "random states: cart speed U(-r, r), m/s"})
+  random_th1dot: float = dataclasses.field(default=10.0, metadata={"help": "random states: link-1 rate U(-r, r), rad/s"})
+  random_th2dot: float = dataclasses.field(default=15.0, metadata={"help": "random states: link-2 relative rate U(-r, r), rad/s"})
+  model_hidden: Tuple[int, ...] = dataclasses.field(default=(128, 64), metadata={"help": "dynamics MLP hidden widths (report: 128,64)"})
+  model_lr: float = dataclasses.field(default=1e-3, metadata={"help": "dynamics Adam learning rate (report: 1e-3)"})
+  model_iterations: int = dataclasses.field(default=2000, metadata={"help": "dynamics gradient steps of the first fit (report: 2000)"})
+  model_refit_iterations: int = dataclasses.field(default=500, metadata={"help": "dynamics gradient steps of each refit after a trial (continues from the last fit)"})
+  model_batch: int = dataclasses.field(default=1024, metadata={"help": "transitions per dynamics gradient step"})
+  ensemble_size: int = dataclasses.field(default=1, metadata={"help": "dynamics ensemble members (1 = the report's single MLP)"})
+  trial_weight: float = dataclasses.field(default=0.5, metadata={"help": "share of each dynamics minibatch drawn from trial (on-policy) data, once there is some, [0, 1)"})
+  # --- the controller
+  swing_max_action: float = dataclasses.field(default=0.3, metadata={"help": "largest |action| of the swing-up MLP (1 = the motor's 500 N); the LQR may use the full range"})
+  policy_hidden: Tuple[int, ...] = dataclasses.field(default=(64, 64), metadata={"help": "swing-up policy MLP hidden widths"})
+  cost: str = dataclasses.field(default="saturating", metadata={"help": "'saturating' (PILCO: 1 - exp(-d²/2σ²), d the tip's distance from upright) or 'table2_row6' (θ1² + (θ1+θ2)²)"})
+  cost_width_m: float = dataclasses.field(default=1.0, metadata={"help": "σ of the saturating cost, m"})
+  cost_x: float = dataclasses.field(default=0.05, metadata={"help": "weight of x² (cart off centre) in the cost"})
+  cost_action: float = dataclasses.field(default=0.01, metadata={"help": "weight of a² in the cost"})
+  rail_soft_m: float = dataclasses.field(default=0.7, metadata={"help": "|x| beyond which the cost adds cost_rail·(1 - exp(-100·(|x| - r)²)) (keeps the cart off the rail stop at 1 m)"})
+  cost_rail: float = dataclasses.field(default=1.0, metadata={"help": "weight of the (saturating) rail term of the cost"})
+  horizon_s: float = dataclasses.field(default=3.0, metadata={"help": "model-rollout horizon of the policy search, s"})
+  policy_batch: int = dataclasses.field(default=96, metadata={"help": "model rollouts per policy gradient step (split over ensemble members)"})
+  policy_steps: int = dataclasses.field(default=300, metadata={"help": "policy gradient steps per loop iteration"})
+  policy_first_steps: int = dataclasses.field(default=1500, metadata={"help": "policy gradient steps of the first iteration"})
+  policy_lr: float = dataclasses.field(default=1e-3, metadata={"help": "policy Adam learning rate"})
+  grad_clip: float = dataclasses.field(default=1.0, metadata={"help": "global gradient-norm clip of the policy search"})
+  start_noise_rad: float = dataclasses.field(default=0.1, metadata={"help": "policy-search starts: hanging, θ1 and θ2 each U(-r, r) (the eval's swingup_noise)"})
+  lqr_model: str = dataclasses.field(default="mjx", metadata={"help": "linearisation the LQR uses: 'learned' (the dynamics model) or 'mjx' (the true MJX step)"})
+  lqr_q: Tuple[float, ...] = dataclasses.field(default=(1.0, 10.0, 10.0, 0.1, 0.1, 0.1), metadata={"help": "LQR state weights on (x, θ1, θ2, ẋ, θ̇1, θ̇2)"})
+  lqr_r: float = dataclasses.field(default=1.0, metadata={"help": "LQR action weight (action in [-1, 1])"})
+  lqr_switch: float = dataclasses.field(default=10.0, metadata={"help": "hand over to the LQR when e' P e < this (P: the LQR's Riccati matrix)"})
+  # --- the loop
+  iterations: int = dataclasses.field(default=12, metadata={"help": "most collect → fit → improve iterations"})
+  trial_seconds: float = dataclasses.field(default=5.0, metadata={"help": "seconds of real interaction per trial (PILCO's double pendulum: 5 s)"})
+  max_interaction_s: float = dataclasses.field(default=100.0, metadata={"help": "budget of real interaction beyond the random set, s"})
+  stop_after_successes: int = dataclasses.field(default=2, metadata={"help": "stop once this many consecutive trials end upright (tip > 0.95 max for their last second)"})
+  # --- final evaluation
+  eval_episodes: int = dataclasses.field(default=100, metadata={"help": "hanging starts of the final evaluation"})
+  eval_init: Optional[str] = dataclasses.field(default=None, metadata={"help": "initial state of the final evaluation (None: swingup_noise)"})
+  eval_seconds: Optional[float] = dataclasses.field(default=None, metadata={"help": "episode length of the train.evaluate-style evaluation, s (None: 25 as train.common)"})
+  hold_seconds: float = dataclasses.field(default=20.0, metadata={"help": "the hold test: upright (tip > 0.95 max) for at least this long, s"})
+  upper_bound: bool = dataclasses.field(default=True, metadata={"help": "also optimise the same controller through the true MJX dynamics and evaluate it (the upper bound)"})
+  upper_bound_steps: int = dataclasses.field(default=1500, metadata={"help": "policy gradient steps of the upper-bound search through MJX"})
+  video: bool = dataclasses.field(default=True, metadata={"help": "render rollout.mp4 and the eval videos"})
+  init: Optional[str] = dataclasses.field(default="swingup_noise", metadata={"help": "env initial state saved with the run (train.evaluate's default starts); trials start hanging with start_noise_rad"})
+  reward: Optional[str] = dataclasses.field(default=None, metadata={"help": "env reward name logged for trials (None: the env's, Table 2 row 6)"})
+  episode_seconds: Optional[float] = dataclasses.field(default=None, metadata={"help": "unused by the loop (trials last trial_seconds); kept for the shared run shell"})
+
+  def validate(self) -> "PILCOConfig":
+    c = self
+    if c.env != "double_cartpole_swingup":
+      if c.env not in mjx_envs.names():
+        raise ValueError(f"env={c.env!r}: unknown; valid names: {', '.join(mjx_envs.names())}")
+      raise ValueError(f"env={c.env!r}: train.pilco supports only 'double_cartpole_swingup'")
+    if c.resume is not None:
+      raise ValueError(f"resume={c.resume!r}: train.pilco does not resume (a run is minutes); expected None")
+    ints = ("random_samples", "model_iterations", "model_batch", "ensemble_size", "policy_batch",
+            "policy_first_steps", "iterations", "stop_after_successes", "eval_episodes",
+            "upper_bound_steps")
+    for k in ints:
+      v = getattr(c, k)
+      if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+        raise ValueError(f"{k}={v!r}: expected an integer >= 1")
+    for k in ("model_refit_iterations", "policy_steps"):
+      v = getattr(c, k)
+      if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
+        raise ValueError(f"{k}={v!r}: expected an integer >= 0")
+    pos = ("random_x_m", "random_xdot", "random_th1dot", "random_th2dot", "model_lr", "cost_width_m",
+           "horizon_s", "policy_lr", "grad_clip", "lqr_r", "lqr_switch", "trial_seconds",
+           "max_interaction_s", "hold_seconds", "swing_max_action")
+    for k in pos:
+      v = getattr(c, k)
+      if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
+        raise ValueError(f"{k}={v!r}: expected a number > 0")
+    for k in ("cost_x", "cost_action", "cost_rail", "start_noise_rad"):
+      v = getattr(c, k)
+      if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+        raise ValueError(f"{k}={v!r}: expected a number >= 0")
+    if not 0 <= c.trial_weight < 1:
+      raise ValueError(f"trial_weight={c.trial_weight}: expected in [0, 1)")
+    if not 0 < c.rail_soft_m < 1:
+      raise ValueError(f"rail_soft_m={c.rail_soft_m}: expected in (0, 1) m (the rail stop is at 1 m)")
+    if not c.random_x_m < 1:
+      raise ValueError(f"random_x_m={c.random_x_m}: expected < 1 m (the rail stop)")
+    if c.cost not in COSTS:
+      raise ValueError(f"cost={c.cost!r}: expected one of {sorted(COSTS)}")
+    if c.lqr_model not in ("learned", "mjx"):
+      raise ValueError(f"lqr_model={c.lqr_model!r}: expected 'learned' or 'mjx'")
+    if len(c.lqr_q) != N_STATE or any(not q >= 0 for q in c.lqr_q):
+      raise ValueError(f"lqr_q={c.lqr_q!r}: expected {N_STATE} weights >= 0")
+    for k in ("model_hidden", "policy_hidden"):
+      v = getattr(c, k)
+      if not (v and all(isinstance(h, int) and h >= 1 for h in v)):
+        raise ValueError(f"{k}={v!r}: expected comma-separated widths >= 1")
+    if c.eval_seconds is not None and not c.eval_seconds >= 5.0:
+      raise ValueError(f"eval_seconds={c.eval_seconds}: expected >= 5 s (the final-5 s success rule)")
+    if c.horizon_s < 0.05:
+      raise ValueError(f"horizon_s={c.horizon_s}: expected at least one 0.05 s control step")
+    try:
+      over = {k: v for k, v in (("init", c.init), ("reward", c.reward)) if v is not None}
+      dataclasses.replace(mjx_envs.default_config(c.env), **over).validate()
+      if c.eval_init is not None:
+        dataclasses.replace(mjx_envs.default_config(c.env), init=c.eval_init).validate()
+    except ValueError as e:
+      raise ValueError(f"env overrides: {e}") from None
+    return self
+
+  def dynamics_config(self) -> dyn.DynamicsConfig:
+    return dyn.DynamicsConfig(hidden=tuple(self.model_hidden), learning_rate=self.model_lr,
+                              iterations=self.model_iterations, batch_size=self.model_batch,
+                              ensemble_size=self.ensemble_size, angle_dims=ANGLE_DIMS)
+
+
+CONFIG_CLS = PILCOConfig
+
+
+def defaults_for(env: str) -> PILCOConfig:
+  return PILCOConfig(env=env)
+
+
+# ---- state <-> observation ----------------------------------------------
+class Geometry:
+  """Link lengths of the env (from its MJCF), for the tip and the cost."""
+
+  def __init__(self, env):
+    self.l1, self.l2 = float(env._l1), float(env._l2)  # pylint: disable=protected-access
+
+  @property
+  def max_tip_m(self) -> float:
+    return self.l1 + self.l2
+
+
+def wrap(t):
+  return jnp.arctan2(jnp.sin(t), jnp.cos(t))
+
+
+def obs_from_state(geom: Geometry, s: jax.Array) -> jax.Array:
+  """The env's observation (CartPole._obs, double) of state ``s`` (6,) -> (11,)."""
+  x, t1, t2, xd, t1d, t2d = (s[i] for i in range(6))
+  w1, w2 = wrap(t1), wrap(t2)
+  y = geom.l1 * jnp.cos(t1) + geom.l2 * jnp.cos(t1 + t2)
+  return jnp.stack([x, xd, w1, t1d, w2, t2d, jnp.sin(w1), jnp.cos(w1), jnp.sin(w2), jnp.cos(w2), y])
+
+
+def state_from_obs(obs: jax.Array) -> jax.Array:
+  """(x, θ1, θ2, ẋ, θ̇1, θ̇2) with wrapped angles from an observation (11,)."""
+  return jnp.stack([obs[0], obs[2], obs[4], obs[1], obs[3], obs[5]])
+
+
+# ---- the controller ------------------------------------------------------
+class PolicyMLP(nn.Module):
+  hidden: Tuple[int, ...]
+
+  @nn.compact
+  def __call__(self, f):
+    for h in self.hidden:
+      f = nn.tanh(nn.Dense(h)(f))
+    return nn.Dense(1, kernel_init=nn.initializers.normal(1e-2))(f)
+
+
+# fixed input scaling of the policy features (obs units -> O(1))
+_OBS_SCALE = np.array([1.0, 3.0, 1.0, 10.0, 1.0, 15.0, 1.0, 1.0, 1.0, 1.0, 1.2], np.float32)
+
+
+def swing_action(cfg: PILCOConfig, p_swing, obs: jax.Array) -> jax.Array:
+  f = obs / _OBS_SCALE
+  return cfg.swing_max_action * jnp.tanh(PolicyMLP(tuple(cfg.policy_hidden)).apply(p_swing, f))
+
+
+def act(cfg: PILCOConfig, params: Dict, obs: jax.Array) -> jax.Array:
+  """Action in [-1, 1], shape (1,): LQR inside its basin, the swing-up MLP outside."""
+  e = state_from_obs(obs)
+  u_lqr = jnp.clip(-params["K"] @ e, -1.0, 1.0)
+  near = e @ params["P"] @ e < cfg.lqr_switch
+  return jnp.where(near, u_lqr, swing_action(cfg, params["swing"], obs))
+
+
+def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool = True):
+  """``policy(obs, key) -> (action, {})`` for :mod:`train.evaluate`."""
+  del deterministic  # the controller is deterministic
+  if obs_size != 11 or act_size != 1:
+    raise ValueError(f"obs_size={obs_size}, act_size={act_size}: expected the double cart-pole's 11 and 1")
+  params = restore_params(params)
+  pol = {"swing": params["swing"], "K": params["K"], "P": params["P"]}
+
+  def policy(obs, key):
+    del key
+    return act(cfg, pol, obs), {}
+
+  return policy
+
+
+def restore_params(raw: Any) -> Dict:
+  """Checkpoint pytree -> params with jnp arrays (orbax gives NumPy arrays)."""
+  return jax.tree.map(jnp.asarray, dict(raw))
+
+
+def init_swing(cfg: PILCOConfig, key: jax.Array):
+  return PolicyMLP(tuple(cfg.policy_hidden)).init(key, jnp.zeros((11,), jnp.float32))
+
+
+# ---- LQR -----------------------------------------------------------------
+def lqr(A: np.ndarray, B: np.ndarray, q, r: float) -> Tuple[np.ndarray, np.ndarray]:
+  """Discrete-time LQR: (K (1, n), P (n, n)) with u = -K e."""
+  import scipy.linalg  # pylint: disable=g-import-not-at-top
+  Q = np.diag(np.asarray(q, np.float64))
+  R = np.array([[float(r)]])
+  A, B = np.asarray(A, np.float64), np.asarray(B, np.float64)
+  P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+  K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+  return K.astype(np.float32), P.astype(np.float32)
+
+
+def linearise(step_fn: Callable, n_state: int = N_STATE) -> Tuple[np.ndarray, np.ndarray]:
+  """(A, B) = Jacobians of ``step_fn(s, a)`` at upright rest, s = 0, a = 0."""
+  s0, a0 = jnp.zeros((n_state,), jnp.float32), jnp.zeros((1,), jnp.float32)
+  A, B = jax.jacobian(step_fn, argnums=(0, 1))(s0, a0)
+  return np.asarray(A), np.asarray(B)
+
+
+# ---- true dynamics (MJX) -------------------------------------------------
+def mjx_step_fn(env) -> Callable:
+  """s (6,), a (1,) -> s' (6,): one env control step of the real (MJX) system."""
+
+  def f(s, a):
+    st = env.step(env.reset_to(s[:3], s[3:]), a)
+    return jnp.concatenate([st.data.qpos, st.data.qvel])
+
+  return f
+
+
+def random_states(cfg: PILCOConfig, key: jax.Array, n: int) -> Tuple[jax.Array, jax.Array]:
+  """n random states (uniform box, angles over a full turn) and actions U(-1, 1)."""
+  hi = jnp.array([cfg.random_x_m, math.pi, math.pi, cfg.random_xdot, cfg.random_th1dot,
+                  cfg.random_th2dot], jnp.float32)
+  k1, k2 = jax.random.split(key)
+  s = jax.random.uniform(k1, (n, N_STATE), jnp.float32, -1.0, 1.0) * hi
+  a = jax.random.uniform(k2, (n, 1), jnp.float32, -1.0, 1.0)
+  return s, a
+
+
+def random_transitions(cfg: PILCOConfig, env, key: jax.Array, n: int):
+  """(s, a, s') for n random (state, action) pairs, labelled by one vmapped MJX step."""
+  s, a = random_states(cfg, key, n)
+  s2 = jax.jit(jax.vmap(mjx_step_fn(env)))(s, a)
+  return s, a, s2
+
+
+def rollout_real(env, cfg: PILCOConfig, params: Dict, s0: jax.Array, n_steps: int):
+  """Run the controller on the real env from states ``s0`` (B, 6) for n_steps.
+
+  Returns states (B, n_steps + 1, 6) and actions (B, n_steps, 1).
+  """
+  geom = Geometry(env)
+
+  def one(pol, s):
+    st = env.reset_to(s[:3], s[3:])
+
+    def body(st, _):
+      a = act(cfg, pol, obs_from_state(geom, jnp.concatenate([st.data.qpos, st.data.qvel])))
+      st = env.step(st, a)
+      return st, (jnp.concatenate([st.data.qpos, st.data.qvel]), a)
+
+    _, (S, A) = jax.lax.scan(body, st, None, length=n_steps)
+    return jnp.concatenate([s[None], S]), A
+
+  fn = _jit_cache(("real", id(env), cfg, n_steps),
+                  lambda: jax.jit(jax.vmap(one, in_axes=(None, 0))))
+  pol = {"swing": params["swing"], "K": params["K"], "P": params["P"]}
+  return fn(pol, s0)
+
+
+_JITS: Dict[Any, Any] = {}
+
+
+def _jit_cache(key, build):
+  if key not in _JITS:
+    _JITS[key] = build()
+  return _JITS[key]
+
+
+def hanging_starts(key: jax.Array, n: int, noise_rad: float) -> jax.Array:
+  """n hanging, still starts, θ1 = -π + U(-r, r), θ2 = U(-r, r) (as swingup_noise)."""
+  u = jax.random.uniform(key, (n, 2), jnp.float32, -1.0, 1.0) * noise_rad
+  z = jnp.zeros((n,), jnp.float32)
+  return jnp.stack([z, -math.pi + u[:, 0], u[:, 1], z, z, z], axis=1)
+
+
+# ---- cost ----------------------------------------------------------------
+def cost_saturating(cfg: PILCOConfig, geom: Geometry, s, a):
+  """PILCO's saturating cost 1 - exp(-d²/2σ²), d = tip distance from upright (cart frame)."""
+  t1, t12 = s[1], s[1] + s[2]
+  dx = geom.l1 * jnp.sin(t1) + geom.l2 * jnp.sin(t12)
+  dy = geom.max_tip_m - (geom.l1 * jnp.cos(t1) + geom.l2 * jnp.cos(t12))
+  return 1.0 - jnp.exp(-(dx**2 + dy**2) / (2.0 * cfg.cost_width_m**2))
+
+
+def cost_table2_row6(cfg: PILCOConfig, geom: Geometry, s, a):
+  """Table 2 row 6 as a cost: θ1² + (θ1+θ2)², angles wrapped (the env's swingup_2 reward, negated)."""
+  del cfg, geom, a
+  return wrap(s[1]) ** 2 + wrap(s[1] + s[2]) ** 2
+
+
+COSTS = {"saturating": cost_saturating, "table2_row6": cost_table2_row6}
+
+
+def step_cost(cfg: PILCOConfig, geom: Geometry, s, a):
+  c = COSTS[cfg.cost](cfg, geom, s, a)
+  over = jnp.maximum(jnp.abs(s[0]) - cfg.rail_soft_m, 0.0)
+  rail = cfg.cost_rail * (1.0 - jnp.exp(-100.0 * over**2))
+  # speeds beyond the random data's range: the model is extrapolating there
+  v_max = jnp.array([cfg.random_xdot, cfg.random_th1dot, cfg.random_th2dot])
+  fast = jnp.sum(jnp.maximum(jnp.abs(s[3:]) / v_max - 1.0, 0.0) ** 2)
+  return c + cfg.cost_x * s[0] ** 2 + cfg.cost_action * jnp.sum(a**2) + rail + fast
+
+
+# ---- policy search through a model ---------------------------------------
+def rollout_cost(cfg: PILCOConfig, geom: Geometry, step_fn: Callable, pol: Dict, s0: jax.Array,
+                 n_steps: int) -> jax.Array:
+  """Mean cost per step of the controller on ``step_fn(s, a) -> s'`` from one start (6,)."""
+
+  def body(s, _):
+    a = act(cfg, pol, obs_from_state(geom, s))
+    s2 = step_fn(s, a)
+    return s2, step_cost(cfg, geom, s2, a)
+
+  _, c = jax.lax.scan(body, s0, None, length=n_steps)
+  return c.mean()
+
+
+def state_limits(cfg: PILCOConfig) -> jax.Array:
+  """Box the model's rollouts stay in: x within the rail stop (1 m, as the
+  real joint limit), velocities within 1.5 × the random data's range (the
+  model knows nothing beyond; without the box the policy search learns to
+  exploit the model's extrapolation)."""
+  return jnp.array([1.0, jnp.inf, jnp.inf, 1.5 * cfg.random_xdot, 1.5 * cfg.random_th1dot,
+                    1.5 * cfg.random_th2dot], jnp.float32)
+
+
+def clip_state(s: jax.Array, lim: jax.Array) -> jax.Array:
+  return jnp.clip(s, -lim, lim)
+
+
+def model_cost(cfg: PILCOConfig, geom: Geometry, model: Dict, pol: Dict, s0: jax.Array,
+               n_steps: int) -> jax.Array:
+  """Mean cost over starts ``s0`` (B, 6), start b rolled out on member b mod E (PETS TS-∞)."""
+  dcfg = cfg.dynamics_config()
+  E = cfg.ensemble_size
+  B = s0.shape[0]
+  s0 = s0.reshape(E, B // E, N_STATE)
+
+  lim = state_limits(cfg)
+
+  def per_member(i, s0_i):
+    m = dyn.member(model, i)
+    f = lambda s, a: clip_state(dyn.predict_member(dcfg, m, s, a), lim)
+    return jax.vmap(lambda s: rollout_cost(cfg, geom, f, pol, s, n_steps))(s0_i)
+
+  return jax.vmap(per_member)(jnp.arange(E), s0).mean()
+
+
+def make_policy_search(cfg: PILCOConfig, geom: Geometry, cost_fn: Callable, n_grad_steps: int):
+  """Jitted ``(swing, lqr, model, key) -> (swing, losses)``: Adam over ``cost_fn``.
+
+  ``cost_fn(model, pol, s0) -> scalar`` with ``pol = {"swing", "K", "P"}``.
+  """
+  tx = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.policy_lr))
+  B = cfg.policy_batch
+
+  def search(swing, K, P, model, key):
+    def loss(sw, s0):
+      return cost_fn(model, {"swing": sw, "K": K, "P": P}, s0)
+
+    def body(carry, k):
+      sw, opt = carry
+      s0 = hanging_starts(k, B, cfg.start_noise_rad)
+      l, g = jax.value_and_grad(loss)(sw, s0)
+      g = jax.tree.map(lambda x: jnp.nan_to_num(x), g)
+      upd, opt = tx.update(g, opt, sw)
+      return (optax.apply_updates(sw, upd), opt), l
+
+    (swing, _), losses = jax.lax.scan(body, (swing, tx.init(swing)),
+                                      jax.random.split(key, n_grad_steps))
+    return swing, losses
+
+  return jax.jit(search)
+
+
+# ---- the loop ------------------------------------------------------------
+def upright_at_end(geom: Geometry, S: np.ndarray, dt: float, seconds: float = 1.0) -> np.ndarray:
+  """(B,) trial ended upright: tip > 0.95 max for its last ``seconds`` and never at the rail."""
+  tip = geom.l1 * np.cos(S[..., 1]) + geom.l2 * np.cos(S[..., 1] + S[..., 2])
+  n = max(1, int(round(seconds / dt)))
+  up = (tip[:, -n:] > 0.95 * geom.max_tip_m).all(axis=1)
+  return up & (np.abs(S[..., 0]) < 0.99).all(axis=1)
+
+
+class Loop:
+  """PILCO's collect → fit → improve loop; pure pieces above, bookkeeping here."""
+
+  def __init__(self, cfg: PILCOConfig, env, log: Callable[[str], None] = lambda s: None):
+    self.cfg, self.env, self.log = cfg, env, log
+    self.geom = Geometry(env)
+    self.dcfg = cfg.dynamics_config()
+    self.H = max(1, int(round(cfg.horizon_s / env.dt)))
+    self.trial_steps = max(1, int(round(cfg.trial_seconds / env.dt)))
+    self.true_step = mjx_step_fn(env)
+    geom, H = self.geom, self.H
+    self.model_cost = lambda m, pol, s0: model_cost(cfg, geom, m, pol, s0, H)
+    B = cfg.policy_batch - cfg.policy_batch % cfg.ensemble_size or cfg.ensemble_size
+    self._cfg_b = dataclasses.replace(cfg, policy_batch=B)
+    self._search = {}
+    self.lqr_K = self.lqr_P = None
+
+  def search(self, swing, model, key, n_steps: int, true_dynamics: bool = False):
+    """``n_steps`` policy gradient steps through the model (or the true MJX step)."""
+    if (n_steps, true_dynamics) not in self._search:
+      if true_dynamics:
+        lim = state_limits(self.cfg)
+        f = lambda s, a: clip_state(self.true_step(s, a), lim)
+        cost = lambda m, pol, s0: jax.vmap(
+            lambda s: rollout_cost(self.cfg, self.geom, f, pol, s, self.H))(s0).mean()
+      else:
+        cost = self.model_cost
+      self._search[(n_steps, true_dynamics)] = make_policy_search(self._cfg_b, self.geom, cost, n_steps)
+    return self._search[(n_steps, true_dynamics)](swing, self.lqr_K, self.lqr_P, model, key)
+
+  def set_lqr(self, model: Optional[Dict], source: str) -> None:
+    if source == "mjx":
+      fn = self.true_step
+    else:
+      fn = lambda s, a: dyn.predict(self.dcfg, model, s, a)
+    A, B = linearise(fn)
+    K, P = lqr(A, B, self.cfg.lqr_q, self.cfg.lqr_r)
+    self.lqr_K, self.lqr_P = jnp.asarray(K), jnp.asarray(P)
+
+  def params(self, swing) -> Dict:
+    return {"swing": swing, "K": self.lqr_K, "P": self.lqr_P}
+
+  def eval_model_cost(self, swing, model, key, n: int = 96) -> float:
+    n -= n % self.cfg.ensemble_size
+    s0 = hanging_starts(key, n, self.cfg.start_noise_rad)
+    return float(jax.jit(self.model_cost)(model, self.params(swing), s0))
+
+  def trial(self, swing, key):
+    """One real trial from a hanging start: (S (T+1, 6), A (T, 1))."""
+    s0 = hanging_starts(key, 1, self.cfg.start_noise_rad)
+    S, A = rollout_real(self.env, self.cfg, self.params(swing), s0, self.trial_steps)
+    return np.asarray(S[0]), np.asarray(A[0])
+
+  def real_cost(self, S: np.ndarray, A: np.ndarray) -> float:
+    c = jax.vmap(lambda s, a: step_cost(self.cfg, self.geom, s, a))(jnp.asarray(S[1:]), jnp.asarray(A))
+    return float(c.mean())
+
+
+def _dataset(rand, trials, trial_weight: float):
+  """Concatenate the random set and the trials; weights give the trials ``trial_weight`` of each batch."""
+  S, A, S2 = rand
+  n0 = S.shape[0]
+  if not trials:
+    return S, A, S2, None
+  tS = np.concatenate([t[0][:-1] for t in trials])
+  tA = np.concatenate([t[1] for t in trials])
+  tS2 = np.concatenate([t[0][1:] for t in trials])
+  n1 = tS.shape[0]
+  w = np.concatenate([np.full(n0, (1 - trial_weight) / n0), np.full(n1, trial_weight / n1)])
+  return (jnp.concatenate([S, jnp.asarray(tS)]), jnp.concatenate([A, jnp.asarray(tA)]),
+          jnp.concatenate([S2, jnp.asarray(tS2)]), jnp.asarray(w, jnp.float32))
+
+
+def run_loop(cfg: PILCOConfig, env, key: jax.Array, log: Callable[[str], None] = lambda s: None,
+             on_iteration: Optional[Callable[[Dict], None]] = None) -> Dict[str, Any]:
+  """The whole model-based loop. Returns a dict with the final model, controller and history.
+
+  History rows: iteration, interaction_s (real seconds beyond the random set,
+  cumulative), model cost before/after the policy search, the trial's real
+  cost, return (env reward) and whether it ended upright.
+  """
+  cfg = cfg.validate()
+  t0 = time.perf_counter()
+  lp = Loop(cfg, env, log)
+  k_data, k_fit, k_pol, k_loop = jax.random.split(key, 4)
+  rand = random_transitions(cfg, env, k_data, cfg.random_samples)
+  # 5 % of the random set is held out to measure the model (never trained on)
+  n_hold = max(1, cfg.random_samples // 20)
+  held = tuple(v[:n_hold] for v in rand)
+  train_set = tuple(v[n_hold:] for v in rand) if cfg.random_samples > n_hold else rand
+  gen_s = time.perf_counter() - t0
+  log(f"random set: {cfg.random_samples:,} MJX-labelled transitions in {gen_s:.1f} s")
+  model, fit_losses = dyn.fit(lp.dcfg, k_fit, *train_set)
+  fit_s = time.perf_counter() - t0 - gen_s
+  log(f"model fit: {cfg.model_iterations} iterations in {fit_s:.1f} s, loss {float(fit_losses[-1]):.4f}")
+  lp.set_lqr(model, cfg.lqr_model)
+  swing = init_swing(cfg, k_pol)
+  trials, history = [], []
+  interaction_s, streak = 0.0, 0
+  for it in range(cfg.iterations):
+    k_loop, k_s, k_t, k_f, k_e = jax.random.split(k_loop, 5)
+    before = lp.eval_model_cost(swing, model, k_e)
+    n = cfg.policy_first_steps if it == 0 else cfg.policy_steps
+    if n:
+      swing, losses = lp.search(swing, model, k_s, n)
+    after = lp.eval_model_cost(swing, model, k_e)
+    if interaction_s + cfg.trial_seconds > cfg.max_interaction_s + 1e-9:
+      log(f"iteration {it}: interaction budget {cfg.max_interaction_s} s reached")
+      break
+    S, A = lp.trial(swing, k_t)
+    trials.append((S, A))
+    interaction_s += lp.trial_steps * env.dt
+    up = bool(upright_at_end(lp.geom, S[None], env.dt)[0])
+    streak = streak + 1 if up else 0
+    ret = float(jax.vmap(lambda s: _env_reward(env, s))(jnp.asarray(S[1:])).sum())
+    row = dict(iteration=it, interaction_s=interaction_s, model_cost_before=before,
+               model_cost_after=after, trial_cost=lp.real_cost(S, A), trial_return=ret,
+               trial_upright_at_end=up, wall_s=time.perf_counter() - t0,
+               max_tip_m=float(np.max(lp.geom.l1 * np.cos(S[:, 1]) + lp.geom.l2 * np.cos(S[:, 1] + S[:, 2]))))
+    history.append(row)
+    log(f"iteration {it}: model cost {before:.3f} -> {after:.3f}, trial cost {row['trial_cost']:.3f}, "
+        f"max tip {row['max_tip_m']:.2f} m, upright at end: {up}, interaction {interaction_s:.1f} s, "
+        f"wall {row['wall_s']:.0f} s")
+    if on_iteration is not None:
+      on_iteration(row)
+    if streak >= cfg.stop_after_successes:
+      log(f"stopping: {streak} consecutive trials ended upright")
+      break
+    if it < cfg.iterations - 1 and cfg.model_refit_iterations:
+      S_all, A_all, S2_all, w = _dataset(train_set, trials, cfg.trial_weight)
+      model, _ = dyn.fit(lp.dcfg, k_f, S_all, A_all, S2_all, params=model, weights=w,
+                         iterations=cfg.model_refit_iterations)
+      if cfg.lqr_model == "learned":
+        lp.set_lqr(model, "learned")
+  return dict(model=model, params=lp.params(swing), history=history, interaction_s=interaction_s,
+              trials=trials, held_out=held, loop=lp, fit_losses=np.asarray(fit_losses),
+              random_gen_s=gen_s, first_fit_s=fit_s, wall_s=time.perf_counter() - t0)
+
+
+def _env_reward(env, s):
+  """The env's own reward (Table 2 row 6 by default) at state s."""
+  ps = env.pole_state(s[:3], s[3:], jnp.zeros((1,)))
+  from mjx_envs import rewards as rw  # pylint: disable=g-import-not-at-top
+  return rw.combine(env.config.reward, env._reward_fn(ps))  # pylint: disable=protected-access
+
+
+# ---- evaluation and the run folder ----------------------------------------
+def hold_result(env, traj: Dict[str, np.ndarray], hold_s: float) -> Dict[str, Any]:
+  """The hold test: tip > 0.95 × max continuously for the final ``hold_s`` and never at the rail.
+
+  ``traj`` as :func:`train.evaluate.rollout` returns it (qpos (B, T, 3)).
+  """
+  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+  q = traj["qpos"]
+  B, T = q.shape[:2]
+  tip = env._l1 * np.cos(q[..., 1]) + env._l2 * np.cos(q[..., 1] + q[..., 2])  # pylint: disable=protected-access
+  up = (tip > ev.DOUBLE_TIP_FRACTION * (env._l1 + env._l2)) & (traj["alive"] > 0)  # pylint: disable=protected-access
+  not_up = ~up
+  last_bad = np.where(not_up.any(axis=1), T - 1 - np.argmax(not_up[:, ::-1], axis=1), -1)
+  held_s = (T - 1 - last_bad) * env.dt
+  rail = np.any(np.abs(q[..., 0]) >= env.mj_model.jnt_range[0, 1] - ev.RAIL_MARGIN_M, axis=1)
+  ok = (held_s >= hold_s - 1e-9) & ~rail
+  return {"hold_seconds": hold_s, "episodes": int(B), "seconds": float(T * env.dt),
+          "success_rate": float(ok.mean()), "rail_rate": float(rail.mean()),
+          "median_held_s": float(np.median(held_s)),
+          "median_time_to_upright_s": float(np.median((last_bad[ok] + 1) * env.dt)) if ok.any() else None}
+
+
+def evaluate_controller(cfg: PILCOConfig, env, policy, seed: int) -> Dict[str, Any]:
+  """train.evaluate's protocol (same fields and success rule) plus the hold test."""
+  from train import common  # pylint: disable=g-import-not-at-top
+  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+  d_init, d_secs = common.EVAL_DEFAULTS[cfg.env]
+  init = cfg.eval_init or d_init
+  over = {k: v for k, v in (("reward", cfg.reward),) if v is not None}
+  res = ev.evaluate_policy(cfg.env, over, policy, episodes=cfg.eval_episodes, init=init,
+                           seconds=cfg.eval_seconds or d_secs, seed=seed)
+  # hold test: long enough to swing up (10 s at most) and then hold hold_seconds
+  hold = ev.evaluate_policy(cfg.env, over, policy, episodes=cfg.eval_episodes, init=init,
+                            seconds=cfg.hold_seconds + 10.0, seed=seed)
+  return {"res": res, "hold": hold_result(hold["_env"], hold["_traj"], cfg.hold_seconds)}
+
+
+def model_quality(cfg: PILCOConfig, loop: Loop, model: Dict, held_out, params: Dict,
+                  key: jax.Array, n: int = 64) -> Dict[str, Any]:
+  """One-step RMSE per state dim on held-out random data; open-loop error growth.
+
+  Open loop: the model is given only the start and the action sequence of a
+  real 100-step (5 s) episode and predicts the states; RMSE over ``n``
+  episodes at 10 / 50 / 100 steps, for (a) the final controller's actions
+  from hanging starts and (b) random actions U(-0.3, 0.3) from hanging starts.
+  """
+  dcfg = loop.dcfg
+  names = ["x", "theta1", "theta2", "x_dot", "theta1_dot", "theta2_dot"]
+  rmse = dyn.one_step_rmse(dcfg, model, *held_out)
+  delta_std = np.asarray(held_out[2] - held_out[0]).std(0)
+  out = {"state_names": names, "one_step_rmse": dict(zip(names, rmse.tolist())),
+         "one_step_rmse_over_delta_std": dict(zip(names, (rmse / delta_std).tolist())),
+         "held_out_samples": int(held_out[0].shape[0]), "open_loop": {}}
+  k1, k2, k3 = jax.random.split(key, 3)
+  s0 = hanging_starts(k1, n, cfg.start_noise_rad)
+  S, A = rollout_real(loop.env, cfg, params, s0, 100)
+  step = jax.jit(jax.vmap(loop.true_step))
+  A_rand = jax.random.uniform(k2, (n, 100, 1), jnp.float32, -0.3, 0.3)
+
+  def real_open_loop(s0, acts):
+    def body(s, a):
+      s2 = step(s, a)
+      return s2, s2
+    return jnp.swapaxes(jax.lax.scan(body, s0, jnp.swapaxes(acts, 0, 1))[1], 0, 1)
+
+  S_rand = real_open_loop(s0, A_rand)
+  curves = {}
+  for tag, (acts, truth) in {"controller": (A, S[:, 1:]), "random_actions": (A_rand, S_rand)}.items():
+    err = dyn.open_loop_errors(dcfg, model, s0, acts, truth)  # (100, 6)
+    curves[tag] = err
+    out["open_loop"][tag] = {f"{h}_steps": dict(zip(names, err[h - 1].tolist())) for h in (10, 50, 100)}
+  return out, curves
+
+
+def _plot_learning(history, path: str, title: str) -> None:
+  import matplotlib  # pylint: disable=g-import-not-at-top
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  x = [r["interaction_s"] for r in history]
+  fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+  ax[0].plot(x, [r["trial_cost"] for r in history], "o-", label="real trial")
+  ax[0].plot(x, [r["model_cost_after"] for r in history], "s--", label="model (after search)")
+  ax[0].set_xlabel("interaction beyond the random set [s]")
+  ax[0].set_ylabel("mean cost per step")
+  ax[0].legend()
+  ax[1].plot(x, [r["max_tip_m"] for r in history], "o-")
+  ax[1].axhline(0.95 * 1.2, color="k", lw=0.8, ls=":")
+  ax[1].set_xlabel("interaction beyond the random set [s]")
+  ax[1].set_ylabel("trial's highest tip [m]")
+  for a in ax:
+    a.grid(alpha=0.3)
+  fig.suptitle(title)
+  fig.tight_layout()
+  tmp = path + ".tmp.png"
+  fig.savefig(tmp, dpi=110)
+  plt.close(fig)
+  os.replace(tmp, path)
+
+
+def _plot_model(curves, dt: float, path: str) -> None:
+  import matplotlib  # pylint: disable=g-import-not-at-top
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  names = ["x [m]", "θ1 [rad]", "θ2 [rad]", "ẋ [m/s]", "θ̇1 [rad/s]", "θ̇2 [rad/s]"]
+  fig, ax = plt.subplots(1, len(curves), figsize=(5 * len(curves), 3.6), squeeze=False)
+  for a, (tag, err) in zip(ax[0], curves.items()):
+    t = (np.arange(err.shape[0]) + 1) * dt
+    for i, nm in enumerate(names):
+      a.semilogy(t, err[:, i], label=nm)
+    a.set_title(f"open-loop model error ({tag.replace('_', ' ')})")
+    a.set_xlabel("prediction horizon [s]")
+    a.set_ylabel("RMSE")
+    a.grid(alpha=0.3)
+    a.legend(fontsize=7)
+  fig.tight_layout()
+  tmp = path + ".tmp.png"
+  fig.savefig(tmp, dpi=110)
+  plt.close(fig)
+  os.replace(tmp, path)
+
+
+def _ckpt_tree(params: Dict, model: Dict) -> Dict:
+  return {"swing": params["swing"], "K": params["K"], "P": params["P"],
+          "model": {"net": model["net"], "norm": dict(model["norm"]._asdict())}}
+
+
+def train_pilco(cfg: PILCOConfig, quiet: bool = False):
+  """Run the loop per ``cfg`` and write the run folder; returns common.TrainResult."""
+  from train import common  # pylint: disable=g-import-not-at-top
+  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+  from train import video  # pylint: disable=g-import-not-at-top
+
+  run = common.Run.start("pilco", cfg, quiet=quiet)
+  env = mjx_envs.make(cfg.env, **{k: v for k, v in (("init", cfg.init or "swingup_noise"),
+                                                    ("reward", cfg.reward)) if v is not None})
+  log = (lambda s: None) if quiet else (lambda s: print(s, flush=True))
+  t0 = time.perf_counter()
+  steps_per_s = 1.0 / env.dt
+
+  def on_iteration(row):
+    run_io.append_jsonl(run.metrics_path, {
+        **row, "step": int(round(row["interaction_s"] * steps_per_s)),
+        "eval_reward": row["trial_return"], "eval_reward_std": 0.0})
+
+  out = run_loop(cfg, env, jax.random.PRNGKey(cfg.seed), log=log, on_iteration=on_iteration)
+  loop_wall = time.perf_counter() - t0
+  params, model, history = out["params"], out["model"], out["history"]
+  step = int(round(out["interaction_s"] * steps_per_s))
+  run_io.save_checkpoint(run.run_dir, step, _ckpt_tree(params, model))
+  if history:
+    _plot_learning(history, os.path.join(run.run_dir, "learning_curve.png"),
+                   f"{cfg.env} — PILCO-style, MLP model")
+  quality, curves = model_quality(cfg, out["loop"], model, out["held_out"], params,
+                                  jax.random.PRNGKey(cfg.seed + 30_000))
+  _plot_model(curves, env.dt, os.path.join(run.run_dir, "model_quality.png"))
+
+  policy = make_policy(cfg, 11, 1, params)
+  t_eval = time.perf_counter()
+  e = evaluate_controller(cfg, env, policy, seed=cfg.seed + 10_000)
+  eval_s = time.perf_counter() - t_eval
+  result = ev._public(e["res"])  # pylint: disable=protected-access
+  result.update(env=cfg.env, algo="pilco", checkpoint_step=step, checkpoint="last", last_step=step,
+                train_wall_s=loop_wall, compile_s=None, eval_wall_total_s=eval_s,
+                hold_test=e["hold"], interaction_s=out["interaction_s"],
+                interaction_trials=len(out["trials"]), random_samples=cfg.random_samples,
+                random_set_s=cfg.random_samples * env.dt, random_gen_s=out["random_gen_s"],
+                first_model_fit_s=out["first_fit_s"], model_quality=quality,
+                lqr={"source": cfg.lqr_model, "K": np.asarray(params["K"]).tolist(),
+                     "switch": cfg.lqr_switch},
+                history=history, cpu_count=os.cpu_count())
+  if cfg.upper_bound:
+    # The same controller (same policy class, cost, LQR hand-over, search
+    # settings) optimised through the true MJX step: what a perfect model gives.
+    t_ub = time.perf_counter()
+    lp = out["loop"]
+    lp.set_lqr(None, "mjx")
+    sw0 = init_swing(cfg, jax.random.split(jax.random.PRNGKey(cfg.seed), 4)[2])
+    sw_ub, _ = lp.search(sw0, None, jax.random.PRNGKey(cfg.seed + 40_000), cfg.upper_bound_steps,
+                         true_dynamics=True)
+    ub_params = lp.params(sw_ub)
+    ub_search_s = time.perf_counter() - t_ub
+    eu = evaluate_controller(cfg, env, make_policy(cfg, 11, 1, ub_params), seed=cfg.seed + 10_000)
+    result["upper_bound_true_dynamics"] = {
+        **{k: v for k, v in ev._public(eu["res"]).items() if k in (  # pylint: disable=protected-access
+            "success_rate", "episodes", "seconds", "mean_return", "median_time_to_upright_s",
+            "rail_rate")},
+        "hold_test": eu["hold"], "policy_steps": cfg.upper_bound_steps, "search_wall_s": ub_search_s}
+    run_io.save_checkpoint(os.path.join(run.run_dir, "upper_bound"), cfg.upper_bound_steps,
+                           _ckpt_tree(ub_params, model))
+  if cfg.video:
+    result["videos"] = ev.write_videos(e["res"], run.run_dir)
+    if video.render_available() is None:
+      tr = e["res"]["_traj"]
+      q = np.concatenate([tr["qpos0"][0][None], tr["qpos"][0]], axis=0)
+      result["videos"]["rollout"] = os.path.basename(video.render_qpos(
+          env.mj_model, q, env.dt, os.path.join(run.run_dir, "rollout.mp4")))
+  result["wall_s_total"] = time.perf_counter() - t0
+  run_io.write_json(os.path.join(run.run_dir, "eval.json"), result)
+  if not quiet:
+    print(ev.format_result(result))
+    h = result["hold_test"]
+    print(f"hold test: {100 * h['success_rate']:.1f} % of {h['episodes']} held >= {h['hold_seconds']:.0f} s; "
+          f"interaction {out['interaction_s']:.1f} s beyond the random set; loop wall {loop_wall:.0f} s")
+    if "upper_bound_true_dynamics" in result:
+      u = result["upper_bound_true_dynamics"]
+      print(f"upper bound (true MJX dynamics): success {100 * u['success_rate']:.1f} %, "
+            f"hold test {100 * u['hold_test']['success_rate']:.1f} %")
+    print(f"run folder: {run.run_dir}")
+  return common.TrainResult(run.run_dir, result, params)
+
+
+def main(argv=None) -> int:
+  from train import common  # pylint: disable=g-import-not-at-top
+  cfg = common.parse_cli(PILCOConfig, defaults_for, argv, prog="python -m train.pilco",
+                         description=__doc__.split("\n\n")[0])
+  train_pilco(cfg)
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
