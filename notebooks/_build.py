@@ -72,6 +72,8 @@ print("run folder:", res.run_dir)
 print("final eval: mean return %.1f, success %.0f %%" % (res.eval["mean_return"], 100 * res.eval["success_rate"]))''',
     "md:## Reward curve",
     '''\
+%matplotlib inline
+# (train.ppo saved reward_curve.png with matplotlib's Agg backend; switch back to inline)
 from train import io as run_io
 rows = run_io.read_jsonl(os.path.join(res.run_dir, "metrics.jsonl"))
 steps = [r["step"] for r in rows]

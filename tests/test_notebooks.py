@@ -10,7 +10,9 @@ import pytest
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 NB_DIR = os.path.join(REPO, "notebooks")
 NOTEBOOKS = ("01_cartpole_rl.ipynb", "02_biped_ekf.ipynb", "03_pilco_double_pendulum.ipynb")
-TIMEOUT_S = 180  # the budget per notebook
+# The budget per notebook, enforced per cell (nbclient). NOTEBOOK_TIMEOUT_S raises it on a
+# machine shared with other jobs (the default is the budget; CI runs the default).
+TIMEOUT_S = int(os.environ.get("NOTEBOOK_TIMEOUT_S", "180"))
 
 
 @pytest.mark.parametrize("name", NOTEBOOKS)
