@@ -104,8 +104,8 @@ def sample_episodes(cfg: RecordConfig, key: jax.Array) -> Dict[str, jax.Array]:
                            u(ks[1], -cfg.vy_max, cfg.vy_max),
                            u(ks[2], -cfg.yaw_rate_max, cfg.yaw_rate_max)], axis=-1),
       "friction": u(ks[3], cfg.friction_min, cfg.friction_max),
-      # pushes in the middle 80 % of the episode, after the gait has started
-      "push_time_s": u(ks[4], 0.1 * cfg.seconds + 1.0, 0.9 * cfg.seconds + 1.0),
+      # one push in the episode's middle 80 %, and not in the first second (gait start-up)
+      "push_time_s": u(ks[4], min(max(1.0, 0.1 * cfg.seconds), 0.9 * cfg.seconds), 0.9 * cfg.seconds),
       "push_force_n": jp.stack([mag * jp.cos(ang), mag * jp.sin(ang), jp.zeros(n)], axis=-1),
       "qpos_noise": cfg.init_noise * jax.random.normal(ks[7], (n, 6)),
       "qvel_noise": cfg.init_noise * jax.random.normal(ks[8], (n, 6)),
