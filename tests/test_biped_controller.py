@@ -110,7 +110,7 @@ def walk():
   ep = we.sample_episodes(cfg)
   mx, d0 = we.initial_data(bm.load_model(), ep)
   bias = np.zeros((8, 3), np.float32)
-  bias[4:, 0] = BIAS_MPS                    # episodes 4-7 see v_x + 0.1 m/s
+  bias[4:, 0] = BIAS_MPS                    # episodes 4-7 see 0.1 m/s more forward speed
   kw = dict(friction=jp.asarray(ep["friction"]), push_time_s=jp.asarray(ep["push_time_s"]),
             push_force_n=jp.asarray(ep["push_force_n"]), velocity_source=we.biased_velocity,
             vel_state0=jp.asarray(bias), settle_s=3.0, chunk_steps=1000)

@@ -14,7 +14,9 @@ A Raibert-style gait with a fixed step period:
   along a smooth lift-and-place path, tracked by joint PD on the analytic
   inverse kinematics of the 3-joint leg (:func:`leg_ik`).
 * The legs swap on touchdown of the swing foot (contact flag after half a
-  step) or at ``max_phase`` step periods.
+  step) or at ``max_phase`` step periods. The gait starts with ``stand_s`` of
+  double support and a short first step (``first_step_s``), which lets the COM
+  fall toward the swing side just enough to join the periodic lateral gait.
 
 The only inputs are the IMU orientation and rate, the joint encoders, the
 contact flags, the time and the body velocity ``base_vel_world`` (truth or an
@@ -55,6 +57,8 @@ GRAVITY = 9.81
 class WalkerConfig:
   """Gait and gains. Units in the field names or comments; torques in N·m."""
   step_period_s: float = 0.26          # nominal duration of one step (one stance phase)
+  stand_s: float = 0.06                # double support at the start (both legs as stance legs),
+                                       # so both feet are loaded before the first lift-off
   first_step_s: float = 0.15           # the first step from rest is short: it lets the COM
                                        # fall toward the swing side just enough to join the gait
   min_touchdown_phase: float = 0.5     # swing-foot contact counts as touchdown after this phase
@@ -104,7 +108,7 @@ class WalkerConfig:
                 "max_phase", "vel_filter_tau_s", "yaw_rate_filter_tau_s", "cmd_accel_mps2", "cmd_yaw_accel_radps2")
     nonneg = ("swing_height_m", "swing_push_m", "stance_width_m", "k_vx", "k_vy",
               "max_step_x_m", "max_step_y_m", "pitch_kp", "pitch_kd", "roll_kp", "roll_kd",
-              "height_kp", "height_kd", "max_yaw_step_m", "yaw_kp", "yaw_kd", "roll_ff_nm", "k_int_per_s", "max_int_offset_m")
+              "height_kp", "height_kd", "stand_s", "max_yaw_step_m", "yaw_kp", "yaw_kd", "roll_ff_nm", "k_int_per_s", "max_int_offset_m")
     for f in dataclasses.fields(self):
       v = getattr(self, f.name)
       vals = v if isinstance(v, tuple) else (v,)
@@ -151,7 +155,7 @@ class ControllerState(flax.struct.PyTreeNode):
 
 
 def init_state(cfg: WalkerConfig) -> ControllerState:
-  """Start in double support with the left foot as stance; the right leg swings first."""
+  """Start in double support (``stand_s``); the first stance foot is chosen when it ends."""
   del cfg
   nominal = jp.asarray(foot_pos_body(jp.zeros(3), 1))
   return ControllerState(
@@ -267,18 +271,24 @@ def control_with_info(cfg: WalkerConfig, cs: ControllerState, meas: Dict[str, ja
   v_h = _rz(yaw).T @ v_world
   a = jp.where(cs.t_last_s < 0, 1.0, dt / (cfg.vel_filter_tau_s + dt))
   vel_h = cs.vel_filt_h + a * (v_h - cs.vel_filt_h)
+  standing = (cs.steps == 0) & (t < cfg.stand_s)
   lim = jp.array([cfg.cmd_accel_mps2, cfg.cmd_accel_mps2, cfg.cmd_yaw_accel_radps2]) * dt
   cmd = cs.cmd_filt + jp.clip(command - cs.cmd_filt, -lim, lim)
+  cmd = jp.where(standing, cs.cmd_filt, cmd)      # the command ramp starts with the first step
 
   # Phase and leg swap.
   stance = cs.stance
   T_now = jp.where(cs.steps == 0, cfg.first_step_s, cfg.step_period_s)
   phase = (t - cs.t_touchdown_s) / T_now
   swing_contact = jp.where(stance == 0, contact[1], contact[0])
+  # The first stance foot is the one the COM is moving toward (lifting the other one then
+  # decelerates the sideways drift instead of adding to it).
+  stance = jp.where(standing, jp.where(vel_h[1] < 0, 1, 0), stance).astype(jp.int32)
   swap = ((phase >= cfg.min_touchdown_phase) & swing_contact) | (phase >= cfg.max_phase)
+  swap = swap & ~standing
   stance = jp.where(swap, 1 - stance, stance)
-  t_td = jp.where(swap, t, cs.t_touchdown_s)
-  phase = jp.where(swap, 0.0, phase)
+  t_td = jp.where(swap | standing, t, cs.t_touchdown_s)
+  phase = jp.where(swap | standing, 0.0, phase)
   sw = 1 - stance
   sw_right = sw == 1
 
@@ -289,7 +299,7 @@ def control_with_info(cfg: WalkerConfig, cs: ControllerState, meas: Dict[str, ja
   J_st = foot_jacobian_body(q_st, stance)
   p_st_h = R_hb @ p_st_b
   p_sw_h = R_hb @ p_sw_b
-  swing_start = jp.where(swap, p_sw_h, cs.swing_start_h)
+  swing_start = jp.where(swap | standing, p_sw_h, cs.swing_start_h)
   T_now = jp.where(swap, cfg.step_period_s, T_now)
 
   # Height from the stance leg (flat floor): foot centre is FOOT_RADIUS above it.
@@ -317,7 +327,9 @@ def control_with_info(cfg: WalkerConfig, cs: ControllerState, meas: Dict[str, ja
   u_orbit = (v_star_now * ch - v_star_next) / (w * sh)
   k_fb = jp.array([cfg.k_vx, cfg.k_vy]) * ch / (w * sh)
   # eq. C4: an integral of the velocity error moves the placement (model error, slopes).
-  off = cs.place_offset - cfg.k_int_per_s * (cmd[:2] - vel_h[:2]) * dt
+  # It integrates only once the command ramp has finished (no wind-up while accelerating).
+  ramp_done = (jp.max(jp.abs(command[:2] - cmd[:2])) < 1e-3) & ~standing
+  off = cs.place_offset - jp.where(ramp_done, cfg.k_int_per_s * dt, 0.0) * (cmd[:2] - vel_h[:2])
   off = jp.clip(off, -cfg.max_int_offset_m, cfg.max_int_offset_m)
   u = u_orbit + k_fb * (v_pre - v_star_now) + off   # foot from the COM at impact
   u = jp.clip(u - jp.stack([0.0, -side_new * cfg.stance_width_m]),
@@ -372,6 +384,15 @@ def control_with_info(cfg: WalkerConfig, cs: ControllerState, meas: Dict[str, ja
 
   tau = jp.zeros((2, 3), f32)
   tau = tau.at[stance].set(tau_st).at[sw].set(tau_sw).reshape(6)
+  # Start-up double support: each leg carries half the vertical force and half the attitude
+  # torques (no swing leg, no abduction feed-forward: the two weight moments cancel).
+  J_sw = foot_jacobian_body(q_sw, sw)
+  tau_pitch_ds = 0.5 * (cfg.pitch_kp * (pitch - cfg.pitch_des_rad) + cfg.pitch_kd * omega_h[1])
+  tau_roll_ds = 0.5 * (cfg.roll_kp * roll + cfg.roll_kd * omega_h[0])
+  def ds_leg(J):
+    return (J.T @ (0.5 * f_foot_b)) * jp.array([0.0, 0.0, 1.0]) + jp.stack([tau_roll_ds, tau_pitch_ds, 0.0])
+  tau_ds = jp.zeros((2, 3), f32).at[stance].set(ds_leg(J_st)).at[sw].set(ds_leg(J_sw)).reshape(6)
+  tau = jp.where(standing, tau_ds, tau)
   tau = jp.clip(tau, -cfg.torque_limit_nm, cfg.torque_limit_nm)
 
   update = t >= cs.t_next_control_s - 1e-6

@@ -60,7 +60,7 @@ class EvalConfig:
   init_vel: float = _f(0.1, "σ of the initial base velocity (m/s) and joint rates (rad/s)")
   init_tilt_rad: float = _f(0.03, "σ of the initial base roll and pitch, rad")
   settle_s: float = _f(3.0, "tracking error counts after this time, s (the command ramps at 1 m/s²)")
-  vel_bias: float = _f(0.0, "constant bias added to the body velocity the controller sees, m/s (x)")
+  vel_bias: float = _f(0.0, "constant forward (heading-frame) bias added to the velocity the controller sees, m/s")
   chunk_seconds: float = _f(1.0, "simulated seconds per jitted chunk (one progress-bar tick)")
   video: bool = _f(True, "render one episode's walk")
   video_episode: int = _f(0, "which episode to render")
@@ -323,9 +323,17 @@ def initial_data(mj_model, ep: Dict[str, np.ndarray]):
 # --- impure shell ------------------------------------------------------------------
 
 def biased_velocity(vel_state, meas, d, key):
-  """A velocity source: truth plus a per-episode world-frame bias ``vel_state`` (3,)."""
+  """A velocity source: truth plus a per-episode bias ``vel_state`` (3,) in the heading frame.
+
+  (A world-frame bias would turn with the robot's heading drift; in the heading frame it
+  stays "+b m/s forward" for the whole episode.)
+  """
   del meas, key
-  return d.qvel[0:3] + vel_state, vel_state
+  R = ctl.quat_to_mat(d.qpos[3:7])
+  yaw = jp.arctan2(R[1, 0], R[0, 0])
+  c, s = jp.cos(yaw), jp.sin(yaw)
+  b = jp.stack([c * vel_state[0] - s * vel_state[1], s * vel_state[0] + c * vel_state[1], vel_state[2]])
+  return d.qvel[0:3] + b, vel_state
 
 
 def evaluate(cfg: EvalConfig, wcfg: ctl.WalkerConfig = ctl.WalkerConfig()) -> Dict[str, Any]:
@@ -358,10 +366,15 @@ def evaluate(cfg: EvalConfig, wcfg: ctl.WalkerConfig = ctl.WalkerConfig()) -> Di
       "fell": int(fell.sum()), "fall_rate": float(fell.mean()),
       "fallen_episodes": [int(i) for i in np.nonzero(fell)[0]],
       "t_fall_s": {str(int(i)): float(tr["t_fall_s"][i]) for i in np.nonzero(fell)[0]},
+      # per-step |v − v_cmd| (includes the within-step sway: ±0.25 m/s laterally) and the
+      # error of each episode's mean velocity over the window
       "mean_abs_vx_err_mps": float(np.nanmean(tr["err_vx"])),
       "max_abs_vx_err_mps": float(np.nanmax(tr["err_vx"])),
       "mean_abs_vy_err_mps": float(np.nanmean(tr["err_vy"])),
       "mean_abs_stepavg_vx_err_mps": float(np.nanmean(np.abs(tr["mean_vx"] - ep["command"][:, 0]))),
+      "mean_abs_stepavg_vy_err_mps": float(np.nanmean(np.abs(tr["mean_vy"] - ep["command"][:, 1]))),
+      "fallen_commands": {str(int(i)): ep["command"][i].tolist() for i in np.nonzero(fell)[0]},
+      "fallen_friction": {str(int(i)): float(ep["friction"][i]) for i in np.nonzero(fell)[0]},
       "mean_abs_heading_change_deg": float(np.degrees(np.abs(yaw_end[alive])).mean()) if alive.any() else None,
       "error_window": f"t >= {cfg.settle_s} s while upright; heading frame; truth velocity",
       "wall_s": wall, "sim_steps": n_steps * cfg.episodes,
@@ -444,8 +457,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
   io.write_json(os.path.join(cfg.out, "walk_eval.json"), out)
   print(f"{cfg.episodes} episodes × {cfg.seconds:g} s: fell {out['fell']} "
         f"(fall rate {100 * out['fall_rate']:.1f} %); mean |vx − vx_cmd| {out['mean_abs_vx_err_mps']:.3f} m/s "
-        f"(step-averaged {out['mean_abs_stepavg_vx_err_mps']:.3f}), mean |vy − vy_cmd| "
-        f"{out['mean_abs_vy_err_mps']:.3f} m/s after {cfg.settle_s:g} s; wall {out['wall_s']:.0f} s "
+        f"(episode mean {out['mean_abs_stepavg_vx_err_mps']:.3f}), mean |vy − vy_cmd| "
+        f"{out['mean_abs_vy_err_mps']:.3f} m/s (episode mean {out['mean_abs_stepavg_vy_err_mps']:.3f}) after {cfg.settle_s:g} s; wall {out['wall_s']:.0f} s "
         f"incl. compile; wrote {cfg.out}/walk_eval.json, {out['plot']}"
         + (f", {out['video']}" if out.get("video") else ""))
   return 0
