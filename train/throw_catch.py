@@ -243,10 +243,12 @@ def train_catcher(cfg: ThrowCatchConfig, run_dir: str, quiet: bool = True):
 
   log = os.path.join(run_dir, "catcher_metrics.jsonl")
   params, done_steps, t0 = None, 0, time.perf_counter()
+  last = {"step": 0}  # Brax rounds each level up to whole epochs: count what it ran
   for li, lvl in enumerate(cfg.levels()):
     env = mjx_envs.make(CATCHER_ENV[cfg.env], init=lvl)
 
     def progress(step, metrics, lvl=lvl, base=done_steps):
+      last["step"] = max(last["step"], int(step))
       row = {"level": lvl, "step": base + int(step), "wall_s": time.perf_counter() - t0,
              "eval_reward": float(metrics.get("eval/episode_reward", float("nan")))}
       run_io.append_jsonl(log, row)
@@ -258,7 +260,8 @@ def train_catcher(cfg: ThrowCatchConfig, run_dir: str, quiet: bool = True):
         episode_length=env.episode_length, network_factory=_network_factory(cfg),
         seed=cfg.seed + 1000 * (li + 1), restore_params=params, progress_fn=progress,
         **_ppo_kwargs(cfg))
-    done_steps += cfg.catcher_steps_per_level
+    done_steps += max(last["step"], cfg.catcher_steps_per_level)
+    last["step"] = 0
   return params, done_steps, time.perf_counter() - t0
 
 
