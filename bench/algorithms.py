@@ -93,6 +93,12 @@ def write_md(results, path: str) -> None:
       if "error" in r:
         lines.append(f"| `{env}` | {algo.upper()} | failed: {r['error'][-80:]!r} | | | | | | |")
         continue
+      if r.get("action_jitter") is None:  # no step was taken: the policy gave NaN actions
+        lines.append(f"| `{env}` | {algo.upper()} | {100 * r['success_rate']:.0f} % of {r['episodes']} "
+                     f"(NaN actions: training diverged) | {r['env_steps']:,} | {r['train_wall_s']:.0f} s | "
+                     f"{_f(r['compile_s'], '.0f')} s | — | — | {r['load_avg_1min_start']:.1f}–"
+                     f"{r['load_avg_1min_end']:.1f} |")
+        continue
       lines.append(
           f"| `{env}` | {algo.upper()} | {100 * r['success_rate']:.0f} % of {r['episodes']} "
           f"({r['init']}, {r['seconds']:.0f} s) | {r['env_steps']:,} | {r['train_wall_s']:.0f} s | "

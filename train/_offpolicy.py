@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Callable, Dict, NamedTuple, Optional, Tuple
+from typing import Callable, NamedTuple, Optional, Tuple
 
 from train import common
 
@@ -239,4 +239,11 @@ def train(algo: str, cfg, agent: Agent, quiet: bool = False):
     step += iters * cfg.num_envs
     params = agent.export(carry[1], carry[0])
     report(step, params, {f"training/{k}": v for k, v in ms.items()})
+    bad = sorted(k for k, v in ms.items() if not bool(jnp.isfinite(v)))
+    if bad:
+      # A NaN policy ends every eval episode at once with reward 0, which can
+      # outscore a real (negative-reward) policy: stop rather than pick it.
+      raise FloatingPointError(
+          f"{algo} diverged before step {run.start_step + step:,}: non-finite {', '.join(bad)} "
+          f"(run folder {run.run_dir}); lower --learning-rate or --reward-scaling")
   return run.finish(params)
