@@ -225,3 +225,15 @@ def _assert_export_matches(run_dir, which):
 def test_numpy_export_gives_the_same_actions(tiny_run):
   _, res = tiny_run
   _assert_export_matches(res.run_dir, str(res.eval["checkpoint_step"]))
+
+
+def test_best_checkpoint_skips_evaluations_with_nan_episodes(tmp_path):
+  """A NaN-ended episode scores 0 and would beat any real policy on a negative reward."""
+  for step in (100, 200, 300):
+    run_io.save_checkpoint(str(tmp_path), step, {"w": np.full(2, float(step))})
+  rows = [{"step": 100, "eval_reward": -900.0, "eval/episode_end/nan": 0.0},
+          {"step": 200, "eval_reward": 0.0, "eval/episode_end/nan": 1.0},
+          {"step": 300, "eval_reward": -500.0, "eval/episode_end/nan": 0.0}]
+  for r in rows:
+    run_io.append_jsonl(os.path.join(tmp_path, "metrics.jsonl"), r)
+  assert evaluate.pick_checkpoint(str(tmp_path), "best")[0] == 300

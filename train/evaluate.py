@@ -46,16 +46,21 @@ def is_balance(env_name: str) -> bool:
 
 def pick_checkpoint(run_dir: str, which="best"):
   """(step, path) of a run's checkpoint: 'last', 'best' (highest periodic eval
-  reward in metrics.jsonl among the checkpoints present) or a step number."""
+  reward in metrics.jsonl among the checkpoints present, skipping evaluations
+  with NaN-ended episodes) or a step number."""
   ckpts = dict(run_io.list_checkpoints(run_dir))
   if not ckpts:
     raise FileNotFoundError(f"{run_dir}: no complete checkpoint under {run_io.CKPT_DIR}/")
   if which == "last":
     step = max(ckpts)
   elif which == "best":
+    # An evaluation in which any episode ended on a NaN state is never "best":
+    # such an episode ends at once with reward 0, which beats every real
+    # policy on an all-negative reward (seen with DDPG on the double swing-up).
     rows = [r for r in run_io.read_jsonl(os.path.join(run_dir, "metrics.jsonl"))
             if r.get("step") in ckpts and r.get("eval_reward") is not None
-            and math.isfinite(r["eval_reward"])]
+            and math.isfinite(r["eval_reward"])
+            and not (r.get("eval/episode_end/nan") or 0) > 0]
     # ties go to the later checkpoint
     step = max(rows, key=lambda r: (r["eval_reward"], r["step"]))["step"] if rows else max(ckpts)
   else:
