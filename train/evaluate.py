@@ -74,7 +74,7 @@ def load_run(run_dir: str, which="last"):
   """(algo, algo config, env name, env overrides, params, step) of a run folder."""
   path = os.path.join(run_dir, "config.json")
   if not os.path.exists(path):
-    raise FileNotFoundError(f"{run_dir}: no config.json; expected a run folder written by train.ppo/train.sac")
+    raise FileNotFoundError(f"{run_dir}: no config.json; expected a run folder written by a train.<algo> entry point")
   with open(path) as f:
     saved = json.load(f)
   algo = saved.get("algo")
@@ -269,7 +269,7 @@ def evaluate_run(run_dir: str, *, episodes: int = 200, init: Optional[str] = Non
 def main(argv=None) -> int:
   p = argparse.ArgumentParser(prog="python -m train.evaluate", description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("run_dir", help="run folder written by train.ppo / train.sac")
+  p.add_argument("run_dir", help="run folder written by any train.<algo> entry point (ppo, sac, dqn, a2c, ddpg, throw_catch, pilco)")
   p.add_argument("--episodes", type=int, default=200, help="episodes per test (vmapped)")
   p.add_argument("--init", default=None, help="initial-state name (default: the run's env init)")
   p.add_argument("--seconds", type=float, default=None, help="episode length, s (default: the env's)")
