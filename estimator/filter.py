@@ -402,20 +402,23 @@ def filter_inputs(params: FilterParams, inputs: Inputs, return_cov: bool = False
                                     unroll=unroll, remat=remat))(inputs)
 
 
+class SensorBatch(NamedTuple):
+  """The sensor fields of :class:`estimator.data.Batch` as traced arrays (inside jit)."""
+  imu_quat: jax.Array
+  gyro: jax.Array
+  acc: jax.Array
+  q: jax.Array
+  qd: jax.Array
+  contact: jax.Array
+  contact_force: jax.Array
+  joint_fresh: jax.Array
+  mask: jax.Array
+  meta: dict
+
+
 @functools.partial(jax.jit, static_argnames=("meta_dt", "return_cov", "dtype", "unroll"))
 def _run(params, batch_arrays, meta_dt, return_cov, dtype, unroll):
-  class _B(NamedTuple):
-    imu_quat: jax.Array
-    gyro: jax.Array
-    acc: jax.Array
-    q: jax.Array
-    qd: jax.Array
-    contact: jax.Array
-    contact_force: jax.Array
-    joint_fresh: jax.Array
-    mask: jax.Array
-    meta: dict
-  b = _B(**batch_arrays, meta={"dt_s": meta_dt})
+  b = SensorBatch(**batch_arrays, meta={"dt_s": meta_dt})
   inputs = make_inputs(params.astype(dtype), b, dtype)
   return filter_inputs(params.astype(dtype), inputs, return_cov, unroll)
 

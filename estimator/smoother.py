@@ -74,19 +74,8 @@ def smooth_trajectory(params: F.FilterParams, inputs: F.Inputs, est: F.Estimates
 
 @functools.partial(jax.jit, static_argnames=("meta_dt", "dtype"))
 def _run(params, arrays, meta_dt, dtype):
-  class _B(NamedTuple):
-    imu_quat: jax.Array
-    gyro: jax.Array
-    acc: jax.Array
-    q: jax.Array
-    qd: jax.Array
-    contact: jax.Array
-    contact_force: jax.Array
-    joint_fresh: jax.Array
-    mask: jax.Array
-    meta: dict
   p = params.astype(dtype)
-  inputs = F.make_inputs(p, _B(**arrays, meta={"dt_s": meta_dt}), dtype)
+  inputs = F.make_inputs(p, F.SensorBatch(**arrays, meta={"dt_s": meta_dt}), dtype)
   est = F.filter_inputs(p, inputs, return_cov=True)
   sm = jax.vmap(functools.partial(smooth_trajectory, p))(inputs, est)
   return est, sm
