@@ -24,10 +24,18 @@ row (eq. 20) touching one world axis only, the 12x12 covariance stays block-diag
 for ever: three independent 4-state filters ``(p_c, v_c, p_l,c, p_r,c)``, c = x, y, z. Each is
 updated by sequential scalar updates (exactly the joint update (23)-(25) for a diagonal R; the
 sum of the sequential ``nu^2/s`` is the joint NIS). x and y see 4 rows each, z 6 (the two foot
-heights, eq. (16)). Measurement construction (kinematics, rotations) does not depend on the
-state, so it is done for every step at once, vectorised, before the scan; the scan carries
-only 12 means and 3x4x4 covariances. ``tests/test_estimator_filter.py`` checks all of this
-against a literal 12-state / 14-row float64 NumPy implementation (:mod:`estimator.numpy_ref`).
+heights, eq. (16)). With isotropic parameters (every Q, R, gate and P0 is one scalar per block)
+the x and y filters see the same rows with the same noise from the same start, so their
+covariances are identical for all time: it and its gains are computed once for both means, and
+only z differs. Measurement construction (kinematics, rotations) does not depend on the state,
+so it is done for every step at once, vectorised, before the scan. The scan step is written by
+hand batch-last (means (4, 3, B), covariances (2, 4, 4, B), inputs time-major (T, B)) rather
+than as ``vmap`` of a per-trajectory step: on XLA CPU the batch-first (B, 3, 4, 4) layout
+vectorises badly, and the per-step kernels must read plain buffers, not fused slices of the
+input arrays (measured; see :func:`_scan_bl` and notes/issue5.md). :func:`_step` is the literal
+per-axis step, kept for one-sample use (closed loop) and as the tests' reference.
+``tests/test_estimator_filter.py`` checks all of this against a literal 12-state / 14-row float64
+NumPy implementation (:mod:`estimator.numpy_ref`).
 
 Contact gating (report §1.2, last paragraph): the rows of a foot with trust ``w`` in [0, 1] get
 their variance, and that foot's Q block, multiplied by ``1 + (1 - w) * swing_scale``; ``w`` is
@@ -180,44 +188,52 @@ def _matvec(M, v):
   return jnp.sum(M * v[..., None, :], axis=-1)
 
 
-def _steps_since_touchdown(contact):
-  """(..., T) 0/1 -> steps since the current stance began (large if in contact from the start)."""
-  T = contact.shape[-1]
-  idx = jnp.arange(T)
+def _steps_since_touchdown(contact, axis=-1):
+  """0/1 contact flags -> steps since the current stance began along ``axis`` (the time axis;
+  large if in contact from the start)."""
+  axis = axis % contact.ndim
+  T = contact.shape[axis]
+  idx = jnp.arange(T).reshape((T,) + (1,) * (contact.ndim - 1 - axis))
   off = jnp.where(contact > 0.5, -(10 ** 7), idx)
-  last_off = jax.lax.associative_scan(jnp.maximum, off, axis=contact.ndim - 1)  # cummax (faster on CPU)
+  last_off = jax.lax.associative_scan(jnp.maximum, off, axis=axis)  # cummax (faster on CPU)
   return idx - last_off
 
 
-def make_inputs(params: FilterParams, batch, dtype=jnp.float32, chain=None) -> Inputs:
-  """Measurement model, vectorised over all steps: eqs. (5), (10)-(15) and the contact trust.
+def _time_terms(params: FilterParams, s: dict, time_axis: int):
+  """Steps since each foot's touch-down and the decimation grid for whole sequences (time along
+  ``time_axis``), as :func:`_measurement` takes them."""
+  mask = s["mask"]
+  T = mask.shape[time_axis]
+  t_axis = time_axis % mask.ndim
+  on_grid = ((jnp.arange(T) % params.decimation) == 0).reshape((T,) + (1,) * (mask.ndim - 1 - t_axis))
+  return [_steps_since_touchdown(c, time_axis) for c in s["contact"]], on_grid
 
-  ``batch`` is anything with the :class:`estimator.data.Batch` sensor fields, shaped (B, T, ...)
-  or (T, ...): ``imu_quat, gyro, acc, q, qd, contact, contact_force, joint_fresh, mask`` and,
-  optionally, ``meta['dt_s']`` (default 1 ms).
+
+def _measurement(params: FilterParams, s: dict, dt: float, dtype, steps, on_grid,
+                 chain=None) -> dict:
+  """The measurement model on component arrays (any common shape, e.g. (B, T)).
+  ``steps``: steps since each foot's touch-down,
+  ``on_grid``: the decimation grid (report §1.3.2), both broadcastable to the components.
+
+  ``s``: lists of components ``quat[4], gyro[3], acc[3], q[6], qd[6], contact[2], force[2]`` and
+  the arrays ``mask``, ``fresh`` (bool). Returns components: ``u[3]``, ``z_pos[leg][3]``,
+  ``z_vel[leg][3]``, ``u_foot[leg][3]``, ``trust[2]`` and the bool arrays ``update``, ``predict``.
+  Written on components (lists of arrays): on XLA CPU ~3x faster than (..., 3, 3) products
+  (see kinematics.py). Run it in the sensors' own (B, T) layout: computed on time-major
+  transposes of the sensors it was ~2x slower (each fused kernel read the (B, T, k) arrays
+  with a stride of T*k floats per trajectory).
   """
-  chain = chain or kinematics.default_chain()
-  f = lambda a: jnp.asarray(a, dtype)
-  quat, gyro, acc = f(batch.imu_quat), f(batch.gyro), f(batch.acc)
-  q, qd = f(batch.q), f(batch.qd)
-  contact = f(batch.contact)
-  mask = jnp.asarray(batch.mask, bool)
-  fresh = jnp.asarray(batch.joint_fresh, bool)
-  meta = getattr(batch, "meta", None) or {}
-  dt = float(meta.get("dt_s", meta.get("dt", DEFAULT_DT_S)))
-  # Everything below is written on components (lists of (B, T) arrays) and stacked once at
-  # the end: on XLA CPU this is ~3x faster than (..., 3, 3) products (see kinematics.py).
-  comp = lambda a, n: [a[..., i] for i in range(n)]
-  qw, qx, qy, qz = comp(quat / jnp.linalg.norm(quat, axis=-1, keepdims=True), 4)
+  quat = s["quat"]
+  qn = jnp.sqrt(sum(c * c for c in quat))
+  qw, qx, qy, qz = (c / qn for c in quat)
   R = [[1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
        [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
        [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)]]
   mv = lambda v: [R[i][0] * v[0] + R[i][1] * v[1] + R[i][2] * v[2] for i in range(3)]
-  a_b, w_b = comp(acc, 3), comp(gyro, 3)
+  a_b, w_b = s["acc"], s["gyro"]
   # eq. (5), physically exact: the IMU's specific force plus gravity.
   u_world = [a + g for a, g in zip(mv(a_b), G_WORLD)]
-  p_b, v_b, w_rel = kinematics.foot_pos_vel_components(jnp, comp(q, 6), comp(qd, 6), chain,
-                                                       omega=True)
+  p_b, v_b, w_rel = kinematics.foot_pos_vel_components(jnp, s["q"], s["qd"], chain, omega=True)
   r_roll = jnp.asarray(params.roll_radius_m, dtype)
   z_pos, z_vel, u_foot = [], [], []
   for leg in range(2):
@@ -228,30 +244,58 @@ def make_inputs(params: FilterParams, batch, dtype=jnp.float32, chain=None) -> I
     roll = [r_roll * w_shank[1], -r_roll * w_shank[0], 0.0 * w_shank[2]]
     u_foot.append(roll)
     z_vel.append([-c + rc for c, rc in zip(mv(kinematics._vadd(wxp, v_b[leg])), roll)])
-  u_world, z_pos, z_vel, u_foot = kinematics.materialize(jnp, (u_world, z_pos, z_vel, u_foot))
-  like = acc[..., 0]
+  # contact trust: the flag times the optional touch-down ramp and contact-force ramp
+  contact = s["contact"]
+  trust = []
+  for leg in range(2):
+    ramp = jnp.where(params.ramp_s > 0,
+                     jnp.clip(steps[leg].astype(dtype) * dt / jnp.maximum(params.ramp_s, 1e-12),
+                              0.0, 1.0), 1.0)
+    force_w = jnp.where(params.force_full_n > 0,
+                        jnp.clip(s["force"][leg] / jnp.maximum(params.force_full_n, 1e-12), 0.0, 1.0),
+                        1.0)
+    trust.append(contact[leg] * jnp.minimum(ramp, force_w))
+  if params.decimation_mode not in ("update", "filter_dt"):
+    raise ValueError(f"decimation_mode={params.decimation_mode!r}: expected 'update' or 'filter_dt'")
+  mask, fresh = s["mask"], s["fresh"]
+  update = mask & fresh & on_grid  # report §1.3.2
+  predict = mask & (on_grid if params.decimation_mode == "filter_dt" else True)
+  return dict(u=u_world, z_pos=z_pos, z_vel=z_vel, u_foot=u_foot, trust=trust, update=update,
+              predict=predict)
+
+
+def _sensor_components(batch, dtype):
+  """Sensor fields of a (B, T, ...) or (T, ...) batch as component lists (views of the last axis)."""
+  f = lambda a: jnp.asarray(a, dtype)
+  comp = lambda a: [f(a)[..., i] for i in range(np.shape(a)[-1])]
+  flat = lambda a: jnp.asarray(a, bool)
+  return dict(quat=comp(batch.imu_quat), gyro=comp(batch.gyro), acc=comp(batch.acc),
+              q=comp(batch.q), qd=comp(batch.qd), contact=comp(batch.contact),
+              force=comp(batch.contact_force), mask=flat(batch.mask), fresh=flat(batch.joint_fresh))
+
+
+def make_inputs(params: FilterParams, batch, dtype=jnp.float32, chain=None) -> Inputs:
+  """Measurement model, vectorised over all steps: eqs. (5), (10)-(15) and the contact trust.
+
+  ``batch`` is anything with the :class:`estimator.data.Batch` sensor fields, shaped (B, T, ...)
+  or (T, ...): ``imu_quat, gyro, acc, q, qd, contact, contact_force, joint_fresh, mask`` and,
+  optionally, ``meta['dt_s']`` (default 1 ms).
+  """
+  meta = getattr(batch, "meta", None) or {}
+  dt = float(meta.get("dt_s", meta.get("dt", DEFAULT_DT_S)))
+  s = _sensor_components(batch, dtype)
+  m = _measurement(params, s, dt, dtype, *_time_terms(params, s, -1), chain=chain)
+  like = s["acc"][0]
+  u_world, z_pos, z_vel, u_foot = kinematics.materialize(
+      jnp, (m["u"], m["z_pos"], m["z_vel"], m["u_foot"]))
   u_world = kinematics._stack(jnp, u_world, like)
   z_pos = jnp.stack([kinematics._stack(jnp, z, like) for z in z_pos], axis=-2)
   z_vel = jnp.stack([kinematics._stack(jnp, z, like) for z in z_vel], axis=-2)
   u_foot = jnp.stack([kinematics._stack(jnp, z, like) for z in u_foot], axis=-2)
-  # contact trust: the flag times the optional touch-down ramp and contact-force ramp
-  steps = jnp.moveaxis(_steps_since_touchdown(jnp.moveaxis(contact, -1, -2)), -2, -1)
-  ramp = jnp.where(params.ramp_s > 0,
-                   jnp.clip(steps.astype(dtype) * dt / jnp.maximum(params.ramp_s, 1e-12), 0.0, 1.0),
-                   1.0)
-  force_w = jnp.where(params.force_full_n > 0,
-                      jnp.clip(f(batch.contact_force) / jnp.maximum(params.force_full_n, 1e-12), 0.0, 1.0),
-                      1.0)
-  trust = contact * jnp.minimum(ramp, force_w)
-  if params.decimation_mode not in ("update", "filter_dt"):
-    raise ValueError(f"decimation_mode={params.decimation_mode!r}: expected 'update' or 'filter_dt'")
-  T = mask.shape[-1]
-  on_grid = (jnp.arange(T) % params.decimation) == 0  # report §1.3.2
-  update = mask & fresh & on_grid
-  predict = mask & (on_grid if params.decimation_mode == "filter_dt" else True)
-  lead = mask.shape[:-1]
-  return Inputs(dt_s=jnp.full(lead, dt, dtype), valid=mask, predict=predict, update=update,
-                u_world=u_world, z_pos=z_pos, z_vel=z_vel, trust=trust,
+  trust = jnp.stack(m["trust"], axis=-1)
+  lead = s["mask"].shape[:-1]
+  return Inputs(dt_s=jnp.full(lead, dt, dtype), valid=s["mask"], predict=m["predict"],
+                update=m["update"], u_world=u_world, z_pos=z_pos, z_vel=z_vel, trust=trust,
                 z_height=jnp.broadcast_to(jnp.asarray(params.foot_height_m, dtype), trust.shape),
                 u_foot=u_foot)
 
@@ -373,12 +417,185 @@ def full_cov(P_axes):
   return out
 
 
-def filter_trajectory(params: FilterParams, inputs: Inputs, return_cov: bool = False,
-                      init=None, unroll: int = 1, remat: bool = False) -> Estimates:
-  """The filter over one trajectory's :class:`Inputs` (no batch axis): ``lax.scan`` over time.
+# ---- the batch-last scan (what run_filter, filter_inputs and filter_trajectory run) -------------
+#
+# Hand-written on components rather than on (3, 4, 4) blocks, for XLA CPU: ``vmap`` of the
+# per-trajectory step puts the batch first, (B, 3, 4, 4) with tiny trailing dims, which XLA
+# vectorises badly and splits into ~27 kernels per step. Here every mean entry and every unique
+# covariance entry (10 of a symmetric 4x4) is one (B,) vector and each step is a pure elementwise
+# graph over B, inputs time-major (T, B). With isotropic parameters (Q, R, gates and P0 are
+# scalars per block, so always) the x and y covariances are identical for all time: same H rows,
+# same noise, same start. ``share_xy`` computes that covariance and its gains once for both means;
+# only z (the two foot-height rows) differs. An explicit ``init`` may differ per axis: then
+# three covariances are carried (``share_xy=False``). :func:`_step` is the literal per-axis form.
 
-  ``remat`` recomputes each step in the backward pass (``jax.checkpoint``): gradients through
-  a long scan then store only the carry per step."""
+_XY_SHARED = (0, 0, 1)  # axis -> covariance group
+_PER_AXIS = (0, 1, 2)
+def _bl_step(params: FilterParams, gmap, joseph: bool, carry, inp):
+  """One step for a batch, batch last. carry: x (4 states, 3 axes, B), P (G, 4, 4, B);
+  ``gmap[c]`` is the covariance group of axis c (x, y share one when ``gmap == (0, 0, 1)``)."""
+  x, P = carry
+  dtype = x.dtype
+  one = jnp.ones((), dtype)
+  dtp, do = inp["dtp"], inp["do"]  # (B,)
+  stack = lambda cs: jnp.stack([jnp.zeros_like(dtp) if c is None else c for c in cs])
+  trust = stack(inp["trust"])  # (2, B)
+  gate = one + (one - trust) * params.swing_scale  # variance inflation of each foot
+  act = trust > 0
+  gm = np.asarray(gmap)
+  # ---- prediction, eqs. (21)-(22) with A, B of eq. (9) -----------------------------------
+  u = stack(inp["u"])  # (3, B)
+  uf = [stack(f) for f in inp["u_foot"]]  # rolling feet (0 for a point foot)
+  xp = jnp.stack([x[0] + (dtp * x[1] + 0.5 * dtp * dtp * u), x[1] + dtp * u,
+                  x[2] + dtp * uf[0], x[3] + dtp * uf[1]])
+  # A P A^T for A = [[1, dt], [0, 1]] on the (p, v) pair of each axis
+  Pp = jnp.concatenate([(P[:, 0] + dtp * P[:, 1])[:, None], P[:, 1:]], axis=1)
+  Pp = jnp.concatenate([(Pp[:, :, 0] + dtp * Pp[:, :, 1])[:, :, None], Pp[:, :, 1:]], axis=2)
+  q_diag = jnp.stack([dtp * params.q_pos, dtp * params.q_vel, dtp * (params.q_foot_l * gate[0]),
+                      dtp * (params.q_foot_r * gate[1])])  # eq. (26)
+  Pp = Pp + jnp.asarray(np.eye(4), dtype)[None, :, :, None] * q_diag[None, None]
+  # ---- update, eqs. (23)-(25) as scalar rows of H (eq. (20)), R diagonal (eq. (27)) ---------
+  zh = inp.get("z_height") or [None, None]
+  zh = [params.foot_height_m * one if z is None else z for z in zh]
+  rows = [(0, 2, stack(inp["z_pos"][0]), params.r_pos, 0, False),  # p - p_l, eq. (11)
+          (0, 3, stack(inp["z_pos"][1]), params.r_pos, 1, False),  # p - p_r, eq. (12)
+          (1, None, stack(inp["z_vel"][0]), params.r_vel, 0, False),  # v, eq. (14)
+          (1, None, stack(inp["z_vel"][1]), params.r_vel, 1, False),  # v, eq. (15)
+          (2, None, zh[0], params.r_height_l, 0, True),  # eq. (16), z only
+          (3, None, zh[1], params.r_height_r, 1, True)]
+  xu, Pu = xp, Pp
+  nis = jnp.zeros_like(dtp)
+  ll = jnp.zeros_like(dtp)
+  log2pi = np.log(2 * np.pi)
+  for i, j, z, r, foot, z_only in rows:
+    Pg = Pu[gm[2]:gm[2] + 1] if z_only else Pu
+    Ph = Pg[:, :, i] if j is None else Pg[:, :, i] - Pg[:, :, j]  # (G, 4, B)
+    s = (Ph[:, i] if j is None else Ph[:, i] - Ph[:, j]) + r * gate[foot]  # H P H^T + R
+    k = Ph / s[:, None]  # eq. (23)
+    Pn = Pg - k[:, :, None] * Ph[:, None, :]  # eq. (25), (I - K H) P
+    if joseph:  # (I - K H) P (I - K H)^T + K R K^T
+      Wh = Pn[:, :, i] if j is None else Pn[:, :, i] - Pn[:, :, j]
+      Pn = Pn - Wh[:, :, None] * k[:, None, :] + (r * gate[foot]) * (k[:, :, None] * k[:, None, :])
+    xa = xu[:, 2:3] if z_only else xu
+    kx, sx = (k, s) if z_only else (k[gm], s[gm])
+    nu = z - (xa[i] if j is None else xa[i] - xa[j])
+    xn = xa + jnp.swapaxes(kx, 0, 1) * nu  # eq. (24)
+    e = nu * nu / sx
+    l = -0.5 * (jnp.log(sx) + log2pi + e)
+    nis = nis + jnp.where(act[foot], jnp.sum(e, 0), 0.0)
+    ll = ll + jnp.where(act[foot], jnp.sum(l, 0), 0.0)
+    if z_only:
+      xu = jnp.concatenate([xu[:, :2], xn], 1)
+      Pu = Pn if Pu.shape[0] == 1 else jnp.concatenate([Pu[:gm[2]], Pn, Pu[gm[2] + 1:]], 0)
+    else:
+      xu, Pu = xn, Pn
+  Pu = 0.5 * (Pu + jnp.swapaxes(Pu, 1, 2))
+  x_new = jnp.where(do, xu, xp)
+  P_new = jnp.where(do, Pu, Pp)
+  dof = jnp.where(do, 7.0 * act[0].astype(dtype) + 7.0 * act[1].astype(dtype), 0.0)
+  return (x_new, P_new), (x_new, P_new, jnp.where(do, nis, 0.0), dof, jnp.where(do, ll, 0.0))
+
+
+def _initial_state_bl(params: FilterParams, z_pos0, trust0, dtype):
+  """:func:`initial_state` for a batch: z_pos0 [leg][3], trust0 [2] of (B,) at t = 0.
+  Returns x (4, 3, B) and the (4, 4, B) covariance every axis starts from."""
+  wsum = trust0[0] + trust0[1]
+  w_eff = [jnp.where(wsum > 0, w / jnp.maximum(wsum, 1e-12), 0.5) for w in trust0]
+  pz = params.foot_height_m + (w_eff[0] * z_pos0[0][2] + w_eff[1] * z_pos0[1][2])
+  zero = jnp.zeros_like(pz)
+  p = [zero, zero, pz]
+  x = jnp.stack([jnp.stack(p), jnp.stack([zero] * 3),
+                 jnp.stack([p[c] - z_pos0[0][c] for c in range(3)]),
+                 jnp.stack([p[c] - z_pos0[1][c] for c in range(3)])])
+  d = jnp.stack([params.p0_pos, params.p0_vel, params.p0_foot, params.p0_foot]).astype(dtype)
+  P = jnp.broadcast_to(jnp.diag(d)[:, :, None], (4, 4) + pz.shape)
+  return x, P
+
+
+def _scan_bl(params: FilterParams, tm: dict, x0, P0, gmap, return_cov: bool,
+             unroll: int = 1, remat: bool = False, direct_out: bool = False) -> Estimates:
+  """The filter over time-major batch-last inputs ``tm`` (entries (T, B), or None) from x0
+  (4, 3, B) and P0 (G, 4, 4, B). Returns Estimates shaped (B, T, ...).
+
+  Each step's inputs, a (K, B) row gathered from the K (T, B) input arrays, are fetched one step
+  ahead into the carry: XLA CPU then runs the step's kernels on plain buffers (``scan`` over
+  ``xs`` fuses a dynamic slice into every kernel: measured ~1.6x slower). The inputs are not
+  stacked into one (K, T, B) array first: that concatenation alone cost more than the scan.
+  ``direct_out`` (forward only: not for gradients) writes each step's estimates straight into
+  (B, T, ...) buffers carried by the scan instead of stacking (T, ..., B) and transposing."""
+  step = functools.partial(_bl_step, params, tuple(gmap), bool(params.joseph))
+  leaves, tree = jax.tree_util.tree_flatten(tm)
+  dtype = x0.dtype
+  T, B = leaves[0].shape
+  is_bool = [a.dtype == bool for a in leaves]
+  gm = np.asarray(gmap)
+
+  def fetch(t):
+    return jnp.stack([jax.lax.dynamic_index_in_dim(a, t, 0, keepdims=False).astype(dtype)
+                      for a in leaves])
+
+  def body(carry, _):
+    xP, t, cur, bufs = carry
+    nxt = fetch(jnp.minimum(t + 1, T - 1))
+    inp = jax.tree_util.tree_unflatten(tree, [cur[k] > 0.5 if b else cur[k]
+                                              for k, b in enumerate(is_bool)])
+    xP, (x, P, nis, dof, ll) = step(xP, inp)
+    x = x.reshape((12,) + x.shape[2:])  # eq. (2) order
+    if direct_out:
+      put = lambda buf, v: jax.lax.dynamic_update_index_in_dim(buf, v, t, 1)
+      bx, bs, bp = bufs
+      bufs = (put(bx, x.T), jax.lax.dynamic_update_index_in_dim(bs, jnp.stack([nis, dof, ll]), t, 2),
+              None if bp is None else put(bp, jnp.moveaxis(P[gm], -1, 0)))
+      return (xP, t + 1, nxt, bufs), None
+    out = jnp.concatenate([x, jnp.stack([nis, dof, ll])])
+    return (xP, t + 1, nxt, bufs), (out, P if return_cov else None)
+
+  if remat:
+    body = jax.checkpoint(body)
+  bufs = None
+  if direct_out:
+    bufs = (jnp.zeros((B, T, 12), dtype), jnp.zeros((3, B, T), dtype),
+            jnp.zeros((B, T, 3, 4, 4), dtype) if return_cov else None)
+  carry = ((x0, P0), jnp.zeros((), jnp.int32), fetch(0), bufs)
+  carry, ys = jax.lax.scan(body, carry, None, length=T, unroll=unroll)
+  if direct_out:
+    bx, bs, bp = carry[3]
+    return Estimates(x=bx, P_axes=bp, nis=bs[0], nis_dof=bs[1], loglik=bs[2])
+  out, P = ys
+  out = jnp.transpose(out, (2, 0, 1))  # (T, 15, B) -> (B, T, 15)
+  P_axes = None
+  if return_cov:  # (T, G, 4, 4, B) -> (B, T, 3, 4, 4)
+    P_axes = jnp.transpose(jnp.take(P, gm, axis=1), (4, 0, 1, 2, 3))
+  return Estimates(x=out[..., :12], P_axes=P_axes, nis=out[..., 12], nis_dof=out[..., 13],
+                   loglik=out[..., 14])
+
+
+def _inputs_to_bl(inputs: Inputs) -> dict:
+  """Batched :class:`Inputs` (B, T, ...) -> the time-major batch-last dict of :func:`_scan_bl`."""
+  tcomp = lambda a: list(jnp.moveaxis(a, (0, 1), (-1, -2)))  # (B, T, n) -> n x (T, B)
+  dtype = inputs.u_world.dtype
+  dt = jnp.broadcast_to(jnp.asarray(inputs.dt_s, dtype)[..., None], inputs.valid.shape)
+  dtp = jnp.where(inputs.predict & inputs.valid, dt, 0.0).T
+  pair = lambda a: [tcomp(a[:, :, leg]) for leg in range(2)]
+  return dict(dtp=dtp, do=(inputs.update & inputs.valid).T, u=tcomp(inputs.u_world),
+              z_pos=pair(inputs.z_pos), z_vel=pair(inputs.z_vel),
+              u_foot=[[None] * 3, [None] * 3] if inputs.u_foot is None else pair(inputs.u_foot),
+              trust=tcomp(inputs.trust), z_height=tcomp(inputs.z_height))
+
+
+def _init_to_bl(init, B):
+  """Per-axis (x (3, 4), P (3, 4, 4)), shared by the batch or (B, 3, 4[, 4]), -> batch last."""
+  x0, P0 = (jnp.asarray(a) for a in init)
+  x0 = jnp.broadcast_to(jnp.transpose(x0, (2, 1, 0)) if x0.ndim == 3 else x0.T[..., None],
+                        (4, 3, B))
+  P0 = jnp.broadcast_to(jnp.moveaxis(P0, 0, -1) if P0.ndim == 4 else P0[..., None], (3, 4, 4, B))
+  return x0, P0
+
+
+def _filter_trajectory_axes(params: FilterParams, inputs: Inputs, return_cov: bool = False,
+                            init=None, unroll: int = 1, remat: bool = False) -> Estimates:
+  """The literal per-axis form, :func:`_step` over one trajectory (``lax.scan``): what the
+  batch-last path was derived from and is tested against (slower under ``vmap`` on CPU)."""
   x0, P0 = initial_state(params, inputs) if init is None else init
   xs = (jnp.broadcast_to(inputs.dt_s, inputs.valid.shape), inputs.valid, inputs.predict,
         inputs.update, inputs.u_world, inputs.z_pos, inputs.z_vel, inputs.trust, inputs.z_height,
@@ -395,11 +612,33 @@ def filter_trajectory(params: FilterParams, inputs: Inputs, return_cov: bool = F
   return Estimates(x=axes_to_state(x), P_axes=P, nis=nis, nis_dof=dof, loglik=ll)
 
 
+def filter_trajectory(params: FilterParams, inputs: Inputs, return_cov: bool = False,
+                      init=None, unroll: int = 1, remat: bool = False) -> Estimates:
+  """The filter over one trajectory's :class:`Inputs` (no batch axis): ``lax.scan`` over time.
+
+  ``init``: (x (3, 4), P (3, 4, 4)) per axis instead of :func:`initial_state`. ``remat``
+  recomputes each step in the backward pass (``jax.checkpoint``): gradients through a long scan
+  then store only the carry per step."""
+  one = jax.tree_util.tree_map(lambda a: a[None], inputs)
+  est = filter_inputs(params, one, return_cov=return_cov, unroll=unroll, remat=remat, init=init)
+  return jax.tree_util.tree_map(lambda a: a[0], est)
+
+
 def filter_inputs(params: FilterParams, inputs: Inputs, return_cov: bool = False,
-                  unroll: int = 1, remat: bool = False) -> Estimates:
-  """The filter over a padded batch of :class:`Inputs` (leading B): ``vmap(lax.scan)``."""
-  return jax.vmap(functools.partial(filter_trajectory, params, return_cov=return_cov,
-                                    unroll=unroll, remat=remat))(inputs)
+                  unroll: int = 1, remat: bool = False, init=None) -> Estimates:
+  """The filter over a padded batch of :class:`Inputs` (leading B): one ``lax.scan`` over time
+  of the batch-last step (:func:`_bl_step`). ``init``: per-axis (x (3, 4), P (3, 4, 4)) shared
+  by the batch, or (B, 3, 4), (B, 3, 4, 4)."""
+  tm = _inputs_to_bl(inputs)
+  B = inputs.valid.shape[0]
+  if init is None:
+    x0, P0 = _initial_state_bl(params, [[c[0] for c in leg] for leg in tm["z_pos"]],
+                               [t[0] for t in tm["trust"]], inputs.u_world.dtype)
+    groups, P0 = _XY_SHARED, jnp.stack([P0, P0])
+  else:  # the axes may start apart: no sharing
+    x0, P0 = _init_to_bl(init, B)
+    groups = _PER_AXIS
+  return _scan_bl(params, tm, x0, P0, groups, return_cov, unroll, remat)
 
 
 class SensorBatch(NamedTuple):
@@ -416,11 +655,28 @@ class SensorBatch(NamedTuple):
   meta: dict
 
 
+def _bl_from_sensors(params: FilterParams, b, dt: float, dtype):
+  """Sensors (B, T, ...) -> the time-major batch-last inputs (T, B) and initial state of
+  :func:`_scan_bl`."""
+  s = _sensor_components(b, dtype)
+  m = _measurement(params, s, dt, dtype, *_time_terms(params, s, -1))
+  # computed in the sensors' (B, T) layout (contiguous reads), then each component transposed
+  m = jax.tree_util.tree_map(lambda a: a.T, m)
+  tm = dict(dtp=jnp.where(m["predict"], jnp.asarray(dt, dtype), jnp.zeros((), dtype)),
+            do=m["update"], u=m["u"], z_pos=m["z_pos"], z_vel=m["z_vel"],
+            u_foot=[[f[0], f[1], None] for f in m["u_foot"]],  # z: 0 (the sphere rolls on x, y)
+            trust=m["trust"], z_height=None)  # None: the parameter h
+  x0, P0 = _initial_state_bl(params, [[c[0] for c in leg] for leg in m["z_pos"]],
+                             [t[0] for t in m["trust"]], dtype)
+  return tm, x0, P0
+
+
 @functools.partial(jax.jit, static_argnames=("meta_dt", "return_cov", "dtype", "unroll"))
 def _run(params, batch_arrays, meta_dt, return_cov, dtype, unroll):
+  p = params.astype(dtype)
   b = SensorBatch(**batch_arrays, meta={"dt_s": meta_dt})
-  inputs = make_inputs(params.astype(dtype), b, dtype)
-  return filter_inputs(params.astype(dtype), inputs, return_cov, unroll)
+  tm, x0, P0 = _bl_from_sensors(p, b, meta_dt, dtype)
+  return _scan_bl(p, tm, x0, jnp.stack([P0, P0]), _XY_SHARED, return_cov, unroll, direct_out=True)
 
 
 SENSOR_FIELDS = ("imu_quat", "gyro", "acc", "q", "qd", "contact", "contact_force", "joint_fresh",

@@ -195,3 +195,33 @@ def test_filter_is_consistent_on_a_linear_gaussian_model():
     est_bad = jax.jit(jax.vmap(lambda inp: F.filter_trajectory(
         bad.astype(jnp.float64), inp, init=(x0_axes, P0_axes))))(jax.tree_util.tree_map(jnp.asarray, inputs))
     assert float(est_bad.nis.sum() / est_bad.nis_dof.sum()) > hi
+
+
+# ---- the batch-last scan against the literal per-axis step ---------------------------------------
+
+def test_batch_last_scan_equals_the_per_axis_step():
+  """run_filter and filter_inputs (batch last, one x/y covariance for both axes) equal vmap of the
+  literal per-axis step, also with the Joseph form, the force ramp and filter_dt decimation; an
+  explicit init whose axes differ carries three covariances."""
+  b = _noisy_batch()
+  with jax.enable_x64(True):
+    for p in (F.cheetah_defaults(force_full_n=60.0, joseph=True, roll_radius_m=0.03, decimation=3),
+              F.report_defaults(decimation=5, decimation_mode="filter_dt")):
+      p64 = p.astype(jnp.float64)
+      inp = F.make_inputs(p64, b, jnp.float64)
+      ref = jax.jit(jax.vmap(lambda i: F._filter_trajectory_axes(p64, i, return_cov=True)))(inp)
+      for est in (F.run_filter(p, b, dtype=jnp.float64, return_cov=True),
+                  jax.jit(lambda i: F.filter_inputs(p64, i, return_cov=True))(inp)):
+        for field in F.Estimates._fields:
+          np.testing.assert_allclose(np.asarray(getattr(est, field)), np.asarray(getattr(ref, field)),
+                                     rtol=0, atol=1e-12, err_msg=field)
+    rng = np.random.default_rng(0)
+    x0 = jnp.asarray(rng.normal(size=(3, 4)) * 0.01)
+    L = rng.normal(size=(3, 4, 4)) * 0.01
+    P0 = jnp.asarray(L @ np.swapaxes(L, -1, -2) + 1e-4 * np.eye(4))  # a different P0 per axis
+    one = jax.tree_util.tree_map(lambda a: a[0], inp)
+    est = jax.jit(lambda i: F.filter_trajectory(p64, i, return_cov=True, init=(x0, P0)))(one)
+    ref = jax.jit(lambda i: F._filter_trajectory_axes(p64, i, return_cov=True, init=(x0, P0)))(one)
+    for field in F.Estimates._fields:
+      np.testing.assert_allclose(np.asarray(getattr(est, field)), np.asarray(getattr(ref, field)),
+                                 rtol=0, atol=1e-12, err_msg=field)
