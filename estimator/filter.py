@@ -209,10 +209,20 @@ def _time_terms(params: FilterParams, s: dict, time_axis: int):
   return [_steps_since_touchdown(c, time_axis) for c in s["contact"]], on_grid
 
 
+def _trust(params: FilterParams, contact, force, steps, dt: float, dtype):
+  """Contact trust: the flag times the optional touch-down ramp and contact-force ramp."""
+  ramp = jnp.where(params.ramp_s > 0,
+                   jnp.clip(steps.astype(dtype) * dt / jnp.maximum(params.ramp_s, 1e-12), 0.0, 1.0),
+                   1.0)
+  force_w = jnp.where(params.force_full_n > 0,
+                      jnp.clip(force / jnp.maximum(params.force_full_n, 1e-12), 0.0, 1.0), 1.0)
+  return contact * jnp.minimum(ramp, force_w)
+
+
 def _measurement(params: FilterParams, s: dict, dt: float, dtype, steps, on_grid,
                  chain=None) -> dict:
   """The measurement model on component arrays (any common shape, e.g. (B, T)).
-  ``steps``: steps since each foot's touch-down,
+  ``steps``: steps since each foot's touch-down (None: no ``trust``),
   ``on_grid``: the decimation grid (report §1.3.2), both broadcastable to the components.
 
   ``s``: lists of components ``quat[4], gyro[3], acc[3], q[6], qd[6], contact[2], force[2]`` and
@@ -244,17 +254,9 @@ def _measurement(params: FilterParams, s: dict, dt: float, dtype, steps, on_grid
     roll = [r_roll * w_shank[1], -r_roll * w_shank[0], 0.0 * w_shank[2]]
     u_foot.append(roll)
     z_vel.append([-c + rc for c, rc in zip(mv(kinematics._vadd(wxp, v_b[leg])), roll)])
-  # contact trust: the flag times the optional touch-down ramp and contact-force ramp
-  contact = s["contact"]
-  trust = []
-  for leg in range(2):
-    ramp = jnp.where(params.ramp_s > 0,
-                     jnp.clip(steps[leg].astype(dtype) * dt / jnp.maximum(params.ramp_s, 1e-12),
-                              0.0, 1.0), 1.0)
-    force_w = jnp.where(params.force_full_n > 0,
-                        jnp.clip(s["force"][leg] / jnp.maximum(params.force_full_n, 1e-12), 0.0, 1.0),
-                        1.0)
-    trust.append(contact[leg] * jnp.minimum(ramp, force_w))
+  # contact trust (steps None: left to the scan, which counts the steps since touch-down)
+  trust = None if steps is None else [_trust(params, s["contact"][leg], s["force"][leg], steps[leg],
+                                             dt, dtype) for leg in range(2)]
   if params.decimation_mode not in ("update", "filter_dt"):
     raise ValueError(f"decimation_mode={params.decimation_mode!r}: expected 'update' or 'filter_dt'")
   mask, fresh = s["mask"], s["fresh"]
@@ -513,7 +515,8 @@ def _initial_state_bl(params: FilterParams, z_pos0, trust0, dtype):
 
 
 def _scan_bl(params: FilterParams, tm: dict, x0, P0, gmap, return_cov: bool,
-             unroll: int = 1, remat: bool = False, direct_out: bool = False) -> Estimates:
+             unroll: int = 1, remat: bool = False, direct_out: bool = False,
+             dt_s: float = DEFAULT_DT_S) -> Estimates:
   """The filter over time-major batch-last inputs ``tm`` (entries (T, B), or None) from x0
   (4, 3, B) and P0 (G, 4, 4, B). Returns Estimates shaped (B, T, ...).
 
@@ -535,10 +538,15 @@ def _scan_bl(params: FilterParams, tm: dict, x0, P0, gmap, return_cov: bool,
                       for a in leaves])
 
   def body(carry, _):
-    xP, t, cur, bufs = carry
+    xP, t, cur, bufs, last_off = carry
     nxt = fetch(jnp.minimum(t + 1, T - 1))
     inp = jax.tree_util.tree_unflatten(tree, [cur[k] > 0.5 if b else cur[k]
                                               for k, b in enumerate(is_bool)])
+    if inp.get("trust") is None:  # steps since touch-down = t - last step off contact
+      c = jnp.stack(inp["contact"])
+      last_off = jnp.where(c > 0.5, last_off, t)
+      inp["trust"] = [_trust(params, inp["contact"][leg], inp["force"][leg], t - last_off[leg],
+                             dt_s, dtype) for leg in range(2)]
     xP, (x, P, nis, dof, ll) = step(xP, inp)
     x = x.reshape((12,) + x.shape[2:])  # eq. (2) order
     if direct_out:
@@ -546,9 +554,9 @@ def _scan_bl(params: FilterParams, tm: dict, x0, P0, gmap, return_cov: bool,
       bx, bs, bp = bufs
       bufs = (put(bx, x.T), jax.lax.dynamic_update_index_in_dim(bs, jnp.stack([nis, dof, ll]), t, 2),
               None if bp is None else put(bp, jnp.moveaxis(P[gm], -1, 0)))
-      return (xP, t + 1, nxt, bufs), None
+      return (xP, t + 1, nxt, bufs, last_off), None
     out = jnp.concatenate([x, jnp.stack([nis, dof, ll])])
-    return (xP, t + 1, nxt, bufs), (out, P if return_cov else None)
+    return (xP, t + 1, nxt, bufs, last_off), (out, P if return_cov else None)
 
   if remat:
     body = jax.checkpoint(body)
@@ -556,7 +564,8 @@ def _scan_bl(params: FilterParams, tm: dict, x0, P0, gmap, return_cov: bool,
   if direct_out:
     bufs = (jnp.zeros((B, T, 12), dtype), jnp.zeros((3, B, T), dtype),
             jnp.zeros((B, T, 3, 4, 4), dtype) if return_cov else None)
-  carry = ((x0, P0), jnp.zeros((), jnp.int32), fetch(0), bufs)
+  carry = ((x0, P0), jnp.zeros((), jnp.int32), fetch(0), bufs,
+           jnp.full((2, B), -(10 ** 7), jnp.int32))
   carry, ys = jax.lax.scan(body, carry, None, length=T, unroll=unroll)
   if direct_out:
     bx, bs, bp = carry[3]
@@ -659,15 +668,19 @@ def _bl_from_sensors(params: FilterParams, b, dt: float, dtype):
   """Sensors (B, T, ...) -> the time-major batch-last inputs (T, B) and initial state of
   :func:`_scan_bl`."""
   s = _sensor_components(b, dtype)
-  m = _measurement(params, s, dt, dtype, *_time_terms(params, s, -1))
+  T = s["mask"].shape[-1]
+  on_grid = (jnp.arange(T) % params.decimation) == 0
+  m = _measurement(params, s, dt, dtype, None, on_grid)  # trust: counted in the scan
+  m.update(contact=s["contact"], force=s["force"])
   # computed in the sensors' (B, T) layout (contiguous reads), then each component transposed
   m = jax.tree_util.tree_map(lambda a: a.T, m)
   tm = dict(dtp=jnp.where(m["predict"], jnp.asarray(dt, dtype), jnp.zeros((), dtype)),
             do=m["update"], u=m["u"], z_pos=m["z_pos"], z_vel=m["z_vel"],
             u_foot=[[f[0], f[1], None] for f in m["u_foot"]],  # z: 0 (the sphere rolls on x, y)
-            trust=m["trust"], z_height=None)  # None: the parameter h
-  x0, P0 = _initial_state_bl(params, [[c[0] for c in leg] for leg in m["z_pos"]],
-                             [t[0] for t in m["trust"]], dtype)
+            trust=None, contact=m["contact"], force=m["force"], z_height=None)  # None: h
+  steps0 = [jnp.where(c[0] > 0.5, 10 ** 7, 0) for c in m["contact"]]  # in contact from the start
+  trust0 = [_trust(params, c[0], f[0], n, dt, dtype) for c, f, n in zip(m["contact"], m["force"], steps0)]
+  x0, P0 = _initial_state_bl(params, [[c[0] for c in leg] for leg in m["z_pos"]], trust0, dtype)
   return tm, x0, P0
 
 
@@ -676,7 +689,8 @@ def _run(params, batch_arrays, meta_dt, return_cov, dtype, unroll):
   p = params.astype(dtype)
   b = SensorBatch(**batch_arrays, meta={"dt_s": meta_dt})
   tm, x0, P0 = _bl_from_sensors(p, b, meta_dt, dtype)
-  return _scan_bl(p, tm, x0, jnp.stack([P0, P0]), _XY_SHARED, return_cov, unroll, direct_out=True)
+  return _scan_bl(p, tm, x0, jnp.stack([P0, P0]), _XY_SHARED, return_cov, unroll, direct_out=True,
+                  dt_s=meta_dt)
 
 
 SENSOR_FIELDS = ("imu_quat", "gyro", "acc", "q", "qd", "contact", "contact_force", "joint_fresh",
