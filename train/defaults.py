@@ -11,7 +11,12 @@ PPO = {
     # 100 % of 200 Table 1 starts at 3.3 M steps (eval reward saturates ~1 M).
     "cartpole_swingup": dict(num_timesteps=3_000_000),
     # lr 1e-3 collapsed mid-run (eval reward 1070 -> 33); 3e-4 with gamma 0.99 is stable.
-    "double_cartpole_balance": dict(num_timesteps=5_000_000, learning_rate=3e-4, discounting=0.99),
+    # Training episodes as long as the 30 s test: with the env's 15 s episodes a slow cart
+    # drift is never penalised and 1 % of the 30 s tests ran into the rail (99.0-99.5 %);
+    # with 30 s episodes and a gradient-norm clip of 1 every checkpoint from 2 M steps on
+    # held 200/200 (measured 2.0, 2.9, 4.6, 5.2 M steps; notes in BENCHMARKS.md).
+    "double_cartpole_balance": dict(num_timesteps=3_000_000, learning_rate=3e-4, discounting=0.99,
+                                    episode_seconds=30.0, max_grad_norm=1.0),
     "double_cartpole_swingup": dict(num_timesteps=20_000_000),
     # The CPU-sized peer config of the training issue (512 envs, 64x64,
     # 16 minibatches x 8 updates, gamma 0.995), reward scaling 10 as in
