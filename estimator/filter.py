@@ -431,6 +431,8 @@ def full_cov(P_axes):
 # only z (the two foot-height rows) differs. An explicit ``init`` may differ per axis: then
 # three covariances are carried (``share_xy=False``). :func:`_step` is the literal per-axis form.
 
+_SLAB_MAX_B = 8
+_LANES = 16
 _XY_SHARED = (0, 0, 1)  # axis -> covariance group
 _PER_AXIS = (0, 1, 2)
 def _bl_step(params: FilterParams, gmap, joseph: bool, carry, inp):
@@ -524,6 +526,10 @@ def _scan_bl(params: FilterParams, tm: dict, x0, P0, gmap, return_cov: bool,
   ahead into the carry: XLA CPU then runs the step's kernels on plain buffers (``scan`` over
   ``xs`` fuses a dynamic slice into every kernel: measured ~1.6x slower). The inputs are not
   stacked into one (K, T, B) array first: that concatenation alone cost more than the scan.
+  Up to ``_SLAB_MAX_B`` trajectories the inputs are first copied into one (K, T, B) array so
+  that the fetch is one kernel per step (the step's fixed cost dominates there: B = 1 measured
+  1.7 us/step against 6.7 with a kernel per input array); above, that copy costs more than it
+  saves. Both give the same numbers (only the data movement differs).
   ``direct_out`` (forward only: not for gradients) writes each step's estimates straight into
   (B, T, ...) buffers carried by the scan instead of stacking (T, ..., B) and transposing."""
   step = functools.partial(_bl_step, params, tuple(gmap), bool(params.joseph))
@@ -533,9 +539,14 @@ def _scan_bl(params: FilterParams, tm: dict, x0, P0, gmap, return_cov: bool,
   is_bool = [a.dtype == bool for a in leaves]
   gm = np.asarray(gmap)
 
-  def fetch(t):
-    return jnp.stack([jax.lax.dynamic_index_in_dim(a, t, 0, keepdims=False).astype(dtype)
-                      for a in leaves])
+  if B <= _SLAB_MAX_B:  # one (K, T, B) array, one fetch kernel per step (latency for small B)
+    X = jnp.zeros((len(leaves), T, B), dtype)
+    for k, a in enumerate(leaves):  # slab by slab (a concatenate compiles to scalar code)
+      X = X.at[k].set(a.astype(dtype))
+    fetch = lambda t: jax.lax.dynamic_index_in_dim(X, t, 1, keepdims=False)
+  else:  # one small kernel per input array and step, but no (K, T, B) copy of the inputs
+    fetch = lambda t: jnp.stack([jax.lax.dynamic_index_in_dim(a, t, 0, keepdims=False)
+                                 .astype(dtype) for a in leaves])
 
   def body(carry, _):
     xP, t, cur, bufs, last_off = carry
@@ -709,12 +720,13 @@ def batch_dt(batch) -> float:
 
 def run_filter(params: FilterParams, batch, dtype=jnp.float32, return_cov: bool = False,
                unroll: int = 1, shard: Optional[bool] = None) -> Estimates:
-  """``jit(vmap(lax.scan))`` of the filter over a padded Batch (B, T, ...); pure in its arrays.
+  """The filter (:func:`_scan_bl`, jitted) over a padded Batch (B, T, ...); pure in its arrays.
 
   float64 needs ``with jax.enable_x64(True):`` around the call (and the params).
   ``shard`` (default: when there are several devices) splits the batch over ``jax.devices()``
   (trajectories are independent: no communication); B is padded to a multiple of the device
-  count with masked copies, which are dropped from the result.
+  count (times ``_LANES`` above ``_SLAB_MAX_B`` trajectories) with masked copies, which are
+  dropped from the result.
   """
   dtype = jnp.dtype(dtype)
   if dtype == jnp.float64 and not jax.config.jax_enable_x64:
@@ -724,19 +736,23 @@ def run_filter(params: FilterParams, batch, dtype=jnp.float32, return_cov: bool 
   devices = jax.devices()
   if shard is None:
     shard = len(devices) > 1
+  n_dev = len(devices) if shard else 1
   B = int(np.shape(arrays["mask"])[0])
-  if shard and len(devices) > 1:
-    pad = (-B) % len(devices)
-    if pad:
-      arrays = {k: np.concatenate([np.asarray(v), np.repeat(np.asarray(v)[-1:], pad, 0)])
-                for k, v in arrays.items()}
-      arrays["mask"][B:] = False
+  # B per device padded to a multiple of _LANES (masked copies, dropped from the result): the
+  # batch-last kernels then run the same vector loops whatever B is, so the numbers do not
+  # depend on B or on the sharding (measured: XLA CPU always lets LLVM contract a*b+c into an
+  # FMA, and e.g. B = 9 and B = 16 rounded differently in the last bit).
+  pad = (-B) % (n_dev * (_LANES if B > _SLAB_MAX_B else 1))  # small B: the fixed cost rules
+  if pad:
+    arrays = {k: np.concatenate([np.asarray(v), np.repeat(np.asarray(v)[-1:], pad, 0)])
+              for k, v in arrays.items()}
+    arrays["mask"][B:] = False
+  if n_dev > 1:
     mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
     spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
     arrays = jax.device_put(arrays, spec)
-    est = _run(params, arrays, batch_dt(batch), return_cov, dtype, unroll)
-    return jax.tree_util.tree_map(lambda a: a[:B], est)
-  return _run(params, arrays, batch_dt(batch), return_cov, dtype, unroll)
+  est = _run(params, arrays, batch_dt(batch), return_cov, dtype, unroll)
+  return jax.tree_util.tree_map(lambda a: a[:B], est) if pad else est
 
 
 PRESETS = {"report": report_defaults, "cheetah": cheetah_defaults}

@@ -225,3 +225,18 @@ def test_batch_last_scan_equals_the_per_axis_step():
     for field in F.Estimates._fields:
       np.testing.assert_allclose(np.asarray(getattr(est, field)), np.asarray(getattr(ref, field)),
                                  rtol=0, atol=1e-12, err_msg=field)
+
+
+def test_a_trajectory_gives_the_same_bits_in_any_batch():
+  """run_filter pads B (masked copies) so that its batch-last kernels run the same loops for any
+  B: a trajectory's estimates do not depend on the batch it is in (nor, so, on the sharding)."""
+  b = nr.synthetic_batch(17, 0.3, seed=12, noise=nr.DEFAULT_NOISE)
+  p = F.cheetah_defaults()
+  sub = lambda n: b._replace(**{k: getattr(b, k)[:n] for k in F.SENSOR_FIELDS},
+                             names=b.names[:n], lengths=b.lengths[:n])
+  full = F.run_filter(p, b, return_cov=True)
+  for n in (9, 12):
+    part = F.run_filter(p, sub(n), return_cov=True)
+    for field in F.Estimates._fields:
+      np.testing.assert_array_equal(np.asarray(getattr(part, field)),
+                                    np.asarray(getattr(full, field))[:n], err_msg=field)
