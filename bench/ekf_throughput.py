@@ -6,7 +6,10 @@ Prints ratios against baselines measured in the same run (the machine may be sha
 numbers are noisy, ratios less so) and a Markdown table for BENCHMARKS.md:
 
 * batch replay: f32, B trajectories x T steps at 1 kHz, sensor arrays -> estimates (measurement
-  model + scan), compile excluded; best of 3;
+  model + scan), compile excluded; best of 3. Two readings: the sensor arrays already in device
+  memory (``resident``: as the NumPy and filterpy loops have theirs; the ratios use it) and
+  passed as NumPy arrays, so that each call also copies them host -> device (``with copy``: how
+  the figures before 2026-12-13 were measured);
 * the same on 2 XLA host devices (the batch sharded; a subprocess with
   ``--xla_force_host_platform_device_count=2``);
 * NumPy: :func:`estimator.numpy_ref.filter_reference` (literal 12-state/14-row filter, one
@@ -59,10 +62,28 @@ def _best(f, reps=3):
   return best
 
 
-def _jax_batch(batch):
+def _resident(batch):
+  """The batch with its sensor arrays in device memory, sharded as run_filter shards them."""
+  import jax  # pylint: disable=g-import-not-at-top
+  from estimator import filter as F  # pylint: disable=g-import-not-at-top
+  arrays = F.sensor_arrays(batch)
+  devices = jax.devices()
+  if len(devices) > 1:
+    mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
+    arrays = jax.device_put(arrays, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch")))
+  else:
+    arrays = jax.device_put(arrays)
+  return batch._replace(**arrays)
+
+
+def _jax_batch(batch, resident=True):
+  """(compile s, best run s) of run_filter on ``batch``; ``resident``: arrays put on the device
+  once, outside the timing (else NumPy arrays, copied host -> device on every call)."""
   import jax  # pylint: disable=g-import-not-at-top
   from estimator import filter as F  # pylint: disable=g-import-not-at-top
   p = F.cheetah_defaults(roll_radius_m=0.03)
+  if resident:
+    batch = _resident(batch)
   t0 = time.perf_counter()
   jax.block_until_ready(F.run_filter(p, batch).x)
   first = time.perf_counter() - t0
@@ -122,7 +143,8 @@ import bench.ekf_throughput as E
 import jax
 batch, _, _ = E._data({data!r}, {B}, {T})
 c, r = E._jax_batch(batch)
-print(json.dumps({{'devices': jax.device_count(), 'run_s': r}}))
+_, rc = E._jax_batch(batch, resident=False)
+print(json.dumps({{'devices': jax.device_count(), 'run_s': r, 'run_copy_s': rc}}))
 """
 
 
@@ -142,7 +164,10 @@ def main(argv=None):
         f"{jax.device_count()} device(s); load average {os.getloadavg()[0]:.1f}")
   compile_s, run_s = _jax_batch(batch)
   jax_sps = n_steps / run_s
-  print(f"JAX batch (1 device): {run_s:.2f} s -> {jax_sps / 1e6:.2f} M steps/s; compile {compile_s:.2f} s")
+  print(f"JAX batch (1 device, resident): {run_s:.2f} s -> {jax_sps / 1e6:.2f} M steps/s; compile {compile_s:.2f} s")
+  _, run_copy_s = _jax_batch(batch, resident=False)
+  copy_sps = n_steps / run_copy_s
+  print(f"JAX batch (1 device, with copy): {run_copy_s:.2f} s -> {copy_sps / 1e6:.2f} M steps/s")
   one, _, _ = _data(a.data, 1, T)
   _, run1 = _jax_batch(one)
   lat_us = run1 / T * 1e6
@@ -163,21 +188,26 @@ def main(argv=None):
                      env=env, capture_output=True, text=True, cwd=root)
   two = json.loads(r.stdout.strip().splitlines()[-1]) if r.returncode == 0 else None
   two_sps = n_steps / two["run_s"] if two else float("nan")
-  print(f"JAX batch (2 host devices): {two_sps / 1e6:.2f} M steps/s" if two else f"2-device run failed: {r.stderr[-500:]}")
+  two_copy_sps = n_steps / two["run_copy_s"] if two else float("nan")
+  print(f"JAX batch (2 host devices): {two_sps / 1e6:.2f} M steps/s resident, {two_copy_sps / 1e6:.2f} with copy"
+        if two else f"2-device run failed: {r.stderr[-500:]}")
   res = {"batch": a.batch, "steps_per_traj": T, "data": src, "cores": os.cpu_count(),
          "load_average": os.getloadavg()[0], "jax_steps_per_s": jax_sps,
-         "jax_2dev_steps_per_s": two_sps, "compile_s": compile_s, "single_traj_us_per_step": lat_us,
+         "jax_with_copy_steps_per_s": copy_sps, "jax_2dev_steps_per_s": two_sps,
+         "jax_2dev_with_copy_steps_per_s": two_copy_sps, "compile_s": compile_s,
+         "single_traj_us_per_step": lat_us,
          "numpy_ref_steps_per_s": 1 / np_step,
          "filterpy_steps_per_s": (1 / fp_step) if fp_step else None,
          "ratio_jax_vs_numpy_ref": jax_sps * np_step,
          "ratio_jax_vs_filterpy": (jax_sps * fp_step) if fp_step else None,
          "ratio_2dev_vs_1dev": two_sps / jax_sps}
   print("\n| measure | value | target |\n|---|---|---|")
-  print(f"| batch replay, f32, {a.batch} x {a.seconds:g} s, 1 device | {jax_sps / 1e6:.2f} M steps/s | >= 2 M |")
-  print(f"| same, batch sharded on 2 XLA host devices | {two_sps / 1e6:.2f} M steps/s ({res['ratio_2dev_vs_1dev']:.2f}x) | |")
-  print(f"| vs NumPy literal loop (float64, 14x14 solve) | {res['ratio_jax_vs_numpy_ref']:.0f}x | >= 100x |")
+  print(f"| batch replay, f32, {a.batch} x {a.seconds:g} s, 1 device, arrays resident | {jax_sps / 1e6:.2f} M steps/s | >= 2 M |")
+  print(f"| same, NumPy arrays in (host -> device copy per call) | {copy_sps / 1e6:.2f} M steps/s | |")
+  print(f"| batch sharded on 2 XLA host devices, resident / with copy | {two_sps / 1e6:.2f} M ({res['ratio_2dev_vs_1dev']:.2f}x) / {two_copy_sps / 1e6:.2f} M | |")
+  print(f"| vs NumPy literal loop (float64, 14x14 solve; 1 device, resident) | {res['ratio_jax_vs_numpy_ref']:.0f}x | >= 100x |")
   if fp_step:
-    print(f"| vs filterpy KalmanFilter loop | {res['ratio_jax_vs_filterpy']:.0f}x | >= 100x |")
+    print(f"| vs filterpy KalmanFilter loop (1 device, resident) | {res['ratio_jax_vs_filterpy']:.0f}x | >= 100x |")
   print(f"| compile (batch program) | {compile_s:.1f} s | <= 5 s |")
   print(f"| per-step latency, one trajectory | {lat_us:.2f} us | <= 5 us |")
   if a.json:
