@@ -32,7 +32,10 @@ SAC = {
     "cartpole_swingup": dict(num_timesteps=300_000),
     "double_cartpole_balance": dict(num_timesteps=300_000),
     "double_cartpole_swingup": dict(num_timesteps=1_000_000),
-    "cartpole_swingup_dmc": dict(num_timesteps=300_000),
+    # 300 k steps reached 760; 800 k: eval reward 840 at 553 k, 854 at 702 k, and 864 mean
+    # return over the 200-episode final evaluation (seed 0). It swings up against the
+    # +-1.8 m rail (DMC's walls are a joint limit that its reward does not penalise).
+    "cartpole_swingup_dmc": dict(num_timesteps=800_000),
 }
 
 # ---- issue 7: the report's other algorithms (measured in ALGORITHMS.md) ----
