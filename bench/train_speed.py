@@ -13,7 +13,11 @@ The peer (``--peer``) trains MuJoCo Playground's ``CartpoleSwingup``
 (``impl="jax"``) with Brax PPO at the CPU-sized config quoted in the issue
 (512 envs, 64x64 networks, 16 minibatches x 8 updates, discount 0.995) in
 the same run, and reports the wall time at which its eval reward first
-reaches ours; the ratio is ours / peer at equal reward.
+reaches 820 (the issue's peer figure) beside the time at which each of our
+``cartpole_swingup_dmc`` rows first did (from their ``metrics.jsonl``); the
+ratio is ours / peer at equal reward (goal <= 1/3).
+
+    python bench/train_speed.py --only cartpole_swingup_dmc --peer   # needs `pip install playground`
 """
 
 from __future__ import annotations
@@ -39,8 +43,8 @@ ROWS = [
      lambda e: e["mean_return"] >= 840, None),
     ("sac", "cartpole_balance", [], "learns (success reported beside PPO)",
      lambda e: e["success_rate"] > 0.5, None),
-    ("sac", "cartpole_swingup_dmc", [], "learns (reward reported beside PPO)",
-     lambda e: e["mean_return"] > 400, None),
+    ("sac", "cartpole_swingup_dmc", [], "learns; episode reward >= 840 / 1000",
+     lambda e: e["mean_return"] >= 840, None),
 ]
 
 
@@ -98,6 +102,8 @@ def main():
   p.add_argument("--only", nargs="*", default=None, help="env names to run (default: all rows)")
   p.add_argument("--algo", choices=["ppo", "sac"], default=None, help="only this algorithm")
   p.add_argument("--peer", action="store_true", help="also time MuJoCo Playground's CartpoleSwingup")
+  p.add_argument("--peer-budget-s", type=float, default=900.0,
+                 help="peer training budget (its env steps = 8000 x this)")
   a = p.parse_args()
   out_root = tempfile.mkdtemp(prefix="train_speed-")
   print(f"{'algo':4} {'env':24} {'success':>8} {'return':>8} {'wall s':>7} {'compile s':>9} "
@@ -110,21 +116,45 @@ def main():
       continue
     ev, wall, peak_gb, run_dir = run_row(algo, env, extra, out_root)
     ok = check(ev) and (wall_target is None or ev["train_wall_s"] <= wall_target) and peak_gb <= 4.0
-    results[(algo, env)] = (ev, wall)
+    results[(algo, env)] = (ev, wall, run_dir)
     print(f"{algo:4} {env:24} {100 * ev['success_rate']:7.1f}% {ev['mean_return']:8.1f} "
           f"{ev['train_wall_s']:7.1f} {ev['compile_s'] or float('nan'):9.1f} "
           f"{ev['checkpoint_step']:>10,d} {peak_gb:7.2f}  {target}: {'MET' if ok else 'NOT MET'} "
           f"(process wall incl. final eval {wall:.0f} s; {run_dir})", flush=True)
-  if a.peer and ("ppo", "cartpole_swingup_dmc") in results:
-    ev, _ = results[("ppo", "cartpole_swingup_dmc")]
-    t_peer, why = peer_curve(min(ev["mean_return"], 820.0), budget_s=600)
+  if a.peer:
+    # Equal-reward comparison: the wall time (from process start, compile included, as the
+    # peer's clock also starts before its compile) at which each side's periodic eval first
+    # reaches PEER_REWARD, the issue's figure for the peer config.
+    ours = {}
+    for (algo, env), (ev, _, run_dir) in results.items():
+      if env == "cartpole_swingup_dmc":
+        ours[algo] = first_reach(run_dir, PEER_REWARD)
+    if not ours:
+      print("peer: no cartpole_swingup_dmc row ran (use --only cartpole_swingup_dmc)")
+      return
+    t_peer, why = peer_curve(PEER_REWARD, budget_s=a.peer_budget_s)
     if why:
       print(f"peer: skipped ({why})")
-    else:
-      print(f"peer CartpoleSwingup reached {min(ev['mean_return'], 820.0):.0f} after "
-            f"{t_peer if t_peer else float('nan'):.0f} s; ours trained in {ev['train_wall_s']:.0f} s "
-            f"-> ratio ours/peer {ev['train_wall_s'] / t_peer if t_peer else float('nan'):.2f}")
+      return
+    print(f"peer CartpoleSwingup (Brax PPO, CPU-sized config) reached {PEER_REWARD:.0f} after "
+          f"{t_peer if t_peer else float('nan'):.0f} s" + ("" if t_peer else f" (not within {a.peer_budget_s:.0f} s)"))
+    for algo, t in ours.items():
+      ratio = t / t_peer if (t and t_peer) else float("nan")
+      print(f"ours ({algo}) reached {PEER_REWARD:.0f} after {t if t else float('nan'):.0f} s "
+            f"-> ours/peer {ratio:.2f} (goal <= 0.33)")
 
+
+PEER_REWARD = 820.0
+
+
+def first_reach(run_dir, reward):
+  """Wall time (s since the run started) of the first periodic eval with reward >= ``reward``."""
+  with open(os.path.join(run_dir, "metrics.jsonl")) as f:
+    for line in f:
+      m = json.loads(line)
+      if m["eval_reward"] >= reward:
+        return float(m["wall_s"])
+  return None
 
 if __name__ == "__main__":
   main()
