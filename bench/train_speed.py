@@ -67,6 +67,10 @@ def run_row(algo, env, extra, out_root):
   return ev, wall, max(peak_kb, before) / 1024 ** 2, run_dir
 
 
+class _Reached(Exception):
+  pass
+
+
 def peer_curve(target_reward: float, budget_s: float):
   """Wall time at which Playground's CartpoleSwingup first reaches ``target_reward``."""
   try:
@@ -85,15 +89,19 @@ def peer_curve(target_reward: float, budget_s: float):
     print(f"  peer {time.perf_counter() - t0:7.1f}s  {step:>9,d} steps  reward {r:7.1f}", flush=True)
     if r >= target_reward and "t" not in hit:
       hit["t"] = time.perf_counter() - t0
+      raise _Reached  # nothing more to measure: stop the peer's training here
 
-  ppo.train(environment=env, num_timesteps=int(budget_s * 8000), num_evals=20, episode_length=1000,
-            num_envs=512, batch_size=512, num_minibatches=16, num_updates_per_batch=8,
-            unroll_length=30, discounting=0.995, learning_rate=1e-3, entropy_cost=1e-2,
-            reward_scaling=10.0, normalize_observations=True, seed=0,
-            network_factory=functools.partial(ppo_networks.make_ppo_networks,
-                                              policy_hidden_layer_sizes=(64, 64),
-                                              value_hidden_layer_sizes=(64, 64)),
-            wrap_env_fn=wrapper.wrap_for_brax_training, progress_fn=progress)
+  try:
+    ppo.train(environment=env, num_timesteps=int(budget_s * 8000), num_evals=20, episode_length=1000,
+              num_envs=512, batch_size=512, num_minibatches=16, num_updates_per_batch=8,
+              unroll_length=30, discounting=0.995, learning_rate=1e-3, entropy_cost=1e-2,
+              reward_scaling=10.0, normalize_observations=True, seed=0,
+              network_factory=functools.partial(ppo_networks.make_ppo_networks,
+                                                policy_hidden_layer_sizes=(64, 64),
+                                                value_hidden_layer_sizes=(64, 64)),
+              wrap_env_fn=wrapper.wrap_for_brax_training, progress_fn=progress)
+  except _Reached:
+    pass
   return hit.get("t"), None
 
 
