@@ -648,7 +648,17 @@ def filter_inputs(params: FilterParams, inputs: Inputs, return_cov: bool = False
                   unroll: int = 1, remat: bool = False, init=None) -> Estimates:
   """The filter over a padded batch of :class:`Inputs` (leading B): one ``lax.scan`` over time
   of the batch-last step (:func:`_bl_step`). ``init``: per-axis (x (3, 4), P (3, 4, 4)) shared
-  by the batch, or (B, 3, 4), (B, 3, 4, 4)."""
+  by the batch, or (B, 3, 4), (B, 3, 4, 4).
+
+  ``remat`` (for gradients, as :mod:`estimator.tune` takes them) runs ``vmap`` of the literal
+  per-axis step instead: through the backward pass the batch-last step was 1.6x slower at the
+  small batches tuning uses (16 x 4000 steps; equal at 128) and compiled slower."""
+  if remat:
+    f = lambda i, x0, P0: _filter_trajectory_axes(params, i, return_cov, None if x0 is None else
+                                                  (x0, P0), unroll, remat=True)
+    x0, P0 = (None, None) if init is None else (jnp.asarray(a) for a in init)
+    per_traj = x0 is not None and x0.ndim == 3
+    return jax.vmap(f, in_axes=(0, 0 if per_traj else None, 0 if per_traj else None))(inputs, x0, P0)
   tm = _inputs_to_bl(inputs)
   B = inputs.valid.shape[0]
   if init is None:
