@@ -9,6 +9,7 @@ import pytest
 
 import mjx_envs
 from models import dynamics as dyn
+from models import trajopt as to
 from train import pilco
 
 
@@ -118,14 +119,61 @@ def test_lqr_on_a_known_system():
   assert np.abs(resid).max() < 1e-3 * np.abs(P).max()
 
 
+def test_gradient_through_model_trajectory_cost_matches_finite_differences(env):
+  # the trajectory optimisation's objective: d cost / d actions through a model rollout
+  cfg = pilco.PILCOConfig(model_hidden=(16,), ensemble_size=2)
+  model = dyn.init(cfg.dynamics_config(), jax.random.PRNGKey(1), 6, 1)
+  T = 10
+  stage, final = pilco.traj_costs(cfg, T, jnp.eye(6))
+  f = pilco.model_step(cfg, model)
+  U = 0.3 * jnp.sin(jnp.arange(T, dtype=jnp.float32))[:, None]
+  s0 = pilco.hanging_rest() + jnp.array([0.0, 0.05, -0.03, 0.0, 0.0, 0.0])
+  loss = lambda U: to.trajectory_cost(f, stage, final, s0, U)
+  g = jax.grad(loss)(U)
+  v = jax.random.normal(jax.random.PRNGKey(4), U.shape)
+  v = v / jnp.linalg.norm(v)
+  eps = 1e-2
+  fd = (loss(U + eps * v) - loss(U - eps * v)) / (2 * eps)
+  an = jnp.sum(g * v)
+  assert abs(float(an)) > 1e-4
+  np.testing.assert_allclose(float(an), float(fd), rtol=2e-2)
+
+
 TINY = dict(random_samples=4000, model_iterations=300, model_refit_iterations=50, policy_first_steps=60,
             policy_steps=0, iterations=1, trial_seconds=0.5, policy_batch=8, horizon_s=0.5,
             policy_hidden=(16,), model_hidden=(32,), ensemble_size=2, policy_lr=3e-3,
+            traj_seconds=0.5, traj_restarts=2, traj_iterations=30, traj_reopt_iterations=10,
+            track_tail_steps=2,
             eval_episodes=3, hold_seconds=1.0, eval_seconds=5.0, upper_bound=False, video=False)
 
 
+def test_short_trajopt_loop_lowers_the_model_cost(env):
+  cfg = pilco.PILCOConfig(**{**TINY, "iterations": 2, "controller": "trajopt", "track_library": True})
+  out = pilco.run_loop(cfg, env, jax.random.PRNGKey(0))
+  h, lp = out["history"], out["loop"]
+  assert len(h) == 2 and h[-1]["interaction_s"] == pytest.approx(1.0)
+  T = int(round(cfg.traj_seconds / env.dt))
+  # the optimised swing-up beats doing nothing on the model it was optimised on
+  idle = lp.traj_cost(out["model"], jnp.zeros((T, 1)))
+  assert h[-1]["model_cost_after"] < 0.9 * idle, (h, idle)
+  # re-optimising after the refit never ends above the warm start (the last nominal)
+  assert h[1]["model_cost_after"] <= h[1]["model_cost_before"] + 1e-4 * abs(h[1]["model_cost_before"])
+  p = out["params"]
+  # the main nominal + 8 library nominals + the 2-step upright tail
+  n = 9 * T + 2
+  assert p["S"].shape == (n + 1, 6) and p["U"].shape == (n, 1) and p["Kt"].shape == (n, 1, 6)
+  np.testing.assert_allclose(p["S"][-2:], 0.0)  # the tail rests upright
+  np.testing.assert_allclose(p["Kt"][-1], p["K"])
+  # the tracking controller is an observation policy: on the nominal's own start it applies U[0] - 0
+  geom = pilco.Geometry(env)
+  for i in (0, 8 * T):  # first library nominal's start, the main nominal's start (hanging rest)
+    a = pilco.act(cfg, p, pilco.obs_from_state(geom, p["S"][i]))
+    np.testing.assert_allclose(a, jnp.clip(p["U"][i], -1, 1), atol=1e-4)
+  np.testing.assert_allclose(p["S"][8 * T], pilco.hanging_rest(), atol=1e-6)
+
+
 def test_short_loop_lowers_the_model_cost(env):
-  cfg = pilco.PILCOConfig(**{**TINY, "iterations": 2, "policy_steps": 30})
+  cfg = pilco.PILCOConfig(**{**TINY, "iterations": 2, "policy_steps": 30, "controller": "policy"})
   out = pilco.run_loop(cfg, env, jax.random.PRNGKey(0))
   h = out["history"]
   assert len(h) == 2 and h[-1]["interaction_s"] == pytest.approx(1.0)
@@ -161,6 +209,8 @@ def test_config_errors_name_the_field():
   for kw, field in [(dict(env="cartpole_swingup"), "env"), (dict(cost="nope"), "cost"),
                     (dict(trial_weight=1.0), "trial_weight"), (dict(lqr_q=(1.0,)), "lqr_q"),
                     (dict(policy_batch=0), "policy_batch"), (dict(horizon_s=-1.0), "horizon_s"),
-                    (dict(eval_init="nope"), "init"), (dict(rail_soft_m=1.5), "rail_soft_m")]:
+                    (dict(eval_init="nope"), "init"), (dict(rail_soft_m=1.5), "rail_soft_m"),
+                    (dict(controller="mpc"), "controller"), (dict(track_scale=(1.0,)), "track_scale"),
+                    (dict(traj_max_action=2.0), "traj_max_action"), (dict(traj_restarts=0), "traj_restarts")]:
     with pytest.raises(ValueError, match=field):
       pilco.PILCOConfig(**kw).validate()

@@ -12,7 +12,18 @@ reward. The loop is PILCO's: collect a trial on the real system → refit the
 model → improve the policy, counting the seconds of interaction data used
 beyond the initial random set.
 
-The controller is an observation policy that :mod:`train.evaluate` runs as
+Default controller (``controller='trajopt'``, the one that works): an
+open-loop swing-up from hanging rest optimised through the learned model
+(:mod:`models.trajopt`: Adam on a squashed action sequence, vmapped restarts
+from random sine warm starts, smooth cost on the height deficit, final cost
+= the balancer's LQR cost-to-go), tracked by a time-varying LQR from the
+model's Jacobians along it. The tracker is time-free — it uses the nominal
+step whose state is nearest to the current one — so it is an observation
+policy; an LQR balancer takes over near upright. Each loop iteration
+re-optimises on the refit model, warm-started by the last nominal.
+
+The older controller (``controller='policy'``, measured 0 %) is an observation
+policy that :mod:`train.evaluate` runs as
 it is: a small MLP on the observation swings the poles up, and a linear
 quadratic regulator (LQR), from the learned model linearised at upright,
 takes over inside its basin (``e' P e < lqr_switch``, ``P`` the Riccati
@@ -34,7 +45,7 @@ import math
 import os
 import sys
 import time
-from typing import Any, Callable, Dict, Optional, Tuple
+from typing import Any, Callable, Dict, Optional, Sequence, Tuple
 
 import train  # noqa: F401  (GL backend before mujoco)
 
@@ -46,6 +57,7 @@ import optax
 
 import mjx_envs
 from models import dynamics as dyn
+from models import trajopt as to
 from train import io as run_io
 
 N_STATE = 6
@@ -69,9 +81,9 @@ class PILCOConfig:
   model_hidden: Tuple[int, ...] = dataclasses.field(default=(128, 64), metadata={"help": "dynamics MLP hidden widths (report: 128,64)"})
   model_lr: float = dataclasses.field(default=1e-3, metadata={"help": "dynamics Adam learning rate (report: 1e-3)"})
   model_iterations: int = dataclasses.field(default=2000, metadata={"help": "dynamics gradient steps of the first fit (report: 2000)"})
-  model_refit_iterations: int = dataclasses.field(default=500, metadata={"help": "dynamics gradient steps of each refit after a trial (continues from the last fit)"})
+  model_refit_iterations: int = dataclasses.field(default=3000, metadata={"help": "dynamics gradient steps of each refit after a trial (continues from the last fit; 500 measured too few for the trajopt loop)"})
   model_batch: int = dataclasses.field(default=1024, metadata={"help": "transitions per dynamics gradient step"})
-  ensemble_size: int = dataclasses.field(default=1, metadata={"help": "dynamics ensemble members (1 = the report's single MLP)"})
+  ensemble_size: int = dataclasses.field(default=3, metadata={"help": "dynamics ensemble members (1 = the report's single MLP; the trajectory optimisation uses the members' mean)"})
   trial_weight: float = dataclasses.field(default=0.5, metadata={"help": "share of each dynamics minibatch drawn from trial (on-policy) data, once there is some, [0, 1)"})
   # --- the controller
   swing_max_action: float = dataclasses.field(default=0.3, metadata={"help": "largest |action| of the swing-up MLP (1 = the motor's 500 N); the LQR may use the full range"})
@@ -93,11 +105,25 @@ class PILCOConfig:
   lqr_q: Tuple[float, ...] = dataclasses.field(default=(1.0, 10.0, 10.0, 0.1, 0.1, 0.1), metadata={"help": "LQR state weights on (x, θ1, θ2, ẋ, θ̇1, θ̇2)"})
   lqr_r: float = dataclasses.field(default=1.0, metadata={"help": "LQR action weight (action in [-1, 1])"})
   lqr_switch: float = dataclasses.field(default=10.0, metadata={"help": "hand over to the LQR when e' P e < this (P: the LQR's Riccati matrix)"})
+  # --- the trajectory-optimisation controller (controller='trajopt')
+  controller: str = dataclasses.field(default="trajopt", metadata={"help": "'trajopt' (open-loop swing-up optimised through the model + TVLQR tracking, nearest-state indexed, + LQR) or 'policy' (swing-up MLP by policy search)"})
+  traj_seconds: float = dataclasses.field(default=3.0, metadata={"help": "length of the optimised swing-up (nominal), s"})
+  traj_restarts: int = dataclasses.field(default=16, metadata={"help": "vmapped restarts of the trajectory optimisation (random sine warm starts; after the first trial half of them start from the last nominal)"})
+  traj_iterations: int = dataclasses.field(default=600, metadata={"help": "Adam steps of the first trajectory optimisation"})
+  traj_reopt_iterations: int = dataclasses.field(default=300, metadata={"help": "Adam steps of each re-optimisation after a refit"})
+  traj_lr: float = dataclasses.field(default=0.05, metadata={"help": "Adam learning rate of the trajectory optimisation (on atanh(u/u_max); cosine decay to 5 %)"})
+  traj_max_action: float = dataclasses.field(default=0.5, metadata={"help": "largest |action| of the nominal (1 = 500 N); TVLQR feedback may use the full range"})
+  traj_reopt_lr: float = dataclasses.field(default=0.02, metadata={"help": "Adam learning rate of each re-optimisation (warm-started from the last trial's actions)"})
+  traj_bias_correction: bool = dataclasses.field(default=False, metadata={"help": "re-optimise on the model corrected along the last real trial (time-indexed bias s_real' - f(s_real, a_real), Abbeel et al. 2006), from that trial's start and actions (measured worse: off by default)"})
+  traj_terminal_weight: float = dataclasses.field(default=1.0, metadata={"help": "weight of e'Pe (the LQR's cost-to-go) at the end of the nominal"})
+  track_scale: Tuple[float, ...] = dataclasses.field(default=(0.2, 0.2, 0.2, 1.0, 2.0, 3.0), metadata={"help": "state scales of the nearest-nominal-step metric on (x, θ1, θ2, ẋ, θ̇1, θ̇2)"})
+  track_library: bool = dataclasses.field(default=False, metadata={"help": "also optimise nominals from the 8 hanging starts offset by ±start_noise_rad / 0 in (θ1, θ2) (warm-started by the main nominal) and track the nearest step of any of them"})
+  track_tail_steps: int = dataclasses.field(default=20, metadata={"help": "upright-rest steps (u = 0, LQR gain) appended to the nominal"})
   # --- the loop
-  iterations: int = dataclasses.field(default=12, metadata={"help": "most collect → fit → improve iterations"})
+  iterations: int = dataclasses.field(default=20, metadata={"help": "most collect → fit → improve iterations"})
   trial_seconds: float = dataclasses.field(default=5.0, metadata={"help": "seconds of real interaction per trial (PILCO's double pendulum: 5 s)"})
   max_interaction_s: float = dataclasses.field(default=100.0, metadata={"help": "budget of real interaction beyond the random set, s"})
-  stop_after_successes: int = dataclasses.field(default=2, metadata={"help": "stop once this many consecutive trials end upright (tip > 0.95 max for their last second)"})
+  stop_after_successes: int = dataclasses.field(default=4, metadata={"help": "stop once this many consecutive trials end upright (tip > 0.95 max for their last second)"})
   # --- final evaluation
   eval_episodes: int = dataclasses.field(default=100, metadata={"help": "hanging starts of the final evaluation"})
   eval_init: Optional[str] = dataclasses.field(default=None, metadata={"help": "initial state of the final evaluation (None: swingup_noise)"})
@@ -120,23 +146,24 @@ class PILCOConfig:
       raise ValueError(f"resume={c.resume!r}: train.pilco does not resume (a run is minutes); expected None")
     ints = ("random_samples", "model_iterations", "model_batch", "ensemble_size", "policy_batch",
             "policy_first_steps", "iterations", "stop_after_successes", "eval_episodes",
-            "upper_bound_steps")
+            "upper_bound_steps", "traj_restarts", "traj_iterations")
     for k in ints:
       v = getattr(c, k)
       if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
         raise ValueError(f"{k}={v!r}: expected an integer >= 1")
-    for k in ("model_refit_iterations", "policy_steps"):
+    for k in ("model_refit_iterations", "policy_steps", "traj_reopt_iterations", "track_tail_steps"):
       v = getattr(c, k)
       if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
         raise ValueError(f"{k}={v!r}: expected an integer >= 0")
     pos = ("random_x_m", "random_xdot", "random_th1dot", "random_th2dot", "model_lr", "cost_width_m",
            "horizon_s", "policy_lr", "grad_clip", "lqr_r", "lqr_switch", "trial_seconds",
-           "max_interaction_s", "hold_seconds", "swing_max_action")
+           "max_interaction_s", "hold_seconds", "swing_max_action", "traj_seconds", "traj_lr", "traj_reopt_lr",
+           "traj_max_action")
     for k in pos:
       v = getattr(c, k)
       if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
         raise ValueError(f"{k}={v!r}: expected a number > 0")
-    for k in ("cost_x", "cost_action", "cost_rail", "start_noise_rad"):
+    for k in ("cost_x", "cost_action", "cost_rail", "start_noise_rad", "traj_terminal_weight"):
       v = getattr(c, k)
       if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
         raise ValueError(f"{k}={v!r}: expected a number >= 0")
@@ -148,6 +175,14 @@ class PILCOConfig:
       raise ValueError(f"random_x_m={c.random_x_m}: expected < 1 m (the rail stop)")
     if c.cost not in COSTS:
       raise ValueError(f"cost={c.cost!r}: expected one of {sorted(COSTS)}")
+    if c.controller not in ("trajopt", "policy"):
+      raise ValueError(f"controller={c.controller!r}: expected 'trajopt' or 'policy'")
+    if not c.traj_max_action <= 1:
+      raise ValueError(f"traj_max_action={c.traj_max_action}: expected in (0, 1]")
+    if c.traj_seconds < 0.05:
+      raise ValueError(f"traj_seconds={c.traj_seconds}: expected at least one 0.05 s control step")
+    if len(c.track_scale) != N_STATE or any(not v > 0 for v in c.track_scale):
+      raise ValueError(f"track_scale={c.track_scale!r}: expected {N_STATE} scales > 0")
     if c.lqr_model not in ("learned", "mjx"):
       raise ValueError(f"lqr_model={c.lqr_model!r}: expected 'learned' or 'mjx'")
     if len(c.lqr_q) != N_STATE or any(not q >= 0 for q in c.lqr_q):
@@ -231,12 +266,30 @@ def swing_action(cfg: PILCOConfig, p_swing, obs: jax.Array) -> jax.Array:
   return cfg.swing_max_action * jnp.tanh(PolicyMLP(tuple(cfg.policy_hidden)).apply(p_swing, f))
 
 
+TRACK_KEYS = ("S", "U", "Kt", "K", "P")
+POLICY_KEYS = ("swing", "K", "P")
+
+
+def controller_params(params: Dict) -> Dict:
+  """The controller's own arrays of a params/checkpoint dict (trajopt or policy)."""
+  keys = TRACK_KEYS if "U" in params else POLICY_KEYS
+  return {k: params[k] for k in keys}
+
+
 def act(cfg: PILCOConfig, params: Dict, obs: jax.Array) -> jax.Array:
-  """Action in [-1, 1], shape (1,): LQR inside its basin, the swing-up MLP outside."""
+  """Action in [-1, 1], shape (1,): LQR inside its basin; outside it the
+  swing-up MLP (``params`` with "swing") or TVLQR tracking of the nearest
+  nominal step (``params`` with "S", "U", "Kt": :func:`models.trajopt.tracking_action`)."""
   e = state_from_obs(obs)
   u_lqr = jnp.clip(-params["K"] @ e, -1.0, 1.0)
   near = e @ params["P"] @ e < cfg.lqr_switch
-  return jnp.where(near, u_lqr, swing_action(cfg, params["swing"], obs))
+  if "U" in params:
+    w = 1.0 / jnp.asarray(cfg.track_scale, jnp.float32) ** 2
+    u_far = jnp.clip(to.tracking_action(params["S"], params["U"], params["Kt"], e, w, ANGLE_DIMS),
+                     -1.0, 1.0)
+  else:
+    u_far = swing_action(cfg, params["swing"], obs)
+  return jnp.where(near, u_lqr, u_far)
 
 
 def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool = True):
@@ -244,8 +297,7 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
   del deterministic  # the controller is deterministic
   if obs_size != 11 or act_size != 1:
     raise ValueError(f"obs_size={obs_size}, act_size={act_size}: expected the double cart-pole's 11 and 1")
-  params = restore_params(params)
-  pol = {"swing": params["swing"], "K": params["K"], "P": params["P"]}
+  pol = controller_params(restore_params(params))
 
   def policy(obs, key):
     del key
@@ -330,8 +382,7 @@ def rollout_real(env, cfg: PILCOConfig, params: Dict, s0: jax.Array, n_steps: in
 
   fn = _jit_cache(("real", id(env), cfg, n_steps),
                   lambda: jax.jit(jax.vmap(one, in_axes=(None, 0))))
-  pol = {"swing": params["swing"], "K": params["K"], "P": params["P"]}
-  return fn(pol, s0)
+  return fn(controller_params(params), s0)
 
 
 _JITS: Dict[Any, Any] = {}
@@ -450,6 +501,114 @@ def make_policy_search(cfg: PILCOConfig, geom: Geometry, cost_fn: Callable, n_gr
   return jax.jit(search)
 
 
+# ---- trajectory optimisation through a model (controller='trajopt') ------
+def traj_costs(cfg: PILCOConfig, T: int, P: jax.Array) -> Tuple[Callable, Callable]:
+  """(stage(t, s, a), final(s)) of the swing-up trajectory optimisation.
+
+  Stage: ``((t+1)/T)² [(1 - cos θ1) + (1 - cos(θ1+θ2))]`` (the tip's height
+  deficit, smooth, rising weight: the poles may hang early, must be up late)
+  + ``cost_x`` x² + a stiff quadratic wall beyond ``rail_soft_m`` +
+  ``cost_action`` a² + a penalty on speeds outside the random set's range
+  (the model is extrapolating there). Final: ``traj_terminal_weight · e'Pe``
+  (P the LQR's Riccati matrix: the nominal must end inside the balancer's
+  basin) + 20 × the height deficit.
+  """
+  v_max = jnp.array([cfg.random_xdot, cfg.random_th1dot, cfg.random_th2dot], jnp.float32)
+
+  def up(s):
+    return (1.0 - jnp.cos(s[1])) + (1.0 - jnp.cos(s[1] + s[2]))
+
+  def stage(t, s, a):
+    w = ((t + 1.0) / T) ** 2
+    over = jnp.maximum(jnp.abs(s[0]) - cfg.rail_soft_m, 0.0)
+    fast = jnp.sum(jnp.maximum(jnp.abs(s[3:]) / v_max - 1.0, 0.0) ** 2)
+    return (w * up(s) + cfg.cost_x * s[0] ** 2 + 100.0 * over**2 + cfg.cost_action * jnp.sum(a**2)
+            + 10.0 * fast)
+
+  def final(s):
+    e = to.state_error(s, jnp.zeros_like(s), ANGLE_DIMS)
+    return cfg.traj_terminal_weight * (e @ P @ e) + 20.0 * up(s)
+
+  return stage, final
+
+
+def sine_warm_starts(key: jax.Array, n: int, T: int, u_max: float, dt: float) -> jax.Array:
+  """n energy-pumping warm starts (n, T, 1): a sin(ωt + φ), ω ∈ [3, 7] rad/s, a ∈ [0.1, 0.5] u_max."""
+  k1, k2, k3 = jax.random.split(key, 3)
+  t = jnp.arange(T) * dt
+  om = jax.random.uniform(k1, (n, 1), minval=3.0, maxval=7.0)
+  ph = jax.random.uniform(k2, (n, 1), minval=0.0, maxval=2 * math.pi)
+  amp = jax.random.uniform(k3, (n, 1), minval=0.1, maxval=0.5) * u_max
+  return (amp * jnp.sin(om * t + ph))[..., None]
+
+
+def model_step(cfg: PILCOConfig, model: Dict, clip: bool = True) -> Callable:
+  """s, a -> s' of the learned model (ensemble mean), boxed to :func:`state_limits`."""
+  dcfg = cfg.dynamics_config()
+  lim = state_limits(cfg)
+  if clip:
+    return lambda s, a: clip_state(dyn.predict(dcfg, model, s, a), lim)
+  return lambda s, a: dyn.predict(dcfg, model, s, a)
+
+
+def make_traj_search(cfg: PILCOConfig, step_of: Callable, T: int, iterations: int, lr: float):
+  """Jitted ``(model, s0, U0 (R, T, 1), P, bias (T, 6)) -> (U, S (R, T+1, 6), cost (R,))``: vmapped restarts."""
+
+  def search(model, s0, U0, P, bias):
+    f = step_of(model)
+    stage, final = traj_costs(cfg, T, P)
+    U, _ = jax.vmap(lambda u: to.optimise_actions(
+        f, stage, final, s0, u, iterations, lr, cfg.traj_max_action,
+        lr_final_fraction=0.05, bias=bias))(U0)
+    c = jax.vmap(lambda u: to.trajectory_cost(f, stage, final, s0, u, bias))(U)
+    S = jax.vmap(lambda u: to.rollout(f, s0, u, bias))(U)
+    return U, S, c
+
+  return jax.jit(search)
+
+
+def tracking_params(cfg: PILCOConfig, step_fn: Callable, S: jax.Array, U: jax.Array, K: jax.Array,
+                    P: jax.Array) -> Dict:
+  """The tracking controller's params: TVLQR along the nominal (``step_fn``'s
+  Jacobians, terminal cost P) plus ``track_tail_steps`` of upright rest with the LQR gain."""
+  A, B = jax.jit(lambda S, U: to.linearise_along(step_fn, S, U))(S, U)
+  Kt, _ = to.tvlqr(A, B, jnp.diag(jnp.asarray(cfg.lqr_q, jnp.float32)),
+                   cfg.lqr_r * jnp.eye(1, dtype=jnp.float32), P)
+  n = cfg.track_tail_steps
+  return {"S": jnp.concatenate([S, jnp.zeros((n, N_STATE), S.dtype)]),
+          "U": jnp.concatenate([U, jnp.zeros((n, 1), U.dtype)]),
+          "Kt": jnp.concatenate([Kt, jnp.broadcast_to(K, (n,) + K.shape)]), "K": K, "P": P}
+
+
+def library_starts(noise_rad: float) -> jax.Array:
+  """The 8 hanging starts around hanging rest: θ1, θ2 offsets in {-r, 0, r}², centre excluded."""
+  off = [(a, b) for a in (-1.0, 0.0, 1.0) for b in (-1.0, 0.0, 1.0) if (a, b) != (0.0, 0.0)]
+  o = jnp.asarray(off, jnp.float32) * noise_rad
+  z = jnp.zeros((len(off),), jnp.float32)
+  return jnp.stack([z, -math.pi + o[:, 0], o[:, 1], z, z, z], axis=1)
+
+
+def library_params(main: Dict, others: Sequence[Tuple[jax.Array, jax.Array, jax.Array]],
+                   tail: int) -> Dict:
+  """Tracking params over several nominals: the main one (``main`` from
+  :func:`tracking_params`, with its tail) and ``others`` [(S (T+1, 6), U (T, 1), Kt (T, 1, 6))].
+
+  Rows of every nominal's steps are concatenated (the nearest-state index
+  searches them all); the main nominal's final state and the upright tail stay last.
+  """
+  T = main["U"].shape[0] - tail
+  S = [o[0][: o[1].shape[0]] for o in others] + [main["S"]]
+  U = [o[1] for o in others] + [main["U"]]
+  K = [o[2] for o in others] + [main["Kt"]]
+  del T
+  return {**main, "S": jnp.concatenate(S), "U": jnp.concatenate(U), "Kt": jnp.concatenate(K)}
+
+
+def hanging_rest() -> jax.Array:
+  """The nominal's start: hanging still, θ1 = -π."""
+  return jnp.array([0.0, -math.pi, 0.0, 0.0, 0.0, 0.0], jnp.float32)
+
+
 # ---- the loop ------------------------------------------------------------
 def upright_at_end(geom: Geometry, S: np.ndarray, dt: float, seconds: float = 1.0) -> np.ndarray:
   """(B,) trial ended upright: tip > 0.95 max for its last ``seconds`` and never at the rail."""
@@ -500,6 +659,131 @@ class Loop:
 
   def params(self, swing) -> Dict:
     return {"swing": swing, "K": self.lqr_K, "P": self.lqr_P}
+
+  @property
+  def traj_steps(self) -> int:
+    return max(1, int(round(self.cfg.traj_seconds / self.env.dt)))
+
+  def traj_search(self, model, key, n_iter: int, U_prev=None, true_dynamics: bool = False,
+                  s0=None, bias=None, warm=None, lr: Optional[float] = None):
+    """Trajectory optimisation through the model (or MJX), vmapped restarts.
+
+    From ``s0`` (default hanging rest), on the model plus ``bias`` (T, 6)
+    (default none). Restarts: random sine sequences; with ``U_prev`` half
+    of them start near it; with ``warm`` (T, 1) all start near it (the
+    first exactly at it): the bias-corrected re-optimisation, whose bias is
+    only meaningful near the trajectory it was measured on.
+    Returns (best U (T, 1), its S (T+1, 6), its cost, all costs (R,)).
+    """
+    cfg = self.cfg
+    T = self.traj_steps
+    lr = cfg.traj_lr if lr is None else lr
+    ck = ("traj", n_iter, true_dynamics, lr)
+    if ck not in self._search:
+      if true_dynamics:
+        lim = state_limits(cfg)
+        step_of = lambda m: (lambda s, a: clip_state(self.true_step(s, a), lim))
+      else:
+        step_of = lambda m: model_step(cfg, m)
+      self._search[ck] = make_traj_search(cfg, step_of, T, n_iter, lr)
+    k1, k2 = jax.random.split(key)
+    R = cfg.traj_restarts
+    U0 = sine_warm_starts(k1, R, T, cfg.traj_max_action, self.env.dt)
+    if warm is not None:
+      sig = jnp.linspace(0.0, 0.1 * cfg.traj_max_action, R)[:, None, None]
+      U0 = jnp.asarray(warm)[None] + sig * jax.random.normal(k2, (R, T, 1))
+    elif U_prev is not None:
+      h = max(1, R // 2)
+      U0 = U0.at[:h].set(U_prev[None] + 0.02 * jax.random.normal(k2, (h, T, 1)))
+      U0 = U0.at[0].set(U_prev)
+    s0 = hanging_rest() if s0 is None else jnp.asarray(s0, jnp.float32)
+    bias = jnp.zeros((T, N_STATE), jnp.float32) if bias is None else jnp.asarray(bias, jnp.float32)
+    U, S, c = self._search[ck](model, s0, U0, self.lqr_P, bias)
+    c = jnp.where(jnp.isfinite(c), c, jnp.inf)
+    b = int(jnp.argmin(c))
+    return U[b], S[b], float(c[b]), np.asarray(c)
+
+  def traj_cost(self, model, U, s0=None, bias=None) -> float:
+    """Cost of the action sequence U on the model (+ bias) from ``s0`` (default hanging rest)."""
+    T = U.shape[0]
+    ck = ("traj_cost", T)
+    if ck not in self._search:
+      cfg = self.cfg
+
+      def f(m, U, P, s0, bias):
+        stage, final = traj_costs(cfg, T, P)
+        return to.trajectory_cost(model_step(cfg, m), stage, final, s0, U, bias)
+
+      self._search[ck] = jax.jit(f)
+    s0 = hanging_rest() if s0 is None else jnp.asarray(s0, jnp.float32)
+    bias = jnp.zeros((T, N_STATE), jnp.float32) if bias is None else jnp.asarray(bias, jnp.float32)
+    return float(self._search[ck](model, jnp.asarray(U, jnp.float32), self.lqr_P, s0, bias))
+
+  def trial_bias(self, model, S: np.ndarray, A: np.ndarray, U_prev) -> Tuple[jax.Array, jax.Array]:
+    """(bias (T, 6), actions (T, 1)) of a real trial for the bias-corrected re-optimisation.
+
+    A trial shorter than the nominal is padded: zero bias, the last nominal's actions.
+    """
+    T = self.traj_steps
+    n = min(T, A.shape[0])
+    acts = jnp.asarray(U_prev, jnp.float32).at[:n].set(jnp.asarray(A[:n], jnp.float32))
+    acts = jnp.clip(acts, -0.999 * self.cfg.traj_max_action, 0.999 * self.cfg.traj_max_action)
+    b = to.bias_along(model_step(self.cfg, model, clip=False), jnp.asarray(S[: n + 1]), acts[:n])
+    return jnp.zeros((T, N_STATE), jnp.float32).at[:n].set(b), acts
+
+  def tracking(self, model, S, U, key=None, true_dynamics: bool = False) -> Dict:
+    """TVLQR tracking params along (S, U), linearised on the model (``true_dynamics``: on MJX).
+
+    With ``track_library`` (and a ``key``), nominals from :func:`library_starts`
+    are optimised too (warm start U, ``traj_reopt_iterations``) and added.
+    """
+    cfg = self.cfg
+    true_dynamics = true_dynamics or model is None
+    T = self.traj_steps
+    ck = ("tracking", true_dynamics)
+    if ck not in self._search:
+      lim = state_limits(cfg)
+      Q = jnp.diag(jnp.asarray(cfg.lqr_q, jnp.float32))
+      Rm = cfg.lqr_r * jnp.eye(1, dtype=jnp.float32)
+      if true_dynamics:
+        lin_of = lambda m: self.true_step
+        step_of = lambda m: (lambda s, a: clip_state(self.true_step(s, a), lim))
+      else:
+        lin_of = lambda m: model_step(cfg, m, clip=False)
+        step_of = lambda m: model_step(cfg, m)
+      n_it, lr = cfg.traj_reopt_iterations, cfg.traj_reopt_lr
+
+      def gains(model, S, U, P):
+        A, B = to.linearise_along(lin_of(model), S, U)
+        return to.tvlqr(A, B, Q, Rm, P)[0]
+
+      def lib(model, starts, U, P):
+        f = step_of(model)
+        stage, final = traj_costs(cfg, T, P)
+        Us = jax.vmap(lambda s0: to.optimise_actions(
+            f, stage, final, s0, U, n_it, lr, cfg.traj_max_action, lr_final_fraction=0.05)[0])(starts)
+        Ss = jax.vmap(lambda s0, u: to.rollout(f, s0, u))(starts, Us)
+        Ks = jax.vmap(lambda S, U: gains(model, S, U, P))(Ss, Us)
+        return Us, Ss, Ks
+
+      self._search[ck] = (jax.jit(gains), jax.jit(lib))
+    gains_fn, lib_fn = self._search[ck]
+    Kt = gains_fn(model, S, U, self.lqr_P)
+    n = cfg.track_tail_steps
+    K = self.lqr_K
+    main = {"S": jnp.concatenate([S, jnp.zeros((n, N_STATE), S.dtype)]),
+            "U": jnp.concatenate([U, jnp.zeros((n, 1), U.dtype)]),
+            "Kt": jnp.concatenate([Kt, jnp.broadcast_to(K, (n,) + K.shape)]), "K": K, "P": self.lqr_P}
+    if not (cfg.track_library and key is not None and cfg.traj_reopt_iterations > 0):
+      return main
+    Us, Ss, Ks = lib_fn(model, library_starts(cfg.start_noise_rad), U, self.lqr_P)
+    return library_params(main, [(Ss[i], Us[i], Ks[i]) for i in range(Us.shape[0])], n)
+
+  def trial_of(self, params: Dict, key):
+    """One real trial of any controller from a hanging start: (S (T+1, 6), A (T, 1))."""
+    s0 = hanging_starts(key, 1, self.cfg.start_noise_rad)
+    S, A = rollout_real(self.env, self.cfg, params, s0, self.trial_steps)
+    return np.asarray(S[0]), np.asarray(A[0])
 
   def eval_model_cost(self, swing, model, key, n: int = 96) -> float:
     n -= n % self.cfg.ensemble_size
@@ -558,17 +842,39 @@ def run_loop(cfg: PILCOConfig, env, key: jax.Array, log: Callable[[str], None] =
   swing = init_swing(cfg, k_pol)
   trials, history = [], []
   interaction_s, streak = 0.0, 0
+  U_nom, ctrl = None, None
   for it in range(cfg.iterations):
     k_loop, k_s, k_t, k_f, k_e = jax.random.split(k_loop, 5)
-    before = lp.eval_model_cost(swing, model, k_e)
-    n = cfg.policy_first_steps if it == 0 else cfg.policy_steps
-    if n:
-      swing, losses = lp.search(swing, model, k_s, n)
-    after = lp.eval_model_cost(swing, model, k_e)
+    t_it = time.perf_counter()
+    if cfg.controller == "trajopt":
+      # optimise the swing-up through the model (warm start: the last nominal)
+      if U_nom is None:
+        before = float("nan")
+        U_nom, S_nom, after, _ = lp.traj_search(model, k_s, cfg.traj_iterations)
+      elif cfg.traj_bias_correction:
+        # the refit model, corrected to reproduce the last real trial exactly
+        S_tr, A_tr = trials[-1]
+        bias, warm = lp.trial_bias(model, S_tr, A_tr, U_nom)
+        before = lp.traj_cost(model, warm, S_tr[0], bias)
+        U_nom, S_nom, after, _ = lp.traj_search(model, k_s, cfg.traj_reopt_iterations, s0=S_tr[0],
+                                                bias=bias, warm=warm, lr=cfg.traj_reopt_lr)
+      else:
+        before = lp.traj_cost(model, U_nom)
+        U_nom, S_nom, after, _ = lp.traj_search(model, k_s, cfg.traj_reopt_iterations, U_prev=U_nom,
+                                                lr=cfg.traj_reopt_lr)
+      ctrl = lp.tracking(model, S_nom, U_nom, key=k_e)
+    else:
+      before = lp.eval_model_cost(swing, model, k_e)
+      n = cfg.policy_first_steps if it == 0 else cfg.policy_steps
+      if n:
+        swing, losses = lp.search(swing, model, k_s, n)
+      after = lp.eval_model_cost(swing, model, k_e)
+      ctrl = lp.params(swing)
+    search_s = time.perf_counter() - t_it
     if interaction_s + cfg.trial_seconds > cfg.max_interaction_s + 1e-9:
       log(f"iteration {it}: interaction budget {cfg.max_interaction_s} s reached")
       break
-    S, A = lp.trial(swing, k_t)
+    S, A = lp.trial_of(ctrl, k_t)
     trials.append((S, A))
     interaction_s += lp.trial_steps * env.dt
     up = bool(upright_at_end(lp.geom, S[None], env.dt)[0])
@@ -576,7 +882,7 @@ def run_loop(cfg: PILCOConfig, env, key: jax.Array, log: Callable[[str], None] =
     ret = float(jax.vmap(lambda s: _env_reward(env, s))(jnp.asarray(S[1:])).sum())
     row = dict(iteration=it, interaction_s=interaction_s, model_cost_before=before,
                model_cost_after=after, trial_cost=lp.real_cost(S, A), trial_return=ret,
-               trial_upright_at_end=up, wall_s=time.perf_counter() - t0,
+               trial_upright_at_end=up, wall_s=time.perf_counter() - t0, search_s=search_s,
                max_tip_m=float(np.max(lp.geom.l1 * np.cos(S[:, 1]) + lp.geom.l2 * np.cos(S[:, 1] + S[:, 2]))))
     history.append(row)
     log(f"iteration {it}: model cost {before:.3f} -> {after:.3f}, trial cost {row['trial_cost']:.3f}, "
@@ -593,7 +899,9 @@ def run_loop(cfg: PILCOConfig, env, key: jax.Array, log: Callable[[str], None] =
                          iterations=cfg.model_refit_iterations)
       if cfg.lqr_model == "learned":
         lp.set_lqr(model, "learned")
-  return dict(model=model, params=lp.params(swing), history=history, interaction_s=interaction_s,
+  if ctrl is None:
+    ctrl = lp.params(swing)
+  return dict(model=model, params=ctrl, history=history, interaction_s=interaction_s,
               trials=trials, held_out=held, loop=lp, fit_losses=np.asarray(fit_losses),
               random_gen_s=gen_s, first_fit_s=fit_s, wall_s=time.perf_counter() - t0)
 
@@ -727,7 +1035,7 @@ def _plot_model(curves, dt: float, path: str) -> None:
 
 
 def _ckpt_tree(params: Dict, model: Dict) -> Dict:
-  return {"swing": params["swing"], "K": params["K"], "P": params["P"],
+  return {**controller_params(params),
           "model": {"net": model["net"], "norm": dict(model["norm"]._asdict())}}
 
 
@@ -781,18 +1089,28 @@ def train_pilco(cfg: PILCOConfig, quiet: bool = False):
     t_ub = time.perf_counter()
     lp = out["loop"]
     lp.set_lqr(None, "mjx")
-    sw0 = init_swing(cfg, jax.random.split(jax.random.PRNGKey(cfg.seed), 4)[2])
-    sw_ub, _ = lp.search(sw0, None, jax.random.PRNGKey(cfg.seed + 40_000), cfg.upper_bound_steps,
-                         true_dynamics=True)
-    ub_params = lp.params(sw_ub)
+    if cfg.controller == "trajopt":
+      U_ub, S_ub, c_ub, _ = lp.traj_search(None, jax.random.PRNGKey(cfg.seed + 40_000),
+                                           cfg.traj_iterations, true_dynamics=True)
+      ub_params = lp.tracking(None, S_ub, U_ub, key=jax.random.PRNGKey(cfg.seed + 50_000),
+                              true_dynamics=True)
+    else:
+      sw0 = init_swing(cfg, jax.random.split(jax.random.PRNGKey(cfg.seed), 4)[2])
+      sw_ub, _ = lp.search(sw0, None, jax.random.PRNGKey(cfg.seed + 40_000), cfg.upper_bound_steps,
+                           true_dynamics=True)
+      ub_params = lp.params(sw_ub)
     ub_search_s = time.perf_counter() - t_ub
     eu = evaluate_controller(cfg, env, make_policy(cfg, 11, 1, ub_params), seed=cfg.seed + 10_000)
     result["upper_bound_true_dynamics"] = {
         **{k: v for k, v in ev._public(eu["res"]).items() if k in (  # pylint: disable=protected-access
             "success_rate", "episodes", "seconds", "mean_return", "median_time_to_upright_s",
             "rail_rate")},
-        "hold_test": eu["hold"], "policy_steps": cfg.upper_bound_steps, "search_wall_s": ub_search_s}
-    run_io.save_checkpoint(os.path.join(run.run_dir, "upper_bound"), cfg.upper_bound_steps,
+        "hold_test": eu["hold"], "search_wall_s": ub_search_s,
+        **({"traj_iterations": cfg.traj_iterations, "traj_restarts": cfg.traj_restarts,
+            "nominal_cost": c_ub} if cfg.controller == "trajopt" else
+           {"policy_steps": cfg.upper_bound_steps})}
+    run_io.save_checkpoint(os.path.join(run.run_dir, "upper_bound"),
+                           cfg.traj_iterations if cfg.controller == "trajopt" else cfg.upper_bound_steps,
                            _ckpt_tree(ub_params, model))
   if cfg.video:
     result["videos"] = ev.write_videos(e["res"], run.run_dir)

@@ -1,0 +1,126 @@
+"""Trajectory optimisation and TVLQR (models.trajopt) against closed-form oracles."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from models import trajopt as to
+from train import pilco
+
+# a discretised double integrator (dt = 0.1): position, velocity; one force
+A = np.array([[1.0, 0.1], [0.0, 1.0]], np.float32)
+B = np.array([[0.005], [0.1]], np.float32)
+
+
+def lin_step(s, a):
+  return jnp.asarray(A) @ s + jnp.asarray(B) @ a
+
+
+def test_rollout_and_linearisation_of_a_linear_system():
+  U = jnp.linspace(-1, 1, 7)[:, None]
+  s0 = jnp.array([0.3, -0.2])
+  S = to.rollout(lin_step, s0, U)
+  s, ref = np.asarray(s0), [np.asarray(s0)]
+  for u in np.asarray(U):
+    s = A @ s + B @ u
+    ref.append(s)
+  np.testing.assert_allclose(S, np.stack(ref), atol=1e-5)
+  At, Bt = to.linearise_along(lin_step, S, U)
+  assert At.shape == (7, 2, 2) and Bt.shape == (7, 2, 1)
+  np.testing.assert_allclose(At, np.broadcast_to(A, (7, 2, 2)), atol=1e-6)
+  np.testing.assert_allclose(Bt, np.broadcast_to(B, (7, 2, 1)), atol=1e-6)
+
+
+def test_tvlqr_converges_to_the_infinite_horizon_lqr():
+  # with constant (A, B) and the DARE solution as terminal cost, the
+  # backward recursion stays at the fixed point; from P_T = 0 it converges
+  # to it far from the end (oracle: scipy's DARE via pilco.lqr)
+  K_inf, P_inf = pilco.lqr(A, B, (1.0, 0.5), 2.0)
+  T = 200
+  At = jnp.broadcast_to(jnp.asarray(A), (T, 2, 2))
+  Bt = jnp.broadcast_to(jnp.asarray(B), (T, 2, 1))
+  Q, R = jnp.diag(jnp.array([1.0, 0.5])), 2.0 * jnp.eye(1)
+  K, P = to.tvlqr(At, Bt, Q, R, jnp.asarray(P_inf))
+  np.testing.assert_allclose(K[0], K_inf, rtol=1e-3)
+  np.testing.assert_allclose(P[0], P_inf, rtol=1e-3)
+  K0, P0 = to.tvlqr(At, Bt, Q, R, jnp.zeros((2, 2)))
+  assert P0.shape == (T + 1, 2, 2) and float(jnp.abs(P0[-1]).max()) == 0.0
+  np.testing.assert_allclose(K0[0], K_inf, rtol=1e-3)
+  # a finite-horizon oracle: the cost-to-go from e0 equals the simulated cost of the gains
+  e, cost = jnp.array([1.0, -0.5]), 0.0
+  for t in range(T):
+    v = -K0[t] @ e
+    cost += e @ Q @ e + v @ R @ v
+    e = jnp.asarray(A) @ e + jnp.asarray(B) @ v
+  np.testing.assert_allclose(float(cost), float(jnp.array([1.0, -0.5]) @ P0[0] @ jnp.array([1.0, -0.5])),
+                             rtol=1e-3)
+
+
+def test_optimise_actions_finds_the_least_squares_optimum():
+  # linear dynamics + quadratic cost: the optimal sequence solves a linear
+  # least-squares problem (oracle); the actions stay well inside u_max
+  T, s0 = 12, jnp.array([1.0, 0.0])
+  r = 0.1
+
+  def stage(t, s, a):
+    return jnp.sum(s**2) + r * jnp.sum(a**2)
+
+  U, losses = to.optimise_actions(lin_step, stage, lambda s: 10.0 * jnp.sum(s**2), s0,
+                                  jnp.zeros((T, 1)), iterations=3000, lr=0.02, u_max=20.0)
+  # s_{t+1} = A^{t+1} s0 + sum_j A^{t-j} B u_j ; stack as s = F s0 + G u
+  F = np.stack([np.linalg.matrix_power(A, t + 1) for t in range(T)])
+  G = np.zeros((T, 2, T))
+  for t in range(T):
+    for j in range(t + 1):
+      G[t, :, j] = (np.linalg.matrix_power(A, t - j) @ B)[:, 0]
+  w = np.ones(T)
+  w[-1] = 11.0  # the final state is also in the stage cost
+  Gs = np.concatenate([np.sqrt(w[t]) * G[t] for t in range(T)])
+  fs = np.concatenate([np.sqrt(w[t]) * F[t] @ np.asarray(s0) for t in range(T)])
+  lhs = np.concatenate([Gs, np.sqrt(r) * np.eye(T)])
+  rhs = np.concatenate([-fs, np.zeros(T)])
+  u_star = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+  assert np.abs(u_star).max() < 5.0
+  np.testing.assert_allclose(np.asarray(U[:, 0]), u_star, atol=2e-3 * np.abs(u_star).max())
+  assert float(losses[-1]) < float(losses[0])
+
+
+def test_tracking_action_is_time_free_and_angle_periodic():
+  T = 5
+  S = jnp.stack([jnp.array([0.1 * t, -np.pi + 0.5 * t, 0.2 * t, 0.0, 1.0, -1.0]) for t in range(T + 1)])
+  U = jnp.arange(T, dtype=jnp.float32)[:, None]
+  K = jnp.broadcast_to(jnp.array([[1.0, 2.0, 3.0, 0.1, 0.2, 0.3]]), (T, 1, 6))
+  w = jnp.ones(6)
+  for k in range(T):
+    # on the nominal: the nominal action of that step
+    np.testing.assert_allclose(to.tracking_action(S, U, K, S[k], w, (1, 2)), U[k], atol=1e-6)
+    # a full turn in either angle changes nothing
+    s2 = S[k] + jnp.array([0.0, 2 * np.pi, -2 * np.pi, 0, 0, 0])
+    np.testing.assert_allclose(to.tracking_action(S, U, K, s2, w, (1, 2)), U[k], atol=1e-4)
+  # off the nominal: U[k] - K e with e the wrapped error to the nearest step
+  s = S[2] + jnp.array([0.01, 0.02, -0.01, 0.0, 0.05, 0.0])
+  k, d = to.nearest_index(S[:T], s, w, (1, 2))
+  assert int(k) == 2 and float(d) > 0
+  np.testing.assert_allclose(to.tracking_action(S, U, K, s, w, (1, 2)),
+                             U[2] - K[2] @ (s - S[2]), atol=1e-5)
+
+
+def test_bias_correction_reproduces_the_real_trajectory():
+  # an inaccurate model (wrong B, no damping) corrected along a trajectory of
+  # the "real" system reproduces that trajectory exactly under the same actions
+  # (Abbeel et al. 2006); other actions give the model's own response plus the bias
+  A_real = np.array([[1.0, 0.1], [-0.05, 0.97]], np.float32)
+  real = lambda s, a: jnp.asarray(A_real) @ s + jnp.asarray(B) @ a + 0.01 * jnp.sin(s)
+  model = lambda s, a: lin_step(s, 0.8 * a)
+  U = 0.5 * jnp.cos(jnp.arange(15, dtype=jnp.float32))[:, None]
+  s0 = jnp.array([0.2, 0.1])
+  S_real = to.rollout(real, s0, U)
+  bias = to.bias_along(model, S_real, U)
+  assert bias.shape == (15, 2) and float(jnp.abs(bias).max()) > 1e-3
+  np.testing.assert_allclose(to.rollout(model, s0, U, bias), S_real, atol=1e-5)
+  # with no correction the model is off
+  assert float(jnp.abs(to.rollout(model, s0, U) - S_real).max()) > 1e-2
+  # linear model: a change dU moves the corrected rollout exactly as the model says
+  dU = 0.1 * jnp.ones_like(U)
+  np.testing.assert_allclose(to.rollout(model, s0, U + dU, bias) - S_real,
+                             to.rollout(model, jnp.zeros(2), dU), atol=1e-5)
