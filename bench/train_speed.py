@@ -86,7 +86,8 @@ def peer_curve(target_reward: float, budget_s: float):
 
   def progress(step, m):
     r = float(m["eval/episode_reward"])
-    print(f"  peer {time.perf_counter() - t0:7.1f}s  {step:>9,d} steps  reward {r:7.1f}", flush=True)
+    hit["last"] = (time.perf_counter() - t0, int(step), r)
+    print(f"  peer {hit['last'][0]:7.1f}s  {step:>9,d} steps  reward {r:7.1f}", flush=True)
     if r >= target_reward and "t" not in hit:
       hit["t"] = time.perf_counter() - t0
       raise _Reached  # nothing more to measure: stop the peer's training here
@@ -102,6 +103,9 @@ def peer_curve(target_reward: float, budget_s: float):
               wrap_env_fn=wrapper.wrap_for_brax_training, progress_fn=progress)
   except _Reached:
     pass
+  if "t" not in hit and "last" in hit:
+    t, n, r = hit["last"]
+    return None, f"did not reach {target_reward:.0f} in its step budget: {r:.1f} at {n:,d} steps after {t:.0f} s"
   return hit.get("t"), None
 
 
@@ -111,7 +115,7 @@ def main():
   p.add_argument("--algo", choices=["ppo", "sac"], default=None, help="only this algorithm")
   p.add_argument("--peer", action="store_true", help="also time MuJoCo Playground's CartpoleSwingup")
   p.add_argument("--peer-budget-s", type=float, default=900.0,
-                 help="peer training budget (its env steps = 8000 x this)")
+                 help="peer step budget = 8000 x this many env steps (its measured rate here)")
   a = p.parse_args()
   out_root = tempfile.mkdtemp(prefix="train_speed-")
   print(f"{'algo':4} {'env':24} {'success':>8} {'return':>8} {'wall s':>7} {'compile s':>9} "
@@ -142,10 +146,10 @@ def main():
       return
     t_peer, why = peer_curve(PEER_REWARD, budget_s=a.peer_budget_s)
     if why:
-      print(f"peer: skipped ({why})")
+      print(f"peer: {why}")
       return
     print(f"peer CartpoleSwingup (Brax PPO, CPU-sized config) reached {PEER_REWARD:.0f} after "
-          f"{t_peer if t_peer else float('nan'):.0f} s" + ("" if t_peer else f" (not within {a.peer_budget_s:.0f} s)"))
+          f"{t_peer:.0f} s")
     for algo, t in ours.items():
       ratio = t / t_peer if (t and t_peer) else float("nan")
       print(f"ours ({algo}) reached {PEER_REWARD:.0f} after {t if t else float('nan'):.0f} s "
