@@ -145,11 +145,11 @@ def main():
       print("peer: no cartpole_swingup_dmc row ran (use --only cartpole_swingup_dmc)")
       return
     t_peer, why = peer_curve(PEER_REWARD, budget_s=a.peer_budget_s)
-    if why:
+    if t_peer:
+      print(f"peer CartpoleSwingup (Brax PPO, CPU-sized config) reached {PEER_REWARD:.0f} after "
+            f"{t_peer:.0f} s")
+    else:
       print(f"peer: {why}")
-      return
-    print(f"peer CartpoleSwingup (Brax PPO, CPU-sized config) reached {PEER_REWARD:.0f} after "
-          f"{t_peer:.0f} s")
     for algo, t in ours.items():
       ratio = t / t_peer if (t and t_peer) else float("nan")
       print(f"ours ({algo}) reached {PEER_REWARD:.0f} after {t if t else float('nan'):.0f} s "
