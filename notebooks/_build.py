@@ -161,7 +161,10 @@ PILCO = [
     "Fit the report's MLP dynamics model (hidden 128 and 64) of the double cart-pole on random "
     "MJX-labelled transitions, measure its one-step and open-loop prediction error, and run a "
     "short collect → fit → improve loop. With `QUICK=1` every setting is tiny (the swing-up will "
-    "not succeed); `python -m train.pilco` runs the real one.",
+    "not succeed); `python -m train.pilco` runs the real one, whose default controller is a "
+    "swing-up trajectory optimised through the model and tracked by a time-varying LQR "
+    "(`models/trajopt.py`; 98 % of 100 hanging starts held on seed 0, see README). The cells "
+    "below show the model and the balance hand-over.",
     SETUP,
     '''\
 import dataclasses, jax, jax.numpy as jnp
@@ -202,12 +205,13 @@ for i, nm in enumerate(names):
     plt.semilogy(t, err[:, i], label=nm)
 plt.xlabel("prediction horizon (s)"); plt.ylabel("RMSE"); plt.legend(fontsize=7); plt.grid(alpha=0.3)
 plt.title("open-loop model error"); plt.show()''',
-    "md:## The controller on the real system\n\nThe controller is a swing-up MLP with an LQR "
+    "md:## The controller on the real system\n\nThe controller is a swing-up part with an LQR "
     "hand-over at upright; here the LQR is designed on the *learned* model (linearised at "
-    "upright). Without `QUICK`, a short collect → fit → improve loop (`pilco.run_loop`: policy "
-    "search by backpropagation through the model, one real trial per iteration) trains the "
-    "swing-up MLP first; with `QUICK` the MLP is untrained (its compile alone exceeds CI's "
-    "budget), so only the balance half is shown. Two starts: hanging, and 0.05 rad off upright.",
+    "upright). Without `QUICK`, a short collect → fit → improve loop (`pilco.run_loop` with the "
+    "default trajectory-optimisation controller, one real trial per iteration) builds the "
+    "swing-up first; with `QUICK` the swing-up part is an untrained MLP (the search's compile "
+    "alone exceeds CI's budget), so only the balance half is shown. Two starts: hanging, and "
+    "0.05 rad off upright.",
     '''\
 if QUICK:
     lp = pilco.Loop(cfg, env)
@@ -215,7 +219,7 @@ if QUICK:
     params = lp.params(pilco.init_swing(cfg, jax.random.PRNGKey(5)))
     lcfg = cfg
 else:
-    lcfg = dataclasses.replace(cfg, random_samples=50_000, iterations=3, lqr_model="learned")
+    lcfg = dataclasses.replace(cfg, random_samples=50_000, iterations=3)  # hand-over: MJX LQR (default)
     params = pilco.run_loop(lcfg, env, jax.random.PRNGKey(0), log=print)["params"]
 geom = pilco.Geometry(env)
 s0 = jnp.stack([pilco.hanging_starts(jax.random.PRNGKey(4), 1, 0.1)[0],

@@ -95,7 +95,9 @@ QUICK = dict(
     pilco=dict(random_samples=2048, model_iterations=50, model_refit_iterations=10,
                model_batch=256, policy_first_steps=5, policy_steps=2, policy_batch=8,
                horizon_s=0.5, iterations=1, trial_seconds=1.0, eval_episodes=7,
-               hold_seconds=7.0, upper_bound=False, video=False),
+               hold_seconds=7.0, upper_bound=False, video=False,
+               # the default controller (trajopt): a tiny search
+               traj_restarts=2, traj_iterations=30, traj_reopt_iterations=10, traj_seconds=1.0),
     closed_loop=dict(episodes_per_setting=1, seconds=2.0, noise_scales="1,16",
                      presets="report,cheetah"),
 )
