@@ -90,10 +90,13 @@ class PILCOConfig:
   policy_hidden: Tuple[int, ...] = dataclasses.field(default=(64, 64), metadata={"help": "swing-up policy MLP hidden widths"})
   cost: str = dataclasses.field(default="saturating", metadata={"help": "'saturating' (PILCO: 1 - exp(-d²/2σ²), d the tip's distance from upright) or 'table2_row6' (θ1² + (θ1+θ2)²)"})
   cost_width_m: float = dataclasses.field(default=1.0, metadata={"help": "σ of the saturating cost, m"})
-  cost_x: float = dataclasses.field(default=0.05, metadata={"help": "weight of x² (cart off centre) in the cost"})
+  # Cart terms measured on the trajopt loop (100 hanging starts held >= 20 s): cost_x 0.05,
+  # rail 1 @ 0.7 m: seed 0 98 %, seed 1 53 % (all failures at the rail); cost_x 0.2, rail 5
+  # @ 0.5 m: seed 0 100 % (35 s of interaction), seed 1 94 % (50 s). notes/issue6.md.
+  cost_x: float = dataclasses.field(default=0.2, metadata={"help": "weight of x² (cart off centre) in the cost"})
   cost_action: float = dataclasses.field(default=0.01, metadata={"help": "weight of a² in the cost"})
-  rail_soft_m: float = dataclasses.field(default=0.7, metadata={"help": "|x| beyond which the cost adds cost_rail·(1 - exp(-100·(|x| - r)²)) (keeps the cart off the rail stop at 1 m)"})
-  cost_rail: float = dataclasses.field(default=1.0, metadata={"help": "weight of the (saturating) rail term of the cost"})
+  rail_soft_m: float = dataclasses.field(default=0.5, metadata={"help": "|x| beyond which the cost adds cost_rail·(1 - exp(-100·(|x| - r)²)) (keeps the cart off the rail stop at 1 m)"})
+  cost_rail: float = dataclasses.field(default=5.0, metadata={"help": "weight of the (saturating) rail term of the cost"})
   horizon_s: float = dataclasses.field(default=3.0, metadata={"help": "model-rollout horizon of the policy search, s"})
   policy_batch: int = dataclasses.field(default=96, metadata={"help": "model rollouts per policy gradient step (split over ensemble members)"})
   policy_steps: int = dataclasses.field(default=300, metadata={"help": "policy gradient steps per loop iteration"})
