@@ -114,8 +114,10 @@ def main():
   p.add_argument("--only", nargs="*", default=None, help="env names to run (default: all rows)")
   p.add_argument("--algo", choices=["ppo", "sac"], default=None, help="only this algorithm")
   p.add_argument("--peer", action="store_true", help="also time MuJoCo Playground's CartpoleSwingup")
-  p.add_argument("--peer-budget-s", type=float, default=900.0,
-                 help="peer step budget = 8000 x this many env steps (its measured rate here)")
+  # The peer stops as soon as it reaches the reward; the budget only caps a peer that never
+  # does. Measured here: 820 first at 19.2 M steps (548 s), so the default leaves room.
+  p.add_argument("--peer-budget-s", type=float, default=3000.0,
+                 help="cap on the peer's training: 8000 x this many env steps (it stops at the reward)")
   a = p.parse_args()
   out_root = tempfile.mkdtemp(prefix="train_speed-")
   print(f"{'algo':4} {'env':24} {'success':>8} {'return':>8} {'wall s':>7} {'compile s':>9} "
