@@ -214,3 +214,15 @@ def test_config_errors_name_the_field():
                     (dict(traj_max_action=2.0), "traj_max_action"), (dict(traj_restarts=0), "traj_restarts")]:
     with pytest.raises(ValueError, match=field):
       pilco.PILCOConfig(**kw).validate()
+
+
+def test_cli_parses_float_tuples_and_widths():
+  from train import common
+  cfg = common.parse_cli(pilco.PILCOConfig, pilco.defaults_for,
+                         ["--lqr-q", "10,10,10,0.1,0.1,0.1", "--model-hidden", "32x16",
+                          "--track-scale", "0.5,0.2,0.2,1,2,3"], prog="t", description="")
+  assert cfg.lqr_q == (10.0, 10.0, 10.0, 0.1, 0.1, 0.1)
+  assert cfg.model_hidden == (32, 16)
+  assert cfg.track_scale == (0.5, 0.2, 0.2, 1.0, 2.0, 3.0)
+  with pytest.raises(SystemExit):
+    common.parse_cli(pilco.PILCOConfig, pilco.defaults_for, ["--lqr-q", "1,a"], prog="t", description="")

@@ -33,6 +33,13 @@ def _parse_ints(s: str):
     raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {s!r}") from e
 
 
+def _parse_floats(s: str):
+  try:
+    return tuple(float(v) for v in s.split(",") if v.strip())
+  except ValueError as e:
+    raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {s!r}") from e
+
+
 def _arg_type(tp):
   origin = typing.get_origin(tp)
   args = typing.get_args(tp)
@@ -43,7 +50,8 @@ def _arg_type(tp):
   if tp is bool:
     return _parse_bool
   if origin is tuple:
-    return _parse_ints
+    # Tuple[int, ...] (layer widths, "64,64" or "64x64") or Tuple[float, ...] (weights)
+    return _parse_floats if args and args[0] is float else _parse_ints
   if tp in (int, float, str):
     return tp
   return str
