@@ -93,3 +93,57 @@ DMC: Dict[str, InitSpec] = {
     "dmc": _spec([0, PI, 0, 0], std=[0.01, 0.01, 0.01, 0.01],
                  doc="DMC swing_up: x, θ-π, ẋ, θ̇ each N(0, 0.01)."),
 }
+
+
+# ---- issue 7 (model-free double swing-up): a mixture of start boxes -------
+@dataclasses.dataclass(frozen=True)
+class MixSpec(InitSpec):
+  """A mixture of :class:`InitSpec` boxes: part ``i`` with probability ``weights[i]``.
+
+  ``center``/``half``/``std`` are the bounding box of every part (what
+  ``max_abs_theta1`` and the bounds checks read); ``sample`` draws a part,
+  then a start from it.
+  """
+
+  parts: Tuple[InitSpec, ...] = ()
+  weights: Tuple[float, ...] = ()
+
+  def sample(self, key: jax.Array) -> jax.Array:
+    kc, kp = jax.random.split(key)
+    p = jnp.asarray(self.weights, jnp.float32)
+    i = jax.random.choice(kc, len(self.parts), p=p / jnp.sum(p))
+    xs = jnp.stack([part.sample(k) for part, k in
+                    zip(self.parts, jax.random.split(kp, len(self.parts)))])
+    return xs[i]
+
+
+_DOUBLE_BROAD = _spec([0, -PI, 0, 0, 0, 0], [0.5, PI, PI, 1.0, 2.0, 2.0],
+                      doc="Double, broad: x U(-0.5,0.5), θ1 U(-π,π) about hanging (any "
+                          "angle), θ2 U(-π,π), ẋ U(-1,1), θ̇1, θ̇2 U(-2,2).")
+DOUBLE["swingup_broad"] = _DOUBLE_BROAD
+DOUBLE["swingup_mix"] = MixSpec(
+    _DOUBLE_BROAD.center, _DOUBLE_BROAD.half, _DOUBLE_BROAD.std,
+    doc="Half §2.4.3 thrower starts (hanging), half 'swingup_broad' (any angles, "
+        "moving): the broad half puts the learner near upright from the first "
+        "update, the hanging half is the test's start.",
+    parts=(DOUBLE["thrower"], _DOUBLE_BROAD), weights=(0.5, 0.5))
+
+DOUBLE["handover"] = _spec([0] * 6, [0.3, 0.2, 0.2, 0.5, 1.5, 1.5],
+                           doc="Double, the default throw-catch hand-over region as a start box "
+                               "(|θ1|, |θ2| < 0.2 rad, |θ̇1|, |θ̇2| < 1.5 rad/s) with x±0.3, ẋ±0.5: "
+                               "to measure what a catcher holds of it.")
+
+def _bounding(*parts: InitSpec):
+  """(center, half) of the box holding every part's uniform box (Gaussian parts: ±4 std)."""
+  lo = [min(p.center[i] - p.half[i] - 4 * p.std[i] for p in parts) for i in range(len(parts[0].center))]
+  hi = [max(p.center[i] + p.half[i] + 4 * p.std[i] for p in parts) for i in range(len(parts[0].center))]
+  return (tuple((a + b) / 2 for a, b in zip(lo, hi)), tuple((b - a) / 2 for a, b in zip(lo, hi)))
+
+
+DOUBLE["swingup_mix3"] = MixSpec(
+    *_bounding(_DOUBLE_BROAD, DOUBLE["catcher"]), _DOUBLE_BROAD.std,
+    doc="0.4 §2.4.3 thrower (hanging), 0.4 'swingup_broad', 0.2 §2.4.3 'catcher' "
+        "(near upright, moving). Measured with 'swingup_mix' (PPO, 6 M steps): the "
+        "learner never held a near-upright start, which the broad box draws with "
+        "p < 1 %; the catcher part trains the hold from the start.",
+    parts=(DOUBLE["thrower"], _DOUBLE_BROAD, DOUBLE["catcher"]), weights=(0.4, 0.4, 0.2))

@@ -190,3 +190,109 @@ def combine(name: str, terms: Terms) -> jax.Array:
   for v in vals[1:]:
     out = out * v if name in PRODUCT else out + v
   return out
+
+
+# ---- issue 7 (model-free double swing-up): a bounded, smooth shaped reward ----
+def double_swingup_smooth(s: PoleState) -> Terms:
+  """Shaped double swing-up reward, bounded in [-2.1, 1.5] per step (sum of the terms).
+
+  With ``u1 = (1 + cos θ1)/2`` and ``u2 = (1 + cos(θ1+θ2))/2`` (each link's
+  uprightness in [0, 1]):
+
+  * ``upright = 0.5 (u1 + u2)/2`` (the normalised tip height / 2: a dense
+    gradient for the swing from hanging);
+  * ``top = (u1 u2)^4 (0.5 + 0.5 exp(-0.1 (ẋ² + θ̇1² + θ̇2²)))``: peaked at
+    upright (0.82 at the test's 0.95 tip-height line, ~0 below horizontal),
+    half of it only when still, so the learner settles instead of spinning;
+  * ``x = -0.1 min(x², 1)``, ``ctrl = -0.01 u²``;
+  * ``rail = -2 clip((|x| - 0.7)/0.25, 0, 1)``: a ramp to -2 (more than the
+    best step's reward) before the ±1 m joint limit.
+  """
+  u1 = (1.0 + jnp.cos(s.theta1)) / 2.0
+  u2 = (1.0 + jnp.cos(s.theta1 + s.theta2)) / 2.0
+  still = jnp.exp(-0.1 * (s.x_dot**2 + s.theta1_dot**2 + s.theta2_dot**2))
+  return {
+      "upright": 0.25 * (u1 + u2),
+      "top": (u1 * u2) ** 4 * (0.5 + 0.5 * still),
+      "x": -0.1 * jnp.minimum(s.x**2, 1.0),
+      "ctrl": -0.01 * s.ctrl[0] ** 2,
+      "rail": -2.0 * jnp.clip((jnp.abs(s.x) - 0.7) / 0.25, 0.0, 1.0),
+  }
+
+
+DOUBLE["swingup_smooth"] = double_swingup_smooth
+
+
+def double_swingup_still(s: PoleState) -> Terms:
+  """``swingup_smooth`` plus a spin penalty, bounded in [-3.11, 1.5] per step.
+
+  ``spin = -min(0.002 (θ̇1² + (θ̇1+θ̇2)²), 1)`` (both links' absolute angular
+  speeds). Measured with ``swingup_smooth`` alone (PPO, 8 M steps): the
+  learner spins both links (mean |θ̇1| 15 rad/s), which earns the upright
+  term's average and a share of ``top``; with this term spinning at 15 rad/s
+  scores below hanging still, while a 1-2 s swing-up costs little.
+  """
+  t = double_swingup_smooth(s)
+  t["spin"] = -jnp.minimum(0.002 * (s.theta1_dot**2 + (s.theta1_dot + s.theta2_dot)**2), 1.0)
+  return t
+
+
+DOUBLE["swingup_still"] = double_swingup_still
+
+
+def double_swingup_still_alive(s: PoleState) -> Terms:
+  """``swingup_still`` + 3.2 per step (so every step's reward is > 0, in [0.09, 4.7]).
+
+  For training with the rail as an end rule: ``swingup_still`` alone can be
+  negative (spin, rail ramp), and PPO on it learned to end episodes at the
+  rail (measured: mean episode length 21 of 400 steps after 2 M steps); with
+  every step positive, ending early always loses reward (as ``swingup_1_alive``).
+  """
+  t = double_swingup_still(s)
+  t["alive"] = 3.2 * jnp.ones_like(s.x)
+  return t
+
+
+DOUBLE["swingup_still_alive"] = double_swingup_still_alive
+
+
+# Links of assets/double_cartpole.xml (capsules, density 1000): mass, centre of
+# mass from the hinge, inertia about the centre (hinge axis), length.
+_LINK_M, _LINK_C, _LINK_I, _LINK_L, _G = 4.19874, 0.3, 0.15497, 0.6, 9.81
+DOUBLE_UPRIGHT_ENERGY_J = _LINK_M * _G * (_LINK_C + _LINK_L + _LINK_C)  # both links up, still
+
+
+def double_pole_energy(s: PoleState) -> jax.Array:
+  """Mechanical energy of the two links in the cart's frame, J (0 = hinge height).
+
+  Angular speeds are clipped to ±50 rad/s first: a diverging physics step
+  can hand over huge finite speeds, whose squares overflow float32 and make
+  the cross term inf - inf = NaN (seen: PPO's losses went NaN within 2 M
+  steps); 50 rad/s is far above any swing-up's speeds.
+  """
+  w1 = jnp.clip(s.theta1_dot, -50.0, 50.0)
+  phi = jnp.clip(s.theta1_dot + s.theta2_dot, -50.0, 50.0)  # link 2's absolute angular speed
+  ke1 = 0.5 * (_LINK_I + _LINK_M * _LINK_C**2) * w1**2
+  v2sq = _LINK_L**2 * w1**2 + _LINK_C**2 * phi**2 + 2 * _LINK_L * _LINK_C * w1 * phi * jnp.cos(s.theta2)
+  ke2 = 0.5 * _LINK_M * v2sq + 0.5 * _LINK_I * phi**2
+  pe = _LINK_M * _G * ((_LINK_C + _LINK_L) * jnp.cos(s.theta1) + _LINK_C * jnp.cos(s.theta1 + s.theta2))
+  return ke1 + ke2 + pe
+
+
+def double_swingup_energy_alive(s: PoleState) -> Terms:
+  """``swingup_still`` + energy shaping + 4.2 per step; every step in [0.09, 5.7].
+
+  ``energy = -0.5 min(|E - E_up| / E_up, 2)`` with E the links' energy in
+  the cart frame and E_up = 49.4 J that of both links upright and still:
+  -1 hanging still, 0 on the energy level of the upright rest, so pumping
+  energy in is rewarded all the way up and arriving fast is not (the classic
+  energy-based swing-up, as a reward: the learner sees only observations).
+  """
+  t = double_swingup_still(s)
+  e = double_pole_energy(s)
+  t["energy"] = -0.5 * jnp.minimum(jnp.abs(e - DOUBLE_UPRIGHT_ENERGY_J) / DOUBLE_UPRIGHT_ENERGY_J, 2.0)
+  t["alive"] = 4.2 * jnp.ones_like(s.x)
+  return t
+
+
+DOUBLE["swingup_energy_alive"] = double_swingup_energy_alive

@@ -124,3 +124,104 @@ def test_tiny_throw_catch_run_folder_evaluates_like_any_run(tmp_path):
   np.testing.assert_array_equal(np.asarray(a1), np.asarray(a2))
   out = evaluate.evaluate_run(res.run_dir, episodes=8, videos=False, out_name="eval2.json")
   assert out["episodes"] == 8 and 0.0 <= out["success_rate"] <= 1.0
+
+
+# ---- issue 7 deliverable 5: hold scoring, thrower alone, training env --------
+
+def _fake_traj(q, done=None):
+  q = np.asarray(q, np.float32)
+  B, T = q.shape[:2]
+  return {"qpos": q, "alive": np.ones((B, T), np.float32),
+          "done": np.zeros((B, T), np.float32) if done is None else np.asarray(done, np.float32)}
+
+
+def test_score_hold_by_hand_double():
+  env = mjx_envs.make("double_cartpole_swingup")  # dt 0.05 s, joint limit at ±1 m
+  T, hold_s = 60, 2.0  # 3 s episodes, the last 2 s (40 steps) must be upright
+  up = np.zeros((T, 3), np.float32)
+  hang = np.tile(np.array([0.0, -np.pi, 0.0], np.float32), (T, 1))
+  late = hang.copy(); late[T - 40:] = 0.0            # upright exactly the last 40 steps
+  too_late = hang.copy(); too_late[T - 39:] = 0.0    # one step short
+  rail = up.copy(); rail[5, 0] = 0.995               # upright, but within 1 cm of the stop
+  bent = up.copy(); bent[:, 2] = 0.5                 # tip 0.6 + 0.6 cos 0.5 = 1.127 < 1.14
+  near = up.copy(); near[:, 1] = 0.25; near[:, 2] = -0.25  # tip 0.6 cos .25 + 0.6 = 1.181 > 1.14
+  ended = up.copy()
+  done = np.zeros((7, T)); done[6, 10] = 1.0
+  ok, held, railed = throw_catch.score_hold(env, _fake_traj([up, late, too_late, rail, bent, near, ended], done), hold_s)
+  np.testing.assert_array_equal(ok, [True, True, False, False, False, True, False])
+  np.testing.assert_array_equal(held, [True, True, False, True, False, True, True])
+  np.testing.assert_array_equal(railed, [False, False, False, True, False, False, False])
+  with pytest.raises(ValueError, match="hold_min_s"):
+    throw_catch.score_hold(env, _fake_traj([up]), 3.5)
+
+
+def test_no_catcher_policy_is_the_thrower_alone():
+  from brax.training.acme import running_statistics, specs
+  from brax.training.agents.ppo import networks as ppo_nets
+  cfg = throw_catch.ThrowCatchConfig(policy_hidden=(8,), value_hidden=(8,), catcher_curriculum="none")
+  assert not cfg.has_catcher() and cfg.levels() == ()
+  nets = ppo_nets.make_ppo_networks(6, 1, preprocess_observations_fn=running_statistics.normalize,
+                                    policy_hidden_layer_sizes=(8,), value_hidden_layer_sizes=(8,))
+  norm = running_statistics.init_state(specs.Array((6,), jnp.float32))
+  k = jax.random.split(jax.random.PRNGKey(0), 3)
+  pt, pc, pv = nets.policy_network.init(k[0]), nets.policy_network.init(k[1]), nets.value_network.init(k[2])
+  pol = throw_catch.make_policy(cfg, 6, 1, (norm, pt, pv, norm, pc))
+  thrower = ppo_nets.make_inference_fn(nets)((norm, pt), deterministic=True)
+  # the first row lies inside the default hand-over region: still the thrower's action
+  obs = jnp.array([[0.0, 0.0, 0.1, 0.5, 0.1, 1.0], [0.0, 0.0, 2.0, 0.5, 0.9, -0.4]])
+  a, extras = jax.jit(pol)(obs, None)
+  np.testing.assert_array_equal(np.asarray(a), np.asarray(thrower(obs, None)[0]))
+  np.testing.assert_array_equal(np.asarray(extras["catcher"]), [False, False])
+
+
+def test_training_env_ends_at_the_rail_only_when_asked():
+  base = dataclasses.replace(throw_catch.defaults_for("double_cartpole_swingup"), catcher_curriculum="none")
+  assert throw_catch.training_env(base).config.end_at_rail is False
+  cfg = dataclasses.replace(base, train_rail_limit_m=0.9, init="swingup_mix", reward="swingup_smooth",
+                            episode_seconds=20.0).validate()
+  env = throw_catch.training_env(cfg)
+  c = env.config
+  assert (c.end_at_rail, c.rail_limit_m, c.init, c.reward, env.episode_length) == (True, 0.9, "swingup_mix", "swingup_smooth", 400)
+  # the end rule fires past 0.9 m (state set by hand, no step compiled)
+  s = env.reset_to(jnp.array([0.91, 0.0, 0.0]), jnp.zeros(3))
+  assert float(s.metrics["end/rail"]) == 1.0
+
+
+@pytest.mark.parametrize("argv,field", [
+    (["--env", "double_cartpole_swingup", "--train-rail-limit-m", "1.5"], "train_rail_limit_m"),
+    (["--env", "double_cartpole_swingup", "--catcher-curriculum", " , "], "catcher_curriculum"),
+])
+def test_new_flags_fail_fast_with_the_field(argv, field, capsys):
+  with pytest.raises(SystemExit):
+    throw_catch.main(argv)
+  assert field in capsys.readouterr().err
+
+
+def test_hold_test_cli_errors_name_the_flag(tmp_path, capsys):
+  with pytest.raises(SystemExit):
+    throw_catch.main(["hold-test", str(tmp_path), "--seconds", "10", "--hold-min-s", "20"])
+  assert "--hold-min-s" in capsys.readouterr().err
+
+
+def test_thrower_init_run_must_be_a_matching_ppo_run(tmp_path):
+  run = tmp_path / "bal"
+  run.mkdir()
+  (run / "config.json").write_text(json.dumps(
+      {"algo": "ppo", "config": {"policy_hidden": [64, 64], "value_hidden": [64, 64], "normalize_observations": True}}))
+  base = dataclasses.replace(throw_catch.defaults_for("double_cartpole_swingup"), catcher_curriculum="none",
+                             policy_hidden=(64, 64), value_hidden=(64, 64))
+  dataclasses.replace(base, thrower_init_run=str(run)).validate()
+  with pytest.raises(ValueError, match="policy_hidden"):
+    dataclasses.replace(base, thrower_init_run=str(run), policy_hidden=(128, 128)).validate()
+  with pytest.raises(ValueError, match="thrower_init_run.*no config.json"):
+    dataclasses.replace(base, thrower_init_run=str(tmp_path / "nope")).validate()
+  # the same checks for a ready-made catcher, which needs a catcher (not 'none')
+  with_catcher = dataclasses.replace(base, catcher_curriculum="balance")
+  dataclasses.replace(with_catcher, catcher_run=str(run)).validate()
+  with pytest.raises(ValueError, match="catcher_run.*value_hidden"):
+    dataclasses.replace(with_catcher, catcher_run=str(run), value_hidden=(32,)).validate()
+  with pytest.raises(ValueError, match="catcher_run.*'none'"):
+    dataclasses.replace(base, catcher_run=str(run)).validate()
+  (run / "config.json").write_text(json.dumps({"algo": "sac", "config": {}}))
+  with pytest.raises(ValueError, match="expected a ppo run"):
+    dataclasses.replace(base, thrower_init_run=str(run)).validate()

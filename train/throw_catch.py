@@ -34,6 +34,15 @@ success = upright (``train.evaluate``'s criterion) for the last
 
 Resume (``--resume RUN_DIR``): the catcher and the thrower come from the last
 checkpoint and only the thrower phase continues.
+
+Options for the model-free double swing-up (issue 7, deliverable 5):
+``--catcher-curriculum none`` trains the thrower alone (a single PPO policy;
+the checkpoint keeps the 5-tuple layout with the thrower in the catcher
+slots); ``--train-rail-limit-m M`` makes the thrower's *training* env end
+episodes at ``|x| > M`` (see :func:`training_env`; evaluation keeps the
+task's own rail). ``python -m train.throw_catch hold-test RUN_DIR [--catcher
+BALANCE_RUN]`` runs the hold test on any run folder, on the task as
+registered, optionally composed with a separately trained catcher.
 """
 
 from __future__ import annotations
@@ -58,6 +67,9 @@ class ThrowCatchConfig:
   env: str = dataclasses.field(default="cartpole_swingup", metadata={"help": "swing-up task: cartpole_swingup or double_cartpole_swingup"})
   num_timesteps: int = dataclasses.field(default=2_000_000, metadata={"help": "thrower env steps (with the catcher in the loop)"})
   catcher_curriculum: str = dataclasses.field(default="balance_1,balance_2,balance_3", metadata={"help": "catcher's initial-state names in training order, comma-separated (Table 3 levels)"})
+  train_rail_limit_m: Optional[float] = dataclasses.field(default=None, metadata={"help": "thrower's training env only: end the episode when |x| exceeds this, m (the rail as an end rule, as the balance tasks have it); None: the task's own rail. Evaluation always uses the task's own"})
+  catcher_run: Optional[str] = dataclasses.field(default=None, metadata={"help": "PPO balance run folder whose best checkpoint is the catcher (skips the curriculum); hidden sizes must match policy_hidden/value_hidden"})
+  thrower_init_run: Optional[str] = dataclasses.field(default=None, metadata={"help": "PPO run folder whose best checkpoint (normaliser, policy, value) starts the thrower (e.g. a balance run: the thrower starts as a balancer); its hidden sizes must match policy_hidden/value_hidden. None: fresh networks"})
   catcher_steps_per_level: int = dataclasses.field(default=300_000, metadata={"help": "catcher env steps per curriculum level"})
   handover_theta_rad: float = dataclasses.field(default=0.3, metadata={"help": "hand-over region: |θ_i| below this for every link, rad"})
   handover_omega_rad_s: float = dataclasses.field(default=1.8, metadata={"help": "hand-over region: |θ̇_i| below this for every link, rad/s"})
@@ -79,6 +91,7 @@ class ThrowCatchConfig:
   entropy_cost: float = dataclasses.field(default=1e-3, metadata={"help": "PPO: entropy bonus coefficient"})
   clipping_epsilon: float = dataclasses.field(default=0.3, metadata={"help": "PPO: ratio clip"})
   reward_scaling: float = dataclasses.field(default=0.1, metadata={"help": "PPO: multiplier on rewards before learning"})
+  max_grad_norm: Optional[float] = dataclasses.field(default=None, metadata={"help": "PPO: global gradient-norm clip (None: off) (both phases)"})
   normalize_observations: bool = dataclasses.field(default=True, metadata={"help": "running mean/std observation normaliser (each agent its own)"})
   policy_hidden: Tuple[int, ...] = dataclasses.field(default=(64, 64), metadata={"help": "policy MLP hidden sizes (both agents)"})
   value_hidden: Tuple[int, ...] = dataclasses.field(default=(64, 64), metadata={"help": "value MLP hidden sizes (both agents)"})
@@ -94,7 +107,14 @@ class ThrowCatchConfig:
   final_checkpoint: str = dataclasses.field(default="best", metadata={"help": "checkpoint the final evaluation scores: 'best' (highest periodic eval reward) or 'last'"})
 
   def levels(self) -> Tuple[str, ...]:
+    if not self.has_catcher():
+      return ()
     return tuple(s.strip() for s in self.catcher_curriculum.split(",") if s.strip())
+
+  def has_catcher(self) -> bool:
+    """``catcher_curriculum='none'``: no catcher; the thrower alone is the policy (a plain
+    single-policy swing-up with this entry point's training-env options and hold test)."""
+    return self.catcher_curriculum.strip().lower() != "none"
 
   def validate(self) -> "ThrowCatchConfig":
     import mjx_envs  # pylint: disable=g-import-not-at-top
@@ -102,8 +122,14 @@ class ThrowCatchConfig:
     if c.env not in CATCHER_ENV:
       raise ValueError(f"env={c.env!r}: expected a swing-up task, one of {', '.join(CATCHER_ENV)}")
     common.validate_common(c)
-    if not c.levels():
-      raise ValueError(f"catcher_curriculum={c.catcher_curriculum!r}: expected one or more initial-state names")
+    if c.has_catcher() and not c.levels():
+      raise ValueError(f"catcher_curriculum={c.catcher_curriculum!r}: expected one or more initial-state names, or 'none'")
+    for field in ("thrower_init_run", "catcher_run"):
+      _check_ppo_run(c, field)
+    if c.catcher_run is not None and not c.has_catcher():
+      raise ValueError("catcher_run: given with catcher_curriculum='none'; drop one of them")
+    if c.train_rail_limit_m is not None and not 0 < c.train_rail_limit_m <= 1.0:
+      raise ValueError(f"train_rail_limit_m={c.train_rail_limit_m}: expected in (0, 1] m (inside the ±1 m rail) or None")
     for lvl in c.levels():
       try:
         dataclasses.replace(mjx_envs.default_config(CATCHER_ENV[c.env]), init=lvl).validate()
@@ -138,6 +164,25 @@ class ThrowCatchConfig:
 
 
 CONFIG_CLS = ThrowCatchConfig
+
+
+def _check_ppo_run(c, field: str) -> None:
+  """``getattr(c, field)``, if set, must be a PPO run folder with c's network sizes."""
+  import json  # pylint: disable=g-import-not-at-top
+  run_dir = getattr(c, field)
+  if run_dir is None:
+    return
+  path = os.path.join(run_dir, "config.json")
+  if not os.path.isfile(path):
+    raise ValueError(f"{field}={run_dir!r}: not a run folder (no config.json)")
+  with open(path) as f:
+    saved = json.load(f)
+  if saved.get("algo") != "ppo":
+    raise ValueError(f"{field}={run_dir!r}: a {saved.get('algo')} run; expected a ppo run")
+  for k in ("policy_hidden", "value_hidden", "normalize_observations"):
+    theirs, ours = saved["config"].get(k), getattr(c, k)
+    if (list(theirs) if isinstance(theirs, (list, tuple)) else theirs) != (list(ours) if isinstance(ours, tuple) else ours):
+      raise ValueError(f"{field}={run_dir!r}: its {k}={theirs} differs from {k}={ours}")
 
 
 def defaults_for(env: str) -> ThrowCatchConfig:
@@ -177,6 +222,11 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
   """
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
   thrower = _ppo_policy(cfg, obs_size, act_size, params[0], params[1], deterministic)
+  if not cfg.has_catcher():
+    def alone(obs, key):
+      a, _ = thrower(obs, key)
+      return a, {"catcher": jnp.zeros(obs.shape[:-1], bool)}
+    return alone
   catcher = _ppo_policy(cfg, obs_size, act_size, params[3], params[4], True)
 
   def policy(obs, key):
@@ -214,6 +264,24 @@ def _make_handover_env(env, catcher_policy, cfg):
 
 
 # ---- the impure shell --------------------------------------------------------
+def training_env(cfg: ThrowCatchConfig):
+  """The thrower's training env: the task with the run's overrides and, when
+  ``train_rail_limit_m`` is set, the rail as an end rule at that distance.
+
+  Why: on ``double_cartpole_swingup`` the rail is a joint limit solved with one
+  CG iteration, and full-force pushes into it (a fresh policy's) drive the
+  cart through it until the physics overflows (measured: 12-13 % of 128
+  random-action episodes of 15 s end on NaN, |x| up to 1e26), which also
+  poisons the observation normaliser. Ending there removes both, and the
+  constraint stage is switched off (faster). Evaluation keeps the joint limit.
+  """
+  import mjx_envs  # pylint: disable=g-import-not-at-top
+  over = common.env_overrides(cfg)
+  if cfg.train_rail_limit_m is not None:
+    over.update(end_at_rail=True, rail_limit_m=float(cfg.train_rail_limit_m))
+  return mjx_envs.make(cfg.env, **over)
+
+
 def _ppo_kwargs(cfg):
   return dict(
       num_envs=cfg.num_envs, unroll_length=cfg.unroll_length, batch_size=cfg.batch_size,
@@ -221,7 +289,7 @@ def _ppo_kwargs(cfg):
       discounting=cfg.discounting, gae_lambda=cfg.gae_lambda, learning_rate=cfg.learning_rate,
       entropy_cost=cfg.entropy_cost, clipping_epsilon=cfg.clipping_epsilon,
       reward_scaling=cfg.reward_scaling, normalize_observations=cfg.normalize_observations,
-      num_eval_envs=cfg.num_eval_envs)
+      num_eval_envs=cfg.num_eval_envs, max_grad_norm=cfg.max_grad_norm)
 
 
 def _network_factory(cfg):
@@ -265,14 +333,13 @@ def train_catcher(cfg: ThrowCatchConfig, run_dir: str, quiet: bool = True):
   return params, done_steps, time.perf_counter() - t0
 
 
-def hold_test(cfg: ThrowCatchConfig, policy, seed: int):
-  """Hanging starts over ``hold_seconds``: upright for the last ``hold_min_s`` and never at the rail."""
+def score_hold(env, traj, hold_min_s: float):
+  """Hold criterion on rollouts (numpy): per episode, upright (``train.evaluate``'s
+  criterion: single |θ| < 0.2 rad, double tip height > 0.95 × max) for the
+  last ``hold_min_s`` of the episode, never within 1 cm of the rail (or past
+  the rail end rule) and never terminated. Returns (ok, held, rail) bool arrays."""
   import numpy as np  # pylint: disable=g-import-not-at-top
   from train import evaluate as ev  # pylint: disable=g-import-not-at-top
-  over = common.env_overrides(cfg)
-  res = ev.evaluate_policy(cfg.env, over, policy, episodes=cfg.hold_episodes, init=cfg.hold_init,
-                           seconds=cfg.hold_seconds, seed=seed)
-  env, traj = res["_env"], res["_traj"]
   q, alive = traj["qpos"], traj["alive"] > 0
   if env.family == "double":
     tip = env._l1 * np.cos(q[..., 1]) + env._l2 * np.cos(q[..., 1] + q[..., 2])  # pylint: disable=protected-access
@@ -281,15 +348,37 @@ def hold_test(cfg: ThrowCatchConfig, policy, seed: int):
     up = np.abs(np.arctan2(np.sin(q[..., 1]), np.cos(q[..., 1]))) < ev.UPRIGHT_RAD
   up = up & alive
   T = up.shape[1]
-  hold = int(round(cfg.hold_min_s / env.dt))
+  hold = int(round(hold_min_s / env.dt))
+  if not 1 <= hold <= T:
+    raise ValueError(f"hold_min_s={hold_min_s}: expected in (0, episode length {T * env.dt:.1f} s]")
   held = up[:, T - hold:].all(axis=1)
   rail_lim = env.mj_model.jnt_range[0, 1] if not env.config.end_at_rail else env.config.rail_limit_m
   rail = np.any(np.abs(q[..., 0]) >= rail_lim - ev.RAIL_MARGIN_M, axis=1)
   ok = held & ~rail & (traj["done"].max(axis=1) == 0)
-  return {"episodes": int(cfg.hold_episodes), "init": cfg.hold_init, "seconds": cfg.hold_seconds,
-          "hold_min_s": cfg.hold_min_s, "success_rate": float(ok.mean()),
-          "upright_held_rate": float(held.mean()), "rail_rate": float(rail.mean()),
-          "action_jitter": res["action_jitter"], "seed": seed}
+  return ok, held, rail
+
+
+def hold_test_policy(env_name: str, overrides, policy, *, episodes: int, init: str, seconds: float,
+                     hold_min_s: float, seed: int):
+  """``episodes`` starts from ``init`` over ``seconds``, scored by :func:`score_hold`."""
+  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+  res = ev.evaluate_policy(env_name, overrides, policy, episodes=episodes, init=init,
+                           seconds=seconds, seed=seed)
+  ok, held, rail = score_hold(res["_env"], res["_traj"], hold_min_s)
+  return {"env": env_name, "env_overrides": dict(overrides), "episodes": int(episodes),
+          "init": init, "seconds": float(seconds), "hold_min_s": float(hold_min_s),
+          "success_rate": float(ok.mean()), "upright_held_rate": float(held.mean()),
+          "rail_rate": float(rail.mean()), "action_jitter": res["action_jitter"], "seed": seed,
+          "eval_wall_s": res["eval_wall_s"]}
+
+
+def hold_test(cfg: ThrowCatchConfig, policy, seed: int):
+  """Hanging starts over ``hold_seconds``: upright for the last ``hold_min_s`` and never at the rail."""
+  r = hold_test_policy(cfg.env, common.env_overrides(cfg), policy, episodes=cfg.hold_episodes,
+                       init=cfg.hold_init, seconds=cfg.hold_seconds, hold_min_s=cfg.hold_min_s,
+                       seed=seed)
+  return {k: r[k] for k in ("episodes", "init", "seconds", "hold_min_s", "success_rate",
+                            "upright_held_rate", "rail_rate", "action_jitter", "seed")}
 
 
 def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
@@ -306,6 +395,12 @@ def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
     catcher = tuple(run.restore[3:5])
     thrower_restore = tuple(run.restore[:3])
     catcher_info = {"resumed": True}
+  elif not cfg.has_catcher():
+    catcher, thrower_restore, catcher_info = None, None, {"catcher": "none"}
+  elif cfg.catcher_run is not None:
+    _, _, _, _, c_params, c_step = ev.load_run(cfg.catcher_run, "best")
+    catcher, thrower_restore = (c_params[0], c_params[1]), None
+    catcher_info = {"catcher_run": cfg.catcher_run, "checkpoint_step": c_step}
   else:
     c_params, c_steps, c_wall = train_catcher(cfg, run.run_dir, quiet=quiet)
     catcher = (c_params[0], c_params[1])
@@ -320,20 +415,31 @@ def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
     if not quiet:
       print(f"catcher ({c_env}, {' -> '.join(cfg.levels())}, {c_steps:,} steps, {c_wall:.0f} s): "
             f"success {100 * r['success_rate']:.1f} % of {r['episodes']} {lvl} starts")
-  catcher_policy = _ppo_policy(cfg, obs_size, act_size, catcher[0], catcher[1], True)
-  henv = _make_handover_env(env, catcher_policy, cfg)
+  if run.restore is None and cfg.thrower_init_run is not None:
+    _, _, _, _, init_params, init_step = ev.load_run(cfg.thrower_init_run, "best")
+    thrower_restore = tuple(init_params[:3])
+    catcher_info["thrower_init"] = {"run": cfg.thrower_init_run, "checkpoint_step": init_step}
+  train_env = training_env(cfg)
+  if cfg.has_catcher():
+    catcher_policy = _ppo_policy(cfg, obs_size, act_size, catcher[0], catcher[1], True)
+    train_env = _make_handover_env(train_env, catcher_policy, cfg)
+
+  def both(params):
+    # Without a catcher the thrower's own (normaliser, policy) fill the catcher slots,
+    # so every checkpoint has the same 5-tuple layout (make_policy ignores them).
+    return tuple(params[:3]) + (tuple(catcher) if catcher is not None else tuple(params[:2]))
 
   def checkpoint(step, make_policy_fn, params):
     del make_policy_fn
-    run.checkpoint(step, None, tuple(params[:3]) + tuple(catcher))
+    run.checkpoint(step, None, both(params))
 
   steps_left, num_evals = run.remaining()
   _, t_params, _ = ppo.train(
-      environment=henv, num_timesteps=steps_left, num_evals=num_evals,
+      environment=train_env, num_timesteps=steps_left, num_evals=num_evals,
       episode_length=env.episode_length, network_factory=_network_factory(cfg),
       seed=run.train_seed(), restore_params=thrower_restore, progress_fn=run.progress,
       policy_params_fn=checkpoint, **_ppo_kwargs(cfg))
-  result = run.finish(tuple(t_params[:3]) + tuple(catcher))
+  result = run.finish(both(t_params))
   if cfg.hold_episodes:
     pol = make_policy(cfg, obs_size, act_size, result.params)
     result.eval["hold_test"] = hold_test(cfg, pol, seed=cfg.seed + 40_000)
@@ -346,7 +452,74 @@ def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
   return result
 
 
+def hold_test_main(argv) -> int:
+  """``python -m train.throw_catch hold-test RUN_DIR``: the hold test on any run folder."""
+  import argparse  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import mjx_envs  # pylint: disable=g-import-not-at-top
+  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+  from train import io as run_io  # pylint: disable=g-import-not-at-top
+  from train import policies  # pylint: disable=g-import-not-at-top
+  p = argparse.ArgumentParser(
+      prog="python -m train.throw_catch hold-test",
+      description="Hold test of a trained run on the task as registered (no training-time "
+                  "overrides): N starts, success = upright for the last --hold-min-s of "
+                  "--seconds, never at the rail. --catcher RUN_DIR composes the run (thrower) "
+                  "with a balance run (catcher) through the hand-over rule.")
+  p.add_argument("run_dir")
+  p.add_argument("--env", default=None, help="task to test on (default: the run's env)")
+  p.add_argument("--episodes", type=int, default=100)
+  p.add_argument("--init", default="swingup_noise")
+  p.add_argument("--seconds", type=float, default=30.0)
+  p.add_argument("--hold-min-s", type=float, default=20.0)
+  p.add_argument("--seed", type=int, default=40_000)
+  p.add_argument("--checkpoint", default="best", help="'best', 'last' or a step number")
+  p.add_argument("--catcher", default=None, help="PPO balance run folder to act inside the hand-over region")
+  p.add_argument("--catcher-checkpoint", default="best")
+  p.add_argument("--handover-theta-rad", type=float, default=0.2)
+  p.add_argument("--handover-omega-rad-s", type=float, default=1.5)
+  p.add_argument("--out", default=None, help="JSON file for the result (default: RUN_DIR/hold_test.json)")
+  a = p.parse_args(argv)
+  if a.episodes < 1:
+    p.error(f"--episodes {a.episodes}: expected >= 1")
+  if not 0 < a.hold_min_s <= a.seconds:
+    p.error(f"--hold-min-s {a.hold_min_s}: expected in (0, --seconds {a.seconds}]")
+  algo, cfg, env_name, _, params, step = ev.load_run(a.run_dir, a.checkpoint)
+  env_name = a.env or env_name
+  try:
+    env = mjx_envs.make(env_name, init=a.init)
+  except ValueError as e:
+    p.error(f"--env/--init: {e}")
+  policy = policies.make_policy(algo, cfg, env.observation_size, env.action_size, params)
+  info = {"run_dir": a.run_dir, "algo": algo, "checkpoint_step": step}
+  if a.catcher:
+    c_algo, c_cfg, _, _, c_params, c_step = ev.load_run(a.catcher, a.catcher_checkpoint)
+    catcher = policies.make_policy(c_algo, c_cfg, env.observation_size, env.action_size, c_params)
+    thrower = policy
+
+    def policy(obs, key):  # pylint: disable=function-redefined
+      a_t, _ = thrower(obs, key)
+      a_c, _ = catcher(obs, key)
+      use = in_catch_region(obs, a.handover_theta_rad, a.handover_omega_rad_s)
+      return jnp.where(use[..., None], a_c, a_t), {}
+
+    info.update(catcher=a.catcher, catcher_checkpoint_step=c_step,
+                handover_theta_rad=a.handover_theta_rad, handover_omega_rad_s=a.handover_omega_rad_s)
+  r = hold_test_policy(env_name, {}, policy, episodes=a.episodes, init=a.init, seconds=a.seconds,
+                       hold_min_s=a.hold_min_s, seed=a.seed)
+  r.update(info)
+  run_io.write_json(a.out or os.path.join(a.run_dir, "hold_test.json"), r)
+  print(f"hold test ({env_name}, checkpoint {step:,}{', with catcher' if a.catcher else ''}): "
+        f"{100 * r['success_rate']:.1f} % of {r['episodes']} {a.init} starts upright for the last "
+        f"{a.hold_min_s:.0f} of {a.seconds:.0f} s (upright held {100 * r['upright_held_rate']:.1f} %, "
+        f"rail {100 * r['rail_rate']:.1f} %)")
+  return 0
+
+
 def main(argv=None) -> int:
+  argv = list(sys.argv[1:] if argv is None else argv)
+  if argv[:1] == ["hold-test"]:
+    return hold_test_main(argv[1:])
   cfg = common.parse_cli(ThrowCatchConfig, defaults_for, argv, prog="python -m train.throw_catch",
                          description=__doc__.split("\n\n")[0])
   train_throw_catch(cfg)

@@ -1,0 +1,162 @@
+"""Issue 7 deliverable 5: the shaped double swing-up reward and the mixed start distribution."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mjx_envs
+from mjx_envs import initial_states as inits
+from mjx_envs import rewards as rw
+
+
+def _state(x=0.0, th1=0.0, th2=0.0, xd=0.0, w1=0.0, w2=0.0, u=0.0):
+  f = lambda v: jnp.float32(v)
+  return rw.PoleState(x=f(x), x_dot=f(xd), theta1=f(th1), theta1_dot=f(w1), theta2=f(th2),
+                      theta2_dot=f(w2), tip_height_m=f(0.0), ctrl=jnp.array([u], jnp.float32))
+
+
+def _r(**kw):
+  t = rw.double_swingup_smooth(_state(**kw))
+  return {k: float(v) for k, v in t.items()}, float(rw.combine("swingup_smooth", t))
+
+
+def test_smooth_reward_by_hand():
+  terms, r = _r(th1=-math.pi)  # hanging, still, centred
+  assert r == pytest.approx(0.0, abs=1e-6)
+  terms, r = _r()  # upright, still, centred
+  assert terms["upright"] == pytest.approx(0.5) and terms["top"] == pytest.approx(1.0) and r == pytest.approx(1.5)
+  # moving at the top halves the 'still' half: 0.5 + 0.5 exp(-0.1 * 10)
+  terms, _ = _r(w1=3.0, w2=1.0)
+  assert terms["top"] == pytest.approx(0.5 + 0.5 * math.exp(-1.0), rel=1e-5)
+  # first link up, second hanging: u1 = 1, u2 = 0
+  terms, _ = _r(th2=math.pi)
+  assert terms["upright"] == pytest.approx(0.25) and terms["top"] == pytest.approx(0.0, abs=1e-6)
+  # cart terms: x penalty bounded at 0.1, the rail ramp from 0.7 m to -2 at 0.95 m
+  assert _r(x=0.5)[0]["x"] == pytest.approx(-0.025) and _r(x=0.5)[0]["rail"] == 0.0
+  assert _r(x=0.825)[0]["rail"] == pytest.approx(-1.0, rel=1e-5)
+  assert _r(x=-0.95)[0]["rail"] == pytest.approx(-2.0) and _r(x=3.0)[0]["rail"] == pytest.approx(-2.0)
+  assert _r(x=50.0)[0]["x"] == pytest.approx(-0.1)
+  assert _r(u=1.0)[0]["ctrl"] == pytest.approx(-0.01)
+  # bounded everywhere
+  lo = sum(v for v in _r(x=5.0, th1=-math.pi, u=1.0)[0].values())
+  assert lo == pytest.approx(-2.11, abs=1e-6)
+
+
+def test_mixture_draws_each_part_by_its_weight():
+  spec = inits.DOUBLE["swingup_mix"]
+  x = np.asarray(jax.jit(jax.vmap(spec.sample))(jax.random.split(jax.random.PRNGKey(0), 4000)))
+  thrower = inits.DOUBLE["thrower"]
+  # thrower part: positions within ±0.1 of hanging; the broad part lands there with p ≈ 0.1^3/(0.5 π π)
+  in_thrower = np.all(np.abs(x[:, :3] - np.asarray(thrower.center[:3])) <= 0.1 + 1e-6, axis=1)
+  assert 0.46 < in_thrower.mean() < 0.54
+  # the broad part spans its whole box: every angle of both links
+  broad = x[~in_thrower]
+  assert broad[:, 1].min() < -math.pi - 2.9 and broad[:, 1].max() > -math.pi + 2.9
+  assert broad[:, 2].min() < -2.9 and broad[:, 2].max() > 2.9
+  c, h = np.asarray(spec.center), np.asarray(spec.half)
+  assert np.all(x >= c - h - 1.0) and np.all(x <= c + h + 1.0)  # thrower's N(0, .1) tails at most
+  # a one-part mixture is that part
+  only = inits.MixSpec(thrower.center, thrower.half, thrower.std, doc="", parts=(thrower, inits.DOUBLE["balance"]),
+                       weights=(1.0, 0.0))
+  y = np.asarray(jax.vmap(only.sample)(jax.random.split(jax.random.PRNGKey(1), 200)))
+  assert np.all(np.abs(y[:, 1] + math.pi) <= 0.1 + 1e-6)
+
+
+def test_env_takes_the_new_names_and_keeps_its_defaults():
+  env = mjx_envs.make("double_cartpole_swingup", init="swingup_mix", reward="swingup_smooth")
+  s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(2), 64))
+  assert np.all(np.isfinite(np.asarray(s.obs)))
+  assert set(s.metrics) >= {"reward/upright", "reward/top", "reward/x", "reward/ctrl", "reward/rail"}
+  d = mjx_envs.default_config("double_cartpole_swingup")
+  assert (d.reward, d.init) == ("swingup_2", "thrower")
+  with pytest.raises(ValueError, match="swingup_smooth"):
+    mjx_envs.make("cartpole_swingup", reward="swingup_smooth")
+
+
+def test_still_reward_is_smooth_plus_a_bounded_spin_penalty():
+  s = _state(th1=0.3, th2=-0.1, w1=2.0, w2=1.0, x=0.2, u=0.5)
+  smooth = rw.double_swingup_smooth(s)
+  still = rw.double_swingup_still(s)
+  assert set(still) == set(smooth) | {"spin"}
+  for k in smooth:
+    assert float(still[k]) == float(smooth[k])
+  assert float(still["spin"]) == pytest.approx(-0.002 * (4.0 + 9.0))
+  # spinning both links at 15 rad/s: capped at -1, and worse than hanging still (0)
+  spin = _state(th1=-math.pi / 2, w1=15.0, w2=0.0)
+  assert float(rw.double_swingup_still(spin)["spin"]) == pytest.approx(-0.9)
+  assert float(rw.combine("swingup_still", rw.double_swingup_still(_state(w1=40.0)))) == pytest.approx(
+      float(rw.combine("swingup_smooth", rw.double_swingup_smooth(_state(w1=40.0)))) - 1.0, abs=1e-5)
+
+
+def test_handover_box_is_the_default_double_region():
+  spec = inits.DOUBLE["handover"]
+  x = np.asarray(jax.vmap(spec.sample)(jax.random.split(jax.random.PRNGKey(4), 1000)))
+  # every start lies in the hand-over rule of the double defaults (0.2 rad, 1.5 rad/s)
+  assert np.all(np.abs(x[:, 1:3]) <= 0.2 + 1e-6) and np.all(np.abs(x[:, 4:6]) <= 1.5 + 1e-6)
+  assert np.abs(x[:, 1:3]).max() > 0.19 and np.abs(x[:, 4:6]).max() > 1.45
+
+
+def test_still_alive_reward_is_positive_everywhere():
+  worst = _state(x=5.0, th1=-math.pi, w1=40.0, u=1.0)
+  r = float(rw.combine("swingup_still_alive", rw.double_swingup_still_alive(worst)))
+  assert r == pytest.approx(3.2 - 3.11, abs=1e-5) and r > 0
+  best = float(rw.combine("swingup_still_alive", rw.double_swingup_still_alive(_state())))
+  assert best == pytest.approx(4.7)
+  # states drawn at random (any angle, speed, position, action): every reward > 0
+  k = jax.random.split(jax.random.PRNGKey(5), 8)
+  n = 5000
+  s = rw.PoleState(x=jax.random.uniform(k[0], (n,), minval=-3, maxval=3),
+                   x_dot=jax.random.normal(k[1], (n,)) * 5,
+                   theta1=jax.random.uniform(k[2], (n,), minval=-math.pi, maxval=math.pi),
+                   theta1_dot=jax.random.normal(k[3], (n,)) * 20,
+                   theta2=jax.random.uniform(k[4], (n,), minval=-math.pi, maxval=math.pi),
+                   theta2_dot=jax.random.normal(k[5], (n,)) * 20, tip_height_m=jnp.zeros(n),
+                   ctrl=jax.random.uniform(k[6], (1, n), minval=-1, maxval=1))
+  r = np.asarray(rw.combine("swingup_still_alive", rw.double_swingup_still_alive(s)))
+  assert r.min() > 0 and r.max() <= 4.7 + 1e-5
+
+
+def test_mix3_draws_hanging_broad_and_near_upright_starts():
+  spec = inits.DOUBLE["swingup_mix3"]
+  x = np.asarray(jax.jit(jax.vmap(spec.sample))(jax.random.split(jax.random.PRNGKey(6), 4000)))
+  hanging = np.all(np.abs(x[:, :3] - np.array([0.0, -math.pi, 0.0])) <= 0.1 + 1e-6, axis=1)
+  c = inits.DOUBLE["catcher"]
+  near_up = np.all(np.abs(x - np.asarray(c.center)) <= np.asarray(c.half) + 1e-6, axis=1)
+  assert 0.36 < hanging.mean() < 0.44
+  assert 0.17 < near_up.mean() < 0.23  # the broad part lands there with p < 1e-3
+  # the metadata box holds every start (what the shared bounds test reads)
+  lo = np.asarray(spec.center) - np.asarray(spec.half)
+  hi = np.asarray(spec.center) + np.asarray(spec.half)
+  assert np.all(x >= lo - 1e-5) and np.all(x <= hi + 1e-5)
+
+
+def test_link_energy_matches_mujoco_and_the_energy_term_by_hand():
+  import mujoco
+  m = mujoco.MjModel.from_xml_path(mjx_envs.cartpole.os.path.join(mjx_envs.cartpole.ASSETS, "double_cartpole.xml"))
+  m.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_ENERGY)
+  d = mujoco.MjData(m)
+  for q, v in [([0, 0.3, -0.5], [0, 1.0, 2.0]), ([0, 2.0, 1.0], [0, -3.0, 0.5]), ([0, -3.1, 0.1], [0, 0, 0])]:
+    d.qpos[:], d.qvel[:] = q, v
+    mujoco.mj_forward(m, d)  # cart still at x = 0: its energy is 0
+    e = float(rw.double_pole_energy(_state(th1=q[1], th2=q[2], w1=v[1], w2=v[2])))
+    assert e == pytest.approx(d.energy[0] + d.energy[1], rel=1e-4, abs=1e-3)
+  assert rw.DOUBLE_UPRIGHT_ENERGY_J == pytest.approx(float(rw.double_pole_energy(_state())), rel=1e-6)
+  t = lambda **kw: float(rw.double_swingup_energy_alive(_state(**kw))["energy"])
+  assert t() == pytest.approx(0.0, abs=1e-6)
+  assert t(th1=-math.pi) == pytest.approx(-1.0, abs=1e-5)  # hanging still: 2 E_up below
+  assert t(th1=math.pi / 2, th2=-math.pi / 2) == pytest.approx(
+      -0.5 * (1 - 0.3 / 1.2), rel=1e-4)  # link 1 level, link 2 up: PE 0.3/1.2 of E_up, still
+  assert t(w1=30.0) == pytest.approx(-1.0)  # far above: capped
+  r = lambda **kw: float(rw.combine("swingup_energy_alive", rw.double_swingup_energy_alive(_state(**kw))))
+  assert r() == pytest.approx(5.7) and r(x=5.0, th1=-math.pi, w1=40.0, u=1.0) == pytest.approx(0.09, abs=1e-5)
+
+
+def test_energy_reward_stays_finite_for_diverging_speeds():
+  # huge but finite speeds (a diverging physics step): squares overflow float32
+  s = _state(th1=0.3, th2=0.1, w1=1e20, w2=-3e20)
+  terms = rw.double_swingup_energy_alive(s)
+  assert all(np.isfinite(float(v)) for v in terms.values())
+  assert float(terms["energy"]) == pytest.approx(-1.0)
