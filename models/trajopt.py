@@ -146,8 +146,22 @@ def nearest_index(S: jax.Array, s: jax.Array, weights: jax.Array,
 
 
 def tracking_action(S: jax.Array, U: jax.Array, K: jax.Array, s: jax.Array, weights: jax.Array,
-                    angle_dims: Sequence[int]) -> jax.Array:
-  """TVLQR around the nearest nominal step: ``U[k] - K[k] (s - S[k])`` (T = U.shape[0] steps)."""
-  k, _ = nearest_index(S[: U.shape[0]], s, weights, angle_dims)
-  e = state_error(s, S[k], angle_dims)
-  return U[k] - K[k] @ e
+                    angle_dims: Sequence[int], temperature: float = 0.0) -> jax.Array:
+  """TVLQR around the nearest nominal step: ``U[k] - K[k] (s - S[k])`` (T = U.shape[0] steps).
+
+  ``temperature`` > 0 blends every step's TVLQR action with weights
+  ``softmax(-(d_k - d_min) / temperature)`` (d: the weighted squared distance)
+  instead of taking the nearest one alone; 0 is the hard nearest step. The hard
+  switch chatters between far-apart steps (or nominals) where two are about
+  equally near, which drove the cart into the rail in the failures measured.
+  """
+  T = U.shape[0]
+  if not temperature:
+    k, _ = nearest_index(S[:T], s, weights, angle_dims)
+    e = state_error(s, S[k], angle_dims)
+    return U[k] - K[k] @ e
+  e = state_error(s[None], S[:T], angle_dims)  # (T, n)
+  d = jnp.sum(weights * e**2, axis=-1)
+  w = jax.nn.softmax(-(d - jnp.min(d)) / temperature)
+  u = U - jnp.einsum("tan,tn->ta", K, e)  # (T, a)
+  return w @ u

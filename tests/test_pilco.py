@@ -172,6 +172,34 @@ def test_short_trajopt_loop_lowers_the_model_cost(env):
   np.testing.assert_allclose(p["S"][8 * T], pilco.hanging_rest(), atol=1e-6)
 
 
+def test_freeze_on_success_keeps_the_controller_and_stops_on_its_streak(env, monkeypatch):
+  # every trial "ends upright": with freeze_on_success the first controller is
+  # tested on `stop_after_successes` starts and never re-optimised
+  monkeypatch.setattr(pilco, "upright_at_end", lambda geom, S, dt, seconds=1.0: np.ones(len(S), bool))
+  calls = []
+  orig = pilco.Loop.traj_search
+
+  def counting(self, *a, **k):
+    calls.append(1)
+    return orig(self, *a, **k)
+
+  monkeypatch.setattr(pilco.Loop, "traj_search", counting)
+  cfg = pilco.PILCOConfig(**{**TINY, "iterations": 5, "stop_after_successes": 3})
+  out = pilco.run_loop(cfg, env, jax.random.PRNGKey(0))
+  assert len(out["history"]) == 3 and len(calls) == 1
+  starts = [t[0][0] for t in out["trials"]]
+  assert not np.allclose(starts[0], starts[1])  # new random starts ...
+  a = [t[1][0] for t in out["trials"]]
+  geom = pilco.Geometry(env)
+  for S, A in out["trials"]:  # ... one controller: each trial's first action is its action
+    np.testing.assert_allclose(A[0], pilco.act(cfg, out["params"], pilco.obs_from_state(geom, S[0])),
+                               atol=1e-5)
+  # without the freeze it re-optimises after every trial
+  calls.clear()
+  out = pilco.run_loop(dataclasses.replace(cfg, freeze_on_success=False), env, jax.random.PRNGKey(0))
+  assert len(out["history"]) == 3 and len(calls) == 3
+
+
 def test_short_loop_lowers_the_model_cost(env):
   cfg = pilco.PILCOConfig(**{**TINY, "iterations": 2, "policy_steps": 30, "controller": "policy"})
   out = pilco.run_loop(cfg, env, jax.random.PRNGKey(0))

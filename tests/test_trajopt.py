@@ -124,3 +124,19 @@ def test_bias_correction_reproduces_the_real_trajectory():
   dU = 0.1 * jnp.ones_like(U)
   np.testing.assert_allclose(to.rollout(model, s0, U + dU, bias) - S_real,
                              to.rollout(model, jnp.zeros(2), dU), atol=1e-5)
+
+
+def test_tracking_blend_limits():
+  # temperature -> 0 is the hard nearest step; a huge temperature the plain average
+  rng = np.random.default_rng(0)
+  T, n = 7, 6
+  S = jnp.asarray(rng.normal(size=(T + 1, n)), jnp.float32)
+  U = jnp.asarray(rng.normal(size=(T, 1)), jnp.float32)
+  K = jnp.asarray(rng.normal(size=(T, 1, n)), jnp.float32)
+  s = S[3] + 0.01
+  w = jnp.ones(n)
+  hard = to.tracking_action(S, U, K, s, w, (1, 2))
+  np.testing.assert_allclose(to.tracking_action(S, U, K, s, w, (1, 2), 1e-4), hard, atol=1e-5)
+  e = np.asarray(to.state_error(s[None], S[:T], (1, 2)))
+  mean = np.mean(np.asarray(U)[:, 0] - np.einsum("tn,tn->t", np.asarray(K)[:, 0], e))
+  np.testing.assert_allclose(to.tracking_action(S, U, K, s, w, (1, 2), 1e6)[0], mean, rtol=1e-4)

@@ -121,12 +121,14 @@ class PILCOConfig:
   traj_terminal_weight: float = dataclasses.field(default=1.0, metadata={"help": "weight of e'Pe (the LQR's cost-to-go) at the end of the nominal"})
   track_scale: Tuple[float, ...] = dataclasses.field(default=(0.2, 0.2, 0.2, 1.0, 2.0, 3.0), metadata={"help": "state scales of the nearest-nominal-step metric on (x, θ1, θ2, ẋ, θ̇1, θ̇2)"})
   track_library: bool = dataclasses.field(default=False, metadata={"help": "also optimise nominals from the 8 hanging starts offset by ±start_noise_rad / 0 in (θ1, θ2) (warm-started by the main nominal) and track the nearest step of any of them"})
+  track_temperature: float = dataclasses.field(default=0.0, metadata={"help": "0: track the nearest nominal step; > 0: blend every step's TVLQR action, weights softmax(-(d - d_min)/T) of the weighted squared distance d"})
   track_tail_steps: int = dataclasses.field(default=20, metadata={"help": "upright-rest steps (u = 0, LQR gain) appended to the nominal"})
   # --- the loop
   iterations: int = dataclasses.field(default=20, metadata={"help": "most collect → fit → improve iterations"})
   trial_seconds: float = dataclasses.field(default=5.0, metadata={"help": "seconds of real interaction per trial (PILCO's double pendulum: 5 s)"})
   max_interaction_s: float = dataclasses.field(default=100.0, metadata={"help": "budget of real interaction beyond the random set, s"})
   stop_after_successes: int = dataclasses.field(default=4, metadata={"help": "stop once this many consecutive trials end upright (tip > 0.95 max for their last second)"})
+  freeze_on_success: bool = dataclasses.field(default=True, metadata={"help": "after a trial that ends upright, keep the same controller for the next trial (the model is still refit); so the stop rule's streak is of one controller on that many random starts. False: re-optimise after every trial"})
   # --- final evaluation
   eval_episodes: int = dataclasses.field(default=100, metadata={"help": "hanging starts of the final evaluation"})
   eval_init: Optional[str] = dataclasses.field(default=None, metadata={"help": "initial state of the final evaluation (None: swingup_noise)"})
@@ -166,7 +168,8 @@ class PILCOConfig:
       v = getattr(c, k)
       if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
         raise ValueError(f"{k}={v!r}: expected a number > 0")
-    for k in ("cost_x", "cost_action", "cost_rail", "start_noise_rad", "traj_terminal_weight"):
+    for k in ("cost_x", "cost_action", "cost_rail", "start_noise_rad", "traj_terminal_weight",
+              "track_temperature"):
       v = getattr(c, k)
       if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
         raise ValueError(f"{k}={v!r}: expected a number >= 0")
@@ -288,8 +291,8 @@ def act(cfg: PILCOConfig, params: Dict, obs: jax.Array) -> jax.Array:
   near = e @ params["P"] @ e < cfg.lqr_switch
   if "U" in params:
     w = 1.0 / jnp.asarray(cfg.track_scale, jnp.float32) ** 2
-    u_far = jnp.clip(to.tracking_action(params["S"], params["U"], params["Kt"], e, w, ANGLE_DIMS),
-                     -1.0, 1.0)
+    u_far = jnp.clip(to.tracking_action(params["S"], params["U"], params["Kt"], e, w, ANGLE_DIMS,
+                                        cfg.track_temperature), -1.0, 1.0)
   else:
     u_far = swing_action(cfg, params["swing"], obs)
   return jnp.where(near, u_lqr, u_far)
@@ -760,11 +763,16 @@ class Loop:
         A, B = to.linearise_along(lin_of(model), S, U)
         return to.tvlqr(A, B, Q, Rm, P)[0]
 
+      # Through MJX the 8 library searches run one after another (lax.map): vmapped, their
+      # backward passes held > 4 GB at once (measured peak RSS 4.02 GB); through the model,
+      # vmapped (small).
+      over = jax.lax.map if true_dynamics else (lambda f, xs: jax.vmap(f)(xs))
+
       def lib(model, starts, U, P):
         f = step_of(model)
         stage, final = traj_costs(cfg, T, P)
-        Us = jax.vmap(lambda s0: to.optimise_actions(
-            f, stage, final, s0, U, n_it, lr, cfg.traj_max_action, lr_final_fraction=0.05)[0])(starts)
+        Us = over(lambda s0: to.optimise_actions(
+            f, stage, final, s0, U, n_it, lr, cfg.traj_max_action, lr_final_fraction=0.05)[0], starts)
         Ss = jax.vmap(lambda s0, u: to.rollout(f, s0, u))(starts, Us)
         Ks = jax.vmap(lambda S, U: gains(model, S, U, P))(Ss, Us)
         return Us, Ss, Ks
@@ -849,7 +857,10 @@ def run_loop(cfg: PILCOConfig, env, key: jax.Array, log: Callable[[str], None] =
   for it in range(cfg.iterations):
     k_loop, k_s, k_t, k_f, k_e = jax.random.split(k_loop, 5)
     t_it = time.perf_counter()
-    if cfg.controller == "trajopt":
+    if cfg.freeze_on_success and streak > 0:
+      # the last trial ended upright: test the same controller from a new start
+      before = after = float("nan")
+    elif cfg.controller == "trajopt":
       # optimise the swing-up through the model (warm start: the last nominal)
       if U_nom is None:
         before = float("nan")
@@ -894,7 +905,8 @@ def run_loop(cfg: PILCOConfig, env, key: jax.Array, log: Callable[[str], None] =
     if on_iteration is not None:
       on_iteration(row)
     if streak >= cfg.stop_after_successes:
-      log(f"stopping: {streak} consecutive trials ended upright")
+      log(f"stopping: {streak} consecutive trials ended upright"
+          + (" (one controller)" if cfg.freeze_on_success else ""))
       break
     if it < cfg.iterations - 1 and cfg.model_refit_iterations:
       S_all, A_all, S2_all, w = _dataset(train_set, trials, cfg.trial_weight)
