@@ -156,6 +156,10 @@ def load_mj_model(config: CartPoleConfig) -> mujoco.MjModel:
   return m
 
 
+# m/s or rad/s: a faster state is a diverged integration (ends the episode as end/nan).
+MAX_SPEED = 1e3
+
+
 class CartPole(MjxEnv):
   """Cart-pole (single or double) on a rail, one horizontal force on the cart.
 
@@ -298,7 +302,14 @@ class CartPole(MjxEnv):
       return mjx.step(self.mjx_model, d), None
 
     data, _ = jax.lax.scan(substep, data, None, length=self.config.n_substeps)
-    bad_phys = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)))
+    # A diverged integration counts as NaN before it overflows: bang-bang forces
+    # pump the double pendulum to 85-110 rad/s, where the 10 ms Euler step is
+    # unstable (native MuJoCo too: "huge value in QACC") and the next control
+    # step reaches |x| ~ 1e4 and then 1e22 while still finite, which poisons
+    # observation normalisers. No physical motion of these models comes near
+    # MAX_SPEED.
+    bad_phys = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+                 & jnp.all(jnp.abs(data.qvel) < MAX_SPEED))
     nan = bad_action | bad_phys
     # Keep the state finite: fall back to the last good qpos/qvel. The
     # episode ends here (flagged end/nan); the auto-reset replaces it.

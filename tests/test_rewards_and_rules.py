@@ -175,6 +175,19 @@ def test_nan_action_ends_and_is_flagged():
   assert np.all(np.isfinite(s.obs)) and np.isfinite(float(s.reward))
 
 
+def test_diverged_speed_ends_as_nan_and_keeps_the_last_state():
+  # finite but diverged (|qvel| above MAX_SPEED): ended and flagged like a NaN,
+  # the state falls back to the last good one; a fast but physical spin does not
+  from mjx_envs import cartpole as cp
+  env = mjx_envs.make("double_cartpole_swingup")
+  s = _one_step(env, [0.0, 3.0, 0.0], [0.0, 2 * cp.MAX_SPEED, 0.0])
+  assert float(s.done) == 1.0 and float(s.metrics["end/nan"]) == 1.0
+  np.testing.assert_allclose(np.asarray(s.data.qvel), [0.0, 2 * cp.MAX_SPEED, 0.0])  # not stepped on
+  assert np.all(np.isfinite(s.obs))
+  s = _one_step(env, [0.0, 3.0, 0.0], [0.0, 30.0, 0.0])
+  assert float(s.metrics["end/nan"]) == 0.0
+
+
 def test_physics_nan_ends_and_training_wrapper_recovers():
   env = mjx_envs.make("cartpole_swingup")
   s = _one_step(env, [0.0, 0.1], [0.0, float("inf")])
