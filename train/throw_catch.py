@@ -268,12 +268,15 @@ def training_env(cfg: ThrowCatchConfig):
   """The thrower's training env: the task with the run's overrides and, when
   ``train_rail_limit_m`` is set, the rail as an end rule at that distance.
 
-  Why: on ``double_cartpole_swingup`` the rail is a joint limit solved with one
-  CG iteration, and full-force pushes into it (a fresh policy's) drive the
-  cart through it until the physics overflows (measured: 12-13 % of 128
-  random-action episodes of 15 s end on NaN, |x| up to 1e26), which also
-  poisons the observation normaliser. Ending there removes both, and the
-  constraint stage is switched off (faster). Evaluation keeps the joint limit.
+  Why (the helper's first reading, corrected after re-measuring): a fresh
+  policy's full-force pushes drove episodes of ``double_cartpole_swingup`` to
+  NaN / |x| ~ 1e26 (12-13 % of 128 random-action episodes of 15 s). The cause
+  is not the rail: bang-bang forcing pumps the links to 85-110 rad/s, where the
+  10 ms Euler step is unstable (native MuJoCo diverges on the same actions);
+  such states now end the episode as ``end/nan`` (``mjx_envs.cartpole.MAX_SPEED``).
+  Ending at the rail still shortens those episodes before the links spin up,
+  and switches the constraint stage off (faster). Evaluation keeps the joint
+  limit.
   """
   import mjx_envs  # pylint: disable=g-import-not-at-top
   over = common.env_overrides(cfg)
