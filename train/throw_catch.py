@@ -268,7 +268,7 @@ def training_env(cfg: ThrowCatchConfig):
   """The thrower's training env: the task with the run's overrides and, when
   ``train_rail_limit_m`` is set, the rail as an end rule at that distance.
 
-  Why (the helper's first reading, corrected after re-measuring): a fresh
+  Why: a fresh
   policy's full-force pushes drove episodes of ``double_cartpole_swingup`` to
   NaN / |x| ~ 1e26 (12-13 % of 128 random-action episodes of 15 s). The cause
   is not the rail: bang-bang forcing pumps the links to 85-110 rad/s, where the
