@@ -82,3 +82,23 @@ def test_same_seed_same_numbers(quick_subset, tmp_path):
 
 def test_unknown_experiment_is_an_error_listing_the_names(tmp_path):
   assert rp.main(["--only", "nope", "--out", str(tmp_path), "--md", str(tmp_path / "R.md")]) == 2
+
+
+def test_only_keeps_the_other_rows_of_the_same_settings(tmp_path):
+  """Re-running one experiment with --only keeps the rest of the table; another seed does not."""
+  def cfg(only, seed=0):
+    return rp.ReproduceConfig(quick=True, out=str(tmp_path), md=str(tmp_path / "R.md"),
+                              runs_dir=str(tmp_path / "runs"), only=only, seed=seed)
+  first = {r["name"]: r for r in rp.reproduce(cfg("dh_tables,decimation"))}
+  rows = rp.reproduce(cfg("dh_tables"))
+  assert [r["name"] for r in rows] == ["decimation", "dh_tables"]  # the EXPERIMENTS order
+  dec = rows[0]
+  assert dec["kept"] and dec["details"] == first["decimation"]["details"]
+  assert not rows[1].get("kept")
+  res = json.load(open(tmp_path / "results.json"))
+  assert [r["name"] for r in res["rows"]] == ["decimation", "dh_tables"]
+  md = open(tmp_path / "R.md").read()
+  assert "re-ran only `--only dh_tables`): decimation." in md
+  assert first["decimation"]["title"] in md
+  other = rp.reproduce(cfg("dh_tables", seed=1))
+  assert [r["name"] for r in other] == ["dh_tables"]

@@ -237,3 +237,12 @@ def test_best_checkpoint_skips_evaluations_with_nan_episodes(tmp_path):
   for r in rows:
     run_io.append_jsonl(os.path.join(tmp_path, "metrics.jsonl"), r)
   assert evaluate.pick_checkpoint(str(tmp_path), "best")[0] == 300
+
+
+def test_checkpoint_loads_from_a_relative_path(tmp_path, monkeypatch):
+  """train.reproduce's default runs_dir is relative; orbax alone refuses relative paths."""
+  run_io.save_checkpoint(str(tmp_path / "run"), 7, {"w": np.arange(3.0)})
+  monkeypatch.chdir(tmp_path)
+  _, path = evaluate.pick_checkpoint("run", "last")
+  assert not os.path.isabs(path)
+  np.testing.assert_array_equal(run_io.load_checkpoint(path)["w"], np.arange(3.0))

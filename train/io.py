@@ -121,6 +121,7 @@ def load_checkpoint(path: str) -> Any:
   """Restore a params pytree saved by :func:`save_checkpoint` (as NumPy arrays)."""
   import orbax.checkpoint as ocp  # pylint: disable=g-import-not-at-top
 
+  path = os.path.abspath(path)  # orbax refuses relative paths
   ckptr = ocp.PyTreeCheckpointer()
   meta = ckptr.metadata(path).item_metadata
   restore_args = __import__("jax").tree.map(lambda _: ocp.RestoreArgs(restore_type=np.ndarray), meta)

@@ -503,6 +503,10 @@ def write_markdown(cfg: ReproduceConfig, rows: List[Dict[str, Any]], wall_s: flo
             f"{platform.machine()} with {os.cpu_count()} CPU cores, jax {jax.__version__} "
             f"({jax.default_backend()}); {wall_s / 60:.1f} min in all. Plots: `{cfg.out}/`.", "",
             "| experiment | report | ours | status | wall |", "|---|---|---|---|---:|"]
+  kept = [r["name"] for r in rows if r.get("kept")]
+  if kept:
+    lines[-2:-2] = [f"Rows kept from an earlier invocation with the same settings and seed (this one "
+                    f"re-ran only `--only {cfg.only}`): {', '.join(kept)}.", ""]
   for r in rows:
     lines.append(f"| {_md_cell(r['title'])} | {_md_cell(r['report'])} | {_md_cell(r['ours'])} | "
                  f"{_md_cell(r['status'])} | {r['wall_s']:.0f} s |")
@@ -524,6 +528,27 @@ def write_markdown(cfg: ReproduceConfig, rows: List[Dict[str, Any]], wall_s: flo
   return text
 
 
+def _merge_previous(cfg: ReproduceConfig, rows: List[Dict[str, Any]], wall: float):
+  """With ``--only``, keep the other experiments' rows of an earlier run of the same mode and seed.
+
+  So one experiment can be re-run without re-running (or losing) the rest;
+  a previous results.json of the other mode or seed is not mixed in.
+  """
+  path = os.path.join(cfg.out, "results.json")
+  if not cfg.only or not os.path.exists(path):
+    return rows, wall
+  with open(path) as fh:
+    prev = json.load(fh)
+  pc = prev.get("config", {})
+  if bool(pc.get("quick")) != cfg.quick or pc.get("seed") != cfg.seed:
+    return rows, wall
+  new = {r["name"]: r for r in rows}
+  old = {r["name"]: r for r in prev.get("rows", []) if r.get("name") in EXPERIMENTS}
+  merged = [new.get(n) or {**old[n], "kept": True} for n in EXPERIMENTS if n in new or n in old]
+  kept = sum(old[n]["wall_s"] for n in old if n not in new)
+  return merged, wall + kept
+
+
 def reproduce(cfg: ReproduceConfig) -> List[Dict[str, Any]]:
   from train import io as run_io  # pylint: disable=g-import-not-at-top
   names = [s for s in cfg.only.split(",") if s] or list(EXPERIMENTS)
@@ -542,6 +567,7 @@ def reproduce(cfg: ReproduceConfig) -> List[Dict[str, Any]]:
   t0 = time.perf_counter()
   rows = [run_experiment(ctx, n) for n in names]
   wall = time.perf_counter() - t0
+  rows, wall = _merge_previous(cfg, rows, wall)
   run_io.write_json(os.path.join(cfg.out, "results.json"),
                     {"config": dataclasses.asdict(cfg), "wall_s": wall, "rows": rows})
   write_markdown(cfg, rows, wall)
