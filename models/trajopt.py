@@ -11,10 +11,14 @@ Pure JAX pieces, used by :mod:`train.pilco` on the learned dynamics model
 * :func:`linearise_along` / :func:`tvlqr` — Jacobians ``A_t, B_t`` of the
   step along a nominal (``jax.jacobian``) and the backward Riccati recursion
   of the finite-horizon discrete LQR, ``u_t = u*_t - K_t (s_t - s*_t)``.
-* :func:`nearest_index` / :func:`tracking_action` — a *time-free* tracking
-  controller: the nominal step is the one whose state is nearest (weighted,
-  angles wrapped) to the current state, so the controller is a function of
-  the observation alone (what :mod:`train.evaluate` runs).
+* :func:`nearest_index` / :func:`tracking_action` — the tracking controller:
+  the nominal step is the one whose state is nearest (weighted, angles
+  wrapped) to the current state, either over the whole nominal (*time-free*,
+  a function of the observation alone) or only within a window of steps
+  around the time since the start (``t``, ``window``; the controller then
+  counts its steps). The time-free lookup can jump between far-apart steps
+  that are about equally near, and its action chatters there; measured on
+  the double swing-up, that drove the cart into the rail (train.pilco).
 
 Shapes: state ``(n,)``, action ``(m,)``, nominal states ``S (T+1, n)``,
 actions ``U (T, m)``, gains ``K (T, m, n)``.
@@ -145,23 +149,44 @@ def nearest_index(S: jax.Array, s: jax.Array, weights: jax.Array,
   return k, d[k]
 
 
-def tracking_action(S: jax.Array, U: jax.Array, K: jax.Array, s: jax.Array, weights: jax.Array,
-                    angle_dims: Sequence[int], temperature: float = 0.0) -> jax.Array:
-  """TVLQR around the nearest nominal step: ``U[k] - K[k] (s - S[k])`` (T = U.shape[0] steps).
+def window_mask(phase: jax.Array, t: jax.Array, window: int) -> jax.Array:
+  """Rows whose nominal step ``phase`` (N,) is within ``window`` steps of ``t``.
 
-  ``temperature`` > 0 blends every step's TVLQR action with weights
+  ``t`` past the last step of the nominals opens every row (the time-free
+  lookup), so a swing-up that failed can re-enter the nominal where it is.
+  """
+  last = jnp.max(phase)
+  c = jnp.minimum(t, last)
+  return (jnp.abs(phase - c) <= window) | (t > last)
+
+
+def tracking_action(S: jax.Array, U: jax.Array, K: jax.Array, s: jax.Array, weights: jax.Array,
+                    angle_dims: Sequence[int], temperature: float = 0.0,
+                    phase: Optional[jax.Array] = None, t: Optional[jax.Array] = None,
+                    window: int = -1) -> jax.Array:
+  """TVLQR around the nearest nominal step: ``U[k] - K[k] (s - S[k])`` (T = U.shape[0] rows).
+
+  With ``t`` (control steps since the start), ``phase`` (T,) (each row's step
+  within its nominal; rows of several nominals may be stacked) and
+  ``window`` >= 0, only rows with ``|phase - t| <= window`` are searched
+  (:func:`window_mask`); otherwise all rows (time-free).
+
+  ``temperature`` > 0 blends the searched rows' TVLQR actions with weights
   ``softmax(-(d_k - d_min) / temperature)`` (d: the weighted squared distance)
   instead of taking the nearest one alone; 0 is the hard nearest step. The hard
   switch chatters between far-apart steps (or nominals) where two are about
   equally near, which drove the cart into the rail in the failures measured.
   """
   T = U.shape[0]
-  if not temperature:
-    k, _ = nearest_index(S[:T], s, weights, angle_dims)
-    e = state_error(s, S[k], angle_dims)
-    return U[k] - K[k] @ e
   e = state_error(s[None], S[:T], angle_dims)  # (T, n)
   d = jnp.sum(weights * e**2, axis=-1)
+  if window >= 0 and t is not None:
+    if phase is None:
+      raise ValueError("tracking_action: a window needs each row's phase")
+    d = jnp.where(window_mask(phase, t, window), d, jnp.inf)
+  if not temperature:
+    k = jnp.argmin(d)
+    return U[k] - K[k] @ e[k]
   w = jax.nn.softmax(-(d - jnp.min(d)) / temperature)
   u = U - jnp.einsum("tan,tn->ta", K, e)  # (T, a)
   return w @ u

@@ -192,8 +192,19 @@ def test_freeze_on_success_keeps_the_controller_and_stops_on_its_streak(env, mon
   a = [t[1][0] for t in out["trials"]]
   geom = pilco.Geometry(env)
   for S, A in out["trials"]:  # ... one controller: each trial's first action is its action
-    np.testing.assert_allclose(A[0], pilco.act(cfg, out["params"], pilco.obs_from_state(geom, S[0])),
-                               atol=1e-5)
+    np.testing.assert_allclose(A[0], pilco.act(cfg, out["params"], pilco.obs_from_state(geom, S[0]),
+                                               jnp.int32(0)), atol=1e-5)
+  # the controller counts its steps (windowed lookup); train.evaluate's rollout carries the
+  # count and replays a trial's actions exactly
+  from train import evaluate as ev
+  pol = pilco.make_policy(cfg, 11, 1, out["params"])
+  assert cfg.track_window >= 0 and hasattr(pol, "step") and int(pol.init_carry) == 0
+  S, A = out["trials"][-1]
+  r = ev._rollout_fn(env, pol, A.shape[0])(S[None, 0, :3], S[None, 0, 3:], jax.random.split(jax.random.PRNGKey(1), 1))
+  np.testing.assert_allclose(np.asarray(r["action"][0]), A, atol=1e-5)
+  # time-free (the old lookup) is the same controller without the count
+  free = pilco.make_policy(dataclasses.replace(cfg, track_window=-1), 11, 1, out["params"])
+  assert not hasattr(free, "step")
   # without the freeze it re-optimises after every trial
   calls.clear()
   out = pilco.run_loop(dataclasses.replace(cfg, freeze_on_success=False), env, jax.random.PRNGKey(0))

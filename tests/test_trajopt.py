@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from models import trajopt as to
 from train import pilco
@@ -103,6 +104,38 @@ def test_tracking_action_is_time_free_and_angle_periodic():
   assert int(k) == 2 and float(d) > 0
   np.testing.assert_allclose(to.tracking_action(S, U, K, s, w, (1, 2)),
                              U[2] - K[2] @ (s - S[2]), atol=1e-5)
+
+
+def test_windowed_lookup_tracks_the_step_near_the_time_since_the_start():
+  # a nominal that passes the same state at steps 1 and 7: time-free, the lookup takes
+  # either; with the time, the one within the window (hand-derived below)
+  T = 10
+  S = jnp.stack([jnp.array([0.1 * t, 0.0, 0.0, 0.0, 0.0, 0.0]) for t in range(T + 1)])
+  S = S.at[7].set(S[1])
+  U = jnp.arange(T, dtype=jnp.float32)[:, None]
+  K = jnp.zeros((T, 1, 6))
+  w, phase = jnp.ones(6), jnp.arange(T, dtype=jnp.int32)
+  s = S[1]
+  assert float(to.tracking_action(S, U, K, s, w, (1, 2))[0]) in (1.0, 7.0)
+  for t, want in ((0, 1.0), (2, 1.0), (6, 7.0), (8, 7.0)):
+    got = to.tracking_action(S, U, K, s, w, (1, 2), phase=phase, t=jnp.int32(t), window=2)
+    assert float(got[0]) == want, (t, got)
+  # outside any window of the state: the nearest row inside the window (t = 4: rows 2..6)
+  got = to.tracking_action(S, U, K, s, w, (1, 2), phase=phase, t=jnp.int32(4), window=2)
+  assert float(got[0]) == 2.0
+  # past the nominal's last step every row is open again (time-free)
+  np.testing.assert_array_equal(to.window_mask(phase, jnp.int32(T), 2), np.ones(T, bool))
+  np.testing.assert_array_equal(to.window_mask(phase, jnp.int32(T - 1), 2),
+                                np.arange(T) >= T - 3)
+  # stacked nominals: each row's own phase is compared with t
+  ph2 = jnp.concatenate([jnp.arange(5), jnp.arange(5)]).astype(jnp.int32)
+  np.testing.assert_array_equal(to.window_mask(ph2, jnp.int32(0), 1),
+                                np.array([1, 1, 0, 0, 0] * 2, bool))
+  # the blend over the window only: at T -> 0 it is the hard windowed step
+  got = to.tracking_action(S, U, K, s, w, (1, 2), 1e-4, phase=phase, t=jnp.int32(8), window=2)
+  np.testing.assert_allclose(got, [7.0], atol=1e-4)
+  with pytest.raises(ValueError, match="phase"):
+    to.tracking_action(S, U, K, s, w, (1, 2), t=jnp.int32(0), window=2)
 
 
 def test_bias_correction_reproduces_the_real_trajectory():

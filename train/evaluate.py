@@ -86,6 +86,25 @@ def load_run(run_dir: str, which="last"):
   return algo, cfg, saved["env"], saved["env_overrides"], params, step
 
 
+def policy_step(policy, obs, key, carry):
+  """One action of ``policy``: ``(action, extras, carry)``.
+
+  A policy is ``policy(obs, key) -> (action, extras)``; one with state across
+  control steps (e.g. train.pilco's tracking controller, which counts its
+  steps) also has ``policy.init_carry`` (the state at an episode's start) and
+  ``policy.step(obs, key, carry) -> (action, extras, carry)``, used here.
+  """
+  if hasattr(policy, "step"):
+    return policy.step(obs, key, carry)
+  a, extras = policy(obs, key)
+  return a, extras, carry
+
+
+def initial_carry(policy):
+  """``policy.init_carry`` for a policy with state (:func:`policy_step`), else a dummy 0."""
+  return getattr(policy, "init_carry", jnp.int32(0))
+
+
 def _rollout_fn(env, policy, n_steps: int):
   """jit(vmap) of one episode from a given start (qpos, qvel) of ``n_steps`` control steps.
 
@@ -96,17 +115,18 @@ def _rollout_fn(env, policy, n_steps: int):
     s = env.reset_to(q0, v0)
 
     def body(carry, kk):
-      s, alive = carry
-      a, _ = policy(s.obs, kk)
+      s, alive, c = carry
+      a, _, c = policy_step(policy, s.obs, kk, c)
       a = jnp.clip(a, -1.0, 1.0)
       s2 = env.step(s, a)
       # frozen after the end: keep the last state
       s2 = jax.tree.map(lambda new, old: jnp.where(alive, new, old), s2, s)
       out = dict(qpos=s2.data.qpos, action=a, reward=s2.reward * alive,
                  done=s2.done * alive, alive=alive)
-      return (s2, alive * (1.0 - s2.done)), out
+      return (s2, alive * (1.0 - s2.done), c), out
 
-    _, out = jax.lax.scan(body, (s, jnp.float32(1.0)), jax.random.split(k, n_steps))
+    _, out = jax.lax.scan(body, (s, jnp.float32(1.0), initial_carry(policy)),
+                          jax.random.split(k, n_steps))
     out["qpos0"] = s.data.qpos
     return out
 

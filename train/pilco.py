@@ -122,6 +122,7 @@ class PILCOConfig:
   track_scale: Tuple[float, ...] = dataclasses.field(default=(0.2, 0.2, 0.2, 1.0, 2.0, 3.0), metadata={"help": "state scales of the nearest-nominal-step metric on (x, θ1, θ2, ẋ, θ̇1, θ̇2)"})
   track_library: bool = dataclasses.field(default=False, metadata={"help": "also optimise nominals from the 8 hanging starts offset by ±start_noise_rad / 0 in (θ1, θ2) (warm-started by the main nominal) and track the nearest step of any of them"})
   track_temperature: float = dataclasses.field(default=0.0, metadata={"help": "0: track the nearest nominal step; > 0: blend every step's TVLQR action, weights softmax(-(d - d_min)/T) of the weighted squared distance d"})
+  track_window: int = dataclasses.field(default=2, metadata={"help": "search the nominal step only within ±track_window control steps of the time since the start (the controller counts its steps; past the nominal's end, all steps); -1: the nearest step of the whole nominal (time-free)"})
   track_tail_steps: int = dataclasses.field(default=20, metadata={"help": "upright-rest steps (u = 0, LQR gain) appended to the nominal"})
   # --- the loop
   iterations: int = dataclasses.field(default=20, metadata={"help": "most collect → fit → improve iterations"})
@@ -277,29 +278,49 @@ POLICY_KEYS = ("swing", "K", "P")
 
 
 def controller_params(params: Dict) -> Dict:
-  """The controller's own arrays of a params/checkpoint dict (trajopt or policy)."""
-  keys = TRACK_KEYS if "U" in params else POLICY_KEYS
+  """The controller's own arrays of a params/checkpoint dict (trajopt or policy).
+
+  ``phase`` (each nominal row's step; checkpoints before the windowed lookup
+  lack it and track time-free)."""
+  keys = TRACK_KEYS + (("phase",) if "phase" in params else ()) if "U" in params else POLICY_KEYS
   return {k: params[k] for k in keys}
 
 
-def act(cfg: PILCOConfig, params: Dict, obs: jax.Array) -> jax.Array:
+def uses_time(cfg: PILCOConfig, params: Dict) -> bool:
+  """The controller needs the control steps since the start (windowed tracking lookup)."""
+  return "U" in params and "phase" in params and cfg.track_window >= 0
+
+
+def act(cfg: PILCOConfig, params: Dict, obs: jax.Array, t: Optional[jax.Array] = None) -> jax.Array:
   """Action in [-1, 1], shape (1,): LQR inside its basin; outside it the
   swing-up MLP (``params`` with "swing") or TVLQR tracking of the nearest
-  nominal step (``params`` with "S", "U", "Kt": :func:`models.trajopt.tracking_action`)."""
+  nominal step (``params`` with "S", "U", "Kt": :func:`models.trajopt.tracking_action`),
+  searched within ±``track_window`` steps of ``t`` (control steps since the
+  start) when given, else over the whole nominal."""
   e = state_from_obs(obs)
   u_lqr = jnp.clip(-params["K"] @ e, -1.0, 1.0)
   near = e @ params["P"] @ e < cfg.lqr_switch
   if "U" in params:
     w = 1.0 / jnp.asarray(cfg.track_scale, jnp.float32) ** 2
-    u_far = jnp.clip(to.tracking_action(params["S"], params["U"], params["Kt"], e, w, ANGLE_DIMS,
-                                        cfg.track_temperature), -1.0, 1.0)
+    timed = t is not None and uses_time(cfg, params)
+    u_far = jnp.clip(to.tracking_action(
+        params["S"], params["U"], params["Kt"], e, w, ANGLE_DIMS, cfg.track_temperature,
+        phase=params.get("phase"), t=t if timed else None,
+        window=cfg.track_window if timed else -1), -1.0, 1.0)
   else:
     u_far = swing_action(cfg, params["swing"], obs)
   return jnp.where(near, u_lqr, u_far)
 
 
 def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool = True):
-  """``policy(obs, key) -> (action, {})`` for :mod:`train.evaluate`."""
+  """``policy(obs, key) -> (action, {})`` for :mod:`train.evaluate`.
+
+  The windowed tracking controller counts its control steps: the policy then
+  also has ``init_carry`` (step 0) and ``step(obs, key, carry) -> (action,
+  {}, carry)``, which train.evaluate's rollouts use (a policy with state, as
+  in :func:`train.evaluate.policy_step`); called as ``policy(obs, key)``
+  alone it tracks time-free.
+  """
   del deterministic  # the controller is deterministic
   if obs_size != 11 or act_size != 1:
     raise ValueError(f"obs_size={obs_size}, act_size={act_size}: expected the double cart-pole's 11 and 1")
@@ -309,6 +330,13 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
     del key
     return act(cfg, pol, obs), {}
 
+  if uses_time(cfg, pol):
+    def step(obs, key, t):
+      del key
+      return act(cfg, pol, obs, t), {}, t + 1
+
+    policy.init_carry = jnp.int32(0)
+    policy.step = step
   return policy
 
 
@@ -378,12 +406,13 @@ def rollout_real(env, cfg: PILCOConfig, params: Dict, s0: jax.Array, n_steps: in
   def one(pol, s):
     st = env.reset_to(s[:3], s[3:])
 
-    def body(st, _):
-      a = act(cfg, pol, obs_from_state(geom, jnp.concatenate([st.data.qpos, st.data.qvel])))
+    def body(c, t):
+      st = c
+      a = act(cfg, pol, obs_from_state(geom, jnp.concatenate([st.data.qpos, st.data.qvel])), t)
       st = env.step(st, a)
       return st, (jnp.concatenate([st.data.qpos, st.data.qvel]), a)
 
-    _, (S, A) = jax.lax.scan(body, st, None, length=n_steps)
+    _, (S, A) = jax.lax.scan(body, st, jnp.arange(n_steps, dtype=jnp.int32))
     return jnp.concatenate([s[None], S]), A
 
   fn = _jit_cache(("real", id(env), cfg, n_steps),
@@ -583,7 +612,8 @@ def tracking_params(cfg: PILCOConfig, step_fn: Callable, S: jax.Array, U: jax.Ar
   n = cfg.track_tail_steps
   return {"S": jnp.concatenate([S, jnp.zeros((n, N_STATE), S.dtype)]),
           "U": jnp.concatenate([U, jnp.zeros((n, 1), U.dtype)]),
-          "Kt": jnp.concatenate([Kt, jnp.broadcast_to(K, (n,) + K.shape)]), "K": K, "P": P}
+          "Kt": jnp.concatenate([Kt, jnp.broadcast_to(K, (n,) + K.shape)]), "K": K, "P": P,
+          "phase": jnp.arange(U.shape[0] + n, dtype=jnp.int32)}
 
 
 def library_starts(noise_rad: float) -> jax.Array:
@@ -602,12 +632,13 @@ def library_params(main: Dict, others: Sequence[Tuple[jax.Array, jax.Array, jax.
   Rows of every nominal's steps are concatenated (the nearest-state index
   searches them all); the main nominal's final state and the upright tail stay last.
   """
-  T = main["U"].shape[0] - tail
+  del tail
   S = [o[0][: o[1].shape[0]] for o in others] + [main["S"]]
   U = [o[1] for o in others] + [main["U"]]
   K = [o[2] for o in others] + [main["Kt"]]
-  del T
-  return {**main, "S": jnp.concatenate(S), "U": jnp.concatenate(U), "Kt": jnp.concatenate(K)}
+  ph = [jnp.arange(o[1].shape[0], dtype=jnp.int32) for o in others] + [main["phase"]]
+  return {**main, "S": jnp.concatenate(S), "U": jnp.concatenate(U), "Kt": jnp.concatenate(K),
+          "phase": jnp.concatenate(ph)}
 
 
 def hanging_rest() -> jax.Array:
@@ -784,7 +815,8 @@ class Loop:
     K = self.lqr_K
     main = {"S": jnp.concatenate([S, jnp.zeros((n, N_STATE), S.dtype)]),
             "U": jnp.concatenate([U, jnp.zeros((n, 1), U.dtype)]),
-            "Kt": jnp.concatenate([Kt, jnp.broadcast_to(K, (n,) + K.shape)]), "K": K, "P": self.lqr_P}
+            "Kt": jnp.concatenate([Kt, jnp.broadcast_to(K, (n,) + K.shape)]), "K": K, "P": self.lqr_P,
+            "phase": jnp.arange(U.shape[0] + n, dtype=jnp.int32)}
     if not (cfg.track_library and key is not None and cfg.traj_reopt_iterations > 0):
       return main
     Us, Ss, Ks = lib_fn(model, library_starts(cfg.start_noise_rad), U, self.lqr_P)
