@@ -188,7 +188,12 @@ def test_freeze_on_success_keeps_the_controller_and_stops_on_its_streak(env, mon
   out = pilco.run_loop(cfg, env, jax.random.PRNGKey(0))
   assert len(out["history"]) == 3 and len(calls) == 1
   starts = [t[0][0] for t in out["trials"]]
-  assert not np.allclose(starts[0], starts[1])  # new random starts ...
+  # a random first start, then the re-tests from the start square's corners (verify_starts='box')
+  assert cfg.verify_starts == "box"
+  box = np.asarray(pilco.verification_starts(cfg.start_noise_rad))
+  np.testing.assert_allclose(starts[1], box[0], atol=1e-6)
+  np.testing.assert_allclose(starts[2], box[1], atol=1e-6)
+  assert not any(np.allclose(starts[0], b) for b in box)
   a = [t[1][0] for t in out["trials"]]
   geom = pilco.Geometry(env)
   for S, A in out["trials"]:  # ... one controller: each trial's first action is its action
@@ -209,6 +214,25 @@ def test_freeze_on_success_keeps_the_controller_and_stops_on_its_streak(env, mon
   calls.clear()
   out = pilco.run_loop(dataclasses.replace(cfg, freeze_on_success=False), env, jax.random.PRNGKey(0))
   assert len(out["history"]) == 3 and len(calls) == 3
+
+
+def test_budget_end_returns_the_controller_of_the_longest_streak(env, monkeypatch):
+  # trials: up, up, down (same controller), then a new controller fails; no streak of 3
+  # completes, so the loop hands over the first controller, not the last one tried
+  ups = iter([True, True, False, False])
+  monkeypatch.setattr(pilco, "upright_at_end", lambda geom, S, dt, seconds=1.0: np.array([next(ups)]))
+  made = []
+  orig = pilco.Loop.tracking
+
+  def recording(self, *a, **k):
+    made.append(orig(self, *a, **k))
+    return made[-1]
+
+  monkeypatch.setattr(pilco.Loop, "tracking", recording)
+  cfg = pilco.PILCOConfig(**{**TINY, "iterations": 4, "stop_after_successes": 3})
+  out = pilco.run_loop(cfg, env, jax.random.PRNGKey(0))
+  assert len(out["history"]) == 4 and len(made) == 2
+  assert out["params"] is made[0]
 
 
 def test_short_loop_lowers_the_model_cost(env):
@@ -250,7 +274,8 @@ def test_config_errors_name_the_field():
                     (dict(policy_batch=0), "policy_batch"), (dict(horizon_s=-1.0), "horizon_s"),
                     (dict(eval_init="nope"), "init"), (dict(rail_soft_m=1.5), "rail_soft_m"),
                     (dict(controller="mpc"), "controller"), (dict(track_scale=(1.0,)), "track_scale"),
-                    (dict(traj_max_action=2.0), "traj_max_action"), (dict(traj_restarts=0), "traj_restarts")]:
+                    (dict(traj_max_action=2.0), "traj_max_action"), (dict(traj_restarts=0), "traj_restarts"),
+                    (dict(track_window=-2), "track_window"), (dict(verify_starts="corners"), "verify_starts")]:
     with pytest.raises(ValueError, match=field):
       pilco.PILCOConfig(**kw).validate()
 

@@ -128,8 +128,9 @@ class PILCOConfig:
   iterations: int = dataclasses.field(default=20, metadata={"help": "most collect → fit → improve iterations"})
   trial_seconds: float = dataclasses.field(default=5.0, metadata={"help": "seconds of real interaction per trial (PILCO's double pendulum: 5 s)"})
   max_interaction_s: float = dataclasses.field(default=100.0, metadata={"help": "budget of real interaction beyond the random set, s"})
-  stop_after_successes: int = dataclasses.field(default=4, metadata={"help": "stop once this many consecutive trials end upright (tip > 0.95 max for their last second)"})
-  freeze_on_success: bool = dataclasses.field(default=True, metadata={"help": "after a trial that ends upright, keep the same controller for the next trial (the model is still refit); so the stop rule's streak is of one controller on that many random starts. False: re-optimise after every trial"})
+  stop_after_successes: int = dataclasses.field(default=8, metadata={"help": "stop once this many consecutive trials end upright (tip > 0.95 max for their last second); with freeze_on_success and verify_starts='box': one random start, then 7 of the start square's corners and edges. If the budget ends first, the controller of the longest streak is returned"})
+  verify_starts: str = dataclasses.field(default="box", metadata={"help": "starts of the trials that re-test a controller (freeze_on_success): 'box' = the corners, then the edge midpoints, of the ±start_noise_rad square in (θ1, θ2); 'random' = uniform like the first trial"})
+  freeze_on_success: bool = dataclasses.field(default=True, metadata={"help": "after a trial that ends upright, keep the same controller for the next trial (the model is still refit); so the stop rule's streak is of one controller on that many starts (verify_starts). False: re-optimise after every trial"})
   # --- final evaluation
   eval_episodes: int = dataclasses.field(default=100, metadata={"help": "hanging starts of the final evaluation"})
   eval_init: Optional[str] = dataclasses.field(default=None, metadata={"help": "initial state of the final evaluation (None: swingup_noise)"})
@@ -182,6 +183,11 @@ class PILCOConfig:
       raise ValueError(f"random_x_m={c.random_x_m}: expected < 1 m (the rail stop)")
     if c.cost not in COSTS:
       raise ValueError(f"cost={c.cost!r}: expected one of {sorted(COSTS)}")
+    if not (isinstance(c.track_window, int) and not isinstance(c.track_window, bool)
+            and c.track_window >= -1):
+      raise ValueError(f"track_window={c.track_window!r}: expected an integer >= 0, or -1 (time-free)")
+    if c.verify_starts not in ("box", "random"):
+      raise ValueError(f"verify_starts={c.verify_starts!r}: expected 'box' or 'random'")
     if c.controller not in ("trajopt", "policy"):
       raise ValueError(f"controller={c.controller!r}: expected 'trajopt' or 'policy'")
     if not c.traj_max_action <= 1:
@@ -641,6 +647,21 @@ def library_params(main: Dict, others: Sequence[Tuple[jax.Array, jax.Array, jax.
           "phase": jnp.concatenate(ph)}
 
 
+def verification_starts(noise_rad: float) -> jax.Array:
+  """The 8 starts a controller is re-tested from (``verify_starts='box'``): the
+  corners of the ±r square in (θ1 offset, θ2 offset), then its edge midpoints.
+
+  Measured: the starts a 60-93 % controller fails cluster in one part of the
+  square, toward its edge, so four random starts often miss them (a 93 %
+  controller passes 8 random ones 56 % of the time); the corners and edges
+  are the hanging starts furthest from the nominal's.
+  """
+  off = [(1, 1), (-1, -1), (1, -1), (-1, 1), (1, 0), (-1, 0), (0, 1), (0, -1)]
+  o = jnp.asarray(off, jnp.float32) * noise_rad
+  z = jnp.zeros((len(off),), jnp.float32)
+  return jnp.stack([z, -math.pi + o[:, 0], o[:, 1], z, z, z], axis=1)
+
+
 def hanging_rest() -> jax.Array:
   """The nominal's start: hanging still, θ1 = -π."""
   return jnp.array([0.0, -math.pi, 0.0, 0.0, 0.0, 0.0], jnp.float32)
@@ -822,9 +843,10 @@ class Loop:
     Us, Ss, Ks = lib_fn(model, library_starts(cfg.start_noise_rad), U, self.lqr_P)
     return library_params(main, [(Ss[i], Us[i], Ks[i]) for i in range(Us.shape[0])], n)
 
-  def trial_of(self, params: Dict, key):
-    """One real trial of any controller from a hanging start: (S (T+1, 6), A (T, 1))."""
-    s0 = hanging_starts(key, 1, self.cfg.start_noise_rad)
+  def trial_of(self, params: Dict, key, start: Optional[jax.Array] = None):
+    """One real trial of any controller from a hanging start (random, or ``start`` (6,)):
+    (S (T+1, 6), A (T, 1))."""
+    s0 = hanging_starts(key, 1, self.cfg.start_noise_rad) if start is None else start[None]
     S, A = rollout_real(self.env, self.cfg, params, s0, self.trial_steps)
     return np.asarray(S[0]), np.asarray(A[0])
 
@@ -886,10 +908,12 @@ def run_loop(cfg: PILCOConfig, env, key: jax.Array, log: Callable[[str], None] =
   trials, history = [], []
   interaction_s, streak = 0.0, 0
   U_nom, ctrl = None, None
+  best = (0, None)  # (longest upright streak, its controller): returned if the budget runs out
   for it in range(cfg.iterations):
     k_loop, k_s, k_t, k_f, k_e = jax.random.split(k_loop, 5)
     t_it = time.perf_counter()
-    if cfg.freeze_on_success and streak > 0:
+    frozen = cfg.freeze_on_success and streak > 0
+    if frozen:
       # the last trial ended upright: test the same controller from a new start
       before = after = float("nan")
     elif cfg.controller == "trajopt":
@@ -920,18 +944,24 @@ def run_loop(cfg: PILCOConfig, env, key: jax.Array, log: Callable[[str], None] =
     if interaction_s + cfg.trial_seconds > cfg.max_interaction_s + 1e-9:
       log(f"iteration {it}: interaction budget {cfg.max_interaction_s} s reached")
       break
-    S, A = lp.trial_of(ctrl, k_t)
+    start = None
+    if frozen and cfg.verify_starts == "box":  # re-test: the streak's next corner / edge
+      start = verification_starts(cfg.start_noise_rad)[(streak - 1) % 8]
+    S, A = lp.trial_of(ctrl, k_t, start)
     trials.append((S, A))
     interaction_s += lp.trial_steps * env.dt
     up = bool(upright_at_end(lp.geom, S[None], env.dt)[0])
     streak = streak + 1 if up else 0
+    if streak and streak >= best[0]:
+      best = (streak, ctrl)
     ret = float(jax.vmap(lambda s: _env_reward(env, s))(jnp.asarray(S[1:])).sum())
     row = dict(iteration=it, interaction_s=interaction_s, model_cost_before=before,
                model_cost_after=after, trial_cost=lp.real_cost(S, A), trial_return=ret,
                trial_upright_at_end=up, wall_s=time.perf_counter() - t0, search_s=search_s,
                max_tip_m=float(np.max(lp.geom.l1 * np.cos(S[:, 1]) + lp.geom.l2 * np.cos(S[:, 1] + S[:, 2]))))
     history.append(row)
-    log(f"iteration {it}: model cost {before:.3f} -> {after:.3f}, trial cost {row['trial_cost']:.3f}, "
+    what = "same controller" if frozen else f"model cost {before:.3f} -> {after:.3f}"
+    log(f"iteration {it}: {what}, trial cost {row['trial_cost']:.3f}, "
         f"max tip {row['max_tip_m']:.2f} m, upright at end: {up}, interaction {interaction_s:.1f} s, "
         f"wall {row['wall_s']:.0f} s")
     if on_iteration is not None:
@@ -946,6 +976,12 @@ def run_loop(cfg: PILCOConfig, env, key: jax.Array, log: Callable[[str], None] =
                          iterations=cfg.model_refit_iterations)
       if cfg.lqr_model == "learned":
         lp.set_lqr(model, "learned")
+  if streak < cfg.stop_after_successes and best[1] is not None and best[1] is not ctrl:
+    # no streak completed: hand over the controller with the longest streak of
+    # upright trials, not the last one (it may just have failed, or be untried)
+    log(f"no {cfg.stop_after_successes} upright trials in a row; returning the controller "
+        f"of the longest streak ({best[0]})")
+    ctrl = best[1]
   if ctrl is None:
     ctrl = lp.params(swing)
   return dict(model=model, params=ctrl, history=history, interaction_s=interaction_s,
