@@ -220,6 +220,14 @@ def _assert_export_matches(run_dir, which):
   a_np = export.numpy_policy(export.load(path))(np.asarray(obs))
   assert a_np.shape == a_jax.shape and np.abs(a_jax).max() > 0.05
   np.testing.assert_allclose(a_np, a_jax, atol=1e-5)
+  # the ONNX model written from the same arrays, run by onnxruntime
+  import onnxruntime as ort
+  onnx_path = os.path.join(run_dir, "policy.onnx")
+  export.save_onnx(onnx_path, export.load(path))
+  sess = ort.InferenceSession(onnx_path, providers=["CPUExecutionProvider"])
+  a_onnx = sess.run(["action"], {"obs": np.asarray(obs, np.float32)})[0]
+  assert a_onnx.shape == a_jax.shape
+  np.testing.assert_allclose(a_onnx, a_jax, atol=1e-5)
 
 
 def test_numpy_export_gives_the_same_actions(tiny_run):

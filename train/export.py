@@ -12,10 +12,12 @@ is ``(loc, scale)`` of a tanh-squashed Gaussian; the deterministic action is
 ``train.policies`` keeps). Other algorithms export when their ``train.<algo>``
 module provides ``export_numpy(cfg, params) -> dict`` with the same keys.
 
-ONNX: not written. The converters that would apply here (``jax2onnx``,
-``tf2onnx`` via ``jax2tf``) pull in TensorFlow or are young; a NumPy MLP is
-portable to any runtime (C, microcontrollers, ONNX by hand) and is what this
-module guarantees.
+ONNX (``--onnx``, needs the ``onnx`` extra): the converters that would apply
+(``jax2onnx``, ``tf2onnx`` via ``jax2tf``) pull in TensorFlow or are young, so
+the graph is not converted from JAX but written from the exported arrays with
+the ``onnx`` package's own helpers (normalise, Gemm + activation per layer,
+the output rule): :func:`to_onnx`. Tested with ``onnxruntime`` against
+:func:`numpy_policy` and the JAX policy (1e-5).
 """
 
 from __future__ import annotations
@@ -120,10 +122,86 @@ def numpy_policy(exported: Dict[str, Any]):
   return act
 
 
-def export_run(run_dir: str, out: Optional[str] = None, checkpoint: str = "best") -> str:
+def to_onnx(exported: Dict[str, Any]):
+  """An ONNX model (input ``obs`` (N, obs_size) float32, output ``action``) computing
+  :func:`numpy_policy` of ``exported``, built with ``onnx.helper``."""
+  import onnx  # pylint: disable=g-import-not-at-top
+  from onnx import TensorProto, helper, numpy_helper  # pylint: disable=g-import-not-at-top
+  n = sum(1 for k in exported if k.startswith("W"))
+  act, rule, k = str(exported["activation"]), str(exported["output"]), int(exported["action_size"])
+  if act not in ACTIVATIONS:
+    raise ValueError(f"activation={act!r}: expected one of {', '.join(ACTIVATIONS)}")
+  f32 = lambda a: np.asarray(a, np.float32)
+  inits = [numpy_helper.from_array(f32(exported["obs_mean"]), "obs_mean"),
+           numpy_helper.from_array(f32(exported["obs_std"]), "obs_std")]
+  nodes = [helper.make_node("Sub", ["obs", "obs_mean"], ["c"]),
+           helper.make_node("Div", ["c", "obs_std"], ["h0"])]
+  h = "h0"
+  for i in range(n):
+    inits += [numpy_helper.from_array(f32(exported[f"W{i}"]), f"W{i}"),
+              numpy_helper.from_array(f32(exported[f"b{i}"]), f"b{i}")]
+    nodes.append(helper.make_node("Gemm", [h, f"W{i}", f"b{i}"], [f"z{i}"]))
+    h = f"z{i}"
+    if i < n - 1 and act != "identity":
+      if act == "swish":
+        nodes += [helper.make_node("Sigmoid", [h], [f"sig{i}"]),
+                  helper.make_node("Mul", [h, f"sig{i}"], [f"a{i}"])]
+      else:
+        nodes.append(helper.make_node({"relu": "Relu", "tanh": "Tanh"}[act], [h], [f"a{i}"]))
+      h = f"a{i}"
+  if rule == "tanh_loc":
+    inits += [numpy_helper.from_array(np.array([0], np.int64), "s0"),
+              numpy_helper.from_array(np.array([k], np.int64), "s1"),
+              numpy_helper.from_array(np.array([1], np.int64), "ax")]
+    nodes += [helper.make_node("Slice", [h, "s0", "s1", "ax"], ["loc"]),
+              helper.make_node("Tanh", ["loc"], ["action"])]
+  elif rule == "tanh":
+    nodes.append(helper.make_node("Tanh", [h], ["action"]))
+  elif rule == "argmax_bins":
+    inits += [numpy_helper.from_array(f32(exported["bins"]), "bins"),
+              numpy_helper.from_array(np.array([1], np.int64), "ax")]
+    nodes += [helper.make_node("ArgMax", [h], ["i"], axis=1, keepdims=0),
+              helper.make_node("Gather", ["bins", "i"], ["g"]),
+              helper.make_node("Unsqueeze", ["g", "ax"], ["action"])]
+  else:
+    raise ValueError(f"output={rule!r}: unknown output rule")
+  obs_size = int(np.asarray(exported["obs_mean"]).shape[0])
+  graph = helper.make_graph(
+      nodes, "policy", [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["N", obs_size])],
+      [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["N", None])], inits)
+  model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)],
+                            producer_name="train.export")
+  model.ir_version = min(model.ir_version, 9)  # readable by older runtimes too
+  onnx.checker.check_model(model)
+  return model
+
+
+def save_onnx(path: str, exported: Dict[str, Any]) -> str:
+  """Write :func:`to_onnx` of ``exported`` atomically."""
+  data = to_onnx(exported).SerializeToString()
+  d = os.path.dirname(os.path.abspath(path))
+  os.makedirs(d, exist_ok=True)
+  fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".onnx")
+  try:
+    with os.fdopen(fd, "wb") as f:
+      f.write(data)
+    from train.io import default_mode  # pylint: disable=g-import-not-at-top
+    os.chmod(tmp, default_mode())
+    os.replace(tmp, path)
+  except BaseException:
+    if os.path.exists(tmp):
+      os.remove(tmp)
+    raise
+  return path
+
+
+def export_run(run_dir: str, out: Optional[str] = None, checkpoint: str = "best",
+               onnx_out: Optional[str] = None) -> str:
   from train import evaluate as ev  # pylint: disable=g-import-not-at-top
   algo, cfg, env_name, _, params, step = ev.load_run(run_dir, checkpoint)
   arrays = export_params(algo, cfg, params)
+  if onnx_out:
+    save_onnx(onnx_out, arrays)
   arrays.update(env=env_name, algo=algo, checkpoint_step=step)
   return save(out or os.path.join(run_dir, "policy.npz"), arrays)
 
@@ -133,13 +211,25 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
   p.add_argument("run_dir")
   p.add_argument("--out", default=None, help="output .npz [default: RUN_DIR/policy.npz]")
   p.add_argument("--checkpoint", default="best", help="'best', 'last' or a step")
+  p.add_argument("--onnx", nargs="?", const="", default=None, metavar="PATH",
+                 help="also write an ONNX model [default PATH: beside the .npz, policy.onnx]; "
+                      "needs `pip install onnx` (the 'onnx' extra)")
   a = p.parse_args(argv)
+  onnx_out = None
+  if a.onnx is not None:
+    onnx_out = a.onnx or os.path.splitext(a.out or os.path.join(a.run_dir, "policy.npz"))[0] + ".onnx"
+    try:
+      import onnx  # noqa: F401  pylint: disable=g-import-not-at-top,unused-import
+    except ImportError:
+      print("python -m train.export: error: --onnx needs the onnx package: pip install -e '.[onnx]'",
+            file=sys.stderr)
+      return 2
   try:
-    path = export_run(a.run_dir, a.out, a.checkpoint)
+    path = export_run(a.run_dir, a.out, a.checkpoint, onnx_out)
   except (ValueError, FileNotFoundError) as e:
     print(f"python -m train.export: error: {e}", file=sys.stderr)
     return 2
-  print(f"wrote {path}")
+  print(f"wrote {path}" + (f" and {onnx_out}" if onnx_out else ""))
   return 0
 
 
