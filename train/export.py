@@ -72,15 +72,14 @@ def export_params(algo: str, cfg, params) -> Dict[str, Any]:
   return mod.export_numpy(cfg, params)
 
 
-def save(path: str, arrays: Dict[str, Any]) -> str:
-  """Write the ``.npz`` atomically."""
+def _write_atomic(path: str, suffix: str, write) -> str:
+  """``write(binary file)`` into a temp file beside ``path``, then rename: never a half file."""
   d = os.path.dirname(os.path.abspath(path))
   os.makedirs(d, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".npz")
-  os.close(fd)
+  fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=suffix)
   try:
-    with open(tmp, "wb") as f:
-      np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()})
+    with os.fdopen(fd, "wb") as f:
+      write(f)
     from train.io import default_mode  # pylint: disable=g-import-not-at-top
     os.chmod(tmp, default_mode())
     os.replace(tmp, path)
@@ -89,6 +88,11 @@ def save(path: str, arrays: Dict[str, Any]) -> str:
       os.remove(tmp)
     raise
   return path
+
+
+def save(path: str, arrays: Dict[str, Any]) -> str:
+  """Write the ``.npz`` atomically."""
+  return _write_atomic(path, ".npz", lambda f: np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()}))
 
 
 def load(path: str) -> Dict[str, Any]:
@@ -179,20 +183,7 @@ def to_onnx(exported: Dict[str, Any]):
 def save_onnx(path: str, exported: Dict[str, Any]) -> str:
   """Write :func:`to_onnx` of ``exported`` atomically."""
   data = to_onnx(exported).SerializeToString()
-  d = os.path.dirname(os.path.abspath(path))
-  os.makedirs(d, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".onnx")
-  try:
-    with os.fdopen(fd, "wb") as f:
-      f.write(data)
-    from train.io import default_mode  # pylint: disable=g-import-not-at-top
-    os.chmod(tmp, default_mode())
-    os.replace(tmp, path)
-  except BaseException:
-    if os.path.exists(tmp):
-      os.remove(tmp)
-    raise
-  return path
+  return _write_atomic(path, ".onnx", lambda f: f.write(data))
 
 
 def export_run(run_dir: str, out: Optional[str] = None, checkpoint: str = "best",
