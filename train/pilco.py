@@ -122,7 +122,7 @@ class PILCOConfig:
   track_scale: Tuple[float, ...] = dataclasses.field(default=(0.2, 0.2, 0.2, 1.0, 2.0, 3.0), metadata={"help": "state scales of the nearest-nominal-step metric on (x, θ1, θ2, ẋ, θ̇1, θ̇2)"})
   track_library: bool = dataclasses.field(default=False, metadata={"help": "also optimise nominals from the 8 hanging starts offset by ±start_noise_rad / 0 in (θ1, θ2) (warm-started by the main nominal) and track the nearest step of any of them"})
   track_temperature: float = dataclasses.field(default=0.0, metadata={"help": "0: track the nearest nominal step; > 0: blend every step's TVLQR action, weights softmax(-(d - d_min)/T) of the weighted squared distance d"})
-  track_window: int = dataclasses.field(default=2, metadata={"help": "search the nominal step only within ±track_window control steps of the time since the start (the controller counts its steps; past the nominal's end, all steps); -1: the nearest step of the whole nominal (time-free)"})
+  track_window: int = dataclasses.field(default=1, metadata={"help": "search the nominal step only within ±track_window control steps of the time since the start (the controller counts its steps; past the nominal's end, all steps); -1: the nearest step of the whole nominal (time-free)"})
   track_tail_steps: int = dataclasses.field(default=20, metadata={"help": "upright-rest steps (u = 0, LQR gain) appended to the nominal"})
   # --- the loop
   iterations: int = dataclasses.field(default=20, metadata={"help": "most collect → fit → improve iterations"})
