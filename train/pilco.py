@@ -412,8 +412,7 @@ def rollout_real(env, cfg: PILCOConfig, params: Dict, s0: jax.Array, n_steps: in
   def one(pol, s):
     st = env.reset_to(s[:3], s[3:])
 
-    def body(c, t):
-      st = c
+    def body(st, t):
       a = act(cfg, pol, obs_from_state(geom, jnp.concatenate([st.data.qpos, st.data.qvel])), t)
       st = env.step(st, a)
       return st, (jnp.concatenate([st.data.qpos, st.data.qvel]), a)
@@ -615,7 +614,12 @@ def tracking_params(cfg: PILCOConfig, step_fn: Callable, S: jax.Array, U: jax.Ar
   A, B = jax.jit(lambda S, U: to.linearise_along(step_fn, S, U))(S, U)
   Kt, _ = to.tvlqr(A, B, jnp.diag(jnp.asarray(cfg.lqr_q, jnp.float32)),
                    cfg.lqr_r * jnp.eye(1, dtype=jnp.float32), P)
-  n = cfg.track_tail_steps
+  return with_upright_tail(S, U, Kt, K, P, cfg.track_tail_steps)
+
+
+def with_upright_tail(S, U, Kt, K, P, n: int) -> Dict:
+  """Tracking params: the nominal plus ``n`` upright-rest rows (u = 0, LQR gain K), and each
+  row's step (``phase``) for the windowed lookup."""
   return {"S": jnp.concatenate([S, jnp.zeros((n, N_STATE), S.dtype)]),
           "U": jnp.concatenate([U, jnp.zeros((n, 1), U.dtype)]),
           "Kt": jnp.concatenate([Kt, jnp.broadcast_to(K, (n,) + K.shape)]), "K": K, "P": P,
@@ -833,11 +837,7 @@ class Loop:
     gains_fn, lib_fn = self._search[ck]
     Kt = gains_fn(model, S, U, self.lqr_P)
     n = cfg.track_tail_steps
-    K = self.lqr_K
-    main = {"S": jnp.concatenate([S, jnp.zeros((n, N_STATE), S.dtype)]),
-            "U": jnp.concatenate([U, jnp.zeros((n, 1), U.dtype)]),
-            "Kt": jnp.concatenate([Kt, jnp.broadcast_to(K, (n,) + K.shape)]), "K": K, "P": self.lqr_P,
-            "phase": jnp.arange(U.shape[0] + n, dtype=jnp.int32)}
+    main = with_upright_tail(S, U, Kt, self.lqr_K, self.lqr_P, n)
     if not (cfg.track_library and key is not None and cfg.traj_reopt_iterations > 0):
       return main
     Us, Ss, Ks = lib_fn(model, library_starts(cfg.start_noise_rad), U, self.lqr_P)
