@@ -77,6 +77,10 @@ class CartPoleConfig:
   """Constraint solver iterations (only used when the joint limit is simulated)."""
   ls_iterations: int = 1
   """Solver line-search iterations (only used when the joint limit is simulated)."""
+  observe_angles: bool = True
+  """Put the wrapped angles θ_i themselves in the observation (besides sin/cos).
+  False = sin/cos only, as DeepMind Control's cart-pole observes: a start hanging
+  at θ = π sits on the wrap, where θ flips between +π and −π."""
 
   def family(self) -> str:
     return MODELS[self.model][1]
@@ -117,8 +121,9 @@ class CartPoleConfig:
             f"> {reach:.3f}, or None to switch the angle rule off")
     if self.min_tip_height_m is not None and fam != "double":
       raise ValueError("min_tip_height_m: only the double cart-pole has a tip height rule")
-    if not isinstance(self.end_at_rail, bool):
-      raise ValueError(f"end_at_rail={self.end_at_rail!r}: expected True or False")
+    for name in ("end_at_rail", "observe_angles"):
+      if not isinstance(getattr(self, name), bool):
+        raise ValueError(f"{name}={getattr(self, name)!r}: expected True or False")
     return self
 
 
@@ -168,7 +173,8 @@ class CartPole(MjxEnv):
   double, ±1 (×10 = ±10 N) DMC.
 
   Observation (angles wrapped to (-π, π], 0 = upright):
-    single / DMC: ``[x, ẋ, θ, θ̇, sin θ, cos θ]``;
+    single: ``[x, ẋ, θ, θ̇, sin θ, cos θ]``; DMC: ``[x, ẋ, θ̇, sin θ, cos θ]``
+    (``observe_angles=False``, DeepMind Control's own observation);
     double: ``[x, ẋ, θ1, θ̇1, θ2, θ̇2, sin θ1, cos θ1, sin θ2, cos θ2, y]``
     with θ2 relative to link 1 and y the tip height above the hinge.
   """
@@ -237,7 +243,9 @@ class CartPole(MjxEnv):
     th = rw.wrap_angle(qpos[1:])
     parts = [qpos[:1], qvel[:1]]
     for i in range(th.shape[0]):
-      parts += [th[i:i + 1], qvel[1 + i:2 + i]]
+      if self.config.observe_angles:
+        parts.append(th[i:i + 1])
+      parts.append(qvel[1 + i:2 + i])
     parts += [jnp.stack([jnp.sin(t), jnp.cos(t)]) for t in th]
     if self.family == "double":
       parts.append(self.tip_height(qpos)[None])

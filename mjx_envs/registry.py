@@ -27,7 +27,9 @@ Each task has exactly one default config, here. Why each default:
   §2.4.3 thrower noise, rail as a joint limit. 15 s.
 * ``cartpole_swingup_dmc`` — DeepMind Control Suite's cartpole swing-up as
   it is there: ±1.8 m rail as a joint limit, smooth reward, 10 ms control
-  step, 1000-step episodes.
+  step, 1000-step episodes, and DMC's observation: sin/cos of the angle, not
+  the wrapped angle itself (the hanging start sits on the wrap at ±π, so that
+  input flipped sign from one episode to the next and on every turn).
 """
 
 from __future__ import annotations
@@ -57,7 +59,7 @@ _DEFAULTS: Dict[str, Callable[[], CartPoleConfig]] = {
     "cartpole_swingup_dmc": lambda: CartPoleConfig(
         model="cartpole_dmc", reward="dmc_smooth", init="dmc",
         physics_dt_s=0.01, n_substeps=1, episode_seconds=10.0,
-        end_at_rail=False, rail_limit_m=1.8),
+        end_at_rail=False, rail_limit_m=1.8, observe_angles=False),
 }
 
 

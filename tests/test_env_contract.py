@@ -87,6 +87,14 @@ def test_observation_size_is_derived_not_typed():
   s = single.reset_to(jnp.array([0.3, 1.0]), jnp.array([-0.5, 2.0]))
   np.testing.assert_allclose(
       s.obs, [0.3, -0.5, 1.0, 2.0, np.sin(1.0), np.cos(1.0)], rtol=1e-6, atol=1e-7)
+  # DMC observes as DeepMind Control does: sin/cos only, no wrapped angle (the
+  # hanging start sits on the ±π wrap); x, ẋ, θ̇, sin θ, cos θ
+  dmc = mjx_envs.make("cartpole_swingup_dmc")
+  assert dmc.observation_size == 5
+  s = dmc.reset_to(jnp.array([0.3, 3.1]), jnp.array([-0.5, 2.0]))
+  np.testing.assert_allclose(s.obs, [0.3, -0.5, 2.0, np.sin(3.1), np.cos(3.1)], rtol=1e-6, atol=1e-7)
+  with pytest.raises(ValueError, match="observe_angles"):
+    mjx_envs.make("cartpole_swingup_dmc", observe_angles=1)
 
 
 def test_control_step_is_n_substeps_of_physics():

@@ -254,3 +254,51 @@ def test_checkpoint_loads_from_a_relative_path(tmp_path, monkeypatch):
   _, path = evaluate.pick_checkpoint("run", "last")
   assert not os.path.isabs(path)
   np.testing.assert_array_equal(run_io.load_checkpoint(path)["w"], np.arange(3.0))
+
+
+def test_action_repeat_policy_holds_each_decision_like_brax_training():
+  """``with_action_repeat`` in train.evaluate's rollout = a hand-written loop that decides
+  on the observation after every ``k`` steps and sums the rewards in between (what
+  Brax's EpisodeWrapper does for ``action_repeat``)."""
+  import jax.numpy as jnp
+  import mjx_envs
+  env = mjx_envs.make("cartpole_swingup_dmc")
+  w = jnp.linspace(-1.0, 1.0, env.observation_size)
+  inner = lambda obs, key: (jnp.tanh(obs @ w + 0.3)[..., None], {})
+  assert policies.with_action_repeat(inner, 1, 1) is inner
+  k, decisions = 4, 12
+  pol = policies.with_action_repeat(inner, k, 1)
+  q0, v0 = jnp.array([0.1, 3.0]), jnp.array([0.0, 0.5])
+  out = evaluate._rollout_fn(env, pol, k * decisions)(q0[None], v0[None], jax.random.split(jax.random.PRNGKey(0), 1))
+  acts = np.asarray(out["action"][0, :, 0]).reshape(decisions, k)
+  rews = np.asarray(out["reward"][0]).reshape(decisions, k).sum(axis=1)
+  step = jax.jit(env.step)
+  s = env.reset_to(q0, v0)
+  for d in range(decisions):
+    a = inner(s.obs, None)[0]
+    r = 0.0
+    for _ in range(k):
+      s = step(s, a)
+      r += float(s.reward)
+    np.testing.assert_allclose(acts[d], float(a[0]), atol=1e-6)  # held for k steps
+    np.testing.assert_allclose(rews[d], r, rtol=1e-5, atol=1e-5)
+  assert len(set(np.round(acts[:, 0], 6))) > 3  # the decisions do change
+
+
+def test_sac_action_repeat_is_checked_and_exported(capsys):
+  with pytest.raises(SystemExit):
+    sac.main(["--action-repeat", "0"])
+  assert "action_repeat" in capsys.readouterr().err
+  from train import export
+  cfg = dataclasses.replace(sac.defaults_for("cartpole_swingup_dmc"), hidden=(8,))
+  assert cfg.action_repeat == 4  # the DMC default (train/defaults.py, BENCHMARKS.md)
+  import mjx_envs
+  from brax.training.agents.sac import networks as sac_nets
+  env = mjx_envs.make("cartpole_swingup_dmc")
+  nets = policies.sac_networks(cfg, env.observation_size, env.action_size)
+  pol_params = nets.policy_network.init(jax.random.PRNGKey(0))
+  from brax.training.acme import running_statistics
+  from brax.training.acme import specs
+  norm = running_statistics.init_state(specs.Array((env.observation_size,), np.dtype("float32")))
+  del sac_nets
+  assert export.export_params("sac", cfg, (norm, pol_params))["action_repeat"] == 4

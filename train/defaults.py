@@ -32,10 +32,15 @@ SAC = {
     "cartpole_swingup": dict(num_timesteps=300_000),
     "double_cartpole_balance": dict(num_timesteps=300_000),
     "double_cartpole_swingup": dict(num_timesteps=1_000_000),
-    # 300 k steps reached 760; 800 k: eval reward 840 at 553 k, 854 at 702 k, and 864 mean
-    # return over the 200-episode final evaluation (seed 0). It swings up against the
-    # +-1.8 m rail (DMC's walls are a joint limit that its reward does not penalise).
-    "cartpole_swingup_dmc": dict(num_timesteps=800_000),
+    # Each action held 4 control steps (40 ms decisions; gamma 0.99 per decision is
+    # 0.9975 per 10 ms step), 64x64 networks, replay starts after 2048 decisions (8192
+    # env steps). Seeds 0-3 (session 6, BENCHMARKS.md): first periodic eval >= 820 at
+    # 455-554 k env steps, 71 s on the quiet machine (seed 3); final evaluations 862
+    # (50 episodes). Before (128x128, every step a decision, 800 k): only 1 of 4
+    # seeds passed 820 by 650 k, at 2.4x the compute per env step. It swings up
+    # against the +-1.8 m rail (DMC's walls are a joint limit its reward ignores).
+    "cartpole_swingup_dmc": dict(num_timesteps=800_000, hidden=(64, 64), discounting=0.99,
+                                 action_repeat=4, min_replay_size=2048, num_evals=17),
 }
 
 # ---- issue 7: the report's other algorithms (measured in ALGORITHMS.md) ----

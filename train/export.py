@@ -4,7 +4,8 @@
 
 The ``.npz`` holds the observation normaliser (``obs_mean``, ``obs_std``),
 the MLP's kernels and biases (``W0, b0, W1, b1, ...``) and, as strings,
-the activation and the output rule, so that :func:`numpy_policy` (twenty
+the activation and the output rule (and ``action_repeat``: hold each action
+that many control steps, as the run was trained), so that :func:`numpy_policy` (twenty
 lines of NumPy, no JAX) reproduces the deterministic action of the JAX
 policy (tested to 1e-5). Brax's PPO and SAC policies are MLPs whose output
 is ``(loc, scale)`` of a tanh-squashed Gaussian; the deterministic action is
@@ -50,7 +51,10 @@ def brax_export(algo: str, cfg, params) -> Dict[str, Any]:
   layers = _dense_layers(pol)
   act_size = layers[-1][1].shape[0] // 2
   out = {"activation": "swish" if algo == "ppo" else "relu", "output": "tanh_loc",
-         "action_size": act_size}
+         "action_size": act_size,
+         # control steps each action is held for (1: act at every step); the
+         # exported function is one decision, the caller holds it that long
+         "action_repeat": int(getattr(cfg, "action_repeat", 1))}
   if getattr(cfg, "normalize_observations", True):
     out["obs_mean"] = np.asarray(norm.mean, np.float64)
     out["obs_std"] = np.asarray(norm.std, np.float64)

@@ -72,16 +72,51 @@ def restore_for(algo: str, raw: Any) -> Tuple:
   return getattr(algo_module(algo), "restore_params", restore_params)(raw)
 
 
+def with_action_repeat(policy: Callable, repeat: int, act_size: int) -> Callable:
+  """``policy`` choosing a new action every ``repeat`` control steps and holding it between.
+
+  This is the agent a run trained with Brax's ``action_repeat`` is: its training
+  and periodic-evaluation wrappers apply each action for ``repeat`` env steps
+  and show the policy only the observation after them. The result is a policy
+  with state (``step`` / ``init_carry``, see :func:`train.evaluate.policy_step`):
+  carry = (steps since the last decision modulo ``repeat``, the held action).
+  Called plainly (``policy(obs, key)``, no carry) it decides at every step.
+  """
+  if repeat == 1:
+    return policy
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+
+  def call(obs, key):
+    return policy(obs, key)
+
+  def step(obs, key, carry):
+    n, held = carry
+    a_new, extras = policy(obs, key)
+    a = jnp.where(n == 0, a_new, held)
+    return a, extras, ((n + 1) % repeat, a)
+
+  call.step = step
+  call.init_carry = (jnp.int32(0), jnp.zeros((act_size,), jnp.float32))
+  return call
+
+
 def make_policy(algo: str, cfg, obs_size: int, act_size: int, params: Tuple,
                 deterministic: bool = True) -> Callable:
-  """``policy(obs, key) -> (action, extras)`` for a run of ``algo``."""
+  """``policy(obs, key) -> (action, extras)`` for a run of ``algo``.
+
+  A config with ``action_repeat`` > 1 gives the policy with state that holds
+  each action that many control steps (:func:`with_action_repeat`).
+  """
+  repeat = int(getattr(cfg, "action_repeat", 1))
   if algo == "ppo":
     from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
     nets = ppo_networks(cfg, obs_size, act_size)
-    return ppo_nets.make_inference_fn(nets)(tuple(params[:2]), deterministic=deterministic)
+    pol = ppo_nets.make_inference_fn(nets)(tuple(params[:2]), deterministic=deterministic)
+    return with_action_repeat(pol, repeat, act_size)
   if algo == "sac":
     from brax.training.agents.sac import networks as sac_nets  # pylint: disable=g-import-not-at-top
     nets = sac_networks(cfg, obs_size, act_size)
-    return sac_nets.make_inference_fn(nets)(tuple(params[:2]), deterministic=deterministic)
+    pol = sac_nets.make_inference_fn(nets)(tuple(params[:2]), deterministic=deterministic)
+    return with_action_repeat(pol, repeat, act_size)
   mod = algo_module(algo)
   return mod.make_policy(cfg, obs_size, act_size, params, deterministic=deterministic)

@@ -42,7 +42,8 @@ class SACConfig:
   batch_size: int = dataclasses.field(default=256, metadata={"help": "transitions per gradient step"})
   grad_updates_per_step: int = dataclasses.field(default=8, metadata={"help": "gradient steps per batch of num_envs env steps"})
   learning_rate: float = dataclasses.field(default=1e-3, metadata={"help": "Adam learning rate (actor, critic, temperature)"})
-  discounting: float = dataclasses.field(default=0.99, metadata={"help": "discount factor per control step (0, 1]"})
+  discounting: float = dataclasses.field(default=0.99, metadata={"help": "discount factor per decision, i.e. per action_repeat control steps (0, 1]"})
+  action_repeat: int = dataclasses.field(default=1, metadata={"help": "control steps each action is held for (the policy decides every action_repeat steps; rewards in between are summed; env steps count every control step)"})
   reward_scaling: float = dataclasses.field(default=1.0, metadata={"help": "multiplier on rewards before learning"})
   tau: float = dataclasses.field(default=0.005, metadata={"help": "target-network Polyak rate (0, 1]"})
   min_replay_size: int = dataclasses.field(default=8192, metadata={"help": "transitions collected before learning starts"})
@@ -59,9 +60,9 @@ class SACConfig:
   def validate(self) -> "SACConfig":
     common.validate_common(self)
     c = self
-    for k in ("batch_size", "grad_updates_per_step"):
-      if getattr(c, k) < 1:
-        raise ValueError(f"{k}={getattr(c, k)}: expected >= 1")
+    for k in ("batch_size", "grad_updates_per_step", "action_repeat"):
+      if not (isinstance(getattr(c, k), int) and getattr(c, k) >= 1):
+        raise ValueError(f"{k}={getattr(c, k)!r}: expected an integer >= 1")
     if not 0 < c.tau <= 1:
       raise ValueError(f"tau={c.tau}: expected in (0, 1]")
     if not 0 <= c.min_replay_size < c.num_timesteps:
@@ -128,6 +129,7 @@ def train_sac(cfg: SACConfig, quiet: bool = False):
       min_replay_size=min(cfg.min_replay_size, max(0, steps_left - 1)),
       max_replay_size=cfg.max_replay_size,
       grad_updates_per_step=cfg.grad_updates_per_step,
+      action_repeat=cfg.action_repeat,
       network_factory=network_factory,
       progress_fn=progress,
       checkpoint_logdir=staging,
