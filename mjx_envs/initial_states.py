@@ -147,3 +147,91 @@ DOUBLE["swingup_mix3"] = MixSpec(
         "learner never held a near-upright start, which the broad box draws with "
         "p < 1 %; the catcher part trains the hold from the start.",
     parts=(DOUBLE["thrower"], _DOUBLE_BROAD, DOUBLE["catcher"]), weights=(0.4, 0.4, 0.2))
+
+
+# ---- issue 7: a reverse curriculum from time-reversed falls ---------------
+_FALL_BANKS: Dict[Tuple, "jax.Array"] = {}
+
+
+@dataclasses.dataclass(frozen=True)
+class ReversedFallSpec(InitSpec):
+  """Starts on the way *up*: states of passive falls from upright, velocities reversed.
+
+  Why: without friction the unforced cart-pole's equations are
+  time-reversible, so if a fall from near upright passes state ``(q, v)``
+  after ``t`` seconds, the exact motion from ``(q, -v)`` returns to near
+  upright in ``t`` seconds with the motor off. Drawing starts from such states
+  over ``t`` in ``[0, seconds]`` is a reverse curriculum (Florensa et al.
+  2017, "Reverse curriculum generation"): short ``t`` are balance starts, long
+  ``t`` are swing-up states at the upright energy. The coast itself does not
+  get there: the upright is unstable, so the reversal's small errors (joint
+  damping 0.05 N·m·s/rad, the Euler step, the perturbation) grow like
+  ``exp(λ t)`` on the way up (measured: 0.5 s back ends at tip 0.99 of 1.2 m,
+  1 s back below the hinge). So these are starts from which the upright is
+  *reachable with feedback*, the more so the smaller ``t``: the correction is
+  what the learner has to learn. Hanging starts are not in the bank: mix it
+  with them (``MixSpec``).
+
+  The bank is simulated once per process in native MuJoCo (the double
+  cart-pole's MJCF, 10 ms Euler steps, the slider limit on, no force):
+  ``n_falls`` falls from upright with ``θ1, θ2 ~ U(-perturb_rad, perturb_rad)``
+  and still, recorded every ``record_every`` physics steps, a fall's record
+  cut where the cart comes within 0.1 m of the rail (the stop would break
+  reversibility). Seeded, so the same for every process.
+  ``center``/``half``/``std`` are the bank's bounding box.
+  """
+
+  seconds: float = 3.0
+  n_falls: int = 512
+  perturb_rad: float = 0.05
+  record_every: int = 5
+  bank_seed: int = 0
+
+  def bank(self):
+    """The bank, ``(N, 6)`` float32 numpy array of starts ``(x, θ1, θ2, ẋ, θ̇1, θ̇2)``."""
+    key = (self.seconds, self.n_falls, self.perturb_rad, self.record_every, self.bank_seed)
+    if key not in _FALL_BANKS:
+      _FALL_BANKS[key] = _simulate_falls(*key)
+    return _FALL_BANKS[key]
+
+  def sample(self, key: jax.Array) -> jax.Array:
+    b = jnp.asarray(self.bank())
+    return b[jax.random.randint(key, (), 0, b.shape[0])]
+
+
+def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed):
+  import mujoco  # pylint: disable=g-import-not-at-top
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  from mjx_envs import registry  # pylint: disable=g-import-not-at-top
+  from mjx_envs.cartpole import load_mj_model  # pylint: disable=g-import-not-at-top
+  cfg = registry.default_config("double_cartpole_swingup")
+  m = load_mj_model(cfg)
+  d = mujoco.MjData(m)
+  rng = np.random.default_rng(seed)
+  rail = float(m.jnt_range[0, 1])
+  n_steps = int(round(seconds / m.opt.timestep))
+  rows = []
+  for _ in range(n_falls):
+    mujoco.mj_resetData(m, d)
+    d.qpos[1:3] = rng.uniform(-perturb_rad, perturb_rad, 2)
+    d.ctrl[:] = 0.0
+    for t in range(n_steps + 1):
+      if t % record_every == 0:
+        if abs(d.qpos[0]) > rail - 0.1:
+          break
+        th = np.arctan2(np.sin(d.qpos[1:3]), np.cos(d.qpos[1:3]))
+        rows.append([d.qpos[0], th[0], th[1], -d.qvel[0], -d.qvel[1], -d.qvel[2]])
+      mujoco.mj_step(m, d)
+  return np.asarray(rows, np.float32)
+
+
+DOUBLE["reversed_fall"] = ReversedFallSpec(
+    (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), (1.0, PI, PI, 4.0, 20.0, 40.0), (0.0,) * 6,
+    doc="Time-reversed passive falls from upright (0-3 s back): states that coast up "
+        "to near upright with the motor off (a reverse curriculum; see ReversedFallSpec).")
+DOUBLE["swingup_reverse_mix"] = MixSpec(
+    *_bounding(DOUBLE["reversed_fall"], DOUBLE["thrower"]), (0.0,) * 6,
+    doc="0.4 §2.4.3 thrower (hanging, the test's start), 0.6 'reversed_fall' (on the way "
+        "up at the upright energy: the balance and the approach are trained from the "
+        "first update).",
+    parts=(DOUBLE["thrower"], DOUBLE["reversed_fall"]), weights=(0.4, 0.6))

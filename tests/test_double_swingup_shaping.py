@@ -160,3 +160,37 @@ def test_energy_reward_stays_finite_for_diverging_speeds():
   terms = rw.double_swingup_energy_alive(s)
   assert all(np.isfinite(float(v)) for v in terms.values())
   assert float(terms["energy"]) == pytest.approx(-1.0)
+
+
+def test_reversed_fall_bank_is_a_fall_played_backwards():
+  """Each bank row is (q(t), -v(t)) of a passive fall from upright: stepping the
+  un-reversed row forward ``record_every`` native MuJoCo steps gives the next row
+  of the same fall, un-reversed (same integrator, so to float32 rounding)."""
+  import mujoco
+  from mjx_envs import registry
+  from mjx_envs.cartpole import load_mj_model
+  spec = inits.DOUBLE["reversed_fall"]
+  bank = spec.bank()
+  assert bank.dtype == np.float32 and bank.shape[1] == 6
+  assert spec.bank() is bank  # simulated once per process
+  # a fall starts near upright and still
+  assert np.all(np.abs(bank[0, 1:3]) <= spec.perturb_rad) and np.all(bank[0, 3:] == 0)
+  # ... and reaches far from it (the bank is not only balance starts)
+  tip = 0.6 * np.cos(bank[:, 1]) + 0.6 * np.cos(bank[:, 1] + bank[:, 2])
+  assert (tip < 0).mean() > 0.3 and (tip > 1.1).mean() > 0.01
+  m = load_mj_model(registry.default_config("double_cartpole_swingup"))
+  d = mujoco.MjData(m)
+  for k in (0, 7, 20):
+    d.qpos[:] = bank[k, :3]
+    d.qvel[:] = -bank[k, 3:]
+    for _ in range(spec.record_every):
+      mujoco.mj_step(m, d)
+    th = np.arctan2(np.sin(d.qpos[1:3]), np.cos(d.qpos[1:3]))
+    np.testing.assert_allclose(np.r_[d.qpos[0], th], bank[k + 1, :3], atol=2e-4)
+    np.testing.assert_allclose(-d.qvel, bank[k + 1, 3:], atol=2e-3, rtol=1e-4)
+  # the env draws starts from it (and from hanging in the mix)
+  env = mjx_envs.make("double_cartpole_swingup", init="swingup_reverse_mix")
+  x0 = np.asarray(jax.vmap(env._init.sample)(jax.random.split(jax.random.PRNGKey(0), 2000)))  # pylint: disable=protected-access
+  hanging = np.abs(np.abs(x0[:, 1]) - math.pi) < 0.11 + 1e-6
+  from_bank = (x0[:, None, :] == bank[None, :200, :]).all(-1).any(-1)
+  assert 0.3 < hanging.mean() < 0.6 and from_bank.sum() > 0
