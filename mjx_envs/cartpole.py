@@ -69,6 +69,9 @@ class CartPoleConfig:
   """Balance end rule: episode ends when |θ1| (wrapped) exceeds this; None = no rule."""
   min_tip_height_m: Optional[float] = None
   """Double balance end rule (Table 2): ends when the tip height y drops below; None = off."""
+  tip_rule_after_s: Optional[float] = None
+  """Apply the ``min_tip_height_m`` rule only once this much episode time has passed, s
+  (None: from the start). A swing-up trained with it must be up by then and stay up."""
   end_at_rail: bool = True
   """End the episode when |x| > rail_limit_m (else the slider's joint limit stops the cart)."""
   rail_limit_m: float = 1.0
@@ -121,6 +124,12 @@ class CartPoleConfig:
             f"> {reach:.3f}, or None to switch the angle rule off")
     if self.min_tip_height_m is not None and fam != "double":
       raise ValueError("min_tip_height_m: only the double cart-pole has a tip height rule")
+    if self.tip_rule_after_s is not None:
+      if self.min_tip_height_m is None:
+        raise ValueError("tip_rule_after_s: given without min_tip_height_m (the rule it delays)")
+      if not (isinstance(self.tip_rule_after_s, (int, float)) and 0 <= self.tip_rule_after_s < self.episode_seconds):
+        raise ValueError(f"tip_rule_after_s={self.tip_rule_after_s!r}: expected a number in "
+                         f"[0, episode_seconds={self.episode_seconds})")
     for name in ("end_at_rail", "observe_angles"):
       if not isinstance(getattr(self, name), bool):
         raise ValueError(f"{name}={getattr(self, name)!r}: expected True or False")
@@ -251,7 +260,7 @@ class CartPole(MjxEnv):
       parts.append(self.tip_height(qpos)[None])
     return jnp.concatenate(parts)
 
-  def _ends(self, s: rw.PoleState) -> Dict[str, jax.Array]:
+  def _ends(self, s: rw.PoleState, time_s) -> Dict[str, jax.Array]:
     c = self.config
     f = lambda b: b.astype(jnp.float32)
     ends = {}
@@ -260,16 +269,21 @@ class CartPole(MjxEnv):
     if c.angle_limit_rad is not None:
       ends["end/angle"] = f(jnp.abs(s.theta1) > c.angle_limit_rad)
     if c.min_tip_height_m is not None:
-      ends["end/tip_height"] = f(s.tip_height_m < c.min_tip_height_m)
+      low = s.tip_height_m < c.min_tip_height_m
+      if c.tip_rule_after_s is not None:
+        # Episode time = physics time since the reset (reset_to starts at 0; Brax's
+        # auto-reset restores the first state, time included).
+        low = low & (time_s >= c.tip_rule_after_s - 1e-6)
+      ends["end/tip_height"] = f(low)
     if self._goal_tip is not None:
       ends["end/goal"] = f(s.tip_height_m > self._goal_tip)
     return ends
 
-  def _evaluate(self, qpos, qvel, ctrl, nan):
+  def _evaluate(self, qpos, qvel, ctrl, nan, time_s):
     s = self.pole_state(qpos, qvel, ctrl)
     terms = self._reward_fn(s)
     reward = rw.combine(self.config.reward, terms)
-    ends = self._ends(s)
+    ends = self._ends(s, time_s)
     metrics = {f"reward/{k}": v for k, v in terms.items()}
     metrics.update(ends)
     metrics["end/nan"] = nan.astype(jnp.float32)
@@ -291,7 +305,7 @@ class CartPole(MjxEnv):
     data = self._data0.replace(qpos=qpos, qvel=qvel)
     data = mjx.forward(self.mjx_model, data)
     ctrl = jnp.zeros((1,), jnp.float32)
-    reward, done, metrics = self._evaluate(data.qpos, data.qvel, ctrl, jnp.bool_(False))
+    reward, done, metrics = self._evaluate(data.qpos, data.qvel, ctrl, jnp.bool_(False), data.time)
     del reward, done  # a start is not a transition
     zero = jnp.zeros((), jnp.float32)
     return State(data, self._obs(data.qpos, data.qvel), zero, zero, metrics, {})
@@ -325,7 +339,7 @@ class CartPole(MjxEnv):
     qpos = jnp.where(nan, safe(state.data.qpos), data.qpos)
     qvel = jnp.where(nan, safe(state.data.qvel), data.qvel)
     data = data.replace(qpos=qpos, qvel=qvel)
-    reward, done, metrics = self._evaluate(qpos, qvel, a, nan)
+    reward, done, metrics = self._evaluate(qpos, qvel, a, nan, data.time)
     reward = jnp.where(nan, 0.0, reward)
     # Keep keys that wrappers put into metrics (Brax's EvalWrapper adds one).
     metrics = {**state.metrics, **metrics}

@@ -296,3 +296,27 @@ def double_swingup_energy_alive(s: PoleState) -> Terms:
 
 
 DOUBLE["swingup_energy_alive"] = double_swingup_energy_alive
+
+
+def double_swingup_catch_alive(s: PoleState) -> Terms:
+  """Energy shaping with a dominant catch term, no spin penalty; every step in [1.09, 7.7].
+
+  ``swingup_smooth``'s terms with ``top`` weighted 3, plus ``energy`` (as in
+  ``swingup_energy_alive``) and 4.2 per step. Why: with ``swingup_still_alive``
+  and starts on the way up (``reversed_fall``), PPO learned to brake the links to
+  hanging still (measured, 10 M steps: ``top`` 1 of 300 steps, ``spin`` -22):
+  braking removed the spin penalty and the catch paid too little to be worth
+  learning. Here hanging still scores 4.2 - 1 (energy) and a swing on the
+  upright energy level about 4.5, while upright and still scores 7.7, so
+  catching is the one way up. Spinning faster than the upright energy allows is
+  penalised by the energy term itself, so the spin term is dropped.
+  """
+  t = double_swingup_smooth(s)
+  t["top"] = 3.0 * t["top"]
+  e = double_pole_energy(s)
+  t["energy"] = -0.5 * jnp.minimum(jnp.abs(e - DOUBLE_UPRIGHT_ENERGY_J) / DOUBLE_UPRIGHT_ENERGY_J, 2.0)
+  t["alive"] = 4.2 * jnp.ones_like(s.x)
+  return t
+
+
+DOUBLE["swingup_catch_alive"] = double_swingup_catch_alive

@@ -194,3 +194,42 @@ def test_reversed_fall_bank_is_a_fall_played_backwards():
   hanging = np.abs(np.abs(x0[:, 1]) - math.pi) < 0.11 + 1e-6
   from_bank = (x0[:, None, :] == bank[None, :200, :]).all(-1).any(-1)
   assert 0.3 < hanging.mean() < 0.6 and from_bank.sum() > 0
+
+
+def test_catch_reward_by_hand():
+  r = lambda **kw: float(rw.combine("swingup_catch_alive", rw.double_swingup_catch_alive(_state(**kw))))
+  t = lambda **kw: {k: float(v) for k, v in rw.double_swingup_catch_alive(_state(**kw)).items()}
+  assert "spin" not in t()
+  assert r() == pytest.approx(4.2 + 0.5 + 3.0)  # upright, still: the best step
+  assert r(th1=-math.pi) == pytest.approx(4.2 - 1.0, abs=1e-5)  # hanging still: energy 2 E_up short
+  # the worst step: rail, hanging, full force, far from the energy level
+  assert r(x=5.0, th1=-math.pi, w1=40.0, u=1.0) == pytest.approx(4.2 - 1.0 - 2.0 - 0.1 - 0.01, abs=1e-5)
+  moving = t(w1=3.0, w2=1.0)  # at the top, moving: 'top' is 3 x smooth's
+  assert moving["top"] == pytest.approx(3.0 * (0.5 + 0.5 * math.exp(-1.0)), rel=1e-5)
+  # swinging through hanging on the upright energy level scores less than holding upright
+  assert r(th1=-math.pi, w1=3.0) < r()
+  assert mjx_envs.make("double_cartpole_swingup", reward="swingup_catch_alive").config.reward == "swingup_catch_alive"
+
+
+def test_delayed_tip_rule_ends_only_after_its_time_and_restarts_with_the_episode():
+  """``tip_rule_after_s``: hanging (tip -1.2 m) is below the 1.02 m rule from the
+  start, but the episode ends only at the first control step at or after 0.5 s;
+  the auto-reset restores the start's physics time, so the next episode again
+  runs its first 0.5 s."""
+  env = mjx_envs.make("double_cartpole_swingup", init="swingup", min_tip_height_m=1.02,
+                      tip_rule_after_s=0.5)
+  n_free = int(round(0.5 / env.dt))  # 10 control steps of 50 ms
+  w = mjx_envs.wrap_for_training(env)
+  s = w.reset(jax.random.split(jax.random.PRNGKey(0), 2))
+  step = jax.jit(w.step)
+  dones = []
+  for _ in range(2 * n_free + 1):
+    s = step(s, jnp.zeros((2, 1)))
+    dones.append(np.asarray(s.done))
+  dones = np.stack(dones)[:, 0]
+  assert dones.tolist() == ([0.0] * (n_free - 1) + [1.0]) * 2 + [0.0]
+  assert float(s.metrics["end/tip_height"][0]) == 0.0
+  with pytest.raises(ValueError, match="tip_rule_after_s"):
+    mjx_envs.make("double_cartpole_swingup", tip_rule_after_s=1.0)  # no rule to delay
+  with pytest.raises(ValueError, match="tip_rule_after_s"):
+    mjx_envs.make("double_cartpole_swingup", min_tip_height_m=1.02, tip_rule_after_s=15.0)

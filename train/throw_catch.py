@@ -68,8 +68,10 @@ class ThrowCatchConfig:
   num_timesteps: int = dataclasses.field(default=2_000_000, metadata={"help": "thrower env steps (with the catcher in the loop)"})
   catcher_curriculum: str = dataclasses.field(default="balance_1,balance_2,balance_3", metadata={"help": "catcher's initial-state names in training order, comma-separated (Table 3 levels)"})
   train_rail_limit_m: Optional[float] = dataclasses.field(default=None, metadata={"help": "thrower's training env only: end the episode when |x| exceeds this, m (the rail as an end rule, as the balance tasks have it); None: the task's own rail. Evaluation always uses the task's own"})
+  train_hold_after_s: Optional[float] = dataclasses.field(default=None, metadata={"help": "double thrower's training env only: from this episode time on, s, the episode ends when the tip drops below train_min_tip_m (be up by then and stay up: the balance task's end rule, delayed for the swing-up); None: off. Evaluation always uses the task's own rules"})
+  train_min_tip_m: float = dataclasses.field(default=1.02, metadata={"help": "tip height for train_hold_after_s, m above the hinge (1.02 = the double balance task's rule, Table 2; max 1.2)"})
   catcher_run: Optional[str] = dataclasses.field(default=None, metadata={"help": "PPO balance run folder whose best checkpoint is the catcher (skips the curriculum); hidden sizes must match policy_hidden/value_hidden"})
-  thrower_init_run: Optional[str] = dataclasses.field(default=None, metadata={"help": "PPO run folder whose best checkpoint (normaliser, policy, value) starts the thrower (e.g. a balance run: the thrower starts as a balancer); its hidden sizes must match policy_hidden/value_hidden. None: fresh networks"})
+  thrower_init_run: Optional[str] = dataclasses.field(default=None, metadata={"help": "PPO or throw_catch run folder whose best checkpoint's (normaliser, policy, value) starts the thrower (e.g. a balance run: the thrower starts as a balancer; a throw_catch run: its thrower); its hidden sizes must match policy_hidden/value_hidden. None: fresh networks"})
   catcher_steps_per_level: int = dataclasses.field(default=300_000, metadata={"help": "catcher env steps per curriculum level"})
   handover_theta_rad: float = dataclasses.field(default=0.3, metadata={"help": "hand-over region: |θ_i| below this for every link, rad"})
   handover_omega_rad_s: float = dataclasses.field(default=1.8, metadata={"help": "hand-over region: |θ̇_i| below this for every link, rad/s"})
@@ -128,6 +130,11 @@ class ThrowCatchConfig:
       _check_ppo_run(c, field)
     if c.catcher_run is not None and not c.has_catcher():
       raise ValueError("catcher_run: given with catcher_curriculum='none'; drop one of them")
+    if c.train_hold_after_s is not None:
+      try:
+        training_env_config(c).validate()
+      except ValueError as e:
+        raise ValueError(f"train_hold_after_s / train_min_tip_m: {e}") from None
     if c.train_rail_limit_m is not None and not 0 < c.train_rail_limit_m <= 1.0:
       raise ValueError(f"train_rail_limit_m={c.train_rail_limit_m}: expected in (0, 1] m (inside the ±1 m rail) or None")
     for lvl in c.levels():
@@ -177,8 +184,9 @@ def _check_ppo_run(c, field: str) -> None:
     raise ValueError(f"{field}={run_dir!r}: not a run folder (no config.json)")
   with open(path) as f:
     saved = json.load(f)
-  if saved.get("algo") != "ppo":
-    raise ValueError(f"{field}={run_dir!r}: a {saved.get('algo')} run; expected a ppo run")
+  ok = ("ppo", "throw_catch") if field == "thrower_init_run" else ("ppo",)
+  if saved.get("algo") not in ok:
+    raise ValueError(f"{field}={run_dir!r}: a {saved.get('algo')} run; expected a {' or '.join(ok)} run")
   for k in ("policy_hidden", "value_hidden", "normalize_observations"):
     theirs, ours = saved["config"].get(k), getattr(c, k)
     if (list(theirs) if isinstance(theirs, (list, tuple)) else theirs) != (list(ours) if isinstance(ours, tuple) else ours):
@@ -277,12 +285,31 @@ def training_env(cfg: ThrowCatchConfig):
   Ending at the rail still shortens those episodes before the links spin up,
   and switches the constraint stage off (faster). Evaluation keeps the joint
   limit.
+
+  ``train_hold_after_s``: the double balance task's end rule (tip below
+  ``train_min_tip_m``), applied from that episode time on. Why (measured,
+  session 6): with no end rule, PPO from hanging and from ``reversed_fall``
+  starts learned to swing *through* the top again and again (upright 2 s of
+  every 15, from every start family, also from near-upright ones) and never to
+  hold; falling cost only the difference of two bounded rewards.
   """
   import mjx_envs  # pylint: disable=g-import-not-at-top
+  return mjx_envs.make(cfg.env, **_training_overrides(cfg))
+
+
+def _training_overrides(cfg):
   over = common.env_overrides(cfg)
   if cfg.train_rail_limit_m is not None:
     over.update(end_at_rail=True, rail_limit_m=float(cfg.train_rail_limit_m))
-  return mjx_envs.make(cfg.env, **over)
+  if cfg.train_hold_after_s is not None:
+    over.update(min_tip_height_m=float(cfg.train_min_tip_m), tip_rule_after_s=float(cfg.train_hold_after_s))
+  return over
+
+
+def training_env_config(cfg):
+  """The thrower's training env's config (no model build): see :func:`training_env`."""
+  import mjx_envs  # pylint: disable=g-import-not-at-top
+  return dataclasses.replace(mjx_envs.default_config(cfg.env), **_training_overrides(cfg))
 
 
 def _ppo_kwargs(cfg):
