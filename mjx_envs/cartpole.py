@@ -47,6 +47,7 @@ MODELS = {
 }
 _REWARDS = {"single": rw.SINGLE, "double": rw.DOUBLE, "dmc": rw.DMC}
 _INITS = {"single": inits.SINGLE, "double": inits.DOUBLE, "dmc": inits.DMC}
+_N_JOINTS = {"single": 2, "double": 3, "dmc": 2}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,6 +89,11 @@ class CartPoleConfig:
   def family(self) -> str:
     return MODELS[self.model][1]
 
+  def init_spec(self) -> inits.InitSpec:
+    """The start distribution ``init`` names (KeyError if unknown; ValueError for a bad file)."""
+    fam = self.family()
+    return inits.lookup(_INITS[fam], self.init, 2 * _N_JOINTS[fam])
+
   def validate(self) -> "CartPoleConfig":
     """Raise ValueError naming the field for any value out of range."""
     if self.model not in MODELS:
@@ -97,10 +103,12 @@ class CartPoleConfig:
       raise ValueError(
           f"reward={self.reward!r} is not a reward of model {self.model!r}; "
           f"valid: {sorted(_REWARDS[fam])}")
-    if self.init not in _INITS[fam]:
+    try:
+      spec = self.init_spec()
+    except KeyError:
       raise ValueError(
           f"init={self.init!r} is not an initial state of model {self.model!r}; "
-          f"valid: {sorted(_INITS[fam])}")
+          f"valid: {sorted(_INITS[fam])} or {inits.FILE_PREFIX}PATH.npy") from None
     for name in ("physics_dt_s", "episode_seconds", "rail_limit_m"):
       v = getattr(self, name)
       if not (isinstance(v, (int, float)) and v > 0):
@@ -115,7 +123,6 @@ class CartPoleConfig:
     if self.angle_limit_rad is not None:
       if not self.angle_limit_rad > 0:
         raise ValueError(f"angle_limit_rad={self.angle_limit_rad}: expected > 0 or None")
-      spec = _INITS[fam][self.init]
       reach = abs(spec.center[1]) + spec.max_abs_theta1()
       if reach >= self.angle_limit_rad:
         raise ValueError(
@@ -195,7 +202,7 @@ class CartPole(MjxEnv):
     self.mjx_model = mjx.put_model(self.mj_model)
     self._data0 = mjx.make_data(self.mjx_model)
     self._reward_fn = _REWARDS[self.family][config.reward]
-    self._init = _INITS[self.family][config.init]
+    self._init = config.init_spec()
     self.n_joints = self.mj_model.nq
     lo, hi = self.mj_model.actuator_ctrlrange[0]
     self._ctrl_mid, self._ctrl_half = float(lo + hi) / 2, float(hi - lo) / 2

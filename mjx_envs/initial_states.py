@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Dict, Tuple
+from typing import Dict, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 PI = math.pi
 
@@ -150,7 +151,8 @@ DOUBLE["swingup_mix3"] = MixSpec(
 
 
 # ---- issue 7: a reverse curriculum from time-reversed falls ---------------
-_FALL_BANKS: Dict[Tuple, "jax.Array"] = {}
+_FALL_BANKS: Dict[Tuple, Tuple[np.ndarray, np.ndarray]] = {}  # (states, tip heights)
+_FILTERED_BANKS: Dict[Tuple, np.ndarray] = {}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,13 +188,30 @@ class ReversedFallSpec(InitSpec):
   perturb_rad: float = 0.05
   record_every: int = 5
   bank_seed: int = 0
+  min_tip_m: Optional[float] = None
+  """Keep only states whose tip is at least this high above the hinge, m (None: all)."""
+  max_abs_x_m: Optional[float] = None
+  """Keep only states with the cart within this distance of the rail's centre, m (None: all)."""
 
   def bank(self):
     """The bank, ``(N, 6)`` float32 numpy array of starts ``(x, θ1, θ2, ẋ, θ̇1, θ̇2)``."""
     key = (self.seconds, self.n_falls, self.perturb_rad, self.record_every, self.bank_seed)
     if key not in _FALL_BANKS:
       _FALL_BANKS[key] = _simulate_falls(*key)
-    return _FALL_BANKS[key]
+    fkey = key + (self.min_tip_m, self.max_abs_x_m)
+    if fkey in _FILTERED_BANKS:
+      return _FILTERED_BANKS[fkey]
+    rows, tip = _FALL_BANKS[key]
+    keep = np.ones(len(rows), bool)
+    if self.min_tip_m is not None:
+      keep &= tip >= self.min_tip_m
+    if self.max_abs_x_m is not None:
+      keep &= np.abs(rows[:, 0]) <= self.max_abs_x_m
+    if not keep.any():
+      raise ValueError(f"ReversedFallSpec: no state passes min_tip_m={self.min_tip_m}, "
+                       f"max_abs_x_m={self.max_abs_x_m}")
+    _FILTERED_BANKS[fkey] = rows[keep]
+    return _FILTERED_BANKS[fkey]
 
   def sample(self, key: jax.Array) -> jax.Array:
     b = jnp.asarray(self.bank())
@@ -201,7 +220,6 @@ class ReversedFallSpec(InitSpec):
 
 def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed):
   import mujoco  # pylint: disable=g-import-not-at-top
-  import numpy as np  # pylint: disable=g-import-not-at-top
   from mjx_envs import registry  # pylint: disable=g-import-not-at-top
   from mjx_envs.cartpole import load_mj_model  # pylint: disable=g-import-not-at-top
   cfg = registry.default_config("double_cartpole_swingup")
@@ -209,8 +227,10 @@ def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed):
   d = mujoco.MjData(m)
   rng = np.random.default_rng(seed)
   rail = float(m.jnt_range[0, 1])
+  l1 = float(m.body("pole2").pos[2])
+  l2 = float(m.site("tip").pos[2])
   n_steps = int(round(seconds / m.opt.timestep))
-  rows = []
+  rows, tips = [], []
   for _ in range(n_falls):
     mujoco.mj_resetData(m, d)
     d.qpos[1:3] = rng.uniform(-perturb_rad, perturb_rad, 2)
@@ -221,8 +241,9 @@ def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed):
           break
         th = np.arctan2(np.sin(d.qpos[1:3]), np.cos(d.qpos[1:3]))
         rows.append([d.qpos[0], th[0], th[1], -d.qvel[0], -d.qvel[1], -d.qvel[2]])
+        tips.append(l1 * np.cos(d.qpos[1]) + l2 * np.cos(d.qpos[1] + d.qpos[2]))
       mujoco.mj_step(m, d)
-  return np.asarray(rows, np.float32)
+  return np.asarray(rows, np.float32), np.asarray(tips, np.float32)
 
 
 DOUBLE["reversed_fall"] = ReversedFallSpec(
@@ -235,3 +256,66 @@ DOUBLE["swingup_reverse_mix"] = MixSpec(
         "up at the upright energy: the balance and the approach are trained from the "
         "first update).",
     parts=(DOUBLE["thrower"], DOUBLE["reversed_fall"]), weights=(0.4, 0.6))
+
+# ---- issue 7: a catcher for the states a swing-up arrives in ---------------
+DOUBLE["arrival"] = ReversedFallSpec(
+    (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), (0.5, 0.8, 1.6, 4.0, 10.0, 20.0), (0.0,) * 6,
+    doc="The 'reversed_fall' states with the tip at least 1.08 m up (of 1.2) and the cart "
+        "within 0.5 m of the centre: poles arriving at the top with the upright energy, "
+        "what a catcher must take over from a thrower.",
+    min_tip_m=1.08, max_abs_x_m=0.5)
+DOUBLE["catch_mix"] = MixSpec(
+    *_bounding(DOUBLE["arrival"], DOUBLE["balance"]), (0.0,) * 6,
+    doc="0.7 'arrival' (poles coasting up into the top), 0.3 Table 3 double balance.",
+    parts=(DOUBLE["arrival"], DOUBLE["balance"]), weights=(0.7, 0.3))
+
+
+# ---- starts recorded elsewhere: a bank in a .npy file ----------------------
+FILE_PREFIX = "file:"
+_FILE_BANKS: Dict[str, np.ndarray] = {}
+
+
+@dataclasses.dataclass(frozen=True)
+class FileBankSpec(InitSpec):
+  """Starts drawn uniformly from the rows of a ``.npy`` array ``(N, 2 * n_joints)``
+  (the state order of this module: positions, then velocities; angles in rad,
+  0 = upright). Name it ``init="file:PATH"``. Why: to train a policy on states
+  another policy reaches (e.g. a catcher on what a thrower delivers at the top,
+  ``python -m train.throw_catch arrivals``), a data-driven start distribution.
+  ``center``/``half`` are the rows' bounding box."""
+
+  path: str = ""
+
+  def bank(self) -> np.ndarray:
+    return _FILE_BANKS[self.path]
+
+  def sample(self, key: jax.Array) -> jax.Array:
+    b = jnp.asarray(self.bank())
+    return b[jax.random.randint(key, (), 0, b.shape[0])]
+
+
+def lookup(table: Dict[str, InitSpec], name: str, n_state: int) -> InitSpec:
+  """The spec named ``name`` in ``table``, or a :class:`FileBankSpec` for ``file:PATH``.
+
+  Raises ValueError naming ``init`` for an unknown name or a bad file.
+  """
+  if not name.startswith(FILE_PREFIX):
+    if name not in table:
+      raise KeyError(name)
+    return table[name]
+  path = name[len(FILE_PREFIX):]
+  if path not in _FILE_BANKS:
+    try:
+      rows = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as e:
+      raise ValueError(f"init={name!r}: cannot read {path!r} as a .npy array ({e})") from None
+    if rows.ndim != 2 or rows.shape[1] != n_state or rows.shape[0] < 1:
+      raise ValueError(f"init={name!r}: expected an array of shape (N >= 1, {n_state}) "
+                       f"(positions then velocities), got {rows.shape}")
+    if not np.all(np.isfinite(rows)):
+      raise ValueError(f"init={name!r}: the array has non-finite values")
+    _FILE_BANKS[path] = rows.astype(np.float32)
+  rows = _FILE_BANKS[path]
+  lo, hi = rows.min(0), rows.max(0)
+  return FileBankSpec(tuple(float(v) for v in (lo + hi) / 2), tuple(float(v) for v in (hi - lo) / 2),
+                      (0.0,) * n_state, doc=f"{len(rows)} starts from {path}", path=path)

@@ -1,5 +1,6 @@
 """Issue 7 deliverable 5: the shaped double swing-up reward and the mixed start distribution."""
 
+import dataclasses
 import math
 
 import jax
@@ -196,6 +197,29 @@ def test_reversed_fall_bank_is_a_fall_played_backwards():
   assert 0.3 < hanging.mean() < 0.6 and from_bank.sum() > 0
 
 
+def test_arrival_bank_is_the_filtered_reversed_fall_bank():
+  """'arrival' keeps exactly the reversed-fall states with tip >= 1.08 m and |x| <= 0.5 m."""
+  full = inits.DOUBLE["reversed_fall"].bank()
+  spec = inits.DOUBLE["arrival"]
+  arr = spec.bank()
+  assert spec.bank() is arr
+  tip = lambda b: 0.6 * np.cos(b[:, 1]) + 0.6 * np.cos(b[:, 1] + b[:, 2])
+  keep = (tip(full) >= 1.08 - 1e-4) & (np.abs(full[:, 0]) <= 0.5)
+  assert abs(len(arr) - keep.sum()) <= 3  # float32 rounding of the tip at the threshold
+  assert np.all(tip(arr) >= 1.08 - 1e-4) and np.all(np.abs(arr[:, 0]) <= 0.5)
+  rows = {r.tobytes() for r in full}
+  assert all(r.tobytes() in rows for r in arr)  # a subset of the bank, rows unchanged
+  # states are moving (arriving), not only balance starts
+  assert np.percentile(np.abs(arr[:, 4]), 90) > 1.0
+  with pytest.raises(ValueError, match="min_tip_m"):
+    dataclasses.replace(spec, min_tip_m=1.5).bank()
+  # the catcher's mix draws from both parts
+  env = mjx_envs.make("double_cartpole_balance", init="catch_mix")
+  x0 = np.asarray(jax.vmap(env._init.sample)(jax.random.split(jax.random.PRNGKey(0), 1000)))  # pylint: disable=protected-access
+  small = np.all(np.abs(x0) <= 0.1 + 1e-6, axis=1)
+  assert 0.2 < small.mean() < 0.45
+
+
 def test_catch_reward_by_hand():
   r = lambda **kw: float(rw.combine("swingup_catch_alive", rw.double_swingup_catch_alive(_state(**kw))))
   t = lambda **kw: {k: float(v) for k, v in rw.double_swingup_catch_alive(_state(**kw)).items()}
@@ -233,3 +257,23 @@ def test_delayed_tip_rule_ends_only_after_its_time_and_restarts_with_the_episode
     mjx_envs.make("double_cartpole_swingup", tip_rule_after_s=1.0)  # no rule to delay
   with pytest.raises(ValueError, match="tip_rule_after_s"):
     mjx_envs.make("double_cartpole_swingup", min_tip_height_m=1.02, tip_rule_after_s=15.0)
+
+
+def test_file_bank_init_draws_the_rows_and_bad_files_name_init(tmp_path):
+  rows = np.array([[0.1, 0.2, -0.1, 0.0, 1.0, -2.0], [-0.2, 0.0, 0.3, 0.5, 0.0, 0.0]], np.float32)
+  path = str(tmp_path / "bank.npy")
+  np.save(path, rows)
+  env = mjx_envs.make("double_cartpole_balance", init=f"file:{path}")
+  x0 = np.asarray(jax.vmap(env._init.sample)(jax.random.split(jax.random.PRNGKey(0), 64)))  # pylint: disable=protected-access
+  hit = (x0[:, None, :] == rows[None]).all(-1)
+  assert hit.any(1).all() and hit.any(0).all()  # every draw is a row; both rows drawn
+  s = env.reset_to(jnp.asarray(rows[0, :3]), jnp.asarray(rows[0, 3:]))
+  np.testing.assert_allclose(np.asarray(s.data.qvel), rows[0, 3:])
+  np.save(str(tmp_path / "bad.npy"), rows[:, :4])
+  for bad, msg in ((str(tmp_path / "bad.npy"), r"shape \(N >= 1, 6\)"),
+                   (str(tmp_path / "missing.npy"), "cannot read")):
+    with pytest.raises(ValueError, match=msg) as e:
+      mjx_envs.make("double_cartpole_balance", init=f"file:{bad}")
+    assert "init=" in str(e.value)
+  with pytest.raises(ValueError, match="file:PATH"):
+    mjx_envs.make("double_cartpole_balance", init="nope")

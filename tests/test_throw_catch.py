@@ -30,6 +30,14 @@ def test_handover_rule_single_and_double_by_hand():
     if i is not None:
       r[i] = v
     rows.append(r)
+  rows_tip = np.array(rows)
+  rows_tip[:, 10] = [1.19, 1.19, 1.19, 1.19, 1.0]
+  np.testing.assert_array_equal(np.asarray(throw_catch.in_catch_region(jnp.asarray(rows_tip), 0.2, 1.5, 1.05)),
+                                [True, False, False, False, False])  # last: inside the box, tip too low
+  np.testing.assert_array_equal(np.asarray(throw_catch.in_catch_region(jnp.asarray(rows_tip), 9.0, 99.0, 1.05)),
+                                [True, True, True, True, False])  # a wide box: the tip rule alone
+  with pytest.raises(ValueError, match="min_tip_m"):
+    throw_catch.in_catch_region(obs, 0.3, 1.8, 1.0)
   np.testing.assert_array_equal(np.asarray(throw_catch.in_catch_region(jnp.asarray(rows), 0.2, 1.5)),
                                 [True, False, False, False, True])
 
@@ -60,6 +68,8 @@ def test_composite_plays_catcher_inside_and_thrower_outside():
     (["--catcher-curriculum", "balance_1,nope"], "catcher_curriculum"),
     (["--handover-theta-rad", "0"], "handover_theta_rad"),
     (["--hold-min-s", "99"], "hold_min_s"),
+    (["--handover-min-tip-m", "1.0"], "handover_min_tip_m"),  # single pole: no tip height
+    (["--env", "double_cartpole_swingup", "--handover-min-tip-m", "1.3"], "handover_min_tip_m"),
 ])
 def test_bad_values_fail_fast_with_the_field(argv, field, capsys):
   with pytest.raises(SystemExit):
@@ -225,3 +235,19 @@ def test_thrower_init_run_must_be_a_matching_ppo_run(tmp_path):
   (run / "config.json").write_text(json.dumps({"algo": "sac", "config": {}}))
   with pytest.raises(ValueError, match="expected a ppo run"):
     dataclasses.replace(base, thrower_init_run=str(run)).validate()
+
+
+def test_arrival_states_are_the_upward_tip_crossings_by_hand():
+  # 2 episodes, 4 steps; tip = 0.6 cos θ1 + 0.6 cos(θ1 + θ2); θ2 = 0 so tip = 1.2 cos θ1
+  th = np.array([[2.0, 0.6, 0.2, 0.5],    # crosses 1.08 (θ1 < 0.451) at step 2 only, down at 3
+                 [0.3, 0.2, 0.1, 0.6]])   # starts above: no upward crossing
+  q = np.zeros((2, 4, 3), np.float32)
+  q[..., 1] = th
+  q[0, :, 0] = [0.0, 0.1, 0.2, 0.3]
+  v = np.arange(2 * 4 * 3, dtype=np.float32).reshape(2, 4, 3)
+  alive = np.ones((2, 4), np.float32)
+  s = throw_catch.arrival_states(q, v, alive, 0.6, 0.6, 1.08, 0.8)
+  np.testing.assert_allclose(s, [[0.2, 0.2, 0.0, *v[0, 2]]], rtol=1e-6)
+  assert throw_catch.arrival_states(q, v, alive, 0.6, 0.6, 1.08, 0.15).shape == (0, 6)  # x = 0.2 > 0.15
+  alive[0, 2:] = 0
+  assert throw_catch.arrival_states(q, v, alive, 0.6, 0.6, 1.08, 0.8).shape == (0, 6)  # after the end

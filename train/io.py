@@ -55,6 +55,23 @@ def write_json(path: str, obj: Any) -> None:
     raise
 
 
+def write_npy(path: str, arr: np.ndarray) -> None:
+  """Write a .npy array atomically (temp file in the same folder, then rename)."""
+  d = os.path.dirname(os.path.abspath(path))
+  fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".npy")
+  try:
+    with os.fdopen(fd, "wb") as f:
+      np.save(f, np.asarray(arr), allow_pickle=False)
+      f.flush()
+      os.fsync(f.fileno())
+    os.chmod(tmp, default_mode())
+    os.replace(tmp, path)
+  except BaseException:
+    if os.path.exists(tmp):
+      os.unlink(tmp)
+    raise
+
+
 def append_jsonl(path: str, obj: Dict[str, Any]) -> None:
   """Append one line; a line is written whole with one write call."""
   line = json.dumps(_jsonable(obj), sort_keys=True) + "\n"

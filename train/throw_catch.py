@@ -43,6 +43,10 @@ episodes at ``|x| > M`` (see :func:`training_env`; evaluation keeps the
 task's own rail). ``python -m train.throw_catch hold-test RUN_DIR [--catcher
 BALANCE_RUN]`` runs the hold test on any run folder, on the task as
 registered, optionally composed with a separately trained catcher.
+``--handover-min-tip-m H`` (double) adds a tip-height condition to the
+region (with a wide θ/θ̇ box it is the whole rule): pair it with a catcher
+trained on ``--init catch_mix`` (poles coasting up into the top, see
+``mjx_envs.initial_states.DOUBLE["arrival"]``).
 """
 
 from __future__ import annotations
@@ -75,6 +79,7 @@ class ThrowCatchConfig:
   catcher_steps_per_level: int = dataclasses.field(default=300_000, metadata={"help": "catcher env steps per curriculum level"})
   handover_theta_rad: float = dataclasses.field(default=0.3, metadata={"help": "hand-over region: |θ_i| below this for every link, rad"})
   handover_omega_rad_s: float = dataclasses.field(default=1.8, metadata={"help": "hand-over region: |θ̇_i| below this for every link, rad/s"})
+  handover_min_tip_m: Optional[float] = dataclasses.field(default=None, metadata={"help": "double only: the region also needs the tip at least this high above the hinge, m (max 1.2; with a wide θ/θ̇ box this alone is the rule); None: off"})
   seed: int = dataclasses.field(default=0, metadata={"help": "PRNG seed (same seed, same run on CPU)"})
   num_envs: int = dataclasses.field(default=256, metadata={"help": "parallel envs in the training batch (both phases)"})
   num_evals: int = dataclasses.field(default=11, metadata={"help": "evaluations (and checkpoints) of the thrower phase, including the one at its step 0"})
@@ -148,6 +153,7 @@ class ThrowCatchConfig:
       raise ValueError(f"handover_theta_rad={c.handover_theta_rad}: expected > 0")
     if not c.handover_omega_rad_s > 0:
       raise ValueError(f"handover_omega_rad_s={c.handover_omega_rad_s}: expected > 0")
+    _check_min_tip(c.env, c.handover_min_tip_m)
     if c.unroll_length < 1 or c.batch_size < 1 or c.num_minibatches < 1 or c.num_updates_per_batch < 1:
       raise ValueError("unroll_length, batch_size, num_minibatches, num_updates_per_batch: expected >= 1")
     if (c.batch_size * c.num_minibatches) % c.num_envs:
@@ -198,17 +204,31 @@ def defaults_for(env: str) -> ThrowCatchConfig:
 
 
 # ---- the pure core: hand-over rule and composite policy -----------------
-def in_catch_region(obs, theta_rad: float, omega_rad_s: float):
+def _check_min_tip(env: str, min_tip_m) -> None:
+  if min_tip_m is None:
+    return
+  if not env.startswith("double"):
+    raise ValueError(f"handover_min_tip_m={min_tip_m}: only the double cart-pole observes a tip height")
+  if not (isinstance(min_tip_m, (int, float)) and 0 < min_tip_m < 1.2):
+    raise ValueError(f"handover_min_tip_m={min_tip_m!r}: expected a height in (0, 1.2) m")
+
+
+def in_catch_region(obs, theta_rad: float, omega_rad_s: float, min_tip_m: Optional[float] = None):
   """Hand-over rule on observations ``(..., O)`` -> bool ``(...)``.
 
   Observation layout (``mjx_envs.cartpole``): ``[x, ẋ, θ1, θ̇1, (θ2, θ̇2,) ...]``
-  with θ2 relative to link 1; single poles have 6 entries, doubles 11.
+  with θ2 relative to link 1; single poles have 6 entries, doubles 11, the
+  last the tip height (``min_tip_m``: also require it at least this high).
   """
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
   n_links = 2 if obs.shape[-1] == 11 else 1
   ok = jnp.ones(obs.shape[:-1], bool)
   for i in range(n_links):
     ok = ok & (jnp.abs(obs[..., 2 + 2 * i]) < theta_rad) & (jnp.abs(obs[..., 3 + 2 * i]) < omega_rad_s)
+  if min_tip_m is not None:
+    if n_links != 2:
+      raise ValueError("min_tip_m: only the double cart-pole observes a tip height")
+    ok = ok & (obs[..., 10] >= min_tip_m)
   return ok
 
 
@@ -240,7 +260,8 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
   def policy(obs, key):
     a_t, extras = thrower(obs, key)
     a_c, _ = catcher(obs, key)
-    use = in_catch_region(obs, cfg.handover_theta_rad, cfg.handover_omega_rad_s)
+    use = in_catch_region(obs, cfg.handover_theta_rad, cfg.handover_omega_rad_s,
+                          cfg.handover_min_tip_m)
     return jnp.where(use[..., None], a_c, a_t), {"catcher": use}
 
   return policy
@@ -265,7 +286,8 @@ def _make_handover_env(env, catcher_policy, cfg):
 
     def step(self, state, action):
       a_c, _ = catcher_policy(state.obs, jax.random.PRNGKey(0))
-      use = in_catch_region(state.obs, cfg.handover_theta_rad, cfg.handover_omega_rad_s)
+      use = in_catch_region(state.obs, cfg.handover_theta_rad, cfg.handover_omega_rad_s,
+                            cfg.handover_min_tip_m)
       return self.env.step(state, jnp.where(use[..., None], a_c, action))
 
   return HandOver(env)
@@ -508,6 +530,8 @@ def hold_test_main(argv) -> int:
   p.add_argument("--catcher-checkpoint", default="best")
   p.add_argument("--handover-theta-rad", type=float, default=0.2)
   p.add_argument("--handover-omega-rad-s", type=float, default=1.5)
+  p.add_argument("--handover-min-tip-m", type=float, default=None,
+                 help="double: the region also needs the tip this high, m (default: off)")
   p.add_argument("--out", default=None, help="JSON file for the result (default: RUN_DIR/hold_test.json)")
   a = p.parse_args(argv)
   if a.episodes < 1:
@@ -516,6 +540,10 @@ def hold_test_main(argv) -> int:
     p.error(f"--hold-min-s {a.hold_min_s}: expected in (0, --seconds {a.seconds}]")
   algo, cfg, env_name, _, params, step = ev.load_run(a.run_dir, a.checkpoint)
   env_name = a.env or env_name
+  try:
+    _check_min_tip(env_name, a.handover_min_tip_m)
+  except ValueError as e:
+    p.error(f"--handover-min-tip-m: {e}")
   try:
     env = mjx_envs.make(env_name, init=a.init)
   except ValueError as e:
@@ -530,11 +558,12 @@ def hold_test_main(argv) -> int:
     def policy(obs, key):  # pylint: disable=function-redefined
       a_t, _ = thrower(obs, key)
       a_c, _ = catcher(obs, key)
-      use = in_catch_region(obs, a.handover_theta_rad, a.handover_omega_rad_s)
+      use = in_catch_region(obs, a.handover_theta_rad, a.handover_omega_rad_s, a.handover_min_tip_m)
       return jnp.where(use[..., None], a_c, a_t), {}
 
     info.update(catcher=a.catcher, catcher_checkpoint_step=c_step,
-                handover_theta_rad=a.handover_theta_rad, handover_omega_rad_s=a.handover_omega_rad_s)
+                handover_theta_rad=a.handover_theta_rad, handover_omega_rad_s=a.handover_omega_rad_s,
+                handover_min_tip_m=a.handover_min_tip_m)
   r = hold_test_policy(env_name, {}, policy, episodes=a.episodes, init=a.init, seconds=a.seconds,
                        hold_min_s=a.hold_min_s, seed=a.seed)
   r.update(info)
@@ -546,10 +575,101 @@ def hold_test_main(argv) -> int:
   return 0
 
 
+def rollout_states(env, policy, x0, n_steps: int, key):
+  """Closed-loop episodes from starts ``x0 (B, 2n)``: ``(qpos, qvel, alive)``, each ``(B, T, ...)``
+  (after each control step; frozen after an episode ends)."""
+  import jax  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  n = env.n_joints
+
+  def one(x, k):
+    s = env.reset_to(x[:n], x[n:])
+
+    def body(c, kk):
+      s, alive = c
+      a, _ = policy(s.obs, kk)
+      s2 = env.step(s, jnp.clip(a, -1.0, 1.0))
+      s2 = jax.tree.map(lambda new, old: jnp.where(alive > 0, new, old), s2, s)
+      return (s2, alive * (1.0 - s2.done)), (s2.data.qpos, s2.data.qvel, alive)
+
+    _, out = jax.lax.scan(body, (s, jnp.float32(1.0)), jax.random.split(k, n_steps))
+    return out
+
+  out = jax.jit(jax.vmap(one))(jnp.asarray(x0), jax.random.split(key, x0.shape[0]))
+  return tuple(np.asarray(o) for o in out)
+
+
+def arrival_states(qpos, qvel, alive, l1: float, l2: float, min_tip_m: float, max_abs_x_m: float):
+  """States ``(K, 6)`` (x, θ1, θ2 wrapped, ẋ, θ̇1, θ̇2) at each step where the tip rises
+  through ``min_tip_m`` (below at t-1, at or above at t), the cart within ``max_abs_x_m``."""
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  tip = l1 * np.cos(qpos[..., 1]) + l2 * np.cos(qpos[..., 1] + qpos[..., 2])
+  up = (tip[:, 1:] >= min_tip_m) & (tip[:, :-1] < min_tip_m) & (alive[:, 1:] > 0)
+  up &= np.abs(qpos[:, 1:, 0]) <= max_abs_x_m
+  e, t = np.nonzero(up)
+  q, v = qpos[e, t + 1], qvel[e, t + 1]
+  th = np.arctan2(np.sin(q[:, 1:3]), np.cos(q[:, 1:3]))
+  return np.concatenate([q[:, :1], th, v], axis=1).astype(np.float32)
+
+
+def arrivals_main(argv) -> int:
+  """``python -m train.throw_catch arrivals RUN_DIR --out FILE.npy``: what a thrower delivers at the top."""
+  import argparse  # pylint: disable=g-import-not-at-top
+  import jax  # pylint: disable=g-import-not-at-top
+  import mjx_envs  # pylint: disable=g-import-not-at-top
+  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+  from train import io as run_io  # pylint: disable=g-import-not-at-top
+  from train import policies  # pylint: disable=g-import-not-at-top
+  p = argparse.ArgumentParser(
+      prog="python -m train.throw_catch arrivals",
+      description="Record the states in which a double swing-up run's policy brings the tip up "
+                  "through --min-tip-m (each pass of each episode, task as registered) into a .npy "
+                  "bank; train a catcher on them with `python -m train.ppo --env "
+                  "double_cartpole_balance --init file:FILE.npy`.")
+  p.add_argument("run_dir")
+  p.add_argument("--out", required=True, help=".npy file to write (atomically)")
+  p.add_argument("--episodes", type=int, default=512)
+  p.add_argument("--seconds", type=float, default=15.0)
+  p.add_argument("--init", default="swingup_noise")
+  p.add_argument("--min-tip-m", type=float, default=1.08, help="tip height a pass must rise through, m (max 1.2)")
+  p.add_argument("--max-abs-x-m", type=float, default=0.8, help="keep passes with the cart at most this far out, m")
+  p.add_argument("--seed", type=int, default=50_000)
+  p.add_argument("--checkpoint", default="best")
+  a = p.parse_args(argv)
+  if a.episodes < 1:
+    p.error(f"--episodes {a.episodes}: expected >= 1")
+  if not 0 < a.min_tip_m < 1.2:
+    p.error(f"--min-tip-m {a.min_tip_m}: expected in (0, 1.2)")
+  if not a.out.endswith(".npy"):
+    p.error(f"--out {a.out!r}: expected a .npy path")
+  algo, cfg, env_name, _, params, step = ev.load_run(a.run_dir, a.checkpoint)
+  if not env_name.startswith("double"):
+    p.error(f"{a.run_dir}: a {env_name} run; expected a double cart-pole run")
+  try:
+    env = mjx_envs.make(env_name, init=a.init)
+  except ValueError as e:
+    p.error(f"--init: {e}")
+  policy = policies.make_policy(algo, cfg, env.observation_size, env.action_size, params)
+  k0, k1 = jax.random.split(jax.random.PRNGKey(a.seed))
+  x0 = jax.vmap(env._init.sample)(jax.random.split(k0, a.episodes))  # pylint: disable=protected-access
+  q, v, alive = rollout_states(env, policy, x0, int(round(a.seconds / env.dt)), k1)
+  s = arrival_states(q, v, alive, env._l1, env._l2, a.min_tip_m, a.max_abs_x_m)  # pylint: disable=protected-access
+  if not len(s):
+    print(f"no pass through {a.min_tip_m} m in {a.episodes} episodes: nothing written", file=sys.stderr)
+    return 1
+  run_io.write_npy(a.out, s)
+  print(f"{len(s)} arrivals (tip up through {a.min_tip_m} m, |x| <= {a.max_abs_x_m} m) from "
+        f"{a.episodes} {a.init} episodes of {a.seconds:.0f} s, checkpoint {step:,}: {a.out}")
+  return 0
+
+
 def main(argv=None) -> int:
   argv = list(sys.argv[1:] if argv is None else argv)
   if argv[:1] == ["hold-test"]:
     return hold_test_main(argv[1:])
+  if argv[:1] == ["arrivals"]:
+    return arrivals_main(argv[1:])
   cfg = common.parse_cli(ThrowCatchConfig, defaults_for, argv, prog="python -m train.throw_catch",
                          description=__doc__.split("\n\n")[0])
   train_throw_catch(cfg)
