@@ -38,6 +38,14 @@ def test_handover_rule_single_and_double_by_hand():
                                 [True, True, True, True, False])  # a wide box: the tip rule alone
   with pytest.raises(ValueError, match="min_tip_m"):
     throw_catch.in_catch_region(obs, 0.3, 1.8, 1.0)
+  # per-link limits (link 1, link 2): row 1 has θ2 = 0.25, row 2 θ̇2 = 1.6, row 3 θ̇1 = -1.6
+  np.testing.assert_array_equal(np.asarray(throw_catch.in_catch_region(jnp.asarray(rows), (0.2, 0.3), (1.5, 2.0))),
+                                [True, True, True, False, True])
+  with pytest.raises(ValueError, match="one per link"):
+    throw_catch.in_catch_region(obs, (0.2, 0.3), 1.5)
+  cfg = throw_catch.ThrowCatchConfig(env="double_cartpole_swingup", handover_omega2_rad_s=2.0)
+  assert throw_catch.handover_limits(cfg) == ((0.3, 0.3), (1.8, 2.0))
+  assert throw_catch.handover_limits(throw_catch.ThrowCatchConfig()) == (0.3, 1.8)
   np.testing.assert_array_equal(np.asarray(throw_catch.in_catch_region(jnp.asarray(rows), 0.2, 1.5)),
                                 [True, False, False, False, True])
 
@@ -70,6 +78,7 @@ def test_composite_plays_catcher_inside_and_thrower_outside():
     (["--hold-min-s", "99"], "hold_min_s"),
     (["--handover-min-tip-m", "1.0"], "handover_min_tip_m"),  # single pole: no tip height
     (["--env", "double_cartpole_swingup", "--handover-min-tip-m", "1.3"], "handover_min_tip_m"),
+    (["--handover-omega2-rad-s", "2.0"], "handover_omega2_rad_s"),  # single pole: no link 2
 ])
 def test_bad_values_fail_fast_with_the_field(argv, field, capsys):
   with pytest.raises(SystemExit):

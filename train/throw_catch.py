@@ -79,6 +79,8 @@ class ThrowCatchConfig:
   catcher_steps_per_level: int = dataclasses.field(default=300_000, metadata={"help": "catcher env steps per curriculum level"})
   handover_theta_rad: float = dataclasses.field(default=0.3, metadata={"help": "hand-over region: |θ_i| below this for every link, rad"})
   handover_omega_rad_s: float = dataclasses.field(default=1.8, metadata={"help": "hand-over region: |θ̇_i| below this for every link, rad/s"})
+  handover_theta2_rad: Optional[float] = dataclasses.field(default=None, metadata={"help": "double only: link 2's |θ2| limit, rad (None: handover_theta_rad for both links)"})
+  handover_omega2_rad_s: Optional[float] = dataclasses.field(default=None, metadata={"help": "double only: link 2's |θ̇2| limit, rad/s (None: handover_omega_rad_s for both links)"})
   handover_min_tip_m: Optional[float] = dataclasses.field(default=None, metadata={"help": "double only: the region also needs the tip at least this high above the hinge, m (max 1.2; with a wide θ/θ̇ box this alone is the rule); None: off"})
   seed: int = dataclasses.field(default=0, metadata={"help": "PRNG seed (same seed, same run on CPU)"})
   num_envs: int = dataclasses.field(default=256, metadata={"help": "parallel envs in the training batch (both phases)"})
@@ -154,6 +156,12 @@ class ThrowCatchConfig:
     if not c.handover_omega_rad_s > 0:
       raise ValueError(f"handover_omega_rad_s={c.handover_omega_rad_s}: expected > 0")
     _check_min_tip(c.env, c.handover_min_tip_m)
+    for k in ("handover_theta2_rad", "handover_omega2_rad_s"):
+      v = getattr(c, k)
+      if v is not None and not c.env.startswith("double"):
+        raise ValueError(f"{k}={v}: only the double cart-pole has a link 2")
+      if v is not None and not v > 0:
+        raise ValueError(f"{k}={v}: expected > 0 or None")
     if c.unroll_length < 1 or c.batch_size < 1 or c.num_minibatches < 1 or c.num_updates_per_batch < 1:
       raise ValueError("unroll_length, batch_size, num_minibatches, num_updates_per_batch: expected >= 1")
     if (c.batch_size * c.num_minibatches) % c.num_envs:
@@ -213,23 +221,37 @@ def _check_min_tip(env: str, min_tip_m) -> None:
     raise ValueError(f"handover_min_tip_m={min_tip_m!r}: expected a height in (0, 1.2) m")
 
 
-def in_catch_region(obs, theta_rad: float, omega_rad_s: float, min_tip_m: Optional[float] = None):
+def in_catch_region(obs, theta_rad, omega_rad_s, min_tip_m: Optional[float] = None):
   """Hand-over rule on observations ``(..., O)`` -> bool ``(...)``.
 
   Observation layout (``mjx_envs.cartpole``): ``[x, ẋ, θ1, θ̇1, (θ2, θ̇2,) ...]``
   with θ2 relative to link 1; single poles have 6 entries, doubles 11, the
   last the tip height (``min_tip_m``: also require it at least this high).
+  ``theta_rad``/``omega_rad_s``: one limit for every link, or a pair (link 1, link 2).
   """
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
   n_links = 2 if obs.shape[-1] == 11 else 1
+  per = lambda v: tuple(v) if isinstance(v, (tuple, list)) else (v,) * n_links
+  th, om = per(theta_rad), per(omega_rad_s)
+  if len(th) != n_links or len(om) != n_links:
+    raise ValueError(f"theta_rad/omega_rad_s: expected one value or {n_links} (one per link)")
   ok = jnp.ones(obs.shape[:-1], bool)
   for i in range(n_links):
-    ok = ok & (jnp.abs(obs[..., 2 + 2 * i]) < theta_rad) & (jnp.abs(obs[..., 3 + 2 * i]) < omega_rad_s)
+    ok = ok & (jnp.abs(obs[..., 2 + 2 * i]) < th[i]) & (jnp.abs(obs[..., 3 + 2 * i]) < om[i])
   if min_tip_m is not None:
     if n_links != 2:
       raise ValueError("min_tip_m: only the double cart-pole observes a tip height")
     ok = ok & (obs[..., 10] >= min_tip_m)
   return ok
+
+
+def handover_limits(cfg):
+  """(θ limits, θ̇ limits) of the region: a float for every link, or (link 1, link 2)."""
+  t2, w2 = getattr(cfg, "handover_theta2_rad", None), getattr(cfg, "handover_omega2_rad_s", None)
+  if t2 is None and w2 is None:
+    return cfg.handover_theta_rad, cfg.handover_omega_rad_s
+  return ((cfg.handover_theta_rad, cfg.handover_theta_rad if t2 is None else t2),
+          (cfg.handover_omega_rad_s, cfg.handover_omega_rad_s if w2 is None else w2))
 
 
 def _ppo_policy(cfg, obs_size, act_size, norm, pol, deterministic):
@@ -260,8 +282,7 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
   def policy(obs, key):
     a_t, extras = thrower(obs, key)
     a_c, _ = catcher(obs, key)
-    use = in_catch_region(obs, cfg.handover_theta_rad, cfg.handover_omega_rad_s,
-                          cfg.handover_min_tip_m)
+    use = in_catch_region(obs, *handover_limits(cfg), cfg.handover_min_tip_m)
     return jnp.where(use[..., None], a_c, a_t), {"catcher": use}
 
   return policy
@@ -286,8 +307,7 @@ def _make_handover_env(env, catcher_policy, cfg):
 
     def step(self, state, action):
       a_c, _ = catcher_policy(state.obs, jax.random.PRNGKey(0))
-      use = in_catch_region(state.obs, cfg.handover_theta_rad, cfg.handover_omega_rad_s,
-                            cfg.handover_min_tip_m)
+      use = in_catch_region(state.obs, *handover_limits(cfg), cfg.handover_min_tip_m)
       return self.env.step(state, jnp.where(use[..., None], a_c, action))
 
   return HandOver(env)
@@ -530,6 +550,8 @@ def hold_test_main(argv) -> int:
   p.add_argument("--catcher-checkpoint", default="best")
   p.add_argument("--handover-theta-rad", type=float, default=0.2)
   p.add_argument("--handover-omega-rad-s", type=float, default=1.5)
+  p.add_argument("--handover-theta2-rad", type=float, default=None, help="double: link 2's |θ2| limit (default: as link 1)")
+  p.add_argument("--handover-omega2-rad-s", type=float, default=None, help="double: link 2's |θ̇2| limit (default: as link 1)")
   p.add_argument("--handover-min-tip-m", type=float, default=None,
                  help="double: the region also needs the tip this high, m (default: off)")
   p.add_argument("--out", default=None, help="JSON file for the result (default: RUN_DIR/hold_test.json)")
@@ -558,11 +580,12 @@ def hold_test_main(argv) -> int:
     def policy(obs, key):  # pylint: disable=function-redefined
       a_t, _ = thrower(obs, key)
       a_c, _ = catcher(obs, key)
-      use = in_catch_region(obs, a.handover_theta_rad, a.handover_omega_rad_s, a.handover_min_tip_m)
+      use = in_catch_region(obs, *handover_limits(a), a.handover_min_tip_m)
       return jnp.where(use[..., None], a_c, a_t), {}
 
     info.update(catcher=a.catcher, catcher_checkpoint_step=c_step,
                 handover_theta_rad=a.handover_theta_rad, handover_omega_rad_s=a.handover_omega_rad_s,
+                handover_theta2_rad=a.handover_theta2_rad, handover_omega2_rad_s=a.handover_omega2_rad_s,
                 handover_min_tip_m=a.handover_min_tip_m)
   r = hold_test_policy(env_name, {}, policy, episodes=a.episodes, init=a.init, seconds=a.seconds,
                        hold_min_s=a.hold_min_s, seed=a.seed)
