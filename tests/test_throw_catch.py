@@ -260,3 +260,14 @@ def test_arrival_states_are_the_upward_tip_crossings_by_hand():
   assert throw_catch.arrival_states(q, v, alive, 0.6, 0.6, 1.08, 0.15).shape == (0, 6)  # x = 0.2 > 0.15
   alive[0, 2:] = 0
   assert throw_catch.arrival_states(q, v, alive, 0.6, 0.6, 1.08, 0.8).shape == (0, 6)  # after the end
+
+
+@pytest.mark.parametrize("argv,msg", [
+    (["RUN", "--out", "bank.txt"], "expected a .npy path"),
+    (["RUN", "--out", "b.npy", "--min-tip-m", "1.3"], "--min-tip-m"),
+    (["RUN", "--out", "b.npy", "--episodes", "0"], "--episodes"),
+])
+def test_arrivals_cli_checks_before_loading(argv, msg, capsys):
+  with pytest.raises(SystemExit):
+    throw_catch.main(["arrivals", *argv])
+  assert msg in capsys.readouterr().err

@@ -171,6 +171,12 @@ def test_atomic_json_leaves_no_half_file(tmp_path):
     run_io.write_json(str(p), {"a": object()})
   assert json.load(open(p)) == {"a": 1}
   assert os.listdir(tmp_path) == ["x.json"]
+  q = tmp_path / "x.npy"
+  run_io.write_npy(str(q), np.arange(3.0))
+  with pytest.raises(ValueError):
+    run_io.write_npy(str(q), np.array([{"a": 1}], dtype=object))  # object arrays are refused
+  np.testing.assert_array_equal(np.load(q), [0.0, 1.0, 2.0])
+  assert sorted(os.listdir(tmp_path)) == ["x.json", "x.npy"]
 
 
 def test_same_command_runs_on_two_devices(tmp_path):

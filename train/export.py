@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
 from typing import Any, Dict, Optional, Sequence
 
 import numpy as np
@@ -78,20 +77,8 @@ def export_params(algo: str, cfg, params) -> Dict[str, Any]:
 
 def _write_atomic(path: str, suffix: str, write) -> str:
   """``write(binary file)`` into a temp file beside ``path``, then rename: never a half file."""
-  d = os.path.dirname(os.path.abspath(path))
-  os.makedirs(d, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=suffix)
-  try:
-    with os.fdopen(fd, "wb") as f:
-      write(f)
-    from train.io import default_mode  # pylint: disable=g-import-not-at-top
-    os.chmod(tmp, default_mode())
-    os.replace(tmp, path)
-  except BaseException:
-    if os.path.exists(tmp):
-      os.remove(tmp)
-    raise
-  return path
+  from train.io import write_atomic  # pylint: disable=g-import-not-at-top
+  return write_atomic(path, suffix, write)
 
 
 def save(path: str, arrays: Dict[str, Any]) -> str:

@@ -38,13 +38,14 @@ def default_mode() -> int:
   return 0o666 & ~um
 
 
-def write_json(path: str, obj: Any) -> None:
-  """Write JSON atomically (temp file in the same folder, then rename)."""
+def write_atomic(path: str, suffix: str, write, binary: bool = True) -> str:
+  """``write(file)`` into a temp file beside ``path``, fsync, then rename: never a half file."""
   d = os.path.dirname(os.path.abspath(path))
-  fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".json")
+  os.makedirs(d, exist_ok=True)
+  fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=suffix)
   try:
-    with os.fdopen(fd, "w") as f:
-      json.dump(_jsonable(obj), f, indent=2, sort_keys=True)
+    with os.fdopen(fd, "wb" if binary else "w") as f:
+      write(f)
       f.flush()
       os.fsync(f.fileno())
     os.chmod(tmp, default_mode())
@@ -53,23 +54,17 @@ def write_json(path: str, obj: Any) -> None:
     if os.path.exists(tmp):
       os.unlink(tmp)
     raise
+  return path
+
+
+def write_json(path: str, obj: Any) -> None:
+  """Write JSON atomically (temp file in the same folder, then rename)."""
+  write_atomic(path, ".json", lambda f: json.dump(_jsonable(obj), f, indent=2, sort_keys=True), binary=False)
 
 
 def write_npy(path: str, arr: np.ndarray) -> None:
   """Write a .npy array atomically (temp file in the same folder, then rename)."""
-  d = os.path.dirname(os.path.abspath(path))
-  fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".npy")
-  try:
-    with os.fdopen(fd, "wb") as f:
-      np.save(f, np.asarray(arr), allow_pickle=False)
-      f.flush()
-      os.fsync(f.fileno())
-    os.chmod(tmp, default_mode())
-    os.replace(tmp, path)
-  except BaseException:
-    if os.path.exists(tmp):
-      os.unlink(tmp)
-    raise
+  write_atomic(path, ".npy", lambda f: np.save(f, np.asarray(arr), allow_pickle=False))
 
 
 def append_jsonl(path: str, obj: Dict[str, Any]) -> None:

@@ -17,25 +17,11 @@ import mjx_envs
 from mjx_envs import initial_states as inits
 from train import evaluate as ev
 from train import policies
+from train import throw_catch
 
 
 def roll(env, pol, x0, n_steps, key):
-  n = env.n_joints
-
-  def one(x, k):
-    s = env.reset_to(x[:n], x[n:])
-
-    def body(c, kk):
-      s, alive = c
-      a, _ = pol(s.obs, kk)
-      s2 = env.step(s, jnp.clip(a, -1, 1))
-      s2 = jax.tree.map(lambda new, old: jnp.where(alive, new, old), s2, s)
-      return (s2, alive * (1 - s2.done)), (s2.data.qpos, s2.data.qvel, alive)
-
-    _, out = jax.lax.scan(body, (s, jnp.float32(1)), jax.random.split(k, n_steps))
-    return out
-
-  return [np.asarray(o) for o in jax.jit(jax.vmap(one))(x0, jax.random.split(key, len(x0)))]
+  return throw_catch.rollout_states(env, pol, x0, n_steps, key)
 
 
 thr, cat = sys.argv[1], sys.argv[2]
