@@ -250,6 +250,12 @@ DOUBLE["reversed_fall"] = ReversedFallSpec(
     (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), (1.0, PI, PI, 4.0, 20.0, 40.0), (0.0,) * 6,
     doc="Time-reversed passive falls from upright (0-3 s back): states that coast up "
         "to near upright with the motor off (a reverse curriculum; see ReversedFallSpec).")
+for _t in (1.0, 2.0):
+  DOUBLE[f"reversed_fall_{_t:.0f}s"] = ReversedFallSpec(
+      (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), (1.0, PI, PI, 4.0, 20.0, 40.0), (0.0,) * 6,
+      doc=f"'reversed_fall' cut at {_t:.0f} s back (the falls' first {_t:.0f} s): an earlier "
+          "stage of the reverse curriculum (train stage by stage with --thrower-init-run).",
+      seconds=_t)
 DOUBLE["swingup_reverse_mix"] = MixSpec(
     *_bounding(DOUBLE["reversed_fall"], DOUBLE["thrower"]), (0.0,) * 6,
     doc="0.4 §2.4.3 thrower (hanging, the test's start), 0.6 'reversed_fall' (on the way "

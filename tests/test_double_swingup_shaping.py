@@ -209,6 +209,9 @@ def test_arrival_bank_is_the_filtered_reversed_fall_bank():
   assert np.all(tip(arr) >= 1.08 - 1e-4) and np.all(np.abs(arr[:, 0]) <= 0.5)
   rows = {r.tobytes() for r in full}
   assert all(r.tobytes() in rows for r in arr)  # a subset of the bank, rows unchanged
+  # the earlier curriculum stages are the same falls, cut sooner
+  one = inits.DOUBLE["reversed_fall_1s"].bank()
+  assert 0.25 < len(one) / len(full) < 0.45 and all(r.tobytes() in rows for r in one[::50])
   # states are moving (arriving), not only balance starts
   assert np.percentile(np.abs(arr[:, 4]), 90) > 1.0
   with pytest.raises(ValueError, match="min_tip_m"):
