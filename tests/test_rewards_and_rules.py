@@ -257,6 +257,18 @@ def test_initial_states_inside_their_bounds(fam, name):
   assert np.all(x[:, noisy].std(0) > 0), "a noisy coordinate came out constant"
   np.testing.assert_array_equal(
       x[:, ~noisy], np.broadcast_to(c[~noisy].astype(np.float32), x[:, ~noisy].shape))
+  # A start bank (time-reversed falls, a file) declares an envelope, not a uniform box:
+  # its rows lie inside it and every draw is a row. Mixtures with a bank part likewise.
+  parts = getattr(spec, "parts", ()) or (spec,)
+  banks = [p for p in parts if hasattr(p, "bank")]
+  for b in banks:
+    rows = b.bank()
+    assert np.all(rows >= lo - 1e-6) and np.all(rows <= hi + 1e-6)
+  if banks:
+    if len(parts) == 1:
+      known = {r.tobytes() for r in banks[0].bank()}
+      assert all(r.tobytes() in known for r in x[:200])
+    return
   # Uniform parts fill their range (a 4000-sample check that the bound is real).
   uni = (h > 0) & (sd == 0)
   if uni.any():

@@ -242,7 +242,7 @@ def test_thrower_init_run_must_be_a_matching_ppo_run(tmp_path):
   with pytest.raises(ValueError, match="catcher_run.*'none'"):
     dataclasses.replace(base, catcher_run=str(run)).validate()
   (run / "config.json").write_text(json.dumps({"algo": "sac", "config": {}}))
-  with pytest.raises(ValueError, match="expected a ppo run"):
+  with pytest.raises(ValueError, match="a sac run; expected a ppo or throw_catch run"):
     dataclasses.replace(base, thrower_init_run=str(run)).validate()
 
 
