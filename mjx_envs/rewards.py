@@ -320,3 +320,65 @@ def double_swingup_catch_alive(s: PoleState) -> Terms:
 
 
 DOUBLE["swingup_catch_alive"] = double_swingup_catch_alive
+
+
+# ---- issue 7, session 8: pay the thrower for arriving in a catchable shape ----
+# Scales of the distance to the reversed-fall bank, per state entry
+# (x, θ1, θ2, ẋ, θ̇1, θ̇2): the cart's position is left out (a catch can start
+# anywhere on the rail), angles in 0.25 rad, speeds in 1 m/s and 1.5 rad/s.
+MANIFOLD_SCALE = (0.0, 0.25, 0.25, 1.0, 1.5, 1.5)
+MANIFOLD_BANK_SIZE = 2048
+_MANIFOLD_BANK = {}
+
+
+def manifold_bank(n: int = MANIFOLD_BANK_SIZE, seed: int = 0):
+  """``n`` rows of the ``reversed_fall`` start bank (numpy, float32, drawn without
+  replacement, seeded): the states from which the unforced poles coast up to near
+  upright. Built once per process."""
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  from mjx_envs import initial_states as inits  # pylint: disable=g-import-not-at-top
+  if (n, seed) not in _MANIFOLD_BANK:
+    rows = inits.DOUBLE["reversed_fall"].bank()
+    idx = np.random.default_rng(seed).choice(len(rows), size=min(n, len(rows)), replace=False)
+    _MANIFOLD_BANK[(n, seed)] = rows[np.sort(idx)]
+  return _MANIFOLD_BANK[(n, seed)]
+
+
+def manifold_distance2(s: PoleState, bank) -> jax.Array:
+  """Squared scaled distance from ``s`` to the nearest row of ``bank (N, 6)``;
+  angle differences wrapped, entries scaled by ``MANIFOLD_SCALE`` (scale 0: left out)."""
+  b = jnp.asarray(bank)
+  own = (s.x, s.theta1, s.theta2, s.x_dot, s.theta1_dot, s.theta2_dot)
+  d2 = jnp.zeros(b.shape[:1], jnp.float32)
+  for i, (v, sc) in enumerate(zip(own, MANIFOLD_SCALE)):
+    if sc == 0.0:
+      continue
+    diff = b[:, i] - v
+    if i in (1, 2):  # both wrapped to (-π, π]: the difference is in (-2π, 2π)
+      # (not wrap_angle: atan2/sin/cos over the whole bank cost 60 ms per 512-env step)
+      diff = diff - (2 * jnp.pi) * jnp.round(diff / (2 * jnp.pi))
+    d2 = d2 + (diff / sc) ** 2
+  return jnp.min(d2)
+
+
+def double_swingup_manifold_alive(s: PoleState) -> Terms:
+  """``swingup_catch_alive`` + a reward for being on a reversed passive fall; every step in [1.09, 9.7].
+
+  ``manifold = 2 exp(-d²/2) (1 + y/1.2)/2`` with ``d`` the scaled distance
+  (:func:`manifold_distance2`) to the nearest of 2048 ``reversed_fall`` states
+  and ``y`` the tip height: the states from which the unforced poles coast up
+  to the top, worth more the higher they are. Why (measured, sessions 6-7):
+  with the energy and ``top`` terms alone, PPO's swing-up brings the links over
+  the top nearly aligned and fast (|θ̇1| 3.6 rad/s at the 1.08 m pass) and a
+  catcher holds none of those passes, while it holds 98 % of the
+  reversed-fall states above 1.08 m (``arrival``). The energy term cannot tell
+  the two apart (the fast passes are ~18 % above the upright energy, a 0.09
+  penalty); this term pays for the shape of a catchable arrival all the way up.
+  """
+  t = double_swingup_catch_alive(s)
+  d2 = manifold_distance2(s, manifold_bank())
+  t["manifold"] = 2.0 * jnp.exp(-0.5 * d2) * (1.0 + s.tip_height_m / (_LINK_L * 2)) / 2.0
+  return t
+
+
+DOUBLE["swingup_manifold_alive"] = double_swingup_manifold_alive

@@ -280,3 +280,35 @@ def test_file_bank_init_draws_the_rows_and_bad_files_name_init(tmp_path):
     assert "init=" in str(e.value)
   with pytest.raises(ValueError, match="file:PATH"):
     mjx_envs.make("double_cartpole_balance", init="nope")
+
+
+def test_manifold_reward_is_the_nearest_bank_state_by_numpy():
+  """The distance term against a float64 NumPy nearest neighbour over the same 2048 rows."""
+  bank = rw.manifold_bank()
+  assert bank.shape == (rw.MANIFOLD_BANK_SIZE, 6) and bank is rw.manifold_bank()  # built once
+  full = inits.DOUBLE["reversed_fall"].bank()
+  assert np.all(np.isin(bank[:, 4], full[:, 4]))  # rows of the reversed-fall bank
+  scale = np.asarray(rw.MANIFOLD_SCALE, np.float64)
+  use = scale > 0
+
+  def oracle(st):
+    d = bank.astype(np.float64) - st
+    d[:, 1:3] = np.arctan2(np.sin(d[:, 1:3]), np.cos(d[:, 1:3]))
+    return float(np.min(np.sum((d[:, use] / scale[use]) ** 2, axis=1)))
+
+  rng = np.random.default_rng(3)
+  rows = [bank[7] + np.array([5.0, 0.1, -0.2, 0.3, 0.5, -1.0]),  # near a row; x is left out
+          np.array([0.2, math.pi - 0.05, 0.1, 0.0, 1.0, -2.0]),  # hanging: wraps at ±π
+          *rng.normal(0.0, 2.0, (4, 6))]
+  for st in rows:
+    s = _state(x=st[0], th1=st[1], th2=st[2], xd=st[3], w1=st[4], w2=st[5])
+    assert float(rw.manifold_distance2(s, bank)) == pytest.approx(oracle(st), rel=1e-4, abs=1e-4)
+  # on a bank row: the full 2 (1 + y/1.2)/2; hanging still: ~0 (far from every coasting state)
+  b = bank[1000]
+  y = 0.6 * math.cos(b[1]) + 0.6 * math.cos(b[1] + b[2])
+  s = _state(x=b[0], th1=b[1], th2=b[2], xd=b[3], w1=b[4], w2=b[5])._replace(tip_height_m=jnp.float32(y))
+  t = rw.double_swingup_manifold_alive(s)
+  assert float(t["manifold"]) == pytest.approx(1.0 + y / 1.2, rel=1e-5)
+  assert set(t) == set(rw.double_swingup_catch_alive(s)) | {"manifold"}
+  hang = _state(th1=math.pi)._replace(tip_height_m=jnp.float32(-1.2))
+  assert float(rw.double_swingup_manifold_alive(hang)["manifold"]) < 1e-6
