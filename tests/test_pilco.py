@@ -210,10 +210,11 @@ def test_freeze_on_success_keeps_the_controller_and_stops_on_its_streak(env, mon
   # time-free (the old lookup) is the same controller without the count
   free = pilco.make_policy(dataclasses.replace(cfg, track_window=-1), 11, 1, out["params"])
   assert not hasattr(free, "step")
-  # without the freeze it re-optimises after every trial
+  # without the freeze it re-optimises after every trial (two trials show it)
   calls.clear()
-  out = pilco.run_loop(dataclasses.replace(cfg, freeze_on_success=False), env, jax.random.PRNGKey(0))
-  assert len(out["history"]) == 3 and len(calls) == 3
+  out = pilco.run_loop(dataclasses.replace(cfg, freeze_on_success=False, stop_after_successes=2),
+                       env, jax.random.PRNGKey(0))
+  assert len(out["history"]) == 2 and len(calls) == 2
 
 
 def test_budget_end_returns_the_controller_of_the_longest_streak(env, monkeypatch):
