@@ -192,17 +192,37 @@ class ReversedFallSpec(InitSpec):
   """Keep only states whose tip is at least this high above the hinge, m (None: all)."""
   max_abs_x_m: Optional[float] = None
   """Keep only states with the cart within this distance of the rail's centre, m (None: all)."""
+  drain_gain: float = 0.0
+  """> 0: the fall is *driven*: ``u = clip(drain_gain p - 0.5 x - 0.3 ẋ, -1, 1)`` with ``p``
+  the links' horizontal momentum relative to the cart, kg·m/s (see :func:`_simulate_falls`)."""
+  stop_energy_j: Optional[float] = None
+  """End a fall's record once the links' energy (cart frame) is below this, J (None: run ``seconds``)."""
+  energy_bin_j: Optional[float] = None
+  """Thin the bank to (about) the same number of states in every energy bin this wide, J:
+  a drained fall spends most of its time near hanging (None: keep every state)."""
 
   def bank(self):
     """The bank, ``(N, 6)`` float32 numpy array of starts ``(x, θ1, θ2, ẋ, θ̇1, θ̇2)``."""
-    key = (self.seconds, self.n_falls, self.perturb_rad, self.record_every, self.bank_seed)
+    key = (self.seconds, self.n_falls, self.perturb_rad, self.record_every, self.bank_seed,
+           self.drain_gain, self.stop_energy_j)
     if key not in _FALL_BANKS:
       _FALL_BANKS[key] = _simulate_falls(*key)
-    fkey = key + (self.min_tip_m, self.max_abs_x_m)
+    fkey = key + (self.min_tip_m, self.max_abs_x_m, self.energy_bin_j)
     if fkey in _FILTERED_BANKS:
       return _FILTERED_BANKS[fkey]
     rows, tip = _FALL_BANKS[key]
     keep = np.ones(len(rows), bool)
+    if self.energy_bin_j is not None:
+      e = _link_energy_np(rows[:, :3].T, rows[:, 3:].T)
+      b = np.floor((e - e.min()) / self.energy_bin_j).astype(int)
+      cap = int(np.median(np.bincount(b)[np.bincount(b) > 0]))
+      order = np.random.default_rng(self.bank_seed).permutation(len(rows))
+      rank = np.empty(len(rows), int)  # each state's rank among its bin's shuffled states
+      seen = np.zeros(b.max() + 1, int)
+      for j in order:
+        rank[j] = seen[b[j]]
+        seen[b[j]] += 1
+      keep &= rank < cap
     if self.min_tip_m is not None:
       keep &= tip >= self.min_tip_m
     if self.max_abs_x_m is not None:
@@ -218,9 +238,31 @@ class ReversedFallSpec(InitSpec):
     return b[jax.random.randint(key, (), 0, b.shape[0])]
 
 
-def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed):
+def _link_energy_np(q, v):
+  """NumPy twin of :func:`mjx_envs.rewards.double_pole_energy` for one state (J)."""
+  from mjx_envs import rewards as rw  # pylint: disable=g-import-not-at-top
+  m, c, i, l, g = rw._LINK_M, rw._LINK_C, rw._LINK_I, rw._LINK_L, rw._G  # pylint: disable=protected-access
+  w1, phi = v[1], v[1] + v[2]
+  ke1 = 0.5 * (i + m * c**2) * w1**2
+  v2sq = l**2 * w1**2 + c**2 * phi**2 + 2 * l * c * w1 * phi * np.cos(q[2])
+  ke2 = 0.5 * m * v2sq + 0.5 * i * phi**2
+  return ke1 + ke2 + m * g * ((c + l) * np.cos(q[1]) + c * np.cos(q[1] + q[2]))
+
+
+def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed, drain_gain=0.0,
+                    stop_energy_j=None):
+  """Falls from upright; with ``drain_gain`` > 0 a swing-*down* controller drains the links'
+  energy: the cart frame's fictitious force does work ``-ẍ p`` on the links (``p`` their
+  horizontal momentum relative to the cart), so accelerating the cart along ``p`` removes
+  energy; a weak PD term keeps the cart centred. Time-reversing a driven fall is still a
+  motion of the system (the inertial, Coriolis and gravity terms are even in time; only
+  the joint damping, 0.05 N·m·s/rad, breaks it), with the force played backwards: the
+  reversed record is a swing-*up* path from near hanging to upright, every state of it on
+  the way up. Measured (gain 0.02): 60-65 s from upright to within 0.5 J of hanging still,
+  the cart within ±0.4 m."""
   import mujoco  # pylint: disable=g-import-not-at-top
   from mjx_envs import registry  # pylint: disable=g-import-not-at-top
+  from mjx_envs import rewards as rw  # pylint: disable=g-import-not-at-top
   from mjx_envs.cartpole import load_mj_model  # pylint: disable=g-import-not-at-top
   cfg = registry.default_config("double_cartpole_swingup")
   m = load_mj_model(cfg)
@@ -230,6 +272,7 @@ def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed):
   l1 = float(m.body("pole2").pos[2])
   l2 = float(m.site("tip").pos[2])
   n_steps = int(round(seconds / m.opt.timestep))
+  mass, lc = rw._LINK_M, rw._LINK_C  # pylint: disable=protected-access
   rows, tips = [], []
   for _ in range(n_falls):
     mujoco.mj_resetData(m, d)
@@ -239,6 +282,12 @@ def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed):
       if t % record_every == 0:
         if abs(d.qpos[0]) > rail - 0.1:
           break
+        if stop_energy_j is not None and _link_energy_np(d.qpos, d.qvel) < stop_energy_j:
+          break
+        if drain_gain > 0:
+          q, v = d.qpos, d.qvel
+          p = mass * ((lc + l1) * np.cos(q[1]) * v[1] + lc * np.cos(q[1] + q[2]) * (v[1] + v[2]))
+          d.ctrl[0] = np.clip(drain_gain * p - 0.5 * q[0] - 0.3 * v[0], -1.0, 1.0)
         th = np.arctan2(np.sin(d.qpos[1:3]), np.cos(d.qpos[1:3]))
         rows.append([d.qpos[0], th[0], th[1], -d.qvel[0], -d.qvel[1], -d.qvel[2]])
         tips.append(l1 * np.cos(d.qpos[1]) + l2 * np.cos(d.qpos[1] + d.qpos[2]))
@@ -262,6 +311,21 @@ DOUBLE["swingup_reverse_mix"] = MixSpec(
         "up at the upright energy: the balance and the approach are trained from the "
         "first update).",
     parts=(DOUBLE["thrower"], DOUBLE["reversed_fall"]), weights=(0.4, 0.6))
+
+DOUBLE["reversed_swingdown"] = ReversedFallSpec(
+    (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), (1.0, PI, PI, 4.0, 20.0, 40.0), (0.0,) * 6,
+    doc="Time-reversed *driven* falls: a swing-down controller drains the links' energy "
+        "from upright to within 0.5 J of hanging still (about 60 s), played backwards: "
+        "states on whole swing-up paths from hanging to upright, at every energy between "
+        "(a reverse curriculum over the whole task; see _simulate_falls), thinned to the "
+        "same count in every 2-J energy bin.",
+    seconds=90.0, n_falls=128, drain_gain=0.02, stop_energy_j=-48.9, energy_bin_j=2.0)
+DOUBLE["swingdown_mix"] = MixSpec(
+    *_bounding(DOUBLE["reversed_swingdown"], DOUBLE["thrower"], DOUBLE["reversed_fall"]), (0.0,) * 6,
+    doc="0.3 §2.4.3 thrower (hanging, the test's start), 0.5 'reversed_swingdown', 0.2 "
+        "'reversed_fall' (the approach to the top, thin in the energy-thinned bank).",
+    parts=(DOUBLE["thrower"], DOUBLE["reversed_swingdown"], DOUBLE["reversed_fall"]),
+    weights=(0.3, 0.5, 0.2))
 
 # ---- issue 7: a catcher for the states a swing-up arrives in ---------------
 DOUBLE["arrival"] = ReversedFallSpec(

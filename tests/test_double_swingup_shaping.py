@@ -312,3 +312,39 @@ def test_manifold_reward_is_the_nearest_bank_state_by_numpy():
   assert set(t) == set(rw.double_swingup_catch_alive(s)) | {"manifold"}
   hang = _state(th1=math.pi)._replace(tip_height_m=jnp.float32(-1.2))
   assert float(rw.double_swingup_manifold_alive(hang)["manifold"]) < 1e-6
+
+
+def test_link_energy_numpy_twin_matches_the_reward_energy():
+  rng = np.random.default_rng(5)
+  x = rng.uniform(-4.0, 4.0, (50, 6))
+  e_np = inits._link_energy_np(x[:, :3].T, x[:, 3:].T)
+  s = rw.PoleState(x=jnp.asarray(x[:, 0], jnp.float32), x_dot=jnp.asarray(x[:, 3], jnp.float32),
+                   theta1=jnp.asarray(x[:, 1], jnp.float32), theta1_dot=jnp.asarray(x[:, 4], jnp.float32),
+                   theta2=jnp.asarray(x[:, 2], jnp.float32), theta2_dot=jnp.asarray(x[:, 5], jnp.float32),
+                   tip_height_m=jnp.zeros(50), ctrl=jnp.zeros(1))
+  np.testing.assert_allclose(e_np, np.asarray(rw.double_pole_energy(s)), rtol=1e-4, atol=1e-3)
+  assert inits._link_energy_np(np.zeros(3), np.zeros(3)) == pytest.approx(rw.DOUBLE_UPRIGHT_ENERGY_J)
+
+
+def test_swingdown_controller_drains_the_energy_and_the_bank_spans_hanging_to_upright():
+  # one driven fall of 20 s: the links' energy goes down from the upright level, the cart stays near the centre
+  rows, _ = inits._simulate_falls(20.0, 1, 0.05, 5, 0, drain_gain=0.02)
+  e = inits._link_energy_np(rows[:, :3].T, rows[:, 3:].T)
+  assert e[0] == pytest.approx(rw.DOUBLE_UPRIGHT_ENERGY_J, abs=0.5)
+  assert e[-1] < e[0] - 60.0 and np.all(np.abs(rows[:, 0]) < 0.5)
+  passive, _ = inits._simulate_falls(20.0, 1, 0.05, 5, 0)  # no drain: the energy stays (damping only)
+  ep = inits._link_energy_np(passive[:, :3].T, passive[:, 3:].T)
+  assert ep[-1] > ep[0] - 10.0 or len(passive) < len(rows)  # (or cut at the rail first)
+  # the registered bank: every energy from the stop level up to the upright one, thinned evenly
+  spec = inits.DOUBLE["reversed_swingdown"]
+  b = spec.bank()
+  eb = inits._link_energy_np(b[:, :3].T, b[:, 3:].T)
+  assert eb.min() >= spec.stop_energy_j - 1e-3 and eb.min() < spec.stop_energy_j + 2.0
+  assert eb.max() > rw.DOUBLE_UPRIGHT_ENERGY_J - 1.0
+  counts = np.bincount(np.floor((eb - eb.min()) / spec.energy_bin_j).astype(int))
+  assert counts.max() <= 1.1 * np.median(counts[counts > 0])  # no bin far over the cap
+  assert np.mean(eb < 0.0) < 0.8  # the near-hanging tail no longer dominates
+  env = mjx_envs.make("double_cartpole_swingup", init="swingdown_mix")
+  x = np.asarray(jax.vmap(env._init.sample)(jax.random.split(jax.random.PRNGKey(4), 2000)))
+  hanging = np.all(np.abs(x[:, 1:3] - np.array([-math.pi, 0.0])) <= 0.1 + 1e-6, axis=1) & (np.abs(x[:, 0]) <= 0.1 + 1e-6)
+  assert 0.25 < hanging.mean() < 0.40  # 0.3 thrower (+ the bank's few near-hanging rows)
