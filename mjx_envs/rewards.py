@@ -382,3 +382,23 @@ def double_swingup_manifold_alive(s: PoleState) -> Terms:
 
 
 DOUBLE["swingup_manifold_alive"] = double_swingup_manifold_alive
+
+
+def double_swingup_top_alive(s: PoleState) -> Terms:
+  """Only the catch pays: ``2.2 + 3 top`` with ``swingup_smooth``'s cart terms; every step in [0.09, 5.2].
+
+  No energy or height shaping. For a reverse curriculum (starts on the way up,
+  ``reversed_fall``, ``reversed_swingdown``), where the starts, not the reward,
+  bring the learner near success. Why (measured, session 8): with
+  ``swingup_catch_alive``'s dense terms a thrower from ``reversed_fall`` starts
+  kept swinging through the top (composite held 26 % of them, 100 % of the
+  ``arrival`` starts just above): the shaping paid for the swing, not the catch.
+  """
+  t = double_swingup_smooth(s)
+  del t["upright"]
+  t["top"] = 3.0 * t["top"]
+  t["alive"] = 2.2 * jnp.ones_like(s.x)
+  return t
+
+
+DOUBLE["swingup_top_alive"] = double_swingup_top_alive

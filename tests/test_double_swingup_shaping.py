@@ -348,3 +348,12 @@ def test_swingdown_controller_drains_the_energy_and_the_bank_spans_hanging_to_up
   x = np.asarray(jax.vmap(env._init.sample)(jax.random.split(jax.random.PRNGKey(4), 2000)))
   hanging = np.all(np.abs(x[:, 1:3] - np.array([-math.pi, 0.0])) <= 0.1 + 1e-6, axis=1) & (np.abs(x[:, 0]) <= 0.1 + 1e-6)
   assert 0.25 < hanging.mean() < 0.40  # 0.3 thrower (+ the bank's few near-hanging rows)
+
+
+def test_top_alive_reward_pays_only_the_catch():
+  r = lambda **kw: float(rw.combine("swingup_top_alive", rw.double_swingup_top_alive(_state(**kw))))
+  assert set(rw.double_swingup_top_alive(_state())) == {"top", "x", "ctrl", "rail", "alive"}
+  assert r() == pytest.approx(2.2 + 3.0)  # upright and still: the best step
+  assert r(th1=-math.pi) == pytest.approx(2.2, abs=1e-5)  # hanging still: only the alive term
+  assert r(th1=-math.pi, w1=5.0) == pytest.approx(2.2, abs=1e-5)  # swinging below: nothing more
+  assert r(x=5.0, th1=-math.pi, u=1.0) == pytest.approx(2.2 - 2.0 - 0.1 - 0.01, abs=1e-5)  # the worst, > 0
