@@ -327,6 +327,14 @@ DOUBLE["swingdown_mix"] = MixSpec(
     parts=(DOUBLE["thrower"], DOUBLE["reversed_swingdown"], DOUBLE["reversed_fall"]),
     weights=(0.3, 0.5, 0.2))
 
+DOUBLE["reverse_curriculum_mix"] = MixSpec(
+    *_bounding(DOUBLE["reversed_fall_1s"], DOUBLE["reversed_fall"], DOUBLE["reversed_swingdown"],
+               DOUBLE["thrower"]), (0.0,) * 6,
+    doc="All stages of the reverse curriculum in one draw: 0.3 'reversed_fall_1s', 0.3 "
+        "'reversed_fall', 0.25 'reversed_swingdown', 0.15 §2.4.3 thrower (hanging).",
+    parts=(DOUBLE["reversed_fall_1s"], DOUBLE["reversed_fall"], DOUBLE["reversed_swingdown"],
+           DOUBLE["thrower"]), weights=(0.3, 0.3, 0.25, 0.15))
+
 # ---- issue 7: a catcher for the states a swing-up arrives in ---------------
 DOUBLE["arrival"] = ReversedFallSpec(
     (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), (0.5, 0.8, 1.6, 4.0, 10.0, 20.0), (0.0,) * 6,
