@@ -216,12 +216,12 @@ class ReversedFallSpec(InitSpec):
       e = _link_energy_np(rows[:, :3].T, rows[:, 3:].T)
       b = np.floor((e - e.min()) / self.energy_bin_j).astype(int)
       cap = int(np.median(np.bincount(b)[np.bincount(b) > 0]))
+      # each state's rank among its bin's states in a seeded shuffle; keep the first `cap`
       order = np.random.default_rng(self.bank_seed).permutation(len(rows))
-      rank = np.empty(len(rows), int)  # each state's rank among its bin's shuffled states
-      seen = np.zeros(b.max() + 1, int)
-      for j in order:
-        rank[j] = seen[b[j]]
-        seen[b[j]] += 1
+      order = order[np.argsort(b[order], kind="stable")]  # grouped by bin, shuffled within
+      starts = np.searchsorted(b[order], b[order], side="left")
+      rank = np.empty(len(rows), int)
+      rank[order] = np.arange(len(rows)) - starts
       keep &= rank < cap
     if self.min_tip_m is not None:
       keep &= tip >= self.min_tip_m
@@ -239,14 +239,10 @@ class ReversedFallSpec(InitSpec):
 
 
 def _link_energy_np(q, v):
-  """NumPy twin of :func:`mjx_envs.rewards.double_pole_energy` for one state (J)."""
+  """The links' energy (J, :func:`mjx_envs.rewards.link_energy` in NumPy) from positions
+  ``q = (x, θ1, θ2)`` and velocities ``v``, one state or columns of many (``q[i]`` arrays)."""
   from mjx_envs import rewards as rw  # pylint: disable=g-import-not-at-top
-  m, c, i, l, g = rw._LINK_M, rw._LINK_C, rw._LINK_I, rw._LINK_L, rw._G  # pylint: disable=protected-access
-  w1, phi = v[1], v[1] + v[2]
-  ke1 = 0.5 * (i + m * c**2) * w1**2
-  v2sq = l**2 * w1**2 + c**2 * phi**2 + 2 * l * c * w1 * phi * np.cos(q[2])
-  ke2 = 0.5 * m * v2sq + 0.5 * i * phi**2
-  return ke1 + ke2 + m * g * ((c + l) * np.cos(q[1]) + c * np.cos(q[1] + q[2]))
+  return rw.link_energy(q[1], q[2], v[1], v[1] + v[2], np)
 
 
 def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed, drain_gain=0.0,

@@ -272,10 +272,17 @@ def double_pole_energy(s: PoleState) -> jax.Array:
   """
   w1 = jnp.clip(s.theta1_dot, -50.0, 50.0)
   phi = jnp.clip(s.theta1_dot + s.theta2_dot, -50.0, 50.0)  # link 2's absolute angular speed
+  return link_energy(s.theta1, s.theta2, w1, phi, jnp)
+
+
+def link_energy(theta1, theta2, w1, phi, xp=jnp):
+  """The links' energy (cart frame, J) from θ1, θ2 (rad) and the links' absolute angular
+  speeds w1 = θ̇1, phi = θ̇1 + θ̇2 (rad/s); ``xp`` = ``jnp`` or ``numpy`` (the start banks'
+  simulation calls it per state in NumPy, where a jitted call would cost more than the step)."""
   ke1 = 0.5 * (_LINK_I + _LINK_M * _LINK_C**2) * w1**2
-  v2sq = _LINK_L**2 * w1**2 + _LINK_C**2 * phi**2 + 2 * _LINK_L * _LINK_C * w1 * phi * jnp.cos(s.theta2)
+  v2sq = _LINK_L**2 * w1**2 + _LINK_C**2 * phi**2 + 2 * _LINK_L * _LINK_C * w1 * phi * xp.cos(theta2)
   ke2 = 0.5 * _LINK_M * v2sq + 0.5 * _LINK_I * phi**2
-  pe = _LINK_M * _G * ((_LINK_C + _LINK_L) * jnp.cos(s.theta1) + _LINK_C * jnp.cos(s.theta1 + s.theta2))
+  pe = _LINK_M * _G * ((_LINK_C + _LINK_L) * xp.cos(theta1) + _LINK_C * xp.cos(theta1 + theta2))
   return ke1 + ke2 + pe
 
 
@@ -355,7 +362,8 @@ def manifold_distance2(s: PoleState, bank) -> jax.Array:
       continue
     diff = b[:, i] - v
     if i in (1, 2):  # both wrapped to (-π, π]: the difference is in (-2π, 2π)
-      # (not wrap_angle: atan2/sin/cos over the whole bank cost 60 ms per 512-env step)
+      # (not wrap_angle: atan2/sin/cos over the whole bank make the env step 9.6x slower,
+      # rounding 1.19x; bench/reward_cost.py, BENCHMARKS.md)
       diff = diff - (2 * jnp.pi) * jnp.round(diff / (2 * jnp.pi))
     d2 = d2 + (diff / sc) ** 2
   return jnp.min(d2)

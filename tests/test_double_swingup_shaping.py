@@ -332,9 +332,8 @@ def test_swingdown_controller_drains_the_energy_and_the_bank_spans_hanging_to_up
   e = inits._link_energy_np(rows[:, :3].T, rows[:, 3:].T)
   assert e[0] == pytest.approx(rw.DOUBLE_UPRIGHT_ENERGY_J, abs=0.5)
   assert e[-1] < e[0] - 60.0 and np.all(np.abs(rows[:, 0]) < 0.5)
-  passive, _ = inits._simulate_falls(20.0, 1, 0.05, 5, 0)  # no drain: the energy stays (damping only)
-  ep = inits._link_energy_np(passive[:, :3].T, passive[:, 3:].T)
-  assert ep[-1] > ep[0] - 10.0 or len(passive) < len(rows)  # (or cut at the rail first)
+  # (no passive comparison: unforced, the cart drifts to the rail within ~6 s and the links'
+  # cart-frame energy is not conserved either, since the free cart takes some of it)
   # the registered bank: every energy from the stop level up to the upright one, thinned evenly
   spec = inits.DOUBLE["reversed_swingdown"]
   b = spec.bank()
