@@ -101,7 +101,10 @@ def from_dict(cls: Type[C], d: Dict[str, Any]) -> C:
   hints = typing.get_type_hints(cls)
   kw = {}
   for k, v in d.items():
-    if typing.get_origin(hints[k]) is tuple and v is not None:
+    tp = hints[k]
+    if typing.get_origin(tp) is typing.Union:  # Optional[Tuple[...]] is a tuple too
+      tp = next((a for a in typing.get_args(tp) if a is not type(None)), tp)
+    if typing.get_origin(tp) is tuple and v is not None:
       v = tuple(v)
     kw[k] = v
   return cls(**kw)
