@@ -85,13 +85,6 @@ class CartPoleConfig:
   """Put the wrapped angles θ_i themselves in the observation (besides sin/cos).
   False = sin/cos only, as DeepMind Control's cart-pole observes: a start hanging
   at θ = π sits on the wrap, where θ flips between +π and −π."""
-  clock_s: Optional[float] = None
-  """Append a clock ``min(t / clock_s, 1)`` (t = episode time, s) as the last
-  observation entry; None = off (the default: the registered tasks observe no
-  time). A swing-up is a timed manoeuvre from a nearly fixed start; with the
-  clock a policy can represent it as a function of time as well as of state,
-  and the saturation keeps the input constant (in range) over a hold longer
-  than training's episodes."""
 
   def family(self) -> str:
     return MODELS[self.model][1]
@@ -144,9 +137,6 @@ class CartPoleConfig:
       if not (isinstance(self.tip_rule_after_s, (int, float)) and 0 <= self.tip_rule_after_s < self.episode_seconds):
         raise ValueError(f"tip_rule_after_s={self.tip_rule_after_s!r}: expected a number in "
                          f"[0, episode_seconds={self.episode_seconds})")
-    if self.clock_s is not None and not (
-        isinstance(self.clock_s, (int, float)) and not isinstance(self.clock_s, bool) and self.clock_s > 0):
-      raise ValueError(f"clock_s={self.clock_s!r}: expected a number > 0 or None")
     for name in ("end_at_rail", "observe_angles"):
       if not isinstance(getattr(self, name), bool):
         raise ValueError(f"{name}={getattr(self, name)!r}: expected True or False")
@@ -202,8 +192,7 @@ class CartPole(MjxEnv):
     single: ``[x, ẋ, θ, θ̇, sin θ, cos θ]``; DMC: ``[x, ẋ, θ̇, sin θ, cos θ]``
     (``observe_angles=False``, DeepMind Control's own observation);
     double: ``[x, ẋ, θ1, θ̇1, θ2, θ̇2, sin θ1, cos θ1, sin θ2, cos θ2, y]``
-    with θ2 relative to link 1 and y the tip height above the hinge;
-    with ``clock_s`` set, one more entry ``min(t / clock_s, 1)`` at the end.
+    with θ2 relative to link 1 and y the tip height above the hinge.
   """
 
   def __init__(self, config: CartPoleConfig):
@@ -266,7 +255,7 @@ class CartPole(MjxEnv):
         theta2_dot=qvel[2] if double else zero,
         tip_height_m=self.tip_height(qpos), ctrl=ctrl)
 
-  def _obs(self, qpos, qvel, time_s) -> jax.Array:
+  def _obs(self, qpos, qvel) -> jax.Array:
     th = rw.wrap_angle(qpos[1:])
     parts = [qpos[:1], qvel[:1]]
     for i in range(th.shape[0]):
@@ -276,9 +265,6 @@ class CartPole(MjxEnv):
     parts += [jnp.stack([jnp.sin(t), jnp.cos(t)]) for t in th]
     if self.family == "double":
       parts.append(self.tip_height(qpos)[None])
-    if self.config.clock_s is not None:
-      t = jnp.asarray(time_s, jnp.float32)
-      parts.append(jnp.minimum(t / self.config.clock_s, 1.0)[None])
     return jnp.concatenate(parts)
 
   def _ends(self, s: rw.PoleState, time_s) -> Dict[str, jax.Array]:
@@ -329,7 +315,7 @@ class CartPole(MjxEnv):
     reward, done, metrics = self._evaluate(data.qpos, data.qvel, ctrl, jnp.bool_(False), data.time)
     del reward, done  # a start is not a transition
     zero = jnp.zeros((), jnp.float32)
-    return State(data, self._obs(data.qpos, data.qvel, data.time), zero, zero, metrics, {})
+    return State(data, self._obs(data.qpos, data.qvel), zero, zero, metrics, {})
 
   def step(self, state: State, action: jax.Array) -> State:
     action = jnp.asarray(action)
@@ -364,5 +350,5 @@ class CartPole(MjxEnv):
     reward = jnp.where(nan, 0.0, reward)
     # Keep keys that wrappers put into metrics (Brax's EvalWrapper adds one).
     metrics = {**state.metrics, **metrics}
-    return state.replace(data=data, obs=self._obs(qpos, qvel, data.time), reward=reward,
+    return state.replace(data=data, obs=self._obs(qpos, qvel), reward=reward,
                          done=done, metrics=metrics)

@@ -97,25 +97,6 @@ def test_observation_size_is_derived_not_typed():
     mjx_envs.make("cartpole_swingup_dmc", observe_angles=1)
 
 
-
-def test_clock_observation_is_saturated_episode_time():
-  plain = mjx_envs.make("double_cartpole_swingup")
-  env = mjx_envs.make("double_cartpole_swingup", clock_s=0.12)
-  assert env.observation_size == plain.observation_size + 1
-  q, v = jnp.array([0.1, -3.0, 0.2]), jnp.array([0.0, 0.5, -0.5])
-  s, p = env.reset_to(q, v), plain.reset_to(q, v)
-  assert float(s.obs[-1]) == 0.0
-  step, pstep = jax.jit(env.step), jax.jit(plain.step)
-  seen = []
-  for _ in range(4):  # control step 0.05 s: 0.05/0.12, 0.10/0.12, then saturated at 1
-    s, p = step(s, jnp.array([0.3])), pstep(p, jnp.array([0.3]))
-    np.testing.assert_allclose(s.obs[:-1], p.obs, rtol=1e-6, atol=1e-6)  # the rest unchanged
-    seen.append(float(s.obs[-1]))
-  np.testing.assert_allclose(seen, [0.05 / 0.12, 0.10 / 0.12, 1.0, 1.0], rtol=1e-5)
-  for bad in (0.0, -1.0, True, "5"):
-    with pytest.raises(ValueError, match="clock_s"):
-      mjx_envs.make("double_cartpole_swingup", clock_s=bad)
-
 def test_control_step_is_n_substeps_of_physics():
   """One control step of n substeps equals n native mj_step calls."""
   import mujoco

@@ -225,13 +225,12 @@ def in_catch_region(obs, theta_rad, omega_rad_s, min_tip_m: Optional[float] = No
   """Hand-over rule on observations ``(..., O)`` -> bool ``(...)``.
 
   Observation layout (``mjx_envs.cartpole``): ``[x, ẋ, θ1, θ̇1, (θ2, θ̇2,) ...]``
-  with θ2 relative to link 1; single poles have 6 entries, doubles 11 (the
-  11th the tip height; ``min_tip_m``: also require it at least this high),
-  one more each with the env's ``clock_s`` (ignored here).
+  with θ2 relative to link 1; single poles have 6 entries, doubles 11, the
+  last the tip height (``min_tip_m``: also require it at least this high).
   ``theta_rad``/``omega_rad_s``: one limit for every link, or a pair (link 1, link 2).
   """
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
-  n_links = 2 if obs.shape[-1] in (11, 12) else 1
+  n_links = 2 if obs.shape[-1] == 11 else 1
   per = lambda v: tuple(v) if isinstance(v, (tuple, list)) else (v,) * n_links
   th, om = per(theta_rad), per(omega_rad_s)
   if len(th) != n_links or len(om) != n_links:
