@@ -78,7 +78,7 @@ def _catcher_run(tmp_path):
   return str(run)
 
 
-TINY = dict(ff_seconds=0.5, ff_knots=4, ff_population=8, ff_elite=2, ff_iterations=2,
+TINY = dict(ff_seconds=0.5, ff_knots=4, ff_population=8, ff_elite=2, ff_iterations=2, ff_restarts=2,
             ff_episode_seconds=1.0, gain_knots=2, feedback_population=6, feedback_elite=2,
             feedback_starts=2, noise_schedule=(0.01, 0.1), feedback_iterations=(2, 1),
             feedback_std=(1.0, 0.4), feedback_episode_seconds=2.0, eval_episodes=3,
@@ -125,11 +125,14 @@ def test_tiny_run_folder_evaluates_like_any_run(tmp_path):
   e = json.load(open(os.path.join(res.run_dir, "eval.json")))
   assert e["algo"] == "cem_swingup" and e["hold_test"]["episodes"] == 3
   assert [s["noise_rad"] for s in e["stages"]] == [0.01, 0.1]
-  # env steps: 2 x 8 nominal episodes of 20 steps, the recorded nominal (10), 2 + 1
-  # iterations x 6 candidates x 2 starts x 40 steps
-  assert e["env_steps"] == 2 * 8 * 20 + 10 + 3 * 6 * 2 * 40
+  # no 1-s nominal episode is upright 5 s, so both nominal searches run: 2 x 2 x 8
+  # episodes of 20 steps, the recorded nominal (10), 2 + 1 iterations x 6
+  # candidates x 2 starts x 40 steps
+  assert e["nominal_searches"] == 2
+  assert e["env_steps"] == 4 * 8 * 20 + 10 + 3 * 6 * 2 * 40
   rows = run_io.read_jsonl(os.path.join(res.run_dir, "metrics.jsonl"))
-  assert [r["stage"] for r in rows] == ["nominal"] * 2 + ["feedback_0"] * 2 + ["feedback_1"]
+  assert [r["stage"] for r in rows] == ["nominal"] * 4 + ["feedback_0"] * 2 + ["feedback_1"]
+  assert [r["restart"] for r in rows[:4]] == [0, 0, 1, 1]
   algo, cfg2, env_name, over, params, _ = evaluate.load_run(res.run_dir)
   assert algo == "cem_swingup" and cfg2 == dataclasses.replace(res_cfg(res), resume=None)
   assert params[0].shape == (10,) and params[1].shape == (10, 6) and params[2].shape == (10, 6)

@@ -19,8 +19,11 @@ method (CEM).
    catcher inside it (the throw-catch rule of ``train.throw_catch``), with
    the rail as an end rule at ``train_rail_limit_m``; score = control steps
    upright (tip > 0.95 × max) + small terms for the tip height (guidance
-   before any catch succeeds). The sequence's own episode, recorded, is the
-   nominal ``S(t)``.
+   before any catch succeeds). A search whose best candidate is upright
+   less than ``ff_min_upright_s`` after ``ff_iterations`` starts again (at most
+   ``ff_restarts``: CEM on this knife-edge score does not find a caught
+   swing-up every time). The
+   sequence's own episode, recorded, is the nominal ``S(t)``.
 2. **Feedback.** ``u(t) = clip(U(t) + K(t) (s − S(t)))`` with the gains
    ``K(t)`` (1 × 6, piecewise linear over ``gain_knots`` knots) found by CEM
    on ``feedback_starts`` hanging starts per iteration, θ1 and θ2 each
@@ -37,9 +40,11 @@ time-varying linear feedback is a small enough search space for CEM.
 The policy is an ordinary run-folder policy with state (a step counter,
 ``policy.step`` / ``init_carry``, as train.pilco's tracking controller), so
 ``train.evaluate`` and the hold test work on it unchanged. Written here,
-not taken from a library: the search is thirty lines of NumPy around one
-jitted, vmapped batch of episodes, and evosax/other ES libraries would add a
-dependency for the update rule only.
+not taken from a library: Brax's own ARS and ES search policies of the
+observation (linear / MLP), which cannot express ``U(t) + K(t)(s − S(t))``
+(the time index and the nominal), nor put the frozen catcher in the loop; an
+ES library (evosax) would bring only the few-line update rule, while the
+cost is the jitted, vmapped batch of episodes written here.
 """
 
 from __future__ import annotations
@@ -90,18 +95,21 @@ class CEMSwingupConfig:
   ff_iterations: int = dataclasses.field(default=150, metadata={"help": "CEM iterations (nominal)"})
   ff_std: float = dataclasses.field(default=0.6, metadata={"help": "initial CEM std of the knots (action units, ±1 = ±500 N)"})
   ff_episode_seconds: float = dataclasses.field(default=10.0, metadata={"help": "episode length that scores a nominal candidate, s"})
+  ff_min_upright_s: float = dataclasses.field(default=7.5, metadata={"help": "a nominal search whose best candidate is upright less than this in its episode after ff_iterations is run again, s (the earlier the catch, the less time start errors have to grow)"})
+  ff_restarts: int = dataclasses.field(default=6, metadata={"help": "nominal searches at most (each from scratch, on the same generator); the best nominal of all is kept"})
   # --- 2. the feedback gains
   gain_knots: int = dataclasses.field(default=10, metadata={"help": "knots of the time-varying gains K(t) (linear interpolation)"})
   feedback_population: int = dataclasses.field(default=512, metadata={"help": "CEM candidates per iteration (gains)"})
   feedback_elite: int = dataclasses.field(default=48, metadata={"help": "CEM elite size (gains)"})
   feedback_starts: int = dataclasses.field(default=16, metadata={"help": "hanging starts scoring every candidate, drawn anew each iteration"})
-  noise_schedule: Tuple[float, ...] = dataclasses.field(default=(0.01, 0.03, 0.1), metadata={"help": "start-noise curriculum: θ1, θ2 each U(-n, n) rad, one stage per value"})
-  feedback_iterations: Tuple[int, ...] = dataclasses.field(default=(40, 30, 60), metadata={"help": "CEM iterations per noise stage"})
-  feedback_std: Tuple[float, ...] = dataclasses.field(default=(1.0, 0.4, 0.4), metadata={"help": "CEM std at each stage's start (gain search units)"})
+  noise_schedule: Tuple[float, ...] = dataclasses.field(default=(0.003, 0.01, 0.03, 0.1), metadata={"help": "start-noise curriculum: θ1, θ2 each U(-n, n) rad, one stage per value"})
+  feedback_iterations: Tuple[int, ...] = dataclasses.field(default=(40, 40, 30, 60), metadata={"help": "CEM iterations per noise stage"})
+  feedback_std: Tuple[float, ...] = dataclasses.field(default=(1.0, 0.5, 0.4, 0.4), metadata={"help": "CEM std at each stage's start (gain search units)"})
   advance_after: int = dataclasses.field(default=5, metadata={"help": "a stage before the last ends early once the mean candidate holds every start this many iterations running"})
   feedback_episode_seconds: float = dataclasses.field(default=8.0, metadata={"help": "episode length that scores a gain candidate, s (held = upright its last 2 s)"})
   std_floor: float = dataclasses.field(default=0.05, metadata={"help": "lower bound of every CEM std"})
-  smoothing: float = dataclasses.field(default=0.7, metadata={"help": "CEM update: new mean/std = s * elite's + (1 - s) * old"})
+  smoothing: float = dataclasses.field(default=0.7, metadata={"help": "CEM update of the gains: new mean/std = s * elite's + (1 - s) * old"})
+  ff_smoothing: float = dataclasses.field(default=0.8, metadata={"help": "CEM update of the nominal, as smoothing"})
   # --- final evaluation (train.evaluate's protocol + the hold test)
   eval_episodes: int = dataclasses.field(default=100, metadata={"help": "hanging starts of the final evaluation and of the hold test"})
   eval_init: Optional[str] = dataclasses.field(default=None, metadata={"help": "starts of the final evaluation (None: swingup_noise)"})
@@ -122,7 +130,7 @@ class CEMSwingupConfig:
       raise ValueError(f"resume={c.resume!r}: train.cem_swingup does not resume; expected None")
     if not c.catcher_run:
       raise ValueError("catcher_run: required (a PPO double_cartpole_balance run folder)")
-    for k in ("ff_knots", "ff_population", "ff_elite", "ff_iterations", "gain_knots",
+    for k in ("ff_knots", "ff_population", "ff_elite", "ff_iterations", "ff_restarts", "gain_knots",
               "feedback_population", "feedback_elite", "feedback_starts", "advance_after",
               "eval_episodes"):
       v = getattr(c, k)
@@ -134,14 +142,15 @@ class CEMSwingupConfig:
     for k, pop in (("ff_elite", "ff_population"), ("feedback_elite", "feedback_population")):
       if getattr(c, k) > getattr(c, pop):
         raise ValueError(f"{k}={getattr(c, k)}: expected <= {pop}={getattr(c, pop)}")
-    for k in ("ff_seconds", "ff_std", "ff_episode_seconds", "feedback_episode_seconds", "std_floor",
+    for k in ("ff_seconds", "ff_std", "ff_episode_seconds", "ff_min_upright_s", "feedback_episode_seconds", "std_floor",
               "hold_seconds", "train_rail_limit_m", "handover_theta_rad", "handover_theta2_rad",
               "handover_omega_rad_s", "handover_omega2_rad_s", "handover_min_tip_m"):
       v = getattr(c, k)
       if not (isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0):
         raise ValueError(f"{k}={v!r}: expected a number > 0")
-    if not 0 < c.smoothing <= 1:
-      raise ValueError(f"smoothing={c.smoothing}: expected in (0, 1]")
+    for k in ("smoothing", "ff_smoothing"):
+      if not 0 < getattr(c, k) <= 1:
+        raise ValueError(f"{k}={getattr(c, k)}: expected in (0, 1]")
     n = len(c.noise_schedule)
     if n < 1 or any(not v >= 0 for v in c.noise_schedule):
       raise ValueError(f"noise_schedule={c.noise_schedule}: expected one or more values >= 0, rad")
@@ -336,21 +345,28 @@ def search(cfg: CEMSwingupConfig, catcher, log=lambda row: None) -> Dict[str, An
   steps = 0
   t0 = time.perf_counter()
   q_rest = jnp.asarray(hanging(np.zeros((1, 2)))[0])
-  # 1. the open-loop nominal from hanging at rest
-  mean, std = np.zeros(cfg.ff_knots), np.full(cfg.ff_knots, cfg.ff_std)
-  best, best_score = mean.copy(), -np.inf
+  # 1. the open-loop nominal from hanging at rest (restarted while none is held long enough)
   T_ff = int(round(cfg.ff_episode_seconds / dt))
-  for it in range(cfg.ff_iterations):
-    pop = np.clip(mean + std * rng.standard_normal((cfg.ff_population, cfg.ff_knots)), -1.0, 1.0)
-    pop[0] = best
-    sc, up = (np.asarray(v) for v in sr.nominal_scores(jnp.asarray(pop, jnp.float32), q_rest))
-    steps += cfg.ff_population * T_ff
-    mean, std = cem_update(mean, std, pop, sc, cfg.ff_elite, cfg.smoothing, cfg.std_floor)
-    i = int(np.argmax(sc))
-    if sc[i] > best_score:
-      best, best_score = pop[i].copy(), float(sc[i])
-    log({"stage": "nominal", "iteration": it, "env_steps": steps, "wall_s": time.perf_counter() - t0,
-         "score": best_score, "best_upright_s": float(up[i] * dt)})
+  best, best_score, best_up = np.zeros(cfg.ff_knots), -np.inf, 0.0
+  for restart in range(cfg.ff_restarts):
+    mean, std = np.zeros(cfg.ff_knots), np.full(cfg.ff_knots, cfg.ff_std)
+    r_best, r_score, r_up = mean.copy(), -np.inf, 0.0
+    for it in range(cfg.ff_iterations):
+      pop = np.clip(mean + std * rng.standard_normal((cfg.ff_population, cfg.ff_knots)), -1.0, 1.0)
+      pop[0] = r_best
+      sc, up = (np.asarray(v) for v in sr.nominal_scores(jnp.asarray(pop, jnp.float32), q_rest))
+      steps += cfg.ff_population * T_ff
+      mean, std = cem_update(mean, std, pop, sc, cfg.ff_elite, cfg.ff_smoothing, cfg.std_floor)
+      i = int(np.argmax(sc))
+      if sc[i] > r_score:
+        r_best, r_score, r_up = pop[i].copy(), float(sc[i]), float(up[i] * dt)
+      log({"stage": "nominal", "restart": restart, "iteration": it, "env_steps": steps,
+           "wall_s": time.perf_counter() - t0, "score": r_score, "best_upright_s": r_up})
+    if r_score > best_score:
+      best, best_score, best_up = r_best, r_score, r_up
+    if best_up >= cfg.ff_min_upright_s:
+      break
+  n_restarts = restart + 1
   ff_wall = time.perf_counter() - t0
   U = interp_knots(jnp.asarray(best, jnp.float32), n)
   S = sr.record(U, q_rest)
@@ -383,7 +399,8 @@ def search(cfg: CEMSwingupConfig, catcher, log=lambda row: None) -> Dict[str, An
   K = interp_knots(jnp.asarray(theta, jnp.float32).reshape(cfg.gain_knots, 6), n) * jnp.asarray(GAIN_SCALE)
   return {"U": np.asarray(U), "K": np.asarray(K), "S": np.asarray(S), "env_steps": steps,
           "nominal_wall_s": ff_wall, "search_wall_s": time.perf_counter() - t0,
-          "nominal_score": best_score, "stages": stages}
+          "nominal_score": best_score, "nominal_upright_s": best_up, "nominal_searches": n_restarts,
+          "stages": stages}
 
 
 # ---- the impure shell -----------------------------------------------------------
@@ -422,7 +439,8 @@ def train_cem_swingup(cfg: CEMSwingupConfig, quiet: bool = False):
     run_io.append_jsonl(run.metrics_path, {**row, "step": row["env_steps"],
                                            "eval_reward": row["score"], "eval_reward_std": 0.0})
     if not quiet and (row["iteration"] % 10 == 0 or row["stage"] != "nominal"):
-      extra = (f"upright {row['best_upright_s']:.1f} s" if row["stage"] == "nominal" else
+      extra = (f"search {row['restart'] + 1}, best upright {row['best_upright_s']:.1f} s"
+               if row["stage"] == "nominal" else
                f"noise {row['noise_rad']:.3f} rad, mean candidate holds {100 * row['mean_candidate_held']:.0f} %")
       print(f"[{row['wall_s']:6.0f} s] {row['stage']} it {row['iteration']}: {extra}", flush=True)
 
@@ -437,7 +455,8 @@ def train_cem_swingup(cfg: CEMSwingupConfig, quiet: bool = False):
                 checkpoint="last", last_step=int(out["env_steps"]), train_wall_s=out["search_wall_s"],
                 compile_s=None, eval_wall_total_s=time.perf_counter() - t_eval, hold_test=e["hold"],
                 env_steps=int(out["env_steps"]), nominal_wall_s=out["nominal_wall_s"],
-                nominal_score=out["nominal_score"], stages=out["stages"],
+                nominal_score=out["nominal_score"], nominal_upright_s=out["nominal_upright_s"],
+                nominal_searches=out["nominal_searches"], stages=out["stages"],
                 catcher={"run": cfg.catcher_run, "checkpoint_step": c_step}, cpu_count=os.cpu_count())
   if cfg.video:
     result["videos"] = ev.write_videos(e["res"], run.run_dir)
