@@ -139,6 +139,13 @@ def test_tiny_run_folder_evaluates_like_any_run(tmp_path):
   again = evaluate.evaluate_run(res.run_dir, episodes=3, seconds=5.0, seed=10_000, videos=False,
                                 out_name="eval2.json")
   assert again["mean_return"] == pytest.approx(e["mean_return"], rel=1e-5)  # same starts, same actions
+  # same seed, same search (CPU)
+  from train import throw_catch
+  catcher = throw_catch._ppo_policy(cs._catcher_cfg(cfg2), 11, 1, params[3], params[4], True)
+  out = cs.search(cfg2, catcher)
+  np.testing.assert_array_equal(out["U"], np.asarray(params[0]))
+  np.testing.assert_array_equal(out["K"], np.asarray(params[1]))
+  assert out["env_steps"] == e["env_steps"]
 
 
 def res_cfg(res):
