@@ -48,16 +48,16 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-import optax  # noqa: E402
-import scipy.linalg  # noqa: E402
-import scipy.optimize  # noqa: E402
-import scipy.sparse as sp  # noqa: E402
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import optax
+import scipy.linalg
+import scipy.optimize
+import scipy.sparse as sp
 
-import mujoco  # noqa: E402
-import mjx_envs  # noqa: E402
+import mjx_envs
 
 ENV = "cartpole_balance"
 
@@ -171,12 +171,18 @@ def lp_margins(A, B, starts, n_steps, x_lim, th_lim):
   for t in range(N):
     for i in range(nx):
       r = t * nx + i
-      rows.append(r); cols.append(t * nx + i); vals.append(1.0)
+      rows.append(r)
+      cols.append(t * nx + i)
+      vals.append(1.0)
       if t > 0:
         for j in range(nx):
           if A[i, j] != 0:
-            rows.append(r); cols.append((t - 1) * nx + j); vals.append(-A[i, j])
-      rows.append(r); cols.append(n_s + t); vals.append(-B[i, 0])
+            rows.append(r)
+            cols.append((t - 1) * nx + j)
+            vals.append(-A[i, j])
+      rows.append(r)
+      cols.append(n_s + t)
+      vals.append(-B[i, 0])
   A_eq = sp.csr_matrix((vals, (rows, cols)), shape=(n_s, nv))
   # inequalities: ±x_t + m <= x_lim, ±θ_t + m <= th_lim
   rows, cols, vals, b_ub = [], [], [], []
@@ -184,22 +190,27 @@ def lp_margins(A, B, starts, n_steps, x_lim, th_lim):
   for t in range(N):
     for i, lim in ((0, x_lim), (1, th_lim)):
       for sgn in (1.0, -1.0):
-        rows += [r, r]; cols += [t * nx + i, nv - 1]; vals += [sgn, 1.0]
-        b_ub.append(lim); r += 1
+        rows += [r, r]
+        cols += [t * nx + i, nv - 1]
+        vals += [sgn, 1.0]
+        b_ub.append(lim)
+        r += 1
   A_ub = sp.csr_matrix((vals, (rows, cols)), shape=(r, nv))
   b_ub = np.asarray(b_ub)
-  c = np.zeros(nv); c[-1] = -1.0
+  c = np.zeros(nv)
+  c[-1] = -1.0
   bounds = [(None, None)] * n_s + [(-1.0, 1.0)] * n_a + [(None, None)]
   out_m, out_a = [], []
   for s0 in starts:
     b_eq = np.zeros(n_s)
     b_eq[:nx] = A @ s0
-    res = scipy.optimize.linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=bounds,
-                                 method="highs")
+    res = scipy.optimize.linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs")
     if res.status != 0:
-      out_m.append(np.nan); out_a.append(np.zeros(N))
+      out_m.append(np.nan)
+      out_a.append(np.zeros(N))
     else:
-      out_m.append(res.x[-1]); out_a.append(res.x[n_s:n_s + n_a])
+      out_m.append(res.x[-1])
+      out_a.append(res.x[n_s : n_s + n_a])
   return np.asarray(out_m), np.asarray(out_a)
 
 
@@ -260,8 +271,7 @@ def optimise(model, K, starts, inits, kscales, n_ff, n_opt, iters, lr, tau0, tau
     (u, _), _ = jax.lax.scan(body, (u0, st), jnp.arange(iters))
     return u
 
-  return run(jnp.asarray(inits, jnp.float32), jnp.asarray(starts, jnp.float32),
-             jnp.asarray(kscales, jnp.float32))
+  return run(jnp.asarray(inits, jnp.float32), jnp.asarray(starts, jnp.float32), jnp.asarray(kscales, jnp.float32))
 
 
 def replay_env(env, K, starts, u, kscale, n_ff, n_steps):
@@ -289,22 +299,22 @@ def replay_env(env, K, starts, u, kscale, n_ff, n_steps):
     _, (q, done, rail) = jax.lax.scan(body, st, (u_full, on))
     return q, done, rail
 
-  q, done, rail = jax.jit(jax.vmap(one))(jnp.asarray(starts, jnp.float32),
-                                         jnp.asarray(u, jnp.float32),
-                                         jnp.asarray(kscale, jnp.float32))
+  q, done, rail = jax.jit(jax.vmap(one))(
+    jnp.asarray(starts, jnp.float32), jnp.asarray(u, jnp.float32), jnp.asarray(kscale, jnp.float32)
+  )
   q, done, rail = np.asarray(q), np.asarray(done), np.asarray(rail)
   th = np.abs(np.arctan2(np.sin(q[..., 1]), np.cos(q[..., 1])))
   m = np.minimum(env.config.rail_limit_m - np.abs(q[..., 0]), env.config.angle_limit_rad - th)
-  return dict(ok=done.max(1) == 0, m=m.min(1), rail=rail.max(1) > 0,
-              xmax=np.abs(q[..., 0]).max(1), thmax=th.max(1))
+  return dict(ok=done.max(1) == 0, m=m.min(1), rail=rail.max(1) > 0, xmax=np.abs(q[..., 0]).max(1), thmax=th.max(1))
 
 
 def bang_bang(model, K, starts, n_max, n_total, stride):
   """Best margin over 1-3 full-force arcs (lengths 0..n_max, step stride) then tanh(-K s)."""
   K = jnp.asarray(K, jnp.float32)
   ks = np.arange(0, n_max + 1, stride)
-  grid = np.array([(sg, a, b, c) for sg in (1.0, -1.0) for a in ks for b in ks for c in ks
-                   if not (b == 0 and c > 0)], np.float32)
+  grid = np.array(
+    [(sg, a, b, c) for sg in (1.0, -1.0) for a in ks for b in ks for c in ks if not (b == 0 and c > 0)], np.float32
+  )
 
   def one(s0, g):
     sg, n1, n2, n3 = g[0], g[1], g[2], g[3]
@@ -335,7 +345,8 @@ def oracle_round(env, model, K, starts, inits, kss, n_ff, n_opt, n_ep, a, tau1=0
   U = np.asarray(optimise(model, K, starts, U0, KS, n_ff, n_opt, iters or a.iters, a.lr, 0.02, tau1))
   roll = make_rollout(model, K, n_ff, n_ep)
   tr, _ = jax.jit(jax.vmap(jax.vmap(roll, (None, 0, 0)), (0, 0, None)))(
-      jnp.asarray(starts, jnp.float32), jnp.asarray(U), jnp.asarray(KS))
+    jnp.asarray(starts, jnp.float32), jnp.asarray(U), jnp.asarray(KS)
+  )
   mm = np.asarray(margins_of(model, tr).min(axis=-1))  # (n, R), whole episode
   best = mm.argmax(axis=1)
   rep = replay_env(env, K, starts, U[np.arange(n), best], KS[best], n_ff, n_ep)
@@ -348,20 +359,26 @@ def analyse(env, model, K, A, B, seed, a):
   n = len(starts)
   dt = env.dt
   n_ff, n_opt, n_ep = int(round(a.ff_s / dt)), int(round(a.opt_s / dt)), env.episode_length
-  print(f"\n=== seed {seed}: {n} starts of {env.config.init}, episode {n_ep} steps "
-        f"({n_ep * dt:.1f} s); oracle feed-forward {n_ff} steps, cost horizon {n_opt} steps ===")
+  print(
+    f"\n=== seed {seed}: {n} starts of {env.config.init}, episode {n_ep} steps "
+    f"({n_ep * dt:.1f} s); oracle feed-forward {n_ff} steps, cost horizon {n_opt} steps ==="
+  )
 
   # 0. saturated LQR alone, in the real env: every start it saves is savable.
   lqr = replay_env(env, K, starts, np.zeros((n, n_ff), np.float32), np.ones(n, np.float32), n_ff, n_ep)
-  print(f"saturated LQR tanh(-K s) alone (real env, 15 s): {lqr['ok'].sum()}/{n} "
-        f"({(~lqr['ok'] & lqr['rail']).sum()} of its failures at the rail)")
+  print(
+    f"saturated LQR tanh(-K s) alone (real env, 15 s): {lqr['ok'].sum()}/{n} "
+    f"({(~lqr['ok'] & lqr['rail']).sum()} of its failures at the rail)"
+  )
 
   # 1. linear LP on every start (global optimum of the linearised model).
   t1 = time.perf_counter()
   n_lp = int(round(a.lp_s / dt))
   lp_m, lp_a = lp_margins(A, B, starts.astype(np.float64), n_lp, model.x_lim, model.th_lim)
-  print(f"linear LP ({n_lp} steps): margin >= 0 for {np.sum(lp_m >= 0)}/{n}; among the LQR's "
-        f"failures {np.sum(lp_m[~lqr['ok']] >= 0)}/{np.sum(~lqr['ok'])}  [{time.perf_counter() - t1:.1f} s]")
+  print(
+    f"linear LP ({n_lp} steps): margin >= 0 for {np.sum(lp_m >= 0)}/{n}; among the LQR's "
+    f"failures {np.sum(lp_m[~lqr['ok']] >= 0)}/{np.sum(~lqr['ok'])}  [{time.perf_counter() - t1:.1f} s]"
+  )
 
   # 2. nonlinear oracle on the starts the LQR does not save.
   hard = np.where(a.oracle_all | ~lqr["ok"])[0]
@@ -373,19 +390,22 @@ def analyse(env, model, K, A, B, seed, a):
   s_lin, s = [], sh.astype(np.float64)
   for t in range(n_ff):
     s_lin.append(s)
-    s = s @ A.T + a_lp[:, t:t + 1] * B[:, 0]
+    s = s @ A.T + a_lp[:, t : t + 1] * B[:, 0]
   s_lin = np.stack(s_lin, 1)
   art = np.arctanh(np.clip(a_lp, -0.995, 0.995))
   inits = [np.zeros((nh, n_ff)), art, art + s_lin @ K, np.zeros((nh, n_ff))]
   kss = [1.0, 0.0, 1.0, 0.3]
   for r in range(a.random_restarts):
-    inits.append(rng.normal(0, 1.5, (nh, n_ff))); kss.append([1.0, 0.0][r % 2])
+    inits.append(rng.normal(0, 1.5, (nh, n_ff)))
+    kss.append([1.0, 0.0][r % 2])
   t1 = time.perf_counter()
   mm, rep = oracle_round(env, model, K, sh, inits, kss, n_ff, n_opt, n_ep, a)
-  print(f"oracle round 1 on {nh} starts: {len(kss)} restarts x {a.iters} Adam steps "
-        f"[{time.perf_counter() - t1:.1f} s]; model margin >= 0 for {np.sum(mm.max(1) >= 0)}/{nh} "
-        f"(per restart: {', '.join(str(int(v)) for v in (mm >= 0).sum(0))}); "
-        f"replayed in the real env (15 s): {rep['ok'].sum()}/{nh} never terminate")
+  print(
+    f"oracle round 1 on {nh} starts: {len(kss)} restarts x {a.iters} Adam steps "
+    f"[{time.perf_counter() - t1:.1f} s]; model margin >= 0 for {np.sum(mm.max(1) >= 0)}/{nh} "
+    f"(per restart: {', '.join(str(int(v)) for v in (mm >= 0).sum(0))}); "
+    f"replayed in the real env (15 s): {rep['ok'].sum()}/{nh} never terminate"
+  )
   best_m = np.maximum(mm.max(1), rep["m"])
   best = {k: rep[k].copy() for k in rep}
   saved_h = rep["ok"].copy()
@@ -400,31 +420,37 @@ def analyse(env, model, K, A, B, seed, a):
     bb_m[left] = [r[0] for r in res]
     ok_bb = replay_bb(env, K, sh[left], plans, n_ep)
     saved_h[left] |= ok_bb
-    print(f"bang-bang search ({n_grid} arc sequences each) on {len(left)} starts "
-          f"[{time.perf_counter() - t1:.1f} s]: margin >= 0 for {np.sum(bb_m[left] >= 0)}, "
-          f"replay ok {ok_bb.sum()}")
+    print(
+      f"bang-bang search ({n_grid} arc sequences each) on {len(left)} starts "
+      f"[{time.perf_counter() - t1:.1f} s]: margin >= 0 for {np.sum(bb_m[left] >= 0)}, "
+      f"replay ok {ok_bb.sum()}"
+    )
     best_m[left] = np.maximum(best_m[left], bb_m[left])
     left2 = left[~ok_bb]
     if len(left2):
       # open-loop bang-bang plan as a start (u = ±3 on the arcs, the LQR after), plus new restarts
       t = np.arange(n_ff)[None]
       pl = plans[~ok_bb]
-      sg, n1, n2, n3 = (pl[:, i:i + 1] for i in range(4))
+      sg, n1, n2, n3 = (pl[:, i : i + 1] for i in range(4))
       a_bb = np.where(t < n1, sg, np.where(t < n1 + n2, -sg, np.where(t < n1 + n2 + n3, sg, 0.0)))
-      on = (t < n1 + n2 + n3)
+      on = t < n1 + n2 + n3
       m2 = len(left2)
       inits = [3.0 * a_bb, 3.0 * a_bb]
       kss = [0.0, 1.0]
       for r in range(a.random_restarts + 2):
-        inits.append(rng.normal(0, 3.0 if r % 2 else 0.5, (m2, n_ff))); kss.append([0.0, 1.0, 0.5][r % 3])
+        inits.append(rng.normal(0, 3.0 if r % 2 else 0.5, (m2, n_ff)))
+        kss.append([0.0, 1.0, 0.5][r % 3])
       del on
       t1 = time.perf_counter()
       # sharper soft-min at the end (bias <= tau ln(2 n_opt) ~ 3e-3) and longer runs
-      mm2, rep2 = oracle_round(env, model, K, sh[left2], inits, kss, n_ff, n_opt, n_ep, a,
-                               tau1=0.0005, iters=int(1.5 * a.iters))
-      print(f"oracle round 2 on {m2} starts ({len(kss)} restarts, from the bang-bang plans and new "
-            f"random ones, 1.5x the steps, sharper soft-min) [{time.perf_counter() - t1:.1f} s]: model margin >= 0 for "
-            f"{np.sum(mm2.max(1) >= 0)}, replay ok {rep2['ok'].sum()}")
+      mm2, rep2 = oracle_round(
+        env, model, K, sh[left2], inits, kss, n_ff, n_opt, n_ep, a, tau1=0.0005, iters=int(1.5 * a.iters)
+      )
+      print(
+        f"oracle round 2 on {m2} starts ({len(kss)} restarts, from the bang-bang plans and new "
+        f"random ones, 1.5x the steps, sharper soft-min) [{time.perf_counter() - t1:.1f} s]: model margin >= 0 for "
+        f"{np.sum(mm2.max(1) >= 0)}, replay ok {rep2['ok'].sum()}"
+      )
       saved_h[left2] |= rep2["ok"]
       b2 = np.maximum(mm2.max(1), rep2["m"])
       better = b2 > best_m[left2]
@@ -434,27 +460,39 @@ def analyse(env, model, K, A, B, seed, a):
 
   saved = lqr["ok"].copy()
   saved[hard] |= saved_h
-  print(f"\nstarts the saturated LQR does not save (m = best min margin over the episode, "
-        f"min(1 - |x|, 0.6 - |θ|), negative = crosses a limit by that much):")
-  print(f"{'#':>4} {'x':>6} {'θ':>6} {'ẋ':>6} {'θ̇':>6} | {'LQR m':>6} {'LP m':>6} {'bb m':>6} "
-        f"{'best m':>6} {'max|x|':>6} {'max|θ|':>6} | verdict")
+  print(
+    "\nstarts the saturated LQR does not save (m = best min margin over the episode, "
+    "min(1 - |x|, 0.6 - |θ|), negative = crosses a limit by that much):"
+  )
+  print(
+    f"{'#':>4} {'x':>6} {'θ':>6} {'ẋ':>6} {'θ̇':>6} | {'LQR m':>6} {'LP m':>6} {'bb m':>6} "
+    f"{'best m':>6} {'max|x|':>6} {'max|θ|':>6} | verdict"
+  )
   for j, i in enumerate(hard):
     if lqr["ok"][i] and not a.all_rows:
       continue
     x, th, xd, thd = starts[i]
     bbm = f"{bb_m[j]:6.3f}" if np.isfinite(bb_m[j]) else f"{'':>6}"
-    verdict = "saved" if saved[i] else ("NOT saved (rail)" if best["xmax"][j] - 1 >= best["thmax"][j] - 0.6
-                                        else "NOT saved (angle)")
-    print(f"{i:4d} {x:6.3f} {th:6.3f} {xd:6.3f} {thd:6.3f} | {max(lqr['m'][i], -9.999):6.3f} {lp_m[i]:6.3f} {bbm} "
-          f"{best_m[j]:6.3f} {best['xmax'][j]:6.3f} {best['thmax'][j]:6.3f} | {verdict}")
+    verdict = (
+      "saved"
+      if saved[i]
+      else ("NOT saved (rail)" if best["xmax"][j] - 1 >= best["thmax"][j] - 0.6 else "NOT saved (angle)")
+    )
+    print(
+      f"{i:4d} {x:6.3f} {th:6.3f} {xd:6.3f} {thd:6.3f} | {max(lqr['m'][i], -9.999):6.3f} {lp_m[i]:6.3f} {bbm} "
+      f"{best_m[j]:6.3f} {best['xmax'][j]:6.3f} {best['thmax'][j]:6.3f} | {verdict}"
+    )
   k = int((~saved).sum())
   worst = sorted(round(float(best_m[j]), 3) for j, i in enumerate(hard) if not saved[i])
-  print(f"\nseed {seed}: savable {saved.sum()}/{n} (saturated LQR alone {lqr['ok'].sum()}/{n}, "
-        f"oracle adds {int(saved.sum() - lqr['ok'].sum())}); not saved by any search: {k}"
-        + (f", their best margins {worst}" if k else "")
-        + f"; linear LP infeasible for {int(np.sum(lp_m < 0))}; wall {time.perf_counter() - t0:.0f} s")
-  return dict(seed=seed, n=n, saved=int(saved.sum()), lqr=int(lqr["ok"].sum()),
-              lp_infeasible=int(np.sum(lp_m < 0)), worst=worst)
+  print(
+    f"\nseed {seed}: savable {saved.sum()}/{n} (saturated LQR alone {lqr['ok'].sum()}/{n}, "
+    f"oracle adds {int(saved.sum() - lqr['ok'].sum())}); not saved by any search: {k}"
+    + (f", their best margins {worst}" if k else "")
+    + f"; linear LP infeasible for {int(np.sum(lp_m < 0))}; wall {time.perf_counter() - t0:.0f} s"
+  )
+  return dict(
+    seed=seed, n=n, saved=int(saved.sum()), lqr=int(lqr["ok"].sum()), lp_infeasible=int(np.sum(lp_m < 0)), worst=worst
+  )
 
 
 def replay_bb(env, K, starts, plans, n_steps):
@@ -475,8 +513,9 @@ def replay_bb(env, K, starts, plans, n_steps):
     (_, alive), _ = jax.lax.scan(body, (st, jnp.float32(1.0)), jnp.arange(n_steps, dtype=jnp.float32))
     return alive
 
-  return np.asarray(jax.jit(jax.vmap(one))(jnp.asarray(starts, jnp.float32),
-                                           jnp.asarray(np.stack(plans), jnp.float32))) > 0
+  return (
+    np.asarray(jax.jit(jax.vmap(one))(jnp.asarray(starts, jnp.float32), jnp.asarray(np.stack(plans), jnp.float32))) > 0
+  )
 
 
 def main(argv=None):
@@ -493,27 +532,33 @@ def main(argv=None):
   p.add_argument("--bb-max", type=int, default=30, help="longest full-force arc, control steps")
   p.add_argument("--bb-stride", type=int, default=1)
   p.add_argument("--all-rows", action="store_true", help="print every start, not only the hard ones")
-  p.add_argument("--oracle-all", action="store_true",
-                 help="run the oracle on every start, not only those the saturated LQR loses")
+  p.add_argument(
+    "--oracle-all", action="store_true", help="run the oracle on every start, not only those the saturated LQR loses"
+  )
   a = p.parse_args(argv)
 
   env = mjx_envs.make(ENV)
   model = Model(env)
-  print(f"{ENV}: init {env.config.init}, |θ| > {model.th_lim} rad or |x| > {model.x_lim} m ends, "
-        f"force ±{model.f_max:.0f} N, control step {env.dt * 1000:.0f} ms")
+  print(
+    f"{ENV}: init {env.config.init}, |θ| > {model.th_lim} rad or |x| > {model.x_lim} m ends, "
+    f"force ±{model.f_max:.0f} N, control step {env.dt * 1000:.0f} ms"
+  )
   err = check_model(env, model, draw_starts(env, a.seed, a.episodes))
-  print(f"model vs env.step, max |error| over 1 s of random actions (x, θ, ẋ, θ̇): "
-        f"{', '.join(f'{e:.1e}' for e in err)}")
+  print(f"model vs env.step, max |error| over 1 s of random actions (x, θ, ẋ, θ̇): {', '.join(f'{e:.1e}' for e in err)}")
   A, B = linearise(model)
   K = dlqr(A, B, np.diag([10.0, 50.0, 1.0, 1.0]), np.array([[1.0]]))
-  print(f"discrete LQR gain (action units per state unit): {np.round(K, 3).tolist()}; "
-        f"open-loop eigenvalues |λ| {np.round(np.abs(np.linalg.eigvals(A)), 3).tolist()}")
+  print(
+    f"discrete LQR gain (action units per state unit): {np.round(K, 3).tolist()}; "
+    f"open-loop eigenvalues |λ| {np.round(np.abs(np.linalg.eigvals(A)), 3).tolist()}"
+  )
   seeds = [a.seed] if a.only_seed else [a.seed, a.seed + 10_000]
   out = [analyse(env, model, K, A, B, s, a) for s in seeds]
   print("\nsummary:")
   for r in out:
-    print(f"  seed {r['seed']}: {r['saved']}/{r['n']} starts savable ({100 * r['saved'] / r['n']:.1f} %), "
-          f"saturated LQR {r['lqr']}/{r['n']}, linear-LP-infeasible {r['lp_infeasible']}")
+    print(
+      f"  seed {r['seed']}: {r['saved']}/{r['n']} starts savable ({100 * r['saved'] / r['n']:.1f} %), "
+      f"saturated LQR {r['lqr']}/{r['n']}, linear-LP-infeasible {r['lp_infeasible']}"
+    )
   return 0
 
 

@@ -34,8 +34,8 @@ import numpy as np
 from mujoco import rollout
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from mjx_envs._mjx import mjx  # noqa: E402
-from mjx_envs.biped import model as bm  # noqa: E402
+from mjx_envs._mjx import mjx
+from mjx_envs.biped import model as bm
 
 
 def starts(m, n, seed=0):
@@ -61,17 +61,21 @@ def torques(n, steps):
 def mjx_runner(m, n, steps, x0):
   mx = mjx.put_model(m)
   d0 = mjx.make_data(mx)
-  qpos = jp.asarray(x0[:, 1:1 + m.nq], jp.float32)
+  qpos = jp.asarray(x0[:, 1 : 1 + m.nq], jp.float32)
   tau = jp.asarray(torques(1, steps)[0], jp.float32)
 
   @jax.jit
   def run(qpos):
     def one(q):
       d = d0.replace(qpos=q)
+
       def body(d, u):
         return mjx.step(mx, d.replace(ctrl=u)), d.qpos[2]
+
       return jax.lax.scan(body, d, tau)[1]
+
     return jax.vmap(one)(qpos)
+
   return lambda: jax.block_until_ready(run(qpos))
 
 
@@ -104,10 +108,14 @@ def main(argv=None):
   a = p.parse_args(argv)
   m = bm.load_model()
   cores = os.cpu_count() or 1
-  print(f"biped, {a.steps} physics steps per rollout, jax {jax.__version__} on "
-        f"{jax.devices()[0].platform}, mujoco {mujoco.__version__}, {cores} cores")
-  print(f"{'batch':>6} {'MJX steps/s':>12} {'native 1 thr':>13} {'native ' + str(cores) + ' thr':>13} "
-        f"{'ratio':>6} {'MJX compile s':>14}")
+  print(
+    f"biped, {a.steps} physics steps per rollout, jax {jax.__version__} on "
+    f"{jax.devices()[0].platform}, mujoco {mujoco.__version__}, {cores} cores"
+  )
+  print(
+    f"{'batch':>6} {'MJX steps/s':>12} {'native 1 thr':>13} {'native ' + str(cores) + ' thr':>13} "
+    f"{'ratio':>6} {'MJX compile s':>14}"
+  )
   for n in a.batches:
     x0 = starts(m, n)
     run_mjx = mjx_runner(m, n, a.steps, x0)
@@ -124,20 +132,25 @@ def main(argv=None):
       t1.append(best(nat1, 1))
       tc.append(best(natc, 1))
     sps = lambda ts: n * a.steps / min(ts)
-    print(f"{n:>6} {sps(tm):>12,.0f} {sps(t1):>13,.0f} {sps(tc):>13,.0f} "
-          f"{sps(tm) / sps(tc):>6.2f} {compile_s:>14.1f}", flush=True)
+    print(
+      f"{n:>6} {sps(tm):>12,.0f} {sps(t1):>13,.0f} {sps(tc):>13,.0f} {sps(tm) / sps(tc):>6.2f} {compile_s:>14.1f}",
+      flush=True,
+    )
   if a.record:
     import tempfile  # pylint: disable=g-import-not-at-top
+
     from mjx_envs.biped import record  # pylint: disable=g-import-not-at-top
+
     with tempfile.TemporaryDirectory() as d:
-      cfg = record.RecordConfig(episodes=a.record_episodes, seconds=a.record_seconds,
-                                out=os.path.join(d, "x.h5"))
+      cfg = record.RecordConfig(episodes=a.record_episodes, seconds=a.record_seconds, out=os.path.join(d, "x.h5"))
       t = time.perf_counter()
       res = record.Recorder(cfg).run(progress=False)
       wall = time.perf_counter() - t
-      print(f"recorder {a.record_episodes} x {a.record_seconds:g} s: {res['sim_steps']:,} steps in "
-            f"{wall:.1f} s incl. compile ({res['sim_steps'] / wall:,.0f} steps/s; first chunk incl. "
-            f"compile {res['first_chunk_s']:.1f} s; {res['fell']} fell)")
+      print(
+        f"recorder {a.record_episodes} x {a.record_seconds:g} s: {res['sim_steps']:,} steps in "
+        f"{wall:.1f} s incl. compile ({res['sim_steps'] / wall:,.0f} steps/s; first chunk incl. "
+        f"compile {res['first_chunk_s']:.1f} s; {res['fell']} fell)"
+      )
   return 0
 
 

@@ -33,8 +33,10 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 def _data(path, B, T):
   from estimator import numpy_ref as nr  # pylint: disable=g-import-not-at-top
+
   if path and os.path.exists(path):
     from estimator import data as D  # pylint: disable=g-import-not-at-top
+
     b = D.load(path)
     src = path
   else:
@@ -65,7 +67,9 @@ def _best(f, reps=3):
 def _resident(batch):
   """The batch with its sensor arrays in device memory, sharded as run_filter shards them."""
   import jax  # pylint: disable=g-import-not-at-top
+
   from estimator import filter as F  # pylint: disable=g-import-not-at-top
+
   arrays = F.sensor_arrays(batch)
   devices = jax.devices()
   if len(devices) > 1:
@@ -80,7 +84,9 @@ def _jax_batch(batch, resident=True):
   """(compile s, best run s) of run_filter on ``batch``; ``resident``: arrays put on the device
   once, outside the timing (else NumPy arrays, copied host -> device on every call)."""
   import jax  # pylint: disable=g-import-not-at-top
+
   from estimator import filter as F  # pylint: disable=g-import-not-at-top
+
   p = F.cheetah_defaults(roll_radius_m=0.03)
   if resident:
     batch = _resident(batch)
@@ -94,6 +100,7 @@ def _jax_batch(batch, resident=True):
 def _numpy_ref(traj, n):
   from estimator import filter as F  # pylint: disable=g-import-not-at-top
   from estimator import numpy_ref as nr  # pylint: disable=g-import-not-at-top
+
   t = {k: v[:n] for k, v in traj.items()}
   p = F.cheetah_defaults(roll_radius_m=0.03)
   return _best(lambda: nr.filter_reference(p, t), reps=2) / n
@@ -103,8 +110,10 @@ def _filterpy(traj, n):
   """filterpy.kalman.KalmanFilter with the report's A, B, H (eqs. (9), (20)) and diagonal Q, R;
   measurements prepared once (as the JAX filter's are), the loop is predict/update."""
   from filterpy.kalman import KalmanFilter  # pylint: disable=g-import-not-at-top
+
   from estimator import filter as F  # pylint: disable=g-import-not-at-top
   from estimator import numpy_ref as nr  # pylint: disable=g-import-not-at-top
+
   p = F.cheetah_defaults(roll_radius_m=0.03)
   t = {k: v[:n] for k, v in traj.items()}
   inp = nr.make_inputs_reference(p, t, 1e-3)
@@ -115,19 +124,43 @@ def _filterpy(traj, n):
   kf.F = np.eye(12)
   kf.F[0:3, 3:6] = dt * I3
   kf.B = np.vstack([0.5 * dt * dt * I3, dt * I3, Z3, Z3])
-  kf.H = np.block([[I3, Z3, -I3, Z3], [I3, Z3, Z3, -I3], [Z3, I3, Z3, Z3], [Z3, I3, Z3, Z3],
-                   [np.zeros((1, 6)), np.array([[0, 0, 1]]), np.zeros((1, 3))],
-                   [np.zeros((1, 9)), np.array([[0, 0, 1]])]])
+  kf.H = np.block(
+    [
+      [I3, Z3, -I3, Z3],
+      [I3, Z3, Z3, -I3],
+      [Z3, I3, Z3, Z3],
+      [Z3, I3, Z3, Z3],
+      [np.zeros((1, 6)), np.array([[0, 0, 1]]), np.zeros((1, 3))],
+      [np.zeros((1, 9)), np.array([[0, 0, 1]])],
+    ]
+  )
   kf.P = np.eye(12) * 1e-4
 
   def loop():
     for k in range(n):
       g = 1.0 + (1.0 - inp["trust"][k]) * pd["swing_scale"]
-      kf.Q = np.diag(dt * np.concatenate([np.full(3, pd["q_pos"]), np.full(3, pd["q_vel"]),
-                                          np.full(3, pd["q_foot_l"] * g[0]), np.full(3, pd["q_foot_r"] * g[1])]))
-      kf.R = np.diag(np.concatenate([np.full(3, pd["r_pos"] * g[0]), np.full(3, pd["r_pos"] * g[1]),
-                                     np.full(3, pd["r_vel"] * g[0]), np.full(3, pd["r_vel"] * g[1]),
-                                     [pd["r_height_l"] * g[0], pd["r_height_r"] * g[1]]]))
+      kf.Q = np.diag(
+        dt
+        * np.concatenate(
+          [
+            np.full(3, pd["q_pos"]),
+            np.full(3, pd["q_vel"]),
+            np.full(3, pd["q_foot_l"] * g[0]),
+            np.full(3, pd["q_foot_r"] * g[1]),
+          ]
+        )
+      )
+      kf.R = np.diag(
+        np.concatenate(
+          [
+            np.full(3, pd["r_pos"] * g[0]),
+            np.full(3, pd["r_pos"] * g[1]),
+            np.full(3, pd["r_vel"] * g[0]),
+            np.full(3, pd["r_vel"] * g[1]),
+            [pd["r_height_l"] * g[0], pd["r_height_r"] * g[1]],
+          ]
+        )
+      )
       kf.predict(u=inp["u"][k])
       z = np.concatenate([inp["z_pos"][k].ravel(), inp["z_vel"][k].ravel(), [pd["foot_height_m"]] * 2])
       kf.update(z)
@@ -157,11 +190,14 @@ def main(argv=None):
   ap.add_argument("--json", default=None)
   a = ap.parse_args(argv)
   import jax  # pylint: disable=g-import-not-at-top
+
   T = int(round(a.seconds * 1000))
   batch, small, src = _data(a.data, a.batch, T)
   n_steps = a.batch * T
-  print(f"data: {src}, tiled to {a.batch} x {T}; {os.cpu_count()} cores, "
-        f"{jax.device_count()} device(s); load average {os.getloadavg()[0]:.1f}")
+  print(
+    f"data: {src}, tiled to {a.batch} x {T}; {os.cpu_count()} cores, "
+    f"{jax.device_count()} device(s); load average {os.getloadavg()[0]:.1f}"
+  )
   compile_s, run_s = _jax_batch(batch)
   jax_sps = n_steps / run_s
   print(f"JAX batch (1 device, resident): {run_s:.2f} s -> {jax_sps / 1e6:.2f} M steps/s; compile {compile_s:.2f} s")
@@ -173,6 +209,7 @@ def main(argv=None):
   lat_us = run1 / T * 1e6
   print(f"single trajectory: {lat_us:.2f} us/step")
   from estimator import numpy_ref as nr  # pylint: disable=g-import-not-at-top
+
   traj = nr.traj_dict(small, 0)
   np_step = _numpy_ref(traj, a.numpy_steps)
   print(f"NumPy reference loop: {np_step * 1e6:.1f} us/step -> {1 / np_step:.0f} steps/s")
@@ -184,28 +221,50 @@ def main(argv=None):
     print("filterpy not installed: skipped")
   env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
   root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-  r = subprocess.run([sys.executable, "-c", _TWO_DEV.format(root=root, data=a.data, B=a.batch, T=T)],
-                     env=env, capture_output=True, text=True, cwd=root)
+  r = subprocess.run(
+    [sys.executable, "-c", _TWO_DEV.format(root=root, data=a.data, B=a.batch, T=T)],
+    env=env,
+    capture_output=True,
+    text=True,
+    cwd=root,
+  )
   two = json.loads(r.stdout.strip().splitlines()[-1]) if r.returncode == 0 else None
   two_sps = n_steps / two["run_s"] if two else float("nan")
   two_copy_sps = n_steps / two["run_copy_s"] if two else float("nan")
-  print(f"JAX batch (2 host devices): {two_sps / 1e6:.2f} M steps/s resident, {two_copy_sps / 1e6:.2f} with copy"
-        if two else f"2-device run failed: {r.stderr[-500:]}")
-  res = {"batch": a.batch, "steps_per_traj": T, "data": src, "cores": os.cpu_count(),
-         "load_average": os.getloadavg()[0], "jax_steps_per_s": jax_sps,
-         "jax_with_copy_steps_per_s": copy_sps, "jax_2dev_steps_per_s": two_sps,
-         "jax_2dev_with_copy_steps_per_s": two_copy_sps, "compile_s": compile_s,
-         "single_traj_us_per_step": lat_us,
-         "numpy_ref_steps_per_s": 1 / np_step,
-         "filterpy_steps_per_s": (1 / fp_step) if fp_step else None,
-         "ratio_jax_vs_numpy_ref": jax_sps * np_step,
-         "ratio_jax_vs_filterpy": (jax_sps * fp_step) if fp_step else None,
-         "ratio_2dev_vs_1dev": two_sps / jax_sps}
+  print(
+    f"JAX batch (2 host devices): {two_sps / 1e6:.2f} M steps/s resident, {two_copy_sps / 1e6:.2f} with copy"
+    if two
+    else f"2-device run failed: {r.stderr[-500:]}"
+  )
+  res = {
+    "batch": a.batch,
+    "steps_per_traj": T,
+    "data": src,
+    "cores": os.cpu_count(),
+    "load_average": os.getloadavg()[0],
+    "jax_steps_per_s": jax_sps,
+    "jax_with_copy_steps_per_s": copy_sps,
+    "jax_2dev_steps_per_s": two_sps,
+    "jax_2dev_with_copy_steps_per_s": two_copy_sps,
+    "compile_s": compile_s,
+    "single_traj_us_per_step": lat_us,
+    "numpy_ref_steps_per_s": 1 / np_step,
+    "filterpy_steps_per_s": (1 / fp_step) if fp_step else None,
+    "ratio_jax_vs_numpy_ref": jax_sps * np_step,
+    "ratio_jax_vs_filterpy": (jax_sps * fp_step) if fp_step else None,
+    "ratio_2dev_vs_1dev": two_sps / jax_sps,
+  }
   print("\n| measure | value | target |\n|---|---|---|")
-  print(f"| batch replay, f32, {a.batch} x {a.seconds:g} s, 1 device, arrays resident | {jax_sps / 1e6:.2f} M steps/s | >= 2 M |")
+  print(
+    f"| batch replay, f32, {a.batch} x {a.seconds:g} s, 1 device, arrays resident | {jax_sps / 1e6:.2f} M steps/s | >= 2 M |"
+  )
   print(f"| same, NumPy arrays in (host -> device copy per call) | {copy_sps / 1e6:.2f} M steps/s | |")
-  print(f"| batch sharded on 2 XLA host devices, resident / with copy | {two_sps / 1e6:.2f} M ({res['ratio_2dev_vs_1dev']:.2f}x) / {two_copy_sps / 1e6:.2f} M | |")
-  print(f"| vs NumPy literal loop (float64, 14x14 solve; 1 device, resident) | {res['ratio_jax_vs_numpy_ref']:.0f}x | >= 100x |")
+  print(
+    f"| batch sharded on 2 XLA host devices, resident / with copy | {two_sps / 1e6:.2f} M ({res['ratio_2dev_vs_1dev']:.2f}x) / {two_copy_sps / 1e6:.2f} M | |"
+  )
+  print(
+    f"| vs NumPy literal loop (float64, 14x14 solve; 1 device, resident) | {res['ratio_jax_vs_numpy_ref']:.0f}x | >= 100x |"
+  )
   if fp_step:
     print(f"| vs filterpy KalmanFilter loop (1 device, resident) | {res['ratio_jax_vs_filterpy']:.0f}x | >= 100x |")
   print(f"| compile (batch program) | {compile_s:.1f} s | <= 5 s |")

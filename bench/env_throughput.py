@@ -55,17 +55,17 @@ import os
 import platform
 import sys
 import time
-from typing import Dict, List, Tuple
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 from mujoco import rollout
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import mjx_envs  # noqa: E402  (also silences MJX's warp message)
+import mjx_envs
 
 DEFAULT_BATCHES = (256, 1024, 4096)
 DEFAULT_STEPS = 50
@@ -93,7 +93,7 @@ def actions(omega: jax.Array, t: jax.Array, dt: float, amplitude: float) -> jax.
   return (amplitude * jnp.cos(omega * (t * dt)))[:, None]
 
 
-def best_of_interleaved(fns, repeats: int) -> List[Tuple[float, float]]:
+def best_of_interleaved(fns, repeats: int) -> list[tuple[float, float]]:
   """(best wall time, CPU time / wall time of that run) of each function: one
   warm-up each, then ``repeats`` rounds that run them in turn, so that both
   sides see the same machine load. CPU/wall is the number of cores the run
@@ -123,8 +123,7 @@ def native_initial_state(m: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray) 
   return out
 
 
-def bench_env(name: str, batches: List[int], steps: int, repeats: int,
-              amplitude: float, nthread: int) -> List[Dict]:
+def bench_env(name: str, batches: list[int], steps: int, repeats: int, amplitude: float, nthread: int) -> list[dict]:
   env = mjx_envs.make(name)
   m = env.mj_model
   nsub = env.config.n_substeps
@@ -140,12 +139,15 @@ def bench_env(name: str, batches: List[int], steps: int, repeats: int,
   def roll(s0, omega):
     def body(s, t):
       return jax.vmap(env.step)(s, actions(omega, t, env.dt, amplitude)), None
+
     s, _ = jax.lax.scan(body, s0, jnp.arange(steps, dtype=jnp.float32))
     return s.data.qpos, s.data.qvel, s.metrics["end/nan"]
 
-  act_table = jax.jit(lambda omega: jax.vmap(
-      lambda t: actions(omega, t, env.dt, amplitude)[:, 0], out_axes=1)(
-          jnp.arange(steps, dtype=jnp.float32)))
+  act_table = jax.jit(
+    lambda omega: jax.vmap(lambda t: actions(omega, t, env.dt, amplitude)[:, 0], out_axes=1)(
+      jnp.arange(steps, dtype=jnp.float32)
+    )
+  )
 
   rows = []
   for bi, batch in enumerate(batches):
@@ -162,60 +164,90 @@ def bench_env(name: str, batches: List[int], steps: int, repeats: int,
     compiled = jax.jit(roll).lower(s0, omega).compile()
     compile_s = time.perf_counter() - t0
     # --- native, same starts and ctrl
-    init = native_initial_state(m, np.asarray(s0.data.qpos, np.float64),
-                                np.asarray(s0.data.qvel, np.float64))
-    a = np.asarray(act_table(omega), np.float64)                   # (batch, steps)
-    ctrl = np.repeat(mid + half * a, nsub, axis=1)[..., None]      # (batch, steps*nsub, 1)
+    init = native_initial_state(m, np.asarray(s0.data.qpos, np.float64), np.asarray(s0.data.qvel, np.float64))
+    a = np.asarray(act_table(omega), np.float64)  # (batch, steps)
+    ctrl = np.repeat(mid + half * a, nsub, axis=1)[..., None]  # (batch, steps*nsub, 1)
     out = np.empty((batch, steps * nsub, mujoco.mj_stateSize(m, spec)))
     run_mjx = lambda: jax.block_until_ready(compiled(s0, omega))
     run_native = lambda: rollout.rollout(m, datas, init, ctrl, state=out)
     (mjx_s, mjx_cpu), (nat_s, nat_cpu) = best_of_interleaved([run_mjx, run_native], repeats)
     qpos_j, qvel_j, nan_j = (np.asarray(x) for x in compiled(s0, omega))
-    ok = (np.all(np.isfinite(out)) and np.abs(out[..., iv]).max() < BOUND
-          and np.abs(qvel_j).max() < BOUND and not nan_j.any())
-    row = dict(env=name, batch=batch, steps=steps, nsub=nsub, compile_s=compile_s,
-               mjx=batch * steps * nsub / mjx_s, native=batch * steps * nsub / nat_s,
-               ok=bool(ok), dq=None, mjx_cpu=mjx_cpu, nat_cpu=nat_cpu)
+    ok = (
+      np.all(np.isfinite(out))
+      and np.abs(out[..., iv]).max() < BOUND
+      and np.abs(qvel_j).max() < BOUND
+      and not nan_j.any()
+    )
+    row = dict(
+      env=name,
+      batch=batch,
+      steps=steps,
+      nsub=nsub,
+      compile_s=compile_s,
+      mjx=batch * steps * nsub / mjx_s,
+      native=batch * steps * nsub / nat_s,
+      ok=bool(ok),
+      dq=None,
+      mjx_cpu=mjx_cpu,
+      nat_cpu=nat_cpu,
+    )
     row["ratio"] = row["mjx"] / row["native"]
     if bi == 0:  # equivalence: one control step, MJX vs native
       s1 = step1(s0, actions(omega, jnp.float32(0.0), env.dt, amplitude))
       nat1 = out[:, nsub - 1]
-      row["dq"] = float(max(np.abs(np.asarray(s1.data.qpos) - nat1[:, iq]).max(),
-                            np.abs(np.asarray(s1.data.qvel) - nat1[:, iv]).max()))
+      row["dq"] = float(
+        max(np.abs(np.asarray(s1.data.qpos) - nat1[:, iq]).max(), np.abs(np.asarray(s1.data.qvel) - nat1[:, iv]).max())
+      )
     rows.append(row)
-    print(f"  {name:26s} batch {batch:5d}: MJX {row['mjx']:.3g}/s, native "
-          f"{row['native']:.3g}/s, ratio {row['ratio']:.2f} (compile {compile_s:.1f} s)",
-          file=sys.stderr, flush=True)
+    print(
+      f"  {name:26s} batch {batch:5d}: MJX {row['mjx']:.3g}/s, native "
+      f"{row['native']:.3g}/s, ratio {row['ratio']:.2f} (compile {compile_s:.1f} s)",
+      file=sys.stderr,
+      flush=True,
+    )
   return rows
 
 
-def table(rows: List[Dict]) -> str:
-  lines = ["| env | batch | MJX physics steps/s | native steps/s | MJX/native "
-           "| cores busy MJX / native | 1-step max abs dq | ok |",
-           "|---|---:|---:|---:|---:|:-:|---:|:-:|"]
+def table(rows: list[dict]) -> str:
+  lines = [
+    "| env | batch | MJX physics steps/s | native steps/s | MJX/native "
+    "| cores busy MJX / native | 1-step max abs dq | ok |",
+    "|---|---:|---:|---:|---:|:-:|---:|:-:|",
+  ]
   for r in rows:
     dq = f"{r['dq']:.1e}" if r["dq"] is not None else ""
-    lines.append(f"| {r['env']} | {r['batch']} | {r['mjx']:,.0f} | {r['native']:,.0f} | "
-                 f"{r['ratio']:.2f}x | {r['mjx_cpu']:.1f} / {r['nat_cpu']:.1f} | {dq} | "
-                 f"{'yes' if r['ok'] else 'NO'} |")
+    lines.append(
+      f"| {r['env']} | {r['batch']} | {r['mjx']:,.0f} | {r['native']:,.0f} | "
+      f"{r['ratio']:.2f}x | {r['mjx_cpu']:.1f} / {r['nat_cpu']:.1f} | {dq} | "
+      f"{'yes' if r['ok'] else 'NO'} |"
+    )
   return "\n".join(lines)
 
 
 def main(argv=None) -> int:
   p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-  p.add_argument("--envs", nargs="+", default=None, metavar="NAME",
-                 help=f"envs to run (default: all: {' '.join(mjx_envs.names())})")
-  p.add_argument("--batches", nargs="+", type=int, default=None,
-                 help=f"batch sizes (default {' '.join(map(str, DEFAULT_BATCHES))}; "
-                      f"--quick: {' '.join(map(str, QUICK_BATCHES))})")
-  p.add_argument("--steps", type=int, default=None,
-                 help=f"control steps per rollout (default {DEFAULT_STEPS}; --quick: {QUICK_STEPS})")
+  p.add_argument(
+    "--envs", nargs="+", default=None, metavar="NAME", help=f"envs to run (default: all: {' '.join(mjx_envs.names())})"
+  )
+  p.add_argument(
+    "--batches",
+    nargs="+",
+    type=int,
+    default=None,
+    help=f"batch sizes (default {' '.join(map(str, DEFAULT_BATCHES))}; --quick: {' '.join(map(str, QUICK_BATCHES))})",
+  )
+  p.add_argument(
+    "--steps",
+    type=int,
+    default=None,
+    help=f"control steps per rollout (default {DEFAULT_STEPS}; --quick: {QUICK_STEPS})",
+  )
   p.add_argument("--quick", action="store_true", help="smaller batches and fewer steps")
   p.add_argument("--repeats", type=int, default=3, help="timed repeats, best kept (default 3)")
-  p.add_argument("--amplitude", type=float, default=0.2,
-                 help="action sinusoid amplitude, in (0, 1] (default 0.2, see module doc)")
-  p.add_argument("--threads", type=int, default=n_cores(),
-                 help="native rollout threads (default: number of cores)")
+  p.add_argument(
+    "--amplitude", type=float, default=0.2, help="action sinusoid amplitude, in (0, 1] (default 0.2, see module doc)"
+  )
+  p.add_argument("--threads", type=int, default=n_cores(), help="native rollout threads (default: number of cores)")
   args = p.parse_args(argv)
   envs = args.envs or mjx_envs.names()
   unknown = sorted(set(envs) - set(mjx_envs.names()))
@@ -228,21 +260,29 @@ def main(argv=None) -> int:
   if not 0 < args.amplitude <= 1:
     p.error("--amplitude must be in (0, 1]")
 
-  print(f"# {time.strftime('%Y-%m-%d %H:%M:%S')} | {platform.node()} | {n_cores()} cores "
-        f"| {platform.processor() or platform.machine()} | jax {jax.__version__} "
-        f"({jax.default_backend()}, {jax.local_device_count()} device(s) for MJX) | mujoco {mujoco.__version__} | native threads "
-        f"{args.threads} | {steps} control steps | amplitude {args.amplitude} | load average "
-        f"{os.getloadavg()[0]:.2f}", flush=True)
+  print(
+    f"# {time.strftime('%Y-%m-%d %H:%M:%S')} | {platform.node()} | {n_cores()} cores "
+    f"| {platform.processor() or platform.machine()} | jax {jax.__version__} "
+    f"({jax.default_backend()}, {jax.local_device_count()} device(s) for MJX) | mujoco {mujoco.__version__} | native threads "
+    f"{args.threads} | {steps} control steps | amplitude {args.amplitude} | load average "
+    f"{os.getloadavg()[0]:.2f}",
+    flush=True,
+  )
   t0 = time.perf_counter()
   rows = []
   for name in envs:
     rows += bench_env(name, batches, steps, args.repeats, args.amplitude, args.threads)
   print(table(rows))
-  print(f"# total wall time {time.perf_counter() - t0:.0f} s | load average (1, 5, 15 min) "
-        f"{', '.join(f'{x:.2f}' for x in os.getloadavg())} (this run counts as ~1-2)")
+  print(
+    f"# total wall time {time.perf_counter() - t0:.0f} s | load average (1, 5, 15 min) "
+    f"{', '.join(f'{x:.2f}' for x in os.getloadavg())} (this run counts as ~1-2)"
+  )
   if not all(r["ok"] for r in rows):
-    print("# WARNING: some rollouts diverged (ok = NO): the native timing then includes "
-          "MuJoCo's resets; lower --amplitude or --steps", file=sys.stderr)
+    print(
+      "# WARNING: some rollouts diverged (ok = NO): the native timing then includes "
+      "MuJoCo's resets; lower --amplitude or --steps",
+      file=sys.stderr,
+    )
   return 0
 
 

@@ -22,12 +22,12 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from mjx_envs import _mjx  # noqa: E402,F401  (silences MJX's warp notice)
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
+import jax
+import jax.numpy as jnp
 
-import mjx_envs  # noqa: E402
-from mjx_envs import rewards as rw  # noqa: E402
+import mjx_envs
+from mjx_envs import _mjx  # noqa: F401  (silences MJX's warp notice)
+from mjx_envs import rewards as rw
 
 
 def _atan2_distance2(s, bank):
@@ -54,6 +54,7 @@ def timer(reward: str, batch: int, steps: int):
       s = step(s, a)
     jax.block_until_ready(s.obs)
     return (time.perf_counter() - t) / steps * 1e3
+
   return run
 
 

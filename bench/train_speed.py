@@ -32,19 +32,27 @@ import tempfile
 import time
 
 ROWS = [
-    # (algo, env, extra CLI args, target text, check(eval) -> bool, wall target s)
-    ("ppo", "cartpole_balance", [], "100 % of 200 level-(3) starts, <= 60 s",
-     lambda e: e["success_rate"] >= 1.0, 60),
-    ("ppo", "cartpole_swingup", [], ">= 99 % of 200 Table 1 starts (10 s), <= 180 s",
-     lambda e: e["success_rate"] >= 0.99, 180),
-    ("ppo", "double_cartpole_balance", [], "100 % of 200 noisy starts held 30 s, <= 300 s",
-     lambda e: e["success_rate"] >= 1.0, 300),
-    ("ppo", "cartpole_swingup_dmc", [], "episode reward >= 840 / 1000",
-     lambda e: e["mean_return"] >= 840, None),
-    ("sac", "cartpole_balance", [], "learns (success reported beside PPO)",
-     lambda e: e["success_rate"] > 0.5, None),
-    ("sac", "cartpole_swingup_dmc", [], "learns; episode reward >= 840 / 1000",
-     lambda e: e["mean_return"] >= 840, None),
+  # (algo, env, extra CLI args, target text, check(eval) -> bool, wall target s)
+  ("ppo", "cartpole_balance", [], "100 % of 200 level-(3) starts, <= 60 s", lambda e: e["success_rate"] >= 1.0, 60),
+  (
+    "ppo",
+    "cartpole_swingup",
+    [],
+    ">= 99 % of 200 Table 1 starts (10 s), <= 180 s",
+    lambda e: e["success_rate"] >= 0.99,
+    180,
+  ),
+  (
+    "ppo",
+    "double_cartpole_balance",
+    [],
+    "100 % of 200 noisy starts held 30 s, <= 300 s",
+    lambda e: e["success_rate"] >= 1.0,
+    300,
+  ),
+  ("ppo", "cartpole_swingup_dmc", [], "episode reward >= 840 / 1000", lambda e: e["mean_return"] >= 840, None),
+  ("sac", "cartpole_balance", [], "learns (success reported beside PPO)", lambda e: e["success_rate"] > 0.5, None),
+  ("sac", "cartpole_swingup_dmc", [], "learns; episode reward >= 840 / 1000", lambda e: e["mean_return"] >= 840, None),
 ]
 
 
@@ -64,7 +72,7 @@ def run_row(algo, env, extra, out_root):
     ev = json.load(f)
   # ru_maxrss of RUSAGE_CHILDREN is the max over children so far; runs are
   # sequential, so a growth means this child set a new maximum.
-  return ev, wall, max(peak_kb, before) / 1024 ** 2, run_dir
+  return ev, wall, max(peak_kb, before) / 1024**2, run_dir
 
 
 class _Reached(Exception):
@@ -78,8 +86,10 @@ def peer_curve(target_reward: float, budget_s: float):
   except ImportError:
     return None, "mujoco_playground not installed (pip install playground)"
   import functools  # pylint: disable=g-import-not-at-top
+
   from brax.training.agents.ppo import networks as ppo_networks  # pylint: disable=g-import-not-at-top
   from brax.training.agents.ppo import train as ppo  # pylint: disable=g-import-not-at-top
+
   env = registry.load("CartpoleSwingup", config_overrides={"impl": "jax"})
   t0 = time.perf_counter()
   hit = {}
@@ -93,14 +103,28 @@ def peer_curve(target_reward: float, budget_s: float):
       raise _Reached  # nothing more to measure: stop the peer's training here
 
   try:
-    ppo.train(environment=env, num_timesteps=int(budget_s * 8000), num_evals=20, episode_length=1000,
-              num_envs=512, batch_size=512, num_minibatches=16, num_updates_per_batch=8,
-              unroll_length=30, discounting=0.995, learning_rate=1e-3, entropy_cost=1e-2,
-              reward_scaling=10.0, normalize_observations=True, seed=0,
-              network_factory=functools.partial(ppo_networks.make_ppo_networks,
-                                                policy_hidden_layer_sizes=(64, 64),
-                                                value_hidden_layer_sizes=(64, 64)),
-              wrap_env_fn=wrapper.wrap_for_brax_training, progress_fn=progress)
+    ppo.train(
+      environment=env,
+      num_timesteps=int(budget_s * 8000),
+      num_evals=20,
+      episode_length=1000,
+      num_envs=512,
+      batch_size=512,
+      num_minibatches=16,
+      num_updates_per_batch=8,
+      unroll_length=30,
+      discounting=0.995,
+      learning_rate=1e-3,
+      entropy_cost=1e-2,
+      reward_scaling=10.0,
+      normalize_observations=True,
+      seed=0,
+      network_factory=functools.partial(
+        ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=(64, 64), value_hidden_layer_sizes=(64, 64)
+      ),
+      wrap_env_fn=wrapper.wrap_for_brax_training,
+      progress_fn=progress,
+    )
   except _Reached:
     pass
   if "t" not in hit and "last" in hit:
@@ -116,12 +140,18 @@ def main():
   p.add_argument("--peer", action="store_true", help="also time MuJoCo Playground's CartpoleSwingup")
   # The peer stops as soon as it reaches the reward; the budget only caps a peer that never
   # does. Measured here: 820 first at 19.2 M steps (548 s), so the default leaves room.
-  p.add_argument("--peer-budget-s", type=float, default=3000.0,
-                 help="cap on the peer's training: 8000 x this many env steps (it stops at the reward)")
+  p.add_argument(
+    "--peer-budget-s",
+    type=float,
+    default=3000.0,
+    help="cap on the peer's training: 8000 x this many env steps (it stops at the reward)",
+  )
   a = p.parse_args()
   out_root = tempfile.mkdtemp(prefix="train_speed-")
-  print(f"{'algo':4} {'env':24} {'success':>8} {'return':>8} {'wall s':>7} {'compile s':>9} "
-        f"{'steps':>10} {'peak GB':>7}  target")
+  print(
+    f"{'algo':4} {'env':24} {'success':>8} {'return':>8} {'wall s':>7} {'compile s':>9} "
+    f"{'steps':>10} {'peak GB':>7}  target"
+  )
   results = {}
   for algo, env, extra, target, check, wall_target in ROWS:
     if a.only and env not in a.only:
@@ -131,10 +161,13 @@ def main():
     ev, wall, peak_gb, run_dir = run_row(algo, env, extra, out_root)
     ok = check(ev) and (wall_target is None or ev["train_wall_s"] <= wall_target) and peak_gb <= 4.0
     results[(algo, env)] = (ev, wall, run_dir)
-    print(f"{algo:4} {env:24} {100 * ev['success_rate']:7.1f}% {ev['mean_return']:8.1f} "
-          f"{ev['train_wall_s']:7.1f} {ev['compile_s'] or float('nan'):9.1f} "
-          f"{ev['checkpoint_step']:>10,d} {peak_gb:7.2f}  {target}: {'MET' if ok else 'NOT MET'} "
-          f"(process wall incl. final eval {wall:.0f} s; {run_dir})", flush=True)
+    print(
+      f"{algo:4} {env:24} {100 * ev['success_rate']:7.1f}% {ev['mean_return']:8.1f} "
+      f"{ev['train_wall_s']:7.1f} {ev['compile_s'] or float('nan'):9.1f} "
+      f"{ev['checkpoint_step']:>10,d} {peak_gb:7.2f}  {target}: {'MET' if ok else 'NOT MET'} "
+      f"(process wall incl. final eval {wall:.0f} s; {run_dir})",
+      flush=True,
+    )
   if a.peer:
     # Equal-reward comparison: the wall time (from process start, compile included, as the
     # peer's clock also starts before its compile) at which each side's periodic eval first
@@ -148,14 +181,15 @@ def main():
       return
     t_peer, why = peer_curve(PEER_REWARD, budget_s=a.peer_budget_s)
     if t_peer:
-      print(f"peer CartpoleSwingup (Brax PPO, CPU-sized config) reached {PEER_REWARD:.0f} after "
-            f"{t_peer:.0f} s")
+      print(f"peer CartpoleSwingup (Brax PPO, CPU-sized config) reached {PEER_REWARD:.0f} after {t_peer:.0f} s")
     else:
       print(f"peer: {why}")
     for algo, t in ours.items():
       ratio = t / t_peer if (t and t_peer) else float("nan")
-      print(f"ours ({algo}) reached {PEER_REWARD:.0f} after {t if t else float('nan'):.0f} s "
-            f"-> ours/peer {ratio:.2f} (goal <= 0.33)")
+      print(
+        f"ours ({algo}) reached {PEER_REWARD:.0f} after {t if t else float('nan'):.0f} s "
+        f"-> ours/peer {ratio:.2f} (goal <= 0.33)"
+      )
 
 
 PEER_REWARD = 820.0
@@ -169,6 +203,7 @@ def first_reach(run_dir, reward):
       if m["eval_reward"] >= reward:
         return float(m["wall_s"])
   return None
+
 
 if __name__ == "__main__":
   main()

@@ -23,7 +23,7 @@ import json
 import os
 import sys
 import time
-from typing import Optional, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -33,6 +33,7 @@ BASE_NOISE = {"acc": 0.1, "gyro": 0.005, "q": 2e-4, "qd": 0.02, "quat": 0.002}
 @dataclasses.dataclass(frozen=True)
 class ClosedLoopConfig:
   """Walk the biped on the filter's velocity estimate for several noise settings."""
+
   episodes_per_setting: int = 4  # episodes of each setting (one batch for all)
   seconds: float = 20.0  # horizon
   seed: int = 0  # commands, starts and sensor noise
@@ -44,6 +45,7 @@ class ClosedLoopConfig:
 
 def _param_sets(spec: str):
   from estimator import filter as F  # pylint: disable=g-import-not-at-top
+
   out = {}
   for item in spec.split(","):
     item = item.strip()
@@ -64,8 +66,10 @@ def make_velocity_source():
   """
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+
   from estimator import filter as F  # pylint: disable=g-import-not-at-top
   from mjx_envs.biped import model as bm  # pylint: disable=g-import-not-at-top
+
   ids = bm.ids(bm.load_model())
   a0, a1 = ids["imu_acc"]
 
@@ -97,9 +101,21 @@ def make_velocity_source():
     x0, P0 = F.initial_state(p, inp)
     x = jnp.where(vs["init"], vs["x"], x0)
     P = jnp.where(vs["init"], vs["P"], P0)
-    row = jax.tree_util.tree_map(lambda a: a[0], (inp.dt_s[None], inp.valid, inp.predict,
-                                                  inp.update, inp.u_world, inp.z_pos, inp.z_vel,
-                                                  inp.trust, inp.z_height, inp.u_foot))
+    row = jax.tree_util.tree_map(
+      lambda a: a[0],
+      (
+        inp.dt_s[None],
+        inp.valid,
+        inp.predict,
+        inp.update,
+        inp.u_world,
+        inp.z_pos,
+        inp.z_vel,
+        inp.trust,
+        inp.z_height,
+        inp.u_foot,
+      ),
+    )
     row = (inp.dt_s,) + row[1:]
     (x, P), _ = F._step(p, (x, P), row)  # pylint: disable=protected-access
     v = x[:, 1]
@@ -111,26 +127,52 @@ def make_velocity_source():
 def run(cfg: ClosedLoopConfig) -> dict:
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
-  from mjx_envs.biped import walk_eval as W  # pylint: disable=g-import-not-at-top
+
   from mjx_envs.biped import model as bm  # pylint: disable=g-import-not-at-top
+  from mjx_envs.biped import walk_eval as W  # pylint: disable=g-import-not-at-top
+
   sets = _param_sets(cfg.presets)
   scales = [float(s) for s in cfg.noise_scales.split(",")]
   settings = [(name, s) for name in sets for s in scales]
   E = cfg.episodes_per_setting
   B = len(settings) * E
-  ecfg = W.EvalConfig(episodes=B, seconds=cfg.seconds, seed=cfg.seed, vx_min=cfg.vx,
-                      vx_max=cfg.vx, push_min_n=0.0, push_max_n=0.0, video=False, progress=True)
+  ecfg = W.EvalConfig(
+    episodes=B,
+    seconds=cfg.seconds,
+    seed=cfg.seed,
+    vx_min=cfg.vx,
+    vx_max=cfg.vx,
+    push_min_n=0.0,
+    push_max_n=0.0,
+    video=False,
+    progress=True,
+  )
   ep = W.sample_episodes(ecfg)
   mx, d0 = W.initial_data(bm.load_model(), ep)
   plist = [sets[name].astype(jnp.float32) for name, _ in settings for _ in range(E)]
   params = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *plist)
-  vs0 = {"params": params, "noise": jnp.asarray([s for _, s in settings for _ in range(E)], jnp.float32),
-         "x": jnp.zeros((B, 3, 4)), "P": jnp.zeros((B, 3, 4, 4)), "init": jnp.zeros((B,), bool)}
+  vs0 = {
+    "params": params,
+    "noise": jnp.asarray([s for _, s in settings for _ in range(E)], jnp.float32),
+    "x": jnp.zeros((B, 3, 4)),
+    "P": jnp.zeros((B, 3, 4, 4)),
+    "init": jnp.zeros((B,), bool),
+  }
   n_steps = int(round(cfg.seconds / bm.PHYSICS_DT_S))
   t0 = time.time()
-  tr = W.simulate(mx, d0, jnp.asarray(ep["command"]), n_steps, velocity_source=SOURCE,
-                  vel_state0=vs0, key=jax.random.PRNGKey(cfg.seed), progress=True,
-                  push_time_s=np.full(B, np.inf), push_force_n=np.zeros((B, 3)), record_every=10)
+  tr = W.simulate(
+    mx,
+    d0,
+    jnp.asarray(ep["command"]),
+    n_steps,
+    velocity_source=SOURCE,
+    vel_state0=vs0,
+    key=jax.random.PRNGKey(cfg.seed),
+    progress=True,
+    push_time_s=np.full(B, np.inf),
+    push_force_n=np.zeros((B, 3)),
+    record_every=10,
+  )
   wall = time.time() - t0
   qpos = tr["qpos"]  # (T, B, 13)
   t_fall = tr["t_fall_s"]
@@ -138,8 +180,14 @@ def run(cfg: ClosedLoopConfig) -> dict:
   R = np.asarray(jax.vmap(jax.vmap(lambda q: W.ctl.quat_to_mat(q)))(jnp.asarray(qpos[..., 3:7])))
   yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
   vh = tr["vel_heading"]
-  v_true = np.stack([np.cos(yaw) * vh[..., 0] - np.sin(yaw) * vh[..., 1],
-                     np.sin(yaw) * vh[..., 0] + np.cos(yaw) * vh[..., 1], vh[..., 2]], -1)
+  v_true = np.stack(
+    [
+      np.cos(yaw) * vh[..., 0] - np.sin(yaw) * vh[..., 1],
+      np.sin(yaw) * vh[..., 0] + np.cos(yaw) * vh[..., 1],
+      vh[..., 2],
+    ],
+    -1,
+  )
   rows = []
   for i in range(B):
     alive_t = rec_t <= t_fall[i] - 1e-9
@@ -147,27 +195,45 @@ def run(cfg: ClosedLoopConfig) -> dict:
     k_end = max(int(alive_t.sum()) - 1, 0)
     dist = float(np.linalg.norm(qpos[k_end, i, :2] - qpos[0, i, :2]))
     name, s = settings[i // E]
-    rows.append({"setting": name, "noise_scale": s, "episode": i,
-                 "fell": bool(not tr["alive"][i]), "t_fall_s": float(t_fall[i]),
-                 "distance_m": dist, "vel_rmse_mps": float(np.sqrt(np.mean(np.sum(e ** 2, -1))))})
+    rows.append(
+      {
+        "setting": name,
+        "noise_scale": s,
+        "episode": i,
+        "fell": bool(not tr["alive"][i]),
+        "t_fall_s": float(t_fall[i]),
+        "distance_m": dist,
+        "vel_rmse_mps": float(np.sqrt(np.mean(np.sum(e**2, -1)))),
+      }
+    )
   summary = []
   for name, s in settings:
     r = [x for x in rows if x["setting"] == name and x["noise_scale"] == s]
-    summary.append({"setting": name, "noise_scale": s,
-                    "vel_rmse_mps": float(np.mean([x["vel_rmse_mps"] for x in r])),
-                    "distance_m": float(np.mean([x["distance_m"] for x in r])),
-                    "falls": int(sum(x["fell"] for x in r)), "episodes": len(r)})
+    summary.append(
+      {
+        "setting": name,
+        "noise_scale": s,
+        "vel_rmse_mps": float(np.mean([x["vel_rmse_mps"] for x in r])),
+        "distance_m": float(np.mean([x["distance_m"] for x in r])),
+        "falls": int(sum(x["fell"] for x in r)),
+        "episodes": len(r),
+      }
+    )
   os.makedirs(cfg.out, exist_ok=True)
   res = {"config": dataclasses.asdict(cfg), "wall_s": wall, "summary": summary, "episodes": rows}
   with open(os.path.join(cfg.out, "closed_loop.json"), "w") as fh:
     json.dump(res, fh, indent=1)
   print(f"{'setting':<16}{'noise x':>8}{'|v| RMSE m/s':>14}{'distance m':>12}{'falls':>7}")
   for r in summary:
-    print(f"{r['setting']:<16}{r['noise_scale']:>8g}{r['vel_rmse_mps']:>14.4f}{r['distance_m']:>12.2f}"
-          f"{r['falls']:>4}/{r['episodes']}")
+    print(
+      f"{r['setting']:<16}{r['noise_scale']:>8g}{r['vel_rmse_mps']:>14.4f}{r['distance_m']:>12.2f}"
+      f"{r['falls']:>4}/{r['episodes']}"
+    )
   import matplotlib  # pylint: disable=g-import-not-at-top
+
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+
   fig, ax = plt.subplots(figsize=(6.5, 4.2))
   for name in sets:
     xs = [r["vel_rmse_mps"] for r in rows if r["setting"] == name]
@@ -187,7 +253,7 @@ def run(cfg: ClosedLoopConfig) -> dict:
 SOURCE = None
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
   global SOURCE
   p = argparse.ArgumentParser(prog="python -m estimator.closed_loop", description=__doc__.split("\n\n")[0])
   for f in dataclasses.fields(ClosedLoopConfig):

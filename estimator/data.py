@@ -26,7 +26,8 @@ from __future__ import annotations
 import json
 import os
 import sys
-from typing import Any, Dict, Iterator, List, NamedTuple, Optional, Sequence
+from collections.abc import Iterator, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -41,6 +42,7 @@ class DatasetError(ValueError):
 
 class Batch(NamedTuple):
   """Padded arrays ``(B, T, ...)``; steps with ``mask`` False are padding."""
+
   t: np.ndarray
   mask: np.ndarray
   imu_quat: np.ndarray
@@ -56,9 +58,9 @@ class Batch(NamedTuple):
   true_quat: np.ndarray
   true_foot_pos: np.ndarray
   lengths: np.ndarray
-  names: List[str]
-  meta: Dict[str, Any]
-  traj_attrs: List[Dict[str, Any]]
+  names: list[str]
+  meta: dict[str, Any]
+  traj_attrs: list[dict[str, Any]]
 
   @property
   def has_truth(self) -> bool:
@@ -66,11 +68,17 @@ class Batch(NamedTuple):
 
 
 _FIELD = {  # Batch field <- schema channel
-    "imu_quat": "imu/quat", "gyro": "imu/gyro", "acc": "imu/acc",
-    "q": "joints/q", "qd": "joints/qd", "contact": "contact/flag",
-    "contact_force": "contact/force", "true_pos": "truth/base_pos",
-    "true_vel": "truth/base_vel", "true_quat": "truth/base_quat",
-    "true_foot_pos": "truth/foot_pos",
+  "imu_quat": "imu/quat",
+  "gyro": "imu/gyro",
+  "acc": "imu/acc",
+  "q": "joints/q",
+  "qd": "joints/qd",
+  "contact": "contact/flag",
+  "contact_force": "contact/force",
+  "true_pos": "truth/base_pos",
+  "true_vel": "truth/base_vel",
+  "true_quat": "truth/base_quat",
+  "true_foot_pos": "truth/foot_pos",
 }
 
 
@@ -91,6 +99,7 @@ def _attr(v):
 
 def _open(path: str):
   import h5py  # pylint: disable=g-import-not-at-top
+
   if not os.path.exists(path):
     raise FileNotFoundError(f"{path}: no such dataset file")
   try:
@@ -99,20 +108,19 @@ def _open(path: str):
     raise DatasetError(f"{path}: not a readable HDF5 file (truncated or corrupt?): {e}") from None
 
 
-def _check_header(path: str, f) -> Dict[str, Any]:
+def _check_header(path: str, f) -> dict[str, Any]:
   meta = {k: _attr(v) for k, v in f.attrs.items()}
   if meta.get("schema") != schema.SCHEMA:
     raise DatasetError(f"{path}: attribute schema={meta.get('schema')!r}, expected {schema.SCHEMA!r}")
   ver = meta.get("schema_version")
   if ver != schema.SCHEMA_VERSION:
-    raise DatasetError(f"{path}: schema_version={ver!r} is unknown; this reader knows version "
-                       f"{schema.SCHEMA_VERSION}")
+    raise DatasetError(f"{path}: schema_version={ver!r} is unknown; this reader knows version {schema.SCHEMA_VERSION}")
   if "trajectories" not in f:
     raise DatasetError(f"{path}: no /trajectories group")
   return meta
 
 
-def _read_traj(path: str, name: str, g) -> Dict[str, np.ndarray]:
+def _read_traj(path: str, name: str, g) -> dict[str, np.ndarray]:
   """Read and validate one trajectory group; returns arrays by channel path."""
   where = f"{path}: trajectory {name!r}"
   has_truth = "truth" in g
@@ -121,15 +129,20 @@ def _read_traj(path: str, name: str, g) -> Dict[str, np.ndarray]:
     if c.path.startswith("truth/") and not has_truth:
       continue
     if c.path not in g:
-      raise DatasetError(f"{where}: missing channel {c.path!r} ({c.doc}, shape (T, "
-                         f"{', '.join(map(str, c.shape))}) in {c.unit})".replace("(T, )", "(T,)"))
+      raise DatasetError(
+        f"{where}: missing channel {c.path!r} ({c.doc}, shape (T, {', '.join(map(str, c.shape))}) in {c.unit})".replace(
+          "(T, )", "(T,)"
+        )
+      )
     try:
       a = np.asarray(g[c.path][()], dtype=np.float64)
     except OSError as e:
       raise DatasetError(f"{where}: channel {c.path!r} unreadable (truncated file?): {e}") from None
     if a.ndim != 1 + len(c.shape) or a.shape[1:] != c.shape:
-      raise DatasetError(f"{where}: channel {c.path!r} has shape {a.shape}, expected "
-                         f"(T,{''.join(f' {s},' for s in c.shape)[:-1] if c.shape else ''})")
+      raise DatasetError(
+        f"{where}: channel {c.path!r} has shape {a.shape}, expected "
+        f"(T,{''.join(f' {s},' for s in c.shape)[:-1] if c.shape else ''})"
+      )
     if not np.all(np.isfinite(a)):
       bad = np.argwhere(~np.isfinite(a.reshape(a.shape[0], -1)))[0][0]
       raise DatasetError(f"{where}: channel {c.path!r} has NaN/Inf (first at sample {bad})")
@@ -141,34 +154,40 @@ def _read_traj(path: str, name: str, g) -> Dict[str, np.ndarray]:
     d = np.diff(t)
     if np.any(d <= 0):
       i = int(np.argmax(d <= 0))
-      raise DatasetError(f"{where}: channel {tkey!r} not strictly increasing (sample {i + 1}: "
-                         f"{t[i + 1]!r} after {t[i]!r})")
+      raise DatasetError(
+        f"{where}: channel {tkey!r} not strictly increasing (sample {i + 1}: {t[i + 1]!r} after {t[i]!r})"
+      )
     n = t.shape[0]
     for c in schema.CHANNELS:
       if c.stream == stream and c.path in out and out[c.path].shape[0] != n:
-        raise DatasetError(f"{where}: channel {c.path!r} has {out[c.path].shape[0]} samples but "
-                           f"{tkey!r} has {n}; streams of one rate must have equal lengths")
+        raise DatasetError(
+          f"{where}: channel {c.path!r} has {out[c.path].shape[0]} samples but "
+          f"{tkey!r} has {n}; streams of one rate must have equal lengths"
+        )
   for qk in ("imu/quat", "truth/base_quat"):
     if qk in out:
       err = np.abs(np.linalg.norm(out[qk], axis=-1) - 1.0)
       if np.any(err > QUAT_TOL):
         i = int(np.argmax(err > QUAT_TOL))
-        raise DatasetError(f"{where}: channel {qk!r} is not a unit quaternion at sample {i} "
-                           f"(norm {np.linalg.norm(out[qk][i]):.6f}; expected 1 ± {QUAT_TOL})")
+        raise DatasetError(
+          f"{where}: channel {qk!r} is not a unit quaternion at sample {i} "
+          f"(norm {np.linalg.norm(out[qk][i]):.6f}; expected 1 ± {QUAT_TOL})"
+        )
   if out["joints/time"][0] > out["time"][0] + 1e-9:
-    raise DatasetError(f"{where}: joints/time starts at {out['joints/time'][0]} after the IMU "
-                       f"stream's {out['time'][0]}; the joint stream must start no later")
+    raise DatasetError(
+      f"{where}: joints/time starts at {out['joints/time'][0]} after the IMU "
+      f"stream's {out['time'][0]}; the joint stream must start no later"
+    )
   return out
 
 
-def trajectory_names(path: str) -> List[str]:
+def trajectory_names(path: str) -> list[str]:
   with _open(path) as f:
     _check_header(path, f)
     return sorted(f["trajectories"].keys())
 
 
-def load(path: str, names: Optional[Sequence[str]] = None, dtype=np.float32,
-         max_steps: Optional[int] = None) -> Batch:
+def load(path: str, names: Sequence[str] | None = None, dtype=np.float32, max_steps: int | None = None) -> Batch:
   """All (or the named) trajectories of ``path`` as one padded, validated :class:`Batch`."""
   with _open(path) as f:
     meta = _check_header(path, f)
@@ -179,8 +198,7 @@ def load(path: str, names: Optional[Sequence[str]] = None, dtype=np.float32,
     else:
       unknown = [n for n in names if n not in root]
       if unknown:
-        raise DatasetError(f"{path}: no trajectory named {unknown[0]!r} (have {len(all_names)}, "
-                           f"e.g. {all_names[:3]})")
+        raise DatasetError(f"{path}: no trajectory named {unknown[0]!r} (have {len(all_names)}, e.g. {all_names[:3]})")
     if not names:
       raise DatasetError(f"{path}: no trajectories")
     trajs, attrs = [], []
@@ -226,20 +244,20 @@ def _pad(trajs, names, meta, attrs, dtype, max_steps) -> Batch:
       arr[k][b, :n] = src
       if n < T:
         arr[k][b, n:] = src[-1]  # hold the last value in the padding
-  return Batch(t=t, mask=mask, joint_fresh=fresh, lengths=lengths,
-               names=names, meta=meta, traj_attrs=attrs, **arr)
+  return Batch(t=t, mask=mask, joint_fresh=fresh, lengths=lengths, names=names, meta=meta, traj_attrs=attrs, **arr)
 
 
 def iter_chunks(path: str, chunk_trajectories: int = 64, **kw) -> Iterator[Batch]:
   """Batches of at most ``chunk_trajectories`` trajectories, for files larger than memory."""
   names = trajectory_names(path)
   for i in range(0, len(names), chunk_trajectories):
-    yield load(path, names[i:i + chunk_trajectories], **kw)
+    yield load(path, names[i : i + chunk_trajectories], **kw)
 
 
 # ---- CSV import ----------------------------------------------------------------------
-def _csv_columns() -> List[str]:
+def _csv_columns() -> list[str]:
   from mjx_envs.biped import model as bm  # pylint: disable=g-import-not-at-top
+
   cols = ["t", "qw", "qx", "qy", "qz", "gyro_x", "gyro_y", "gyro_z", "acc_x", "acc_y", "acc_z"]
   cols += [f"q_{j}" for j in bm.JOINTS] + [f"qd_{j}" for j in bm.JOINTS]
   cols += ["contact_L", "contact_R", "force_L", "force_R"]
@@ -247,11 +265,27 @@ def _csv_columns() -> List[str]:
 
 
 CSV_COLUMNS = _csv_columns()
-CSV_TRUTH_COLUMNS = (["px", "py", "pz", "vx", "vy", "vz", "true_qw", "true_qx", "true_qy", "true_qz",
-                      "foot_L_x", "foot_L_y", "foot_L_z", "foot_R_x", "foot_R_y", "foot_R_z"])
+CSV_TRUTH_COLUMNS = [
+  "px",
+  "py",
+  "pz",
+  "vx",
+  "vy",
+  "vz",
+  "true_qw",
+  "true_qx",
+  "true_qy",
+  "true_qz",
+  "foot_L_x",
+  "foot_L_y",
+  "foot_L_z",
+  "foot_R_x",
+  "foot_R_y",
+  "foot_R_z",
+]
 
 
-def read_csv(path: str) -> Dict[str, np.ndarray]:
+def read_csv(path: str) -> dict[str, np.ndarray]:
   """One trajectory from a CSV file with a header row naming :data:`CSV_COLUMNS`.
 
   Optional ground-truth columns (:data:`CSV_TRUTH_COLUMNS`) are used when all
@@ -262,8 +296,7 @@ def read_csv(path: str) -> Dict[str, np.ndarray]:
   header = [h.strip() for h in header]
   missing = [c for c in CSV_COLUMNS if c not in header]
   if missing:
-    raise DatasetError(f"{path}: missing CSV column(s) {missing}; expected the header to name "
-                       f"{', '.join(CSV_COLUMNS)}")
+    raise DatasetError(f"{path}: missing CSV column(s) {missing}; expected the header to name {', '.join(CSV_COLUMNS)}")
   try:
     data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
   except ValueError as e:
@@ -273,11 +306,18 @@ def read_csv(path: str) -> Dict[str, np.ndarray]:
   col = {h: data[:, i] for i, h in enumerate(header)}
   st = lambda names: np.stack([col[n] for n in names], axis=-1)
   from mjx_envs.biped import model as bm  # pylint: disable=g-import-not-at-top
-  out = {"time": col["t"], "imu/quat": st(["qw", "qx", "qy", "qz"]),
-         "imu/gyro": st(["gyro_x", "gyro_y", "gyro_z"]), "imu/acc": st(["acc_x", "acc_y", "acc_z"]),
-         "joints/time": col["t"], "joints/q": st([f"q_{j}" for j in bm.JOINTS]),
-         "joints/qd": st([f"qd_{j}" for j in bm.JOINTS]),
-         "contact/flag": st(["contact_L", "contact_R"]), "contact/force": st(["force_L", "force_R"])}
+
+  out = {
+    "time": col["t"],
+    "imu/quat": st(["qw", "qx", "qy", "qz"]),
+    "imu/gyro": st(["gyro_x", "gyro_y", "gyro_z"]),
+    "imu/acc": st(["acc_x", "acc_y", "acc_z"]),
+    "joints/time": col["t"],
+    "joints/q": st([f"q_{j}" for j in bm.JOINTS]),
+    "joints/qd": st([f"qd_{j}" for j in bm.JOINTS]),
+    "contact/flag": st(["contact_L", "contact_R"]),
+    "contact/force": st(["force_L", "force_R"]),
+  }
   if all(c in col for c in CSV_TRUTH_COLUMNS):
     out["truth/base_pos"] = st(["px", "py", "pz"])
     out["truth/base_vel"] = st(["vx", "vy", "vz"])
@@ -286,15 +326,19 @@ def read_csv(path: str) -> Dict[str, np.ndarray]:
   return out
 
 
-def import_csv(paths: Sequence[str], out: str, attrs: Optional[Dict[str, Any]] = None) -> str:
+def import_csv(paths: Sequence[str], out: str, attrs: dict[str, Any] | None = None) -> str:
   """Convert CSV trajectories to one HDF5 file in the schema; validates it after writing."""
   import h5py  # pylint: disable=g-import-not-at-top
+
   if not paths:
     raise DatasetError("import_csv: no CSV files given")
   trajs = [(os.path.splitext(os.path.basename(p))[0], read_csv(p)) for p in paths]
-  base = {"source": "csv", "created": __import__("time").strftime("%Y-%m-%dT%H:%M:%S"),
-          "dt_s": float(np.median(np.diff(trajs[0][1]["time"]))) if len(trajs[0][1]["time"]) > 1 else 0.0,
-          **(attrs or {})}
+  base = {
+    "source": "csv",
+    "created": __import__("time").strftime("%Y-%m-%dT%H:%M:%S"),
+    "dt_s": float(np.median(np.diff(trajs[0][1]["time"]))) if len(trajs[0][1]["time"]) > 1 else 0.0,
+    **(attrs or {}),
+  }
   with schema.Writer(out, base) as w:
     for name, tr in trajs:
       w.create(name, {"source_file": name})
@@ -307,8 +351,9 @@ def import_csv(paths: Sequence[str], out: str, attrs: Optional[Dict[str, Any]] =
   return out
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
   import argparse  # pylint: disable=g-import-not-at-top
+
   p = argparse.ArgumentParser(prog="python -m estimator.data", description=__doc__.split("\n\n")[0])
   sub = p.add_subparsers(dest="cmd", required=True)
   c = sub.add_parser("check", help="validate a dataset and print a summary")
@@ -328,9 +373,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     print(f"python -m estimator.data: error: {e}", file=sys.stderr)
     return 2
   dur = (b.lengths - 1) * float(b.meta.get("dt_s", np.nan))
-  print(f"{path}: {len(b.names)} trajectories, {int(b.lengths.sum()):,} steps, "
-        f"{dur.min():.2f}–{dur.max():.2f} s each, truth: {'yes' if b.has_truth else 'no'}, "
-        f"schema v{b.meta['schema_version']}")
+  print(
+    f"{path}: {len(b.names)} trajectories, {int(b.lengths.sum()):,} steps, "
+    f"{dur.min():.2f}–{dur.max():.2f} s each, truth: {'yes' if b.has_truth else 'no'}, "
+    f"schema v{b.meta['schema_version']}"
+  )
   return 0
 
 

@@ -48,7 +48,7 @@ distrusted causally too).
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple, Optional
+from typing import NamedTuple
 
 import flax.struct
 import jax
@@ -68,21 +68,22 @@ class FilterParams:
   Process noise is given per second (eq. (26): ``Q = dt * diag(q_pos I, q_vel I, q_foot_l I,
   q_foot_r I)``), measurement noise per sample (eq. (27)). Variances, not standard deviations.
   """
-  q_pos: jax.Array        # m^2/s, base position random walk (report: 1)
-  q_vel: jax.Array        # (m/s)^2/s, base velocity / IMU acceleration noise (report: 9.8)
-  q_foot_l: jax.Array     # m^2/s, left foot position (report: noise_Ql)
-  q_foot_r: jax.Array     # m^2/s, right foot position (report: noise_Qr)
-  r_pos: jax.Array        # m^2, kinematic base-minus-foot position rows (report: noise_pfoot)
-  r_vel: jax.Array        # (m/s)^2, leg-odometry velocity rows (report: noise_vfoot)
-  r_height_l: jax.Array   # m^2, left foot height row, eq. (16) (report: noise_Rl)
-  r_height_r: jax.Array   # m^2, right foot height row (report: noise_Rr)
+
+  q_pos: jax.Array  # m^2/s, base position random walk (report: 1)
+  q_vel: jax.Array  # (m/s)^2/s, base velocity / IMU acceleration noise (report: 9.8)
+  q_foot_l: jax.Array  # m^2/s, left foot position (report: noise_Ql)
+  q_foot_r: jax.Array  # m^2/s, right foot position (report: noise_Qr)
+  r_pos: jax.Array  # m^2, kinematic base-minus-foot position rows (report: noise_pfoot)
+  r_vel: jax.Array  # (m/s)^2, leg-odometry velocity rows (report: noise_vfoot)
+  r_height_l: jax.Array  # m^2, left foot height row, eq. (16) (report: noise_Rl)
+  r_height_r: jax.Array  # m^2, right foot height row (report: noise_Rr)
   foot_height_m: jax.Array  # h of eqs. (16)-(17): foot-sphere centre height in stance
   swing_scale: jax.Array  # gating: variance x (1 + (1 - trust) * swing_scale)
-  ramp_s: jax.Array       # trust ramp length after touch-down, s (0: off)
+  ramp_s: jax.Array  # trust ramp length after touch-down, s (0: off)
   force_full_n: jax.Array  # contact force at full trust, N (0: off)
-  p0_pos: jax.Array       # initial variances: base position (m^2) ...
-  p0_vel: jax.Array       # ... base velocity ((m/s)^2) ...
-  p0_foot: jax.Array      # ... feet (m^2)
+  p0_pos: jax.Array  # initial variances: base position (m^2) ...
+  p0_vel: jax.Array  # ... base velocity ((m/s)^2) ...
+  p0_foot: jax.Array  # ... feet (m^2)
   roll_radius_m: jax.Array  # rolling foot-sphere radius (0: the report's fixed point foot)
   decimation: int = flax.struct.field(pytree_node=False, default=1)
   # "update": predict every step, measurement update only every `decimation` steps (the
@@ -91,7 +92,7 @@ class FilterParams:
   decimation_mode: str = flax.struct.field(pytree_node=False, default="update")
   joseph: bool = flax.struct.field(pytree_node=False, default=False)
 
-  def astype(self, dtype) -> "FilterParams":
+  def astype(self, dtype) -> FilterParams:
     return jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), self)
 
 
@@ -109,9 +110,24 @@ def report_defaults(**overrides) -> FilterParams:
   velocity 0.1), with the foot-height rows at 0.01 so that noise_Ql,Qr < noise_Rl,Rr as the
   report requires. "A large value" for a foot in the air: swing_scale = 1e4 (our choice).
   """
-  kw = dict(q_pos=1.0, q_vel=9.8, q_foot_l=0.002, q_foot_r=0.002, r_pos=0.001, r_vel=0.1,
-            r_height_l=0.01, r_height_r=0.01, foot_height_m=0.03, swing_scale=1e4, ramp_s=0.0,
-            force_full_n=0.0, p0_pos=1e-4, p0_vel=0.01, p0_foot=1e-4, roll_radius_m=0.0)
+  kw = dict(
+    q_pos=1.0,
+    q_vel=9.8,
+    q_foot_l=0.002,
+    q_foot_r=0.002,
+    r_pos=0.001,
+    r_vel=0.1,
+    r_height_l=0.01,
+    r_height_r=0.01,
+    foot_height_m=0.03,
+    swing_scale=1e4,
+    ramp_s=0.0,
+    force_full_n=0.0,
+    p0_pos=1e-4,
+    p0_vel=0.01,
+    p0_foot=1e-4,
+    roll_radius_m=0.0,
+  )
   kw.update(overrides)
   return _make(**kw)
 
@@ -121,10 +137,24 @@ def cheetah_defaults(**overrides) -> FilterParams:
   9.8 dt/20, dt) times its process-noise gains (0.02, 0.02, 0.002); foot sensor noise
   0.001 m^2 (position), 0.1 (m/s)^2 (velocity), 0.001 m^2 (height); swing rows and Q scaled by
   1 + 100 (1 - trust); trust ramped over the first 20 % of a ~0.3 s stance."""
-  kw = dict(q_pos=0.02 / 20.0, q_vel=9.8 * 0.02 / 20.0, q_foot_l=0.002, q_foot_r=0.002,
-            r_pos=0.001, r_vel=0.1, r_height_l=0.001, r_height_r=0.001, foot_height_m=0.03,
-            swing_scale=100.0, ramp_s=0.06, force_full_n=0.0, p0_pos=1e-4, p0_vel=0.01,
-            p0_foot=1e-4, roll_radius_m=0.0)
+  kw = dict(
+    q_pos=0.02 / 20.0,
+    q_vel=9.8 * 0.02 / 20.0,
+    q_foot_l=0.002,
+    q_foot_r=0.002,
+    r_pos=0.001,
+    r_vel=0.1,
+    r_height_l=0.001,
+    r_height_r=0.001,
+    foot_height_m=0.03,
+    swing_scale=100.0,
+    ramp_s=0.06,
+    force_full_n=0.0,
+    p0_pos=1e-4,
+    p0_vel=0.01,
+    p0_foot=1e-4,
+    roll_radius_m=0.0,
+  )
   kw.update(overrides)
   return _make(**kw)
 
@@ -145,6 +175,7 @@ class Inputs(NamedTuple):
     z_height: (T, 2) eq. (16) foot-height pseudo-measurement (``h`` of eq. (17) for a real
       robot on flat ground; a field so that a simulation can feed drawn values).
   """
+
   dt_s: jax.Array
   valid: jax.Array
   predict: jax.Array
@@ -154,21 +185,22 @@ class Inputs(NamedTuple):
   z_vel: jax.Array
   trust: jax.Array
   z_height: jax.Array
-  u_foot: Optional[jax.Array] = None
+  u_foot: jax.Array | None = None
 
 
 class Estimates(NamedTuple):
   """Filter output per step (a batch adds a leading B).
 
-    x: (T, 12) posterior mean (p, v, p_l, p_r), world frame (eq. (2) layout).
-    P_axes: (T, 3, 4, 4) posterior covariance per world axis over (p_c, v_c, p_l,c, p_r,c), or
-      None (``return_cov=False``); :func:`full_cov` assembles the 12x12.
-    nis: (T,) normalised innovation squared of the in-contact rows (sum of nu^2/s).
-    nis_dof: (T,) how many rows entered ``nis``.
-    loglik: (T,) Gaussian log-likelihood of those rows' innovations.
+  x: (T, 12) posterior mean (p, v, p_l, p_r), world frame (eq. (2) layout).
+  P_axes: (T, 3, 4, 4) posterior covariance per world axis over (p_c, v_c, p_l,c, p_r,c), or
+    None (``return_cov=False``); :func:`full_cov` assembles the 12x12.
+  nis: (T,) normalised innovation squared of the in-contact rows (sum of nu^2/s).
+  nis_dof: (T,) how many rows entered ``nis``.
+  loglik: (T,) Gaussian log-likelihood of those rows' innovations.
   """
+
   x: jax.Array
-  P_axes: Optional[jax.Array]
+  P_axes: jax.Array | None
   nis: jax.Array
   nis_dof: jax.Array
   loglik: jax.Array
@@ -177,9 +209,17 @@ class Estimates(NamedTuple):
 def quat_to_mat(q):
   """(..., 4) wxyz unit quaternion (world<-body) -> (..., 3, 3)."""
   w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-  r = [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-       2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-       2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]
+  r = [
+    1 - 2 * (y * y + z * z),
+    2 * (x * y - w * z),
+    2 * (x * z + w * y),
+    2 * (x * y + w * z),
+    1 - 2 * (x * x + z * z),
+    2 * (y * z - w * x),
+    2 * (x * z - w * y),
+    2 * (y * z + w * x),
+    1 - 2 * (x * x + y * y),
+  ]
   return jnp.stack(r, axis=-1).reshape(q.shape[:-1] + (3, 3))
 
 
@@ -194,7 +234,7 @@ def _steps_since_touchdown(contact, axis=-1):
   axis = axis % contact.ndim
   T = contact.shape[axis]
   idx = jnp.arange(T).reshape((T,) + (1,) * (contact.ndim - 1 - axis))
-  off = jnp.where(contact > 0.5, -(10 ** 7), idx)
+  off = jnp.where(contact > 0.5, -(10**7), idx)
   last_off = jax.lax.associative_scan(jnp.maximum, off, axis=axis)  # cummax (faster on CPU)
   return idx - last_off
 
@@ -211,16 +251,14 @@ def _time_terms(params: FilterParams, s: dict, time_axis: int):
 
 def _trust(params: FilterParams, contact, force, steps, dt: float, dtype):
   """Contact trust: the flag times the optional touch-down ramp and contact-force ramp."""
-  ramp = jnp.where(params.ramp_s > 0,
-                   jnp.clip(steps.astype(dtype) * dt / jnp.maximum(params.ramp_s, 1e-12), 0.0, 1.0),
-                   1.0)
-  force_w = jnp.where(params.force_full_n > 0,
-                      jnp.clip(force / jnp.maximum(params.force_full_n, 1e-12), 0.0, 1.0), 1.0)
+  ramp = jnp.where(
+    params.ramp_s > 0, jnp.clip(steps.astype(dtype) * dt / jnp.maximum(params.ramp_s, 1e-12), 0.0, 1.0), 1.0
+  )
+  force_w = jnp.where(params.force_full_n > 0, jnp.clip(force / jnp.maximum(params.force_full_n, 1e-12), 0.0, 1.0), 1.0)
   return contact * jnp.minimum(ramp, force_w)
 
 
-def _measurement(params: FilterParams, s: dict, dt: float, dtype, steps, on_grid,
-                 chain=None) -> dict:
+def _measurement(params: FilterParams, s: dict, dt: float, dtype, steps, on_grid, chain=None) -> dict:
   """The measurement model on component arrays (any common shape, e.g. (B, T)).
   ``steps``: steps since each foot's touch-down (None: no ``trust``),
   ``on_grid``: the decimation grid (report §1.3.2), both broadcastable to the components.
@@ -236,9 +274,11 @@ def _measurement(params: FilterParams, s: dict, dt: float, dtype, steps, on_grid
   quat = s["quat"]
   qn = jnp.sqrt(sum(c * c for c in quat))
   qw, qx, qy, qz = (c / qn for c in quat)
-  R = [[1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
-       [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
-       [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)]]
+  R = [
+    [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
+    [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
+    [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)],
+  ]
   mv = lambda v: [R[i][0] * v[0] + R[i][1] * v[1] + R[i][2] * v[2] for i in range(3)]
   a_b, w_b = s["acc"], s["gyro"]
   # eq. (5), physically exact: the IMU's specific force plus gravity.
@@ -255,15 +295,17 @@ def _measurement(params: FilterParams, s: dict, dt: float, dtype, steps, on_grid
     u_foot.append(roll)
     z_vel.append([-c + rc for c, rc in zip(mv(kinematics._vadd(wxp, v_b[leg])), roll)])
   # contact trust (steps None: left to the scan, which counts the steps since touch-down)
-  trust = None if steps is None else [_trust(params, s["contact"][leg], s["force"][leg], steps[leg],
-                                             dt, dtype) for leg in range(2)]
+  trust = (
+    None
+    if steps is None
+    else [_trust(params, s["contact"][leg], s["force"][leg], steps[leg], dt, dtype) for leg in range(2)]
+  )
   if params.decimation_mode not in ("update", "filter_dt"):
     raise ValueError(f"decimation_mode={params.decimation_mode!r}: expected 'update' or 'filter_dt'")
   mask, fresh = s["mask"], s["fresh"]
   update = mask & fresh & on_grid  # report §1.3.2
   predict = mask & (on_grid if params.decimation_mode == "filter_dt" else True)
-  return dict(u=u_world, z_pos=z_pos, z_vel=z_vel, u_foot=u_foot, trust=trust, update=update,
-              predict=predict)
+  return dict(u=u_world, z_pos=z_pos, z_vel=z_vel, u_foot=u_foot, trust=trust, update=update, predict=predict)
 
 
 def _sensor_components(batch, dtype):
@@ -271,9 +313,17 @@ def _sensor_components(batch, dtype):
   f = lambda a: jnp.asarray(a, dtype)
   comp = lambda a: [f(a)[..., i] for i in range(np.shape(a)[-1])]
   flat = lambda a: jnp.asarray(a, bool)
-  return dict(quat=comp(batch.imu_quat), gyro=comp(batch.gyro), acc=comp(batch.acc),
-              q=comp(batch.q), qd=comp(batch.qd), contact=comp(batch.contact),
-              force=comp(batch.contact_force), mask=flat(batch.mask), fresh=flat(batch.joint_fresh))
+  return dict(
+    quat=comp(batch.imu_quat),
+    gyro=comp(batch.gyro),
+    acc=comp(batch.acc),
+    q=comp(batch.q),
+    qd=comp(batch.qd),
+    contact=comp(batch.contact),
+    force=comp(batch.contact_force),
+    mask=flat(batch.mask),
+    fresh=flat(batch.joint_fresh),
+  )
 
 
 def make_inputs(params: FilterParams, batch, dtype=jnp.float32, chain=None) -> Inputs:
@@ -288,18 +338,25 @@ def make_inputs(params: FilterParams, batch, dtype=jnp.float32, chain=None) -> I
   s = _sensor_components(batch, dtype)
   m = _measurement(params, s, dt, dtype, *_time_terms(params, s, -1), chain=chain)
   like = s["acc"][0]
-  u_world, z_pos, z_vel, u_foot = kinematics.materialize(
-      jnp, (m["u"], m["z_pos"], m["z_vel"], m["u_foot"]))
+  u_world, z_pos, z_vel, u_foot = kinematics.materialize(jnp, (m["u"], m["z_pos"], m["z_vel"], m["u_foot"]))
   u_world = kinematics._stack(jnp, u_world, like)
   z_pos = jnp.stack([kinematics._stack(jnp, z, like) for z in z_pos], axis=-2)
   z_vel = jnp.stack([kinematics._stack(jnp, z, like) for z in z_vel], axis=-2)
   u_foot = jnp.stack([kinematics._stack(jnp, z, like) for z in u_foot], axis=-2)
   trust = jnp.stack(m["trust"], axis=-1)
   lead = s["mask"].shape[:-1]
-  return Inputs(dt_s=jnp.full(lead, dt, dtype), valid=s["mask"], predict=m["predict"],
-                update=m["update"], u_world=u_world, z_pos=z_pos, z_vel=z_vel, trust=trust,
-                z_height=jnp.broadcast_to(jnp.asarray(params.foot_height_m, dtype), trust.shape),
-                u_foot=u_foot)
+  return Inputs(
+    dt_s=jnp.full(lead, dt, dtype),
+    valid=s["mask"],
+    predict=m["predict"],
+    update=m["update"],
+    u_world=u_world,
+    z_pos=z_pos,
+    z_vel=z_vel,
+    trust=trust,
+    z_height=jnp.broadcast_to(jnp.asarray(params.foot_height_m, dtype), trust.shape),
+    u_foot=u_foot,
+  )
 
 
 def initial_state(params: FilterParams, inputs: Inputs):
@@ -368,8 +425,9 @@ def _step(params: FilterParams, carry, inp):
   # A P A^T for A = [[1, dt], [0, 1]] on the (p, v) pair of each axis
   Pp = P.at[:, 0, :].add(dtp * P[:, 1, :])
   Pp = Pp.at[:, :, 0].add(dtp * Pp[:, :, 1])
-  q_diag = dtp * jnp.stack([params.q_pos * one, params.q_vel * one,
-                            params.q_foot_l * gate[0], params.q_foot_r * gate[1]])  # eq. (26)
+  q_diag = dtp * jnp.stack(
+    [params.q_pos * one, params.q_vel * one, params.q_foot_l * gate[0], params.q_foot_r * gate[1]]
+  )  # eq. (26)
   Pp = Pp + jnp.eye(4, dtype=dtype) * q_diag
   # ---- update, eqs. (23)-(25) as scalar rows of H (eq. (20)), R diagonal (eq. (27)) ---------
   upd = _joseph_update if params.joseph else _scalar_update
@@ -378,10 +436,10 @@ def _step(params: FilterParams, carry, inp):
   nis = jnp.zeros((), dtype)
   ll = jnp.zeros((), dtype)
   rows = [  # (state i, state j, z (3,), r, foot)
-      (0, 2, z_pos[0], params.r_pos * gate[0], 0),  # p - p_l, eq. (11)
-      (0, 3, z_pos[1], params.r_pos * gate[1], 1),  # p - p_r, eq. (12)
-      (1, None, z_vel[0], params.r_vel * gate[0], 0),  # v, eq. (14)
-      (1, None, z_vel[1], params.r_vel * gate[1], 1),  # v, eq. (15)
+    (0, 2, z_pos[0], params.r_pos * gate[0], 0),  # p - p_l, eq. (11)
+    (0, 3, z_pos[1], params.r_pos * gate[1], 1),  # p - p_r, eq. (12)
+    (1, None, z_vel[0], params.r_vel * gate[0], 0),  # v, eq. (14)
+    (1, None, z_vel[1], params.r_vel * gate[1], 1),  # v, eq. (15)
   ]
   for i, j, z, r, foot in rows:  # all three axes at once
     xu, Pu, e, l = upd(xu, Pu, i, j, z, jnp.broadcast_to(r, (3,)), act[foot])
@@ -435,6 +493,8 @@ _SLAB_MAX_B = 8
 _LANES = 16
 _XY_SHARED = (0, 0, 1)  # axis -> covariance group
 _PER_AXIS = (0, 1, 2)
+
+
 def _bl_step(params: FilterParams, gmap, joseph: bool, carry, inp):
   """One step for a batch, batch last. carry: x (4 states, 3 axes, B), P (G, 4, 4, B);
   ``gmap[c]`` is the covariance group of axis c (x, y share one when ``gmap == (0, 0, 1)``)."""
@@ -450,29 +510,31 @@ def _bl_step(params: FilterParams, gmap, joseph: bool, carry, inp):
   # ---- prediction, eqs. (21)-(22) with A, B of eq. (9) -----------------------------------
   u = stack(inp["u"])  # (3, B)
   uf = [stack(f) for f in inp["u_foot"]]  # rolling feet (0 for a point foot)
-  xp = jnp.stack([x[0] + (dtp * x[1] + 0.5 * dtp * dtp * u), x[1] + dtp * u,
-                  x[2] + dtp * uf[0], x[3] + dtp * uf[1]])
+  xp = jnp.stack([x[0] + (dtp * x[1] + 0.5 * dtp * dtp * u), x[1] + dtp * u, x[2] + dtp * uf[0], x[3] + dtp * uf[1]])
   # A P A^T for A = [[1, dt], [0, 1]] on the (p, v) pair of each axis
   Pp = jnp.concatenate([(P[:, 0] + dtp * P[:, 1])[:, None], P[:, 1:]], axis=1)
   Pp = jnp.concatenate([(Pp[:, :, 0] + dtp * Pp[:, :, 1])[:, :, None], Pp[:, :, 1:]], axis=2)
-  q_diag = jnp.stack([dtp * params.q_pos, dtp * params.q_vel, dtp * (params.q_foot_l * gate[0]),
-                      dtp * (params.q_foot_r * gate[1])])  # eq. (26)
+  q_diag = jnp.stack(
+    [dtp * params.q_pos, dtp * params.q_vel, dtp * (params.q_foot_l * gate[0]), dtp * (params.q_foot_r * gate[1])]
+  )  # eq. (26)
   Pp = Pp + jnp.asarray(np.eye(4), dtype)[None, :, :, None] * q_diag[None, None]
   # ---- update, eqs. (23)-(25) as scalar rows of H (eq. (20)), R diagonal (eq. (27)) ---------
   zh = inp.get("z_height") or [None, None]
   zh = [params.foot_height_m * one if z is None else z for z in zh]
-  rows = [(0, 2, stack(inp["z_pos"][0]), params.r_pos, 0, False),  # p - p_l, eq. (11)
-          (0, 3, stack(inp["z_pos"][1]), params.r_pos, 1, False),  # p - p_r, eq. (12)
-          (1, None, stack(inp["z_vel"][0]), params.r_vel, 0, False),  # v, eq. (14)
-          (1, None, stack(inp["z_vel"][1]), params.r_vel, 1, False),  # v, eq. (15)
-          (2, None, zh[0], params.r_height_l, 0, True),  # eq. (16), z only
-          (3, None, zh[1], params.r_height_r, 1, True)]
+  rows = [
+    (0, 2, stack(inp["z_pos"][0]), params.r_pos, 0, False),  # p - p_l, eq. (11)
+    (0, 3, stack(inp["z_pos"][1]), params.r_pos, 1, False),  # p - p_r, eq. (12)
+    (1, None, stack(inp["z_vel"][0]), params.r_vel, 0, False),  # v, eq. (14)
+    (1, None, stack(inp["z_vel"][1]), params.r_vel, 1, False),  # v, eq. (15)
+    (2, None, zh[0], params.r_height_l, 0, True),  # eq. (16), z only
+    (3, None, zh[1], params.r_height_r, 1, True),
+  ]
   xu, Pu = xp, Pp
   nis = jnp.zeros_like(dtp)
   ll = jnp.zeros_like(dtp)
   log2pi = np.log(2 * np.pi)
   for i, j, z, r, foot, z_only in rows:
-    Pg = Pu[gm[2]:gm[2] + 1] if z_only else Pu
+    Pg = Pu[gm[2] : gm[2] + 1] if z_only else Pu
     Ph = Pg[:, :, i] if j is None else Pg[:, :, i] - Pg[:, :, j]  # (G, 4, B)
     s = (Ph[:, i] if j is None else Ph[:, i] - Ph[:, j]) + r * gate[foot]  # H P H^T + R
     k = Ph / s[:, None]  # eq. (23)
@@ -490,7 +552,7 @@ def _bl_step(params: FilterParams, gmap, joseph: bool, carry, inp):
     ll = ll + jnp.where(act[foot], jnp.sum(l, 0), 0.0)
     if z_only:
       xu = jnp.concatenate([xu[:, :2], xn], 1)
-      Pu = Pn if Pu.shape[0] == 1 else jnp.concatenate([Pu[:gm[2]], Pn, Pu[gm[2] + 1:]], 0)
+      Pu = Pn if Pu.shape[0] == 1 else jnp.concatenate([Pu[: gm[2]], Pn, Pu[gm[2] + 1 :]], 0)
     else:
       xu, Pu = xn, Pn
   Pu = 0.5 * (Pu + jnp.swapaxes(Pu, 1, 2))
@@ -508,17 +570,31 @@ def _initial_state_bl(params: FilterParams, z_pos0, trust0, dtype):
   pz = params.foot_height_m + (w_eff[0] * z_pos0[0][2] + w_eff[1] * z_pos0[1][2])
   zero = jnp.zeros_like(pz)
   p = [zero, zero, pz]
-  x = jnp.stack([jnp.stack(p), jnp.stack([zero] * 3),
-                 jnp.stack([p[c] - z_pos0[0][c] for c in range(3)]),
-                 jnp.stack([p[c] - z_pos0[1][c] for c in range(3)])])
+  x = jnp.stack(
+    [
+      jnp.stack(p),
+      jnp.stack([zero] * 3),
+      jnp.stack([p[c] - z_pos0[0][c] for c in range(3)]),
+      jnp.stack([p[c] - z_pos0[1][c] for c in range(3)]),
+    ]
+  )
   d = jnp.stack([params.p0_pos, params.p0_vel, params.p0_foot, params.p0_foot]).astype(dtype)
   P = jnp.broadcast_to(jnp.diag(d)[:, :, None], (4, 4) + pz.shape)
   return x, P
 
 
-def _scan_bl(params: FilterParams, tm: dict, x0, P0, gmap, return_cov: bool,
-             unroll: int = 1, remat: bool = False, direct_out: bool = False,
-             dt_s: float = DEFAULT_DT_S) -> Estimates:
+def _scan_bl(
+  params: FilterParams,
+  tm: dict,
+  x0,
+  P0,
+  gmap,
+  return_cov: bool,
+  unroll: int = 1,
+  remat: bool = False,
+  direct_out: bool = False,
+  dt_s: float = DEFAULT_DT_S,
+) -> Estimates:
   """The filter over time-major batch-last inputs ``tm`` (entries (T, B), or None) from x0
   (4, 3, B) and P0 (G, 4, 4, B). Returns Estimates shaped (B, T, ...).
 
@@ -545,26 +621,28 @@ def _scan_bl(params: FilterParams, tm: dict, x0, P0, gmap, return_cov: bool,
       X = X.at[k].set(a.astype(dtype))
     fetch = lambda t: jax.lax.dynamic_index_in_dim(X, t, 1, keepdims=False)
   else:  # one small kernel per input array and step, but no (K, T, B) copy of the inputs
-    fetch = lambda t: jnp.stack([jax.lax.dynamic_index_in_dim(a, t, 0, keepdims=False)
-                                 .astype(dtype) for a in leaves])
+    fetch = lambda t: jnp.stack([jax.lax.dynamic_index_in_dim(a, t, 0, keepdims=False).astype(dtype) for a in leaves])
 
   def body(carry, _):
     xP, t, cur, bufs, last_off = carry
     nxt = fetch(jnp.minimum(t + 1, T - 1))
-    inp = jax.tree_util.tree_unflatten(tree, [cur[k] > 0.5 if b else cur[k]
-                                              for k, b in enumerate(is_bool)])
+    inp = jax.tree_util.tree_unflatten(tree, [cur[k] > 0.5 if b else cur[k] for k, b in enumerate(is_bool)])
     if inp.get("trust") is None:  # steps since touch-down = t - last step off contact
       c = jnp.stack(inp["contact"])
       last_off = jnp.where(c > 0.5, last_off, t)
-      inp["trust"] = [_trust(params, inp["contact"][leg], inp["force"][leg], t - last_off[leg],
-                             dt_s, dtype) for leg in range(2)]
+      inp["trust"] = [
+        _trust(params, inp["contact"][leg], inp["force"][leg], t - last_off[leg], dt_s, dtype) for leg in range(2)
+      ]
     xP, (x, P, nis, dof, ll) = step(xP, inp)
     x = x.reshape((12,) + x.shape[2:])  # eq. (2) order
     if direct_out:
       put = lambda buf, v: jax.lax.dynamic_update_index_in_dim(buf, v, t, 1)
       bx, bs, bp = bufs
-      bufs = (put(bx, x.T), jax.lax.dynamic_update_index_in_dim(bs, jnp.stack([nis, dof, ll]), t, 2),
-              None if bp is None else put(bp, jnp.moveaxis(P[gm], -1, 0)))
+      bufs = (
+        put(bx, x.T),
+        jax.lax.dynamic_update_index_in_dim(bs, jnp.stack([nis, dof, ll]), t, 2),
+        None if bp is None else put(bp, jnp.moveaxis(P[gm], -1, 0)),
+      )
       return (xP, t + 1, nxt, bufs, last_off), None
     out = jnp.concatenate([x, jnp.stack([nis, dof, ll])])
     return (xP, t + 1, nxt, bufs, last_off), (out, P if return_cov else None)
@@ -573,10 +651,12 @@ def _scan_bl(params: FilterParams, tm: dict, x0, P0, gmap, return_cov: bool,
     body = jax.checkpoint(body)
   bufs = None
   if direct_out:
-    bufs = (jnp.zeros((B, T, 12), dtype), jnp.zeros((3, B, T), dtype),
-            jnp.zeros((B, T, 3, 4, 4), dtype) if return_cov else None)
-  carry = ((x0, P0), jnp.zeros((), jnp.int32), fetch(0), bufs,
-           jnp.full((2, B), -(10 ** 7), jnp.int32))
+    bufs = (
+      jnp.zeros((B, T, 12), dtype),
+      jnp.zeros((3, B, T), dtype),
+      jnp.zeros((B, T, 3, 4, 4), dtype) if return_cov else None,
+    )
+  carry = ((x0, P0), jnp.zeros((), jnp.int32), fetch(0), bufs, jnp.full((2, B), -(10**7), jnp.int32))
   carry, ys = jax.lax.scan(body, carry, None, length=T, unroll=unroll)
   if direct_out:
     bx, bs, bp = carry[3]
@@ -586,8 +666,7 @@ def _scan_bl(params: FilterParams, tm: dict, x0, P0, gmap, return_cov: bool,
   P_axes = None
   if return_cov:  # (T, G, 4, 4, B) -> (B, T, 3, 4, 4)
     P_axes = jnp.transpose(jnp.take(P, gm, axis=1), (4, 0, 1, 2, 3))
-  return Estimates(x=out[..., :12], P_axes=P_axes, nis=out[..., 12], nis_dof=out[..., 13],
-                   loglik=out[..., 14])
+  return Estimates(x=out[..., :12], P_axes=P_axes, nis=out[..., 12], nis_dof=out[..., 13], loglik=out[..., 14])
 
 
 def _inputs_to_bl(inputs: Inputs) -> dict:
@@ -597,29 +676,44 @@ def _inputs_to_bl(inputs: Inputs) -> dict:
   dt = jnp.broadcast_to(jnp.asarray(inputs.dt_s, dtype)[..., None], inputs.valid.shape)
   dtp = jnp.where(inputs.predict & inputs.valid, dt, 0.0).T
   pair = lambda a: [tcomp(a[:, :, leg]) for leg in range(2)]
-  return dict(dtp=dtp, do=(inputs.update & inputs.valid).T, u=tcomp(inputs.u_world),
-              z_pos=pair(inputs.z_pos), z_vel=pair(inputs.z_vel),
-              u_foot=[[None] * 3, [None] * 3] if inputs.u_foot is None else pair(inputs.u_foot),
-              trust=tcomp(inputs.trust), z_height=tcomp(inputs.z_height))
+  return dict(
+    dtp=dtp,
+    do=(inputs.update & inputs.valid).T,
+    u=tcomp(inputs.u_world),
+    z_pos=pair(inputs.z_pos),
+    z_vel=pair(inputs.z_vel),
+    u_foot=[[None] * 3, [None] * 3] if inputs.u_foot is None else pair(inputs.u_foot),
+    trust=tcomp(inputs.trust),
+    z_height=tcomp(inputs.z_height),
+  )
 
 
 def _init_to_bl(init, B):
   """Per-axis (x (3, 4), P (3, 4, 4)), shared by the batch or (B, 3, 4[, 4]), -> batch last."""
   x0, P0 = (jnp.asarray(a) for a in init)
-  x0 = jnp.broadcast_to(jnp.transpose(x0, (2, 1, 0)) if x0.ndim == 3 else x0.T[..., None],
-                        (4, 3, B))
+  x0 = jnp.broadcast_to(jnp.transpose(x0, (2, 1, 0)) if x0.ndim == 3 else x0.T[..., None], (4, 3, B))
   P0 = jnp.broadcast_to(jnp.moveaxis(P0, 0, -1) if P0.ndim == 4 else P0[..., None], (3, 4, 4, B))
   return x0, P0
 
 
-def _filter_trajectory_axes(params: FilterParams, inputs: Inputs, return_cov: bool = False,
-                            init=None, unroll: int = 1, remat: bool = False) -> Estimates:
+def _filter_trajectory_axes(
+  params: FilterParams, inputs: Inputs, return_cov: bool = False, init=None, unroll: int = 1, remat: bool = False
+) -> Estimates:
   """The literal per-axis form, :func:`_step` over one trajectory (``lax.scan``): what the
   batch-last path was derived from and is tested against (slower under ``vmap`` on CPU)."""
   x0, P0 = initial_state(params, inputs) if init is None else init
-  xs = (jnp.broadcast_to(inputs.dt_s, inputs.valid.shape), inputs.valid, inputs.predict,
-        inputs.update, inputs.u_world, inputs.z_pos, inputs.z_vel, inputs.trust, inputs.z_height,
-        jnp.zeros_like(inputs.z_pos) if inputs.u_foot is None else inputs.u_foot)
+  xs = (
+    jnp.broadcast_to(inputs.dt_s, inputs.valid.shape),
+    inputs.valid,
+    inputs.predict,
+    inputs.update,
+    inputs.u_world,
+    inputs.z_pos,
+    inputs.z_vel,
+    inputs.trust,
+    inputs.z_height,
+    jnp.zeros_like(inputs.z_pos) if inputs.u_foot is None else inputs.u_foot,
+  )
 
   def step(carry, inp):
     carry, (x, P, nis, dof, ll) = _step(params, carry, inp)
@@ -632,8 +726,9 @@ def _filter_trajectory_axes(params: FilterParams, inputs: Inputs, return_cov: bo
   return Estimates(x=axes_to_state(x), P_axes=P, nis=nis, nis_dof=dof, loglik=ll)
 
 
-def filter_trajectory(params: FilterParams, inputs: Inputs, return_cov: bool = False,
-                      init=None, unroll: int = 1, remat: bool = False) -> Estimates:
+def filter_trajectory(
+  params: FilterParams, inputs: Inputs, return_cov: bool = False, init=None, unroll: int = 1, remat: bool = False
+) -> Estimates:
   """The filter over one trajectory's :class:`Inputs` (no batch axis): ``lax.scan`` over time.
 
   ``init``: (x (3, 4), P (3, 4, 4)) per axis instead of :func:`initial_state`. ``remat``
@@ -644,8 +739,9 @@ def filter_trajectory(params: FilterParams, inputs: Inputs, return_cov: bool = F
   return jax.tree_util.tree_map(lambda a: a[0], est)
 
 
-def filter_inputs(params: FilterParams, inputs: Inputs, return_cov: bool = False,
-                  unroll: int = 1, remat: bool = False, init=None) -> Estimates:
+def filter_inputs(
+  params: FilterParams, inputs: Inputs, return_cov: bool = False, unroll: int = 1, remat: bool = False, init=None
+) -> Estimates:
   """The filter over a padded batch of :class:`Inputs` (leading B): one ``lax.scan`` over time
   of the batch-last step (:func:`_bl_step`). ``init``: per-axis (x (3, 4), P (3, 4, 4)) shared
   by the batch, or (B, 3, 4), (B, 3, 4, 4).
@@ -654,16 +750,18 @@ def filter_inputs(params: FilterParams, inputs: Inputs, return_cov: bool = False
   per-axis step instead: through the backward pass the batch-last step was 1.6x slower at the
   small batches tuning uses (16 x 4000 steps; equal at 128) and compiled slower."""
   if remat:
-    f = lambda i, x0, P0: _filter_trajectory_axes(params, i, return_cov, None if x0 is None else
-                                                  (x0, P0), unroll, remat=True)
+    f = lambda i, x0, P0: _filter_trajectory_axes(
+      params, i, return_cov, None if x0 is None else (x0, P0), unroll, remat=True
+    )
     x0, P0 = (None, None) if init is None else (jnp.asarray(a) for a in init)
     per_traj = x0 is not None and x0.ndim == 3
     return jax.vmap(f, in_axes=(0, 0 if per_traj else None, 0 if per_traj else None))(inputs, x0, P0)
   tm = _inputs_to_bl(inputs)
   B = inputs.valid.shape[0]
   if init is None:
-    x0, P0 = _initial_state_bl(params, [[c[0] for c in leg] for leg in tm["z_pos"]],
-                               [t[0] for t in tm["trust"]], inputs.u_world.dtype)
+    x0, P0 = _initial_state_bl(
+      params, [[c[0] for c in leg] for leg in tm["z_pos"]], [t[0] for t in tm["trust"]], inputs.u_world.dtype
+    )
     groups, P0 = _XY_SHARED, jnp.stack([P0, P0])
   else:  # the axes may start apart: no sharing
     x0, P0 = _init_to_bl(init, B)
@@ -673,6 +771,7 @@ def filter_inputs(params: FilterParams, inputs: Inputs, return_cov: bool = False
 
 class SensorBatch(NamedTuple):
   """The sensor fields of :class:`estimator.data.Batch` as traced arrays (inside jit)."""
+
   imu_quat: jax.Array
   gyro: jax.Array
   acc: jax.Array
@@ -695,11 +794,19 @@ def _bl_from_sensors(params: FilterParams, b, dt: float, dtype):
   m.update(contact=s["contact"], force=s["force"])
   # computed in the sensors' (B, T) layout (contiguous reads), then each component transposed
   m = jax.tree_util.tree_map(lambda a: a.T, m)
-  tm = dict(dtp=jnp.where(m["predict"], jnp.asarray(dt, dtype), jnp.zeros((), dtype)),
-            do=m["update"], u=m["u"], z_pos=m["z_pos"], z_vel=m["z_vel"],
-            u_foot=[[f[0], f[1], None] for f in m["u_foot"]],  # z: 0 (the sphere rolls on x, y)
-            trust=None, contact=m["contact"], force=m["force"], z_height=None)  # None: h
-  steps0 = [jnp.where(c[0] > 0.5, 10 ** 7, 0) for c in m["contact"]]  # in contact from the start
+  tm = dict(
+    dtp=jnp.where(m["predict"], jnp.asarray(dt, dtype), jnp.zeros((), dtype)),
+    do=m["update"],
+    u=m["u"],
+    z_pos=m["z_pos"],
+    z_vel=m["z_vel"],
+    u_foot=[[f[0], f[1], None] for f in m["u_foot"]],  # z: 0 (the sphere rolls on x, y)
+    trust=None,
+    contact=m["contact"],
+    force=m["force"],
+    z_height=None,
+  )  # None: h
+  steps0 = [jnp.where(c[0] > 0.5, 10**7, 0) for c in m["contact"]]  # in contact from the start
   trust0 = [_trust(params, c[0], f[0], n, dt, dtype) for c, f, n in zip(m["contact"], m["force"], steps0)]
   x0, P0 = _initial_state_bl(params, [[c[0] for c in leg] for leg in m["z_pos"]], trust0, dtype)
   return tm, x0, P0
@@ -710,12 +817,10 @@ def _run(params, batch_arrays, meta_dt, return_cov, dtype, unroll):
   p = params.astype(dtype)
   b = SensorBatch(**batch_arrays, meta={"dt_s": meta_dt})
   tm, x0, P0 = _bl_from_sensors(p, b, meta_dt, dtype)
-  return _scan_bl(p, tm, x0, jnp.stack([P0, P0]), _XY_SHARED, return_cov, unroll, direct_out=True,
-                  dt_s=meta_dt)
+  return _scan_bl(p, tm, x0, jnp.stack([P0, P0]), _XY_SHARED, return_cov, unroll, direct_out=True, dt_s=meta_dt)
 
 
-SENSOR_FIELDS = ("imu_quat", "gyro", "acc", "q", "qd", "contact", "contact_force", "joint_fresh",
-                 "mask")
+SENSOR_FIELDS = ("imu_quat", "gyro", "acc", "q", "qd", "contact", "contact_force", "joint_fresh", "mask")
 
 
 def sensor_arrays(batch) -> dict:
@@ -728,8 +833,14 @@ def batch_dt(batch) -> float:
   return float(meta.get("dt_s", meta.get("dt", DEFAULT_DT_S)))
 
 
-def run_filter(params: FilterParams, batch, dtype=jnp.float32, return_cov: bool = False,
-               unroll: int = 1, shard: Optional[bool] = None) -> Estimates:
+def run_filter(
+  params: FilterParams,
+  batch,
+  dtype=jnp.float32,
+  return_cov: bool = False,
+  unroll: int = 1,
+  shard: bool | None = None,
+) -> Estimates:
   """The filter (:func:`_scan_bl`, jitted) over a padded Batch (B, T, ...); pure in its arrays.
 
   float64 needs ``with jax.enable_x64(True):`` around the call (and the params).
@@ -740,8 +851,7 @@ def run_filter(params: FilterParams, batch, dtype=jnp.float32, return_cov: bool 
   """
   dtype = jnp.dtype(dtype)
   if dtype == jnp.float64 and not jax.config.jax_enable_x64:
-    raise ValueError("run_filter(dtype=float64) needs 64-bit JAX: call it inside "
-                     "`with jax.enable_x64(True):`")
+    raise ValueError("run_filter(dtype=float64) needs 64-bit JAX: call it inside `with jax.enable_x64(True):`")
   arrays = sensor_arrays(batch)
   devices = jax.devices()
   if shard is None:
@@ -754,8 +864,7 @@ def run_filter(params: FilterParams, batch, dtype=jnp.float32, return_cov: bool 
   # FMA, and e.g. B = 9 and B = 16 rounded differently in the last bit).
   pad = (-B) % (n_dev * (_LANES if B > _SLAB_MAX_B else 1))  # small B: the fixed cost rules
   if pad:
-    arrays = {k: np.concatenate([np.asarray(v), np.repeat(np.asarray(v)[-1:], pad, 0)])
-              for k, v in arrays.items()}
+    arrays = {k: np.concatenate([np.asarray(v), np.repeat(np.asarray(v)[-1:], pad, 0)]) for k, v in arrays.items()}
     arrays["mask"][B:] = False
   if n_dev > 1:
     mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
@@ -770,10 +879,12 @@ PRESETS = {"report": report_defaults, "cheetah": cheetah_defaults}
 
 def params_to_dict(params: FilterParams) -> dict:
   """JSON-able dict of every field (floats, plus the static ones)."""
-  out = {k: float(np.asarray(getattr(params, k))) for k in FilterParams.__dataclass_fields__
-         if k not in ("decimation", "decimation_mode", "joseph")}
-  out.update(decimation=int(params.decimation), decimation_mode=str(params.decimation_mode),
-             joseph=bool(params.joseph))
+  out = {
+    k: float(np.asarray(getattr(params, k)))
+    for k in FilterParams.__dataclass_fields__
+    if k not in ("decimation", "decimation_mode", "joseph")
+  }
+  out.update(decimation=int(params.decimation), decimation_mode=str(params.decimation_mode), joseph=bool(params.joseph))
   return out
 
 
@@ -786,6 +897,5 @@ def params_from_dict(d: dict) -> FilterParams:
     raise ValueError(f"params base={base!r}: expected one of {sorted(PRESETS)}")
   unknown = sorted(set(d) - set(FilterParams.__dataclass_fields__))
   if unknown:
-    raise ValueError(f"unknown filter parameter(s) {unknown}; valid: "
-                     f"{sorted(FilterParams.__dataclass_fields__)}")
+    raise ValueError(f"unknown filter parameter(s) {unknown}; valid: {sorted(FilterParams.__dataclass_fields__)}")
   return PRESETS[base](**d)

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Tuple
 
 import mujoco
 import numpy as np
@@ -45,6 +44,7 @@ class LegChain:
     jnt_index: (2, L) index of each joint in ``q`` (the 6 joint coordinates, JOINTS order).
     site_pos: (2, 3) foot site (sphere centre) in the last body's frame.
   """
+
   body_pos: np.ndarray
   body_rot: np.ndarray
   jnt_pos: np.ndarray
@@ -59,8 +59,7 @@ def _quat_to_mat(q: np.ndarray) -> np.ndarray:
   return m.reshape(3, 3)
 
 
-def chain_from_model(m: mujoco.MjModel, imu_site: str = "imu",
-                     feet: Tuple[str, str] = biped_model.FEET) -> LegChain:
+def chain_from_model(m: mujoco.MjModel, imu_site: str = "imu", feet: tuple[str, str] = biped_model.FEET) -> LegChain:
   """Walks from each foot site up to the floating base and records the chain constants.
 
   Raises ValueError naming the offending body when the chain is not three hinge joints
@@ -68,8 +67,7 @@ def chain_from_model(m: mujoco.MjModel, imu_site: str = "imu",
   """
   imu = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, imu_site)
   if imu < 0:
-    raise ValueError(f"site {imu_site!r} not in the model; sites: "
-                     f"{[m.site(i).name for i in range(m.nsite)]}")
+    raise ValueError(f"site {imu_site!r} not in the model; sites: {[m.site(i).name for i in range(m.nsite)]}")
   base = int(m.site_bodyid[imu])
   imu_rot = _quat_to_mat(m.site_quat[imu])
   imu_pos = np.array(m.site_pos[imu], dtype=np.float64)
@@ -87,8 +85,9 @@ def chain_from_model(m: mujoco.MjModel, imu_site: str = "imu",
       b = int(m.body_parentid[b])
     bodies = bodies[::-1]
     if len(bodies) != 3:
-      raise ValueError(f"foot {foot!r}: expected 3 bodies between the base and the foot, "
-                       f"got {[m.body(i).name for i in bodies]}")
+      raise ValueError(
+        f"foot {foot!r}: expected 3 bodies between the base and the foot, got {[m.body(i).name for i in bodies]}"
+      )
     lp, lr, ljp, lja, lji = [], [], [], [], []
     for k, b in enumerate(bodies):
       if m.body_jntnum[b] != 1 or m.jnt_type[m.body_jntadr[b]] != mujoco.mjtJoint.mjJNT_HINGE:
@@ -107,10 +106,13 @@ def chain_from_model(m: mujoco.MjModel, imu_site: str = "imu",
       lji.append(int(m.jnt_qposadr[j]) - 7)  # qpos = [xyz, quat, q]
     site_rot = _quat_to_mat(m.site_quat[s])
     del site_rot  # only the site's position matters (a point foot)
-    bp.append(lp); br.append(lr); jp.append(ljp); ja.append(lja); ji.append(lji)
+    bp.append(lp)
+    br.append(lr)
+    jp.append(ljp)
+    ja.append(lja)
+    ji.append(lji)
     sp.append(np.array(m.site_pos[s], dtype=np.float64))
-  return LegChain(np.array(bp), np.array(br), np.array(jp), np.array(ja),
-                  np.array(ji, dtype=np.int64), np.array(sp))
+  return LegChain(np.array(bp), np.array(br), np.array(jp), np.array(ja), np.array(ji, dtype=np.int64), np.array(sp))
 
 
 @functools.lru_cache(maxsize=1)
@@ -123,6 +125,7 @@ def default_chain() -> LegChain:
 # that every operation is elementwise over the batch and the constant zeros and ones of the
 # MJCF's axes and frames drop out symbolically. XLA runs such code as a few fused loops; the
 # same chain written with (..., 3, 3) matrix products was ~10x slower on CPU.
+
 
 def _is(a, v):
   return isinstance(a, float) and a == v
@@ -168,9 +171,11 @@ def _vsub(a, b):
 
 
 def _cross(a, b):
-  return [_add(_mul(a[1], b[2]), _neg(_mul(a[2], b[1]))),
-          _add(_mul(a[2], b[0]), _neg(_mul(a[0], b[2]))),
-          _add(_mul(a[0], b[1]), _neg(_mul(a[1], b[0])))]
+  return [
+    _add(_mul(a[1], b[2]), _neg(_mul(a[2], b[1]))),
+    _add(_mul(a[2], b[0]), _neg(_mul(a[0], b[2]))),
+    _add(_mul(a[0], b[1]), _neg(_mul(a[1], b[0]))),
+  ]
 
 
 def _const(a):
@@ -204,16 +209,19 @@ def _axis_rot(xp, axis: np.ndarray, angle):
   coord = [i for i in range(3) if abs(a[i]) == 1.0]
   if coord:  # a coordinate axis: the exact rotation, its ones and zeros kept symbolic
     i = coord[0]
-    out = [[(1.0 if r == cc else 0.0) if (r == i or cc == i) else (c if r == cc else 0.0)
-            for cc in range(3)] for r in range(3)]
+    out = [
+      [(1.0 if r == cc else 0.0) if (r == i or cc == i) else (c if r == cc else 0.0) for cc in range(3)]
+      for r in range(3)
+    ]
     for r in range(3):
       for cc in range(3):
         if k[r][cc] != 0.0:
           out[r][cc] = s if k[r][cc] > 0 else -s
     return out
   one_c = 1.0 - c
-  return [[_add(c if r == cc else 0.0, _mul(k[r][cc], s), _mul(a[r] * a[cc], one_c))
-           for cc in range(3)] for r in range(3)]
+  return [
+    [_add(c if r == cc else 0.0, _mul(k[r][cc], s), _mul(a[r] * a[cc], one_c)) for cc in range(3)] for r in range(3)
+  ]
 
 
 def _leg_components(xp, chain: LegChain, q, leg: int):
@@ -247,8 +255,7 @@ def foot_pos_body(q, chain: LegChain | None = None, xp=None):
   xp = xp or _namespace(q)
   chain = chain or default_chain()
   like = q[..., 0]
-  return xp.stack([_stack(xp, _leg_components(xp, chain, q, leg)[0], like)
-                   for leg in range(N_LEGS)], axis=-2)
+  return xp.stack([_stack(xp, _leg_components(xp, chain, q, leg)[0], like) for leg in range(N_LEGS)], axis=-2)
 
 
 def foot_jacobian_body(q, chain: LegChain | None = None, xp=None):
@@ -307,6 +314,7 @@ def materialize(xp, comps):
   if xp is np:
     return comps
   import jax  # pylint: disable=g-import-not-at-top
+
   return jax.lax.optimization_barrier(comps)
 
 
@@ -318,17 +326,18 @@ def foot_pos_vel_body(q, qd, chain: LegChain | None = None, xp=None):
   """
   xp = xp or _namespace(q)
   like = q[..., 0]
-  ps, vs = foot_pos_vel_components(xp, [q[..., j] for j in range(N_JOINTS)],
-                                   [qd[..., j] for j in range(N_JOINTS)], chain)
+  ps, vs = foot_pos_vel_components(
+    xp, [q[..., j] for j in range(N_JOINTS)], [qd[..., j] for j in range(N_JOINTS)], chain
+  )
   ps, vs = materialize(xp, (ps, vs))
-  return (xp.stack([_stack(xp, p, like) for p in ps], axis=-2),
-          xp.stack([_stack(xp, v, like) for v in vs], axis=-2))
+  return (xp.stack([_stack(xp, p, like) for p in ps], axis=-2), xp.stack([_stack(xp, v, like) for v in vs], axis=-2))
 
 
 def _namespace(x):
   if isinstance(x, np.ndarray):
     return np
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+
   return jnp
 
 
@@ -336,9 +345,9 @@ def _namespace(x):
 # The report's DH tables (Appendix B), for the cross-check only.
 
 _DH_ARGS = (
-    np.arctan2(0.0095, 0.7976),
-    np.arctan2(0.15, 0.25981),
-    np.arctan2(0.15, 0.25981) + np.arctan2(0.15, 0.25566),
+  np.arctan2(0.0095, 0.7976),
+  np.arctan2(0.15, 0.25981),
+  np.arctan2(0.15, 0.25981) + np.arctan2(0.15, 0.25566),
 )
 
 
@@ -349,18 +358,18 @@ def dh_table(q3: np.ndarray, leg: int) -> list:
   t1, t2, t3 = q3
   if leg == 0:
     return [
-        (0.0, 0.0, 0.0, a[0]),
-        (np.sqrt(0.25981**2 + 0.15**2), 0.0, 0.34, -a[0] + t1),
-        (0.0, np.pi / 2, 0.0, t2 + a[1]),
-        (np.sqrt(0.15**2 + 0.25981**2), np.pi, 0.0, t3 + a[2]),
-        (np.sqrt(0.15**2 + 0.25566**2), 0.0, 0.0, 0.0),
+      (0.0, 0.0, 0.0, a[0]),
+      (np.sqrt(0.25981**2 + 0.15**2), 0.0, 0.34, -a[0] + t1),
+      (0.0, np.pi / 2, 0.0, t2 + a[1]),
+      (np.sqrt(0.15**2 + 0.25981**2), np.pi, 0.0, t3 + a[2]),
+      (np.sqrt(0.15**2 + 0.25566**2), 0.0, 0.0, 0.0),
     ]
   return [
-      (0.0, 0.0, 0.0, -a[0]),
-      (np.sqrt(0.25981**2 + 0.15**2), 0.0, 0.34, a[0] + t1),
-      (0.0, np.pi / 2, 0.0, t2 - a[1]),
-      (np.sqrt(0.15**2 + 0.25981**2), np.pi, 0.0, t3 - a[2]),
-      (np.sqrt(0.15**2 + 0.25566**2), 0.0, 0.0, 0.0),
+    (0.0, 0.0, 0.0, -a[0]),
+    (np.sqrt(0.25981**2 + 0.15**2), 0.0, 0.34, a[0] + t1),
+    (0.0, np.pi / 2, 0.0, t2 - a[1]),
+    (np.sqrt(0.15**2 + 0.25981**2), np.pi, 0.0, t3 - a[2]),
+    (np.sqrt(0.15**2 + 0.25566**2), 0.0, 0.0, 0.0),
   ]
 
 
@@ -371,10 +380,10 @@ def dh_table_figure(q3: np.ndarray, leg: int) -> list:
   del leg
   t1, t2, t3 = q3
   return [
-      (-np.hypot(0.074, 0.07976), 0.0, -0.073, t1 + _DH_ARGS[0]),
-      (0.0, np.pi / 2, 0.0, t2),
-      (np.hypot(0.15, 0.25981), np.pi, 0.0, t3),
-      (np.hypot(0.15, 0.25566), 0.0, 0.0, 0.0),
+    (-np.hypot(0.074, 0.07976), 0.0, -0.073, t1 + _DH_ARGS[0]),
+    (0.0, np.pi / 2, 0.0, t2),
+    (np.hypot(0.15, 0.25981), np.pi, 0.0, t3),
+    (np.hypot(0.15, 0.25566), 0.0, 0.0, 0.0),
   ]
 
 
@@ -384,14 +393,12 @@ def dh_transform(a: float, alpha: float, d: float, theta: float, modified: bool 
   TransX(a) RotX(alpha)."""
   ca, sa, ct, st = np.cos(alpha), np.sin(alpha), np.cos(theta), np.sin(theta)
   if modified:
-    return np.array([[ct, -st, 0.0, a],
-                     [st * ca, ct * ca, -sa, -sa * d],
-                     [st * sa, ct * sa, ca, ca * d],
-                     [0.0, 0.0, 0.0, 1.0]])
-  return np.array([[ct, -st * ca, st * sa, a * ct],
-                   [st, ct * ca, -ct * sa, a * st],
-                   [0.0, sa, ca, d],
-                   [0.0, 0.0, 0.0, 1.0]])
+    return np.array(
+      [[ct, -st, 0.0, a], [st * ca, ct * ca, -sa, -sa * d], [st * sa, ct * sa, ca, ca * d], [0.0, 0.0, 0.0, 1.0]]
+    )
+  return np.array(
+    [[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st], [0.0, sa, ca, d], [0.0, 0.0, 0.0, 1.0]]
+  )
 
 
 def dh_foot_pos(q3: np.ndarray, leg: int, modified: bool = True, table=dh_table) -> np.ndarray:
@@ -427,8 +434,11 @@ def dh_crosscheck(n: int = 500, seed: int = 0) -> dict:
   ours = foot_pos_body(q)  # (n, 2, 3)
   chain = default_chain()
   out = {}
-  for (tname, table), modified in [(("code", dh_table), True), (("code", dh_table), False),
-                                     (("figure", dh_table_figure), True)]:
+  for (tname, table), modified in [
+    (("code", dh_table), True),
+    (("code", dh_table), False),
+    (("figure", dh_table_figure), True),
+  ]:
     name = f"{tname}_{'modified' if modified else 'classic'}"
     for leg, side in enumerate("LR"):
       idx = chain.jnt_index[leg]
@@ -436,21 +446,26 @@ def dh_crosscheck(n: int = 500, seed: int = 0) -> dict:
       raw = np.linalg.norm(dh - ours[:, leg], axis=1)
       _, _, res = _kabsch(dh, ours[:, leg])
       out[f"{name}_{side}"] = {
-          "raw_max_m": float(raw.max()), "raw_rms_m": float(np.sqrt(np.mean(raw**2))),
-          "aligned_max_m": float(res.max()), "aligned_rms_m": float(np.sqrt(np.mean(res**2))),
-          "dh_reach_m": [float(np.linalg.norm(dh - dh.mean(0), axis=1).min()),
-                         float(np.linalg.norm(dh - dh.mean(0), axis=1).max())],
+        "raw_max_m": float(raw.max()),
+        "raw_rms_m": float(np.sqrt(np.mean(raw**2))),
+        "aligned_max_m": float(res.max()),
+        "aligned_rms_m": float(np.sqrt(np.mean(res**2))),
+        "dh_reach_m": [
+          float(np.linalg.norm(dh - dh.mean(0), axis=1).min()),
+          float(np.linalg.norm(dh - dh.mean(0), axis=1).max()),
+        ],
       }
   # Link lengths as the two descriptions give them.
   out["link_lengths_m"] = {
-      "thigh_mjcf": float(np.linalg.norm(chain.body_pos[0, 2])),
-      "shank_mjcf": float(np.linalg.norm(chain.site_pos[0])),
-      "thigh_dh": float(np.hypot(0.15, 0.25981)),
-      "shank_dh": float(np.hypot(0.15, 0.25566)),
+    "thigh_mjcf": float(np.linalg.norm(chain.body_pos[0, 2])),
+    "shank_mjcf": float(np.linalg.norm(chain.site_pos[0])),
+    "thigh_dh": float(np.hypot(0.15, 0.25981)),
+    "shank_dh": float(np.hypot(0.15, 0.25566)),
   }
   return out
 
 
 if __name__ == "__main__":
   import json
+
   print(json.dumps(dh_crosscheck(), indent=1))

@@ -14,8 +14,6 @@ chi2(12 N)/N for N trajectories (wide for small N).
 
 from __future__ import annotations
 
-from typing import Dict, Optional
-
 import numpy as np
 from scipy import stats
 
@@ -26,8 +24,7 @@ def truth_state(batch) -> np.ndarray:
   off[:, 0, :2] = np.asarray(batch.true_pos)[:, 0, :2]
   p = np.asarray(batch.true_pos, np.float64) - off
   feet = np.asarray(batch.true_foot_pos, np.float64) - off[:, :, None, :]
-  return np.concatenate([p, np.asarray(batch.true_vel, np.float64), feet[..., 0, :],
-                         feet[..., 1, :]], axis=-1)
+  return np.concatenate([p, np.asarray(batch.true_vel, np.float64), feet[..., 0, :], feet[..., 1, :]], axis=-1)
 
 
 def _nees(err: np.ndarray, P_axes: np.ndarray) -> np.ndarray:
@@ -39,8 +36,13 @@ def _nees(err: np.ndarray, P_axes: np.ndarray) -> np.ndarray:
   return out
 
 
-def per_trajectory(batch, x: np.ndarray, P_axes: Optional[np.ndarray] = None,
-                   nis: Optional[np.ndarray] = None, nis_dof: Optional[np.ndarray] = None) -> list:
+def per_trajectory(
+  batch,
+  x: np.ndarray,
+  P_axes: np.ndarray | None = None,
+  nis: np.ndarray | None = None,
+  nis_dof: np.ndarray | None = None,
+) -> list:
   """Metrics of each trajectory: list of dicts (sums kept so that :func:`combine` is exact)."""
   truth = truth_state(batch)
   x = np.asarray(x, np.float64)
@@ -54,16 +56,18 @@ def per_trajectory(batch, x: np.ndarray, P_axes: Optional[np.ndarray] = None,
     ev = err[b, m, 3:6]
     path = np.sum(np.linalg.norm(np.diff(truth[b, m, :2], axis=0), axis=-1))
     d = {
-        "name": batch.names[b] if getattr(batch, "names", None) else str(b),
-        "steps": n,
-        "vel_sq_sum": (ev ** 2).sum(0).tolist(),
-        "vel_rmse_mps": {**dict(zip("xyz", np.sqrt((ev ** 2).mean(0)).tolist())),
-                         "norm": float(np.sqrt((ev ** 2).sum(-1).mean()))},
-        "distance_m": float(path),
-        "end_horizontal_error_m": float(np.linalg.norm(err[b, last, :2])),
-        "drift_pct": float(100 * np.linalg.norm(err[b, last, :2]) / max(path, 1e-9)),
-        "z_error_m": float(np.sqrt(np.mean(err[b, m, 2] ** 2))),
-        "z_sq_sum": float(np.sum(err[b, m, 2] ** 2)),
+      "name": batch.names[b] if getattr(batch, "names", None) else str(b),
+      "steps": n,
+      "vel_sq_sum": (ev**2).sum(0).tolist(),
+      "vel_rmse_mps": {
+        **dict(zip("xyz", np.sqrt((ev**2).mean(0)).tolist())),
+        "norm": float(np.sqrt((ev**2).sum(-1).mean())),
+      },
+      "distance_m": float(path),
+      "end_horizontal_error_m": float(np.linalg.norm(err[b, last, :2])),
+      "drift_pct": float(100 * np.linalg.norm(err[b, last, :2]) / max(path, 1e-9)),
+      "z_error_m": float(np.sqrt(np.mean(err[b, m, 2] ** 2))),
+      "z_sq_sum": float(np.sum(err[b, m, 2] ** 2)),
     }
     if P_axes is not None:
       nees = _nees(err[b, m], np.asarray(P_axes[b], np.float64)[m])
@@ -77,19 +81,18 @@ def per_trajectory(batch, x: np.ndarray, P_axes: Optional[np.ndarray] = None,
   return out
 
 
-def combine(rows: list) -> Dict:
+def combine(rows: list) -> dict:
   """Overall metrics from :func:`per_trajectory` rows (step-weighted), with the chi2 bands."""
   steps = sum(r["steps"] for r in rows)
   vs = np.sum([r["vel_sq_sum"] for r in rows], axis=0)
   out = {
-      "trajectories": len(rows),
-      "steps": steps,
-      "vel_rmse_mps": {**dict(zip("xyz", np.sqrt(vs / steps).tolist())),
-                       "norm": float(np.sqrt(vs.sum() / steps))},
-      "drift_pct": float(np.mean([r["drift_pct"] for r in rows])),
-      "drift_pct_max": float(np.max([r["drift_pct"] for r in rows])),
-      "distance_m": float(np.sum([r["distance_m"] for r in rows])),
-      "z_error_m": float(np.sqrt(np.sum([r["z_sq_sum"] for r in rows]) / steps)),
+    "trajectories": len(rows),
+    "steps": steps,
+    "vel_rmse_mps": {**dict(zip("xyz", np.sqrt(vs / steps).tolist())), "norm": float(np.sqrt(vs.sum() / steps))},
+    "drift_pct": float(np.mean([r["drift_pct"] for r in rows])),
+    "drift_pct_max": float(np.max([r["drift_pct"] for r in rows])),
+    "distance_m": float(np.sum([r["distance_m"] for r in rows])),
+    "z_error_m": float(np.sqrt(np.sum([r["z_sq_sum"] for r in rows]) / steps)),
   }
   if all("nees_sum" in r for r in rows):
     n = len(rows)
@@ -107,4 +110,4 @@ def combine(rows: list) -> Dict:
 def vel_rmse(batch, x) -> float:
   """Overall velocity-error norm RMS (m/s) over the valid steps."""
   e = (np.asarray(x, np.float64)[..., 3:6] - np.asarray(batch.true_vel, np.float64))[np.asarray(batch.mask)]
-  return float(np.sqrt((e ** 2).sum(-1).mean()))
+  return float(np.sqrt((e**2).sum(-1).mean()))

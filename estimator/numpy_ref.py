@@ -13,8 +13,6 @@ kinematics of the model's own legs, IMU readings from the analytic motion, optio
 
 from __future__ import annotations
 
-from typing import Dict, Optional
-
 import numpy as np
 
 from estimator import kinematics
@@ -22,12 +20,27 @@ from estimator import kinematics
 G_WORLD = np.array([0.0, 0.0, -9.81])
 
 
-def params_dict(params) -> Dict[str, float]:
+def params_dict(params) -> dict[str, float]:
   """FilterParams -> {name: float} (plus the static fields), for the NumPy code."""
   out = {}
-  for k in ("q_pos", "q_vel", "q_foot_l", "q_foot_r", "r_pos", "r_vel", "r_height_l",
-            "r_height_r", "foot_height_m", "swing_scale", "ramp_s", "force_full_n", "p0_pos",
-            "p0_vel", "p0_foot", "roll_radius_m"):
+  for k in (
+    "q_pos",
+    "q_vel",
+    "q_foot_l",
+    "q_foot_r",
+    "r_pos",
+    "r_vel",
+    "r_height_l",
+    "r_height_r",
+    "foot_height_m",
+    "swing_scale",
+    "ramp_s",
+    "force_full_n",
+    "p0_pos",
+    "p0_vel",
+    "p0_foot",
+    "roll_radius_m",
+  ):
     out[k] = float(np.asarray(getattr(params, k)))
   out["decimation"] = int(params.decimation)
   out["decimation_mode"] = str(params.decimation_mode)
@@ -37,9 +50,20 @@ def params_dict(params) -> Dict[str, float]:
 def quat_to_mat(q: np.ndarray) -> np.ndarray:
   q = q / np.linalg.norm(q, axis=-1, keepdims=True)
   w, x, y, z = np.moveaxis(q, -1, 0)
-  r = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-                2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-                2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1)
+  r = np.stack(
+    [
+      1 - 2 * (y * y + z * z),
+      2 * (x * y - w * z),
+      2 * (x * z + w * y),
+      2 * (x * y + w * z),
+      1 - 2 * (x * x + z * z),
+      2 * (y * z - w * x),
+      2 * (x * z - w * y),
+      2 * (y * z + w * x),
+      1 - 2 * (x * x + y * y),
+    ],
+    axis=-1,
+  )
   return r.reshape(q.shape[:-1] + (3, 3))
 
 
@@ -67,7 +91,7 @@ def mat_to_quat(R: np.ndarray) -> np.ndarray:
   return out.reshape(R.shape[:-2] + (4,))
 
 
-def make_inputs_reference(params, traj: Dict[str, np.ndarray], dt: float) -> Dict[str, np.ndarray]:
+def make_inputs_reference(params, traj: dict[str, np.ndarray], dt: float) -> dict[str, np.ndarray]:
   """The measurement model for one trajectory (no batch axis), in NumPy float64."""
   p = params_dict(params)
   R = quat_to_mat(np.asarray(traj["imu_quat"], np.float64))
@@ -93,9 +117,8 @@ def make_inputs_reference(params, traj: Dict[str, np.ndarray], dt: float) -> Dic
         a = chain.jnt_axis[leg, kk]
         c, s = np.cos(q[:, jj]), np.sin(q[:, jj])
         K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-        rot = rot @ (c[:, None, None] * np.eye(3) + s[:, None, None] * K
-                     + (1 - c)[:, None, None] * np.outer(a, a))
-      w_rel += np.einsum("...ij,j->...i", rot, axis) * qd[:, j:j + 1]
+        rot = rot @ (c[:, None, None] * np.eye(3) + s[:, None, None] * K + (1 - c)[:, None, None] * np.outer(a, a))
+      w_rel += np.einsum("...ij,j->...i", rot, axis) * qd[:, j : j + 1]
     w_world = np.einsum("tij,tj->ti", R, gyro + w_rel)
     u_foot[:, leg] = p["roll_radius_m"] * np.cross(w_world, np.array([0.0, 0.0, 1.0]))
   z_vel = z_vel + u_foot
@@ -105,7 +128,7 @@ def make_inputs_reference(params, traj: Dict[str, np.ndarray], dt: float) -> Dic
   ramp = np.ones_like(contact)
   if p["ramp_s"] > 0:
     for leg in range(2):
-      n = 10 ** 7
+      n = 10**7
       for t in range(T):
         n = n + 1 if contact[t, leg] > 0.5 else 0
         ramp[t, leg] = min(n * dt / p["ramp_s"], 1.0)
@@ -118,21 +141,30 @@ def make_inputs_reference(params, traj: Dict[str, np.ndarray], dt: float) -> Dic
   on_grid = (np.arange(T) % p["decimation"]) == 0
   update = mask & fresh & on_grid
   predict = mask & (on_grid if p["decimation_mode"] == "filter_dt" else True)
-  return dict(u=u, z_pos=z_pos, z_vel=z_vel, trust=trust, valid=mask, update=update,
-              predict=predict, dt=dt, u_foot=u_foot)
+  return dict(
+    u=u, z_pos=z_pos, z_vel=z_vel, trust=trust, valid=mask, update=update, predict=predict, dt=dt, u_foot=u_foot
+  )
 
 
-def filter_reference(params, traj: Dict[str, np.ndarray], dt: float = 1e-3,
-                     inputs: Optional[Dict[str, np.ndarray]] = None):
+def filter_reference(
+  params, traj: dict[str, np.ndarray], dt: float = 1e-3, inputs: dict[str, np.ndarray] | None = None
+):
   """The literal 12-state filter over one trajectory. Returns dict of x (T, 12), P (T, 12, 12),
   nis (T,), nis_dof (T,), loglik (T,) with the same conventions as :mod:`estimator.filter`."""
   p = params_dict(params)
   inp = inputs if inputs is not None else make_inputs_reference(params, traj, dt)
   T = inp["u"].shape[0]
   I3, Z3 = np.eye(3), np.zeros((3, 3))
-  H = np.block([[I3, Z3, -I3, Z3], [I3, Z3, Z3, -I3], [Z3, I3, Z3, Z3], [Z3, I3, Z3, Z3],
-                [np.zeros((1, 6)), np.array([[0, 0, 1]]), np.zeros((1, 3))],
-                [np.zeros((1, 9)), np.array([[0, 0, 1]])]])  # eq. (20)
+  H = np.block(
+    [
+      [I3, Z3, -I3, Z3],
+      [I3, Z3, Z3, -I3],
+      [Z3, I3, Z3, Z3],
+      [Z3, I3, Z3, Z3],
+      [np.zeros((1, 6)), np.array([[0, 0, 1]]), np.zeros((1, 3))],
+      [np.zeros((1, 9)), np.array([[0, 0, 1]])],
+    ]
+  )  # eq. (20)
   # initial state (same convention as filter.initial_state)
   zp0, w0 = inp["z_pos"][0], inp["trust"][0]
   w_eff = w0 / w0.sum() if w0.sum() > 0 else np.full(2, 0.5)
@@ -149,19 +181,34 @@ def filter_reference(params, traj: Dict[str, np.ndarray], dt: float = 1e-3,
     gate = 1.0 + (1.0 - inp["trust"][t]) * p["swing_scale"]
     A = np.eye(12)
     A[0:3, 3:6] = dt_t * I3  # eq. (9)
-    B = np.vstack([0.5 * dt_t ** 2 * I3, dt_t * I3, Z3, Z3])  # eq. (9), dt^2/2 (report: I_3)
-    Q = np.diag(dt_t * np.concatenate([np.full(3, p["q_pos"]), np.full(3, p["q_vel"]),
-                                       np.full(3, p["q_foot_l"] * gate[0]),
-                                       np.full(3, p["q_foot_r"] * gate[1])]))  # eq. (26)
+    B = np.vstack([0.5 * dt_t**2 * I3, dt_t * I3, Z3, Z3])  # eq. (9), dt^2/2 (report: I_3)
+    Q = np.diag(
+      dt_t
+      * np.concatenate(
+        [
+          np.full(3, p["q_pos"]),
+          np.full(3, p["q_vel"]),
+          np.full(3, p["q_foot_l"] * gate[0]),
+          np.full(3, p["q_foot_r"] * gate[1]),
+        ]
+      )
+    )  # eq. (26)
     x = A @ x + B @ inp["u"][t]  # eq. (21)
     x[6:12] += dt_t * inp["u_foot"][t].reshape(6)  # rolling feet
     P = A @ P @ A.T + Q  # eq. (22)
     if inp["update"][t]:
-      z = np.concatenate([inp["z_pos"][t, 0], inp["z_pos"][t, 1], inp["z_vel"][t, 0],
-                          inp["z_vel"][t, 1], [p["foot_height_m"]] * 2])  # eq. (19)
-      r = np.concatenate([np.full(3, p["r_pos"] * gate[0]), np.full(3, p["r_pos"] * gate[1]),
-                          np.full(3, p["r_vel"] * gate[0]), np.full(3, p["r_vel"] * gate[1]),
-                          [p["r_height_l"] * gate[0], p["r_height_r"] * gate[1]]])  # eq. (27)
+      z = np.concatenate(
+        [inp["z_pos"][t, 0], inp["z_pos"][t, 1], inp["z_vel"][t, 0], inp["z_vel"][t, 1], [p["foot_height_m"]] * 2]
+      )  # eq. (19)
+      r = np.concatenate(
+        [
+          np.full(3, p["r_pos"] * gate[0]),
+          np.full(3, p["r_pos"] * gate[1]),
+          np.full(3, p["r_vel"] * gate[0]),
+          np.full(3, p["r_vel"] * gate[1]),
+          [p["r_height_l"] * gate[0], p["r_height_r"] * gate[1]],
+        ]
+      )  # eq. (27)
       S = H @ P @ H.T + np.diag(r)
       K = np.linalg.solve(S, H @ P).T  # eq. (23): P H^T S^-1 (S symmetric)
       nu = z - H @ x
@@ -181,7 +228,7 @@ def filter_reference(params, traj: Dict[str, np.ndarray], dt: float = 1e-3,
   return dict(x=xs, P=Ps, nis=nis, nis_dof=dof, loglik=ll)
 
 
-def dense_posterior_mean(params, inputs: Dict[str, np.ndarray], x0: np.ndarray, P0: np.ndarray):
+def dense_posterior_mean(params, inputs: dict[str, np.ndarray], x0: np.ndarray, P0: np.ndarray):
   """E[x_k | all z] for one trajectory by dense Gaussian conditioning (the smoother's oracle).
 
   Unknowns X = (x_-1, x_0, ..., x_T-1): prior x_-1 ~ N(x0, P0), x_k = A x_k-1 + B u_k + w_k
@@ -189,16 +236,22 @@ def dense_posterior_mean(params, inputs: Dict[str, np.ndarray], x0: np.ndarray, 
   (every step predicted and updated). Solves the (12 (T+1))^2 information system.
   """
   p = params_dict(params)
-  u, zp, zv, tr, zh = (np.asarray(inputs[k], np.float64) for k in
-                       ("u_world", "z_pos", "z_vel", "trust", "z_height"))
+  u, zp, zv, tr, zh = (np.asarray(inputs[k], np.float64) for k in ("u_world", "z_pos", "z_vel", "trust", "z_height"))
   dt = float(np.asarray(inputs["dt_s"]))
   T = u.shape[0]
   n = 12 * (T + 1)
   Lam, eta = np.zeros((n, n)), np.zeros(n)
   I3, Z3 = np.eye(3), np.zeros((3, 3))
-  H = np.block([[I3, Z3, -I3, Z3], [I3, Z3, Z3, -I3], [Z3, I3, Z3, Z3], [Z3, I3, Z3, Z3],
-                [np.zeros((1, 6)), np.array([[0, 0, 1]]), np.zeros((1, 3))],
-                [np.zeros((1, 9)), np.array([[0, 0, 1]])]])
+  H = np.block(
+    [
+      [I3, Z3, -I3, Z3],
+      [I3, Z3, Z3, -I3],
+      [Z3, I3, Z3, Z3],
+      [Z3, I3, Z3, Z3],
+      [np.zeros((1, 6)), np.array([[0, 0, 1]]), np.zeros((1, 3))],
+      [np.zeros((1, 9)), np.array([[0, 0, 1]])],
+    ]
+  )
   A = np.eye(12)
   A[0:3, 3:6] = dt * I3
   B = np.vstack([0.5 * dt * dt * I3, dt * I3, Z3, Z3])
@@ -207,19 +260,36 @@ def dense_posterior_mean(params, inputs: Dict[str, np.ndarray], x0: np.ndarray, 
   eta[:12] += P0i @ x0
   for k in range(T):
     g = 1.0 + (1.0 - tr[k]) * p["swing_scale"]
-    Qi = np.diag(1.0 / (dt * np.concatenate([np.full(3, p["q_pos"]), np.full(3, p["q_vel"]),
-                                             np.full(3, p["q_foot_l"] * g[0]),
-                                             np.full(3, p["q_foot_r"] * g[1])])))
+    Qi = np.diag(
+      1.0
+      / (
+        dt
+        * np.concatenate(
+          [
+            np.full(3, p["q_pos"]),
+            np.full(3, p["q_vel"]),
+            np.full(3, p["q_foot_l"] * g[0]),
+            np.full(3, p["q_foot_r"] * g[1]),
+          ]
+        )
+      )
+    )
     a, b = slice(12 * k, 12 * k + 12), slice(12 * k + 12, 12 * k + 24)
     M = np.hstack([-A, np.eye(12)])  # x_k - A x_k-1
-    idx = np.r_[12 * k:12 * k + 24]
+    idx = np.r_[12 * k : 12 * k + 24]
     Lam[np.ix_(idx, idx)] += M.T @ Qi @ M
     eta[idx] += M.T @ Qi @ (B @ u[k])
     del a
     z = np.concatenate([zp[k, 0], zp[k, 1], zv[k, 0], zv[k, 1], zh[k]])
-    r = np.concatenate([np.full(3, p["r_pos"] * g[0]), np.full(3, p["r_pos"] * g[1]),
-                        np.full(3, p["r_vel"] * g[0]), np.full(3, p["r_vel"] * g[1]),
-                        [p["r_height_l"] * g[0], p["r_height_r"] * g[1]]])
+    r = np.concatenate(
+      [
+        np.full(3, p["r_pos"] * g[0]),
+        np.full(3, p["r_pos"] * g[1]),
+        np.full(3, p["r_vel"] * g[0]),
+        np.full(3, p["r_vel"] * g[1]),
+        [p["r_height_l"] * g[0], p["r_height_r"] * g[1]],
+      ]
+    )
     Lam[b, b] += H.T @ np.diag(1.0 / r) @ H
     eta[b] += H.T @ (z / r)
   X = np.linalg.solve(Lam, eta).reshape(T + 1, 12)
@@ -248,28 +318,41 @@ def simulate_linear_gaussian(params, n_runs: int, T: int, seed: int, dt: float =
   z_vel = np.zeros((n_runs, T, 2, 3))
   z_h = np.zeros((n_runs, T, 2))
   for k in range(T):
-    q = dt * np.concatenate([np.full(3, p["q_pos"]), np.full(3, p["q_vel"]),
-                             np.full(3, p["q_foot_l"] * gate[k, 0]), np.full(3, p["q_foot_r"] * gate[k, 1])])
+    q = dt * np.concatenate(
+      [
+        np.full(3, p["q_pos"]),
+        np.full(3, p["q_vel"]),
+        np.full(3, p["q_foot_l"] * gate[k, 0]),
+        np.full(3, p["q_foot_r"] * gate[k, 1]),
+      ]
+    )
     x[:, 0:3] += dt * x[:, 3:6] + 0.5 * dt * dt * u[:, k]
     x[:, 3:6] += dt * u[:, k]
     x += rng.normal(size=x.shape) * np.sqrt(q)
     truth[:, k] = x
     for leg in range(2):
-      foot = x[:, 6 + 3 * leg:9 + 3 * leg]
+      foot = x[:, 6 + 3 * leg : 9 + 3 * leg]
       z_pos[:, k, leg] = x[:, 0:3] - foot + rng.normal(size=(n_runs, 3)) * np.sqrt(p["r_pos"] * gate[k, leg])
       z_vel[:, k, leg] = x[:, 3:6] + rng.normal(size=(n_runs, 3)) * np.sqrt(p["r_vel"] * gate[k, leg])
       r_h = p["r_height_l" if leg == 0 else "r_height_r"] * gate[k, leg]
       z_h[:, k, leg] = foot[:, 2] + rng.normal(size=n_runs) * np.sqrt(r_h)  # eq. (16)
-  inputs = dict(dt_s=np.full(n_runs, dt), valid=np.ones((n_runs, T), bool),
-                predict=np.ones((n_runs, T), bool), update=np.ones((n_runs, T), bool),
-                u_world=u, z_pos=z_pos, z_vel=z_vel,
-                trust=np.broadcast_to(contact, (n_runs, T, 2)).copy(), z_height=z_h)
+  inputs = dict(
+    dt_s=np.full(n_runs, dt),
+    valid=np.ones((n_runs, T), bool),
+    predict=np.ones((n_runs, T), bool),
+    update=np.ones((n_runs, T), bool),
+    u_world=u,
+    z_pos=z_pos,
+    z_vel=z_vel,
+    trust=np.broadcast_to(contact, (n_runs, T, 2)).copy(),
+    z_height=z_h,
+  )
   return dict(inputs=inputs, x0=x_hat0, P0=P0, truth=truth)
-
 
 
 # ----------------------------------------------------------------------------------------------
 # Synthetic, kinematically consistent walking data.
+
 
 def _rot_zyx(yaw, pitch, roll):
   cy, sy, cp, sp, cr, sr = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
@@ -369,8 +452,9 @@ def _ik(target_body: np.ndarray, iters: int = 30) -> np.ndarray:
   return q
 
 
-def synthetic_trajectory(seed: int, seconds: float = 4.0, dt: float = 1e-3, h: float = 0.03,
-                         noise: Optional[Dict[str, float]] = None) -> Dict[str, np.ndarray]:
+def synthetic_trajectory(
+  seed: int, seconds: float = 4.0, dt: float = 1e-3, h: float = 0.03, noise: dict[str, float] | None = None
+) -> dict[str, np.ndarray]:
   """One consistent walk, 1/dt Hz. ``noise`` std devs: acc (m/s^2), gyro (rad/s), quat (rad),
   q (rad), qd (rad/s); all zero by default (noise-free, kinematically exact)."""
   rng = np.random.default_rng(seed)
@@ -382,7 +466,7 @@ def synthetic_trajectory(seed: int, seconds: float = 4.0, dt: float = 1e-3, h: f
   pp, Rp, _ = walk.base(t + eps)
   pm, Rm, _ = walk.base(t - eps)
   vel = (pp - pm) / (2 * eps)
-  acc_w = (pp - 2 * pos + pm) / eps ** 2
+  acc_w = (pp - 2 * pos + pm) / eps**2
   Rdot = (Rp - Rm) / (2 * eps)
   W = np.einsum("tji,tjk->tik", R, Rdot)  # R^T Rdot = [w_body]x
   gyro = np.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], -1)
@@ -402,10 +486,20 @@ def synthetic_trajectory(seed: int, seconds: float = 4.0, dt: float = 1e-3, h: f
     qd[:, idx] = np.linalg.solve(J[:, leg][..., idx], vrel[:, leg][..., None])[..., 0]
   acc_b = np.einsum("tji,tj->ti", R, acc_w - G_WORLD)
   quat = mat_to_quat(R)
-  out = dict(t=t, imu_quat=quat.copy(), gyro=gyro.copy(), acc=acc_b.copy(), q=q.copy(),
-             qd=qd.copy(), contact=contact, contact_force=contact * 14.96 * 9.81 /
-             np.maximum(contact.sum(-1, keepdims=True), 1.0), true_pos=pos, true_vel=vel,
-             true_quat=quat, true_foot_pos=pf)
+  out = dict(
+    t=t,
+    imu_quat=quat.copy(),
+    gyro=gyro.copy(),
+    acc=acc_b.copy(),
+    q=q.copy(),
+    qd=qd.copy(),
+    contact=contact,
+    contact_force=contact * 14.96 * 9.81 / np.maximum(contact.sum(-1, keepdims=True), 1.0),
+    true_pos=pos,
+    true_vel=vel,
+    true_quat=quat,
+    true_foot_pos=pf,
+  )
   nz = {"acc": 0.0, "gyro": 0.0, "quat": 0.0, "q": 0.0, "qd": 0.0, **(noise or {})}
   out["acc"] = out["acc"] + nz["acc"] * rng.standard_normal(acc_b.shape)
   out["gyro"] = out["gyro"] + nz["gyro"] * rng.standard_normal(gyro.shape)
@@ -418,24 +512,44 @@ def synthetic_trajectory(seed: int, seconds: float = 4.0, dt: float = 1e-3, h: f
     dq /= np.linalg.norm(dq, axis=-1, keepdims=True)
     w1, v1 = quat[:, :1], quat[:, 1:]
     w2, v2 = dq[:, :1], dq[:, 1:]
-    out["imu_quat"] = np.concatenate([w1 * w2 - np.sum(v1 * v2, -1, keepdims=True),
-                                      w1 * v2 + w2 * v1 + np.cross(v1, v2)], -1)
+    out["imu_quat"] = np.concatenate(
+      [w1 * w2 - np.sum(v1 * v2, -1, keepdims=True), w1 * v2 + w2 * v1 + np.cross(v1, v2)], -1
+    )
   return out
 
 
 DEFAULT_NOISE = {"acc": 0.1, "gyro": 0.005, "quat": 0.002, "q": 2e-4, "qd": 0.02}
 
 
-def synthetic_batch(n: int = 4, seconds: float = 4.0, seed: int = 0, dt: float = 1e-3,
-                    noise: Optional[Dict[str, float]] = None, lengths=None, dtype=np.float32):
+def synthetic_batch(
+  n: int = 4,
+  seconds: float = 4.0,
+  seed: int = 0,
+  dt: float = 1e-3,
+  noise: dict[str, float] | None = None,
+  lengths=None,
+  dtype=np.float32,
+):
   """A padded :class:`estimator.data.Batch` of ``n`` synthetic walks (``lengths`` in steps,
   default all full); padding holds the last sample, like :func:`estimator.data.load`."""
   from estimator.data import Batch  # pylint: disable=g-import-not-at-top
+
   T = int(round(seconds / dt))
   lengths = np.full(n, T) if lengths is None else np.asarray(lengths)
   trajs = [synthetic_trajectory(seed * 1000 + i, seconds, dt, noise=noise) for i in range(n)]
-  fields = ("imu_quat", "gyro", "acc", "q", "qd", "contact", "contact_force", "true_pos",
-            "true_vel", "true_quat", "true_foot_pos")
+  fields = (
+    "imu_quat",
+    "gyro",
+    "acc",
+    "q",
+    "qd",
+    "contact",
+    "contact_force",
+    "true_pos",
+    "true_vel",
+    "true_quat",
+    "true_foot_pos",
+  )
   arr = {k: np.stack([tr[k] for tr in trajs]).astype(dtype) for k in fields}
   t = np.stack([tr["t"] for tr in trajs])
   mask = np.arange(T)[None, :] < lengths[:, None]
@@ -443,14 +557,19 @@ def synthetic_batch(n: int = 4, seconds: float = 4.0, seed: int = 0, dt: float =
     L = lengths[b]
     for k in fields:
       arr[k][b, L:] = arr[k][b, L - 1]
-  return Batch(t=t, mask=mask, joint_fresh=mask.copy(), lengths=lengths,
-               names=[f"synthetic_{seed}_{i}" for i in range(n)],
-               meta={"dt_s": dt, "source": "synthetic", "noise": dict(noise or {})},
-               traj_attrs=[{} for _ in range(n)], **arr)
+  return Batch(
+    t=t,
+    mask=mask,
+    joint_fresh=mask.copy(),
+    lengths=lengths,
+    names=[f"synthetic_{seed}_{i}" for i in range(n)],
+    meta={"dt_s": dt, "source": "synthetic", "noise": dict(noise or {})},
+    traj_attrs=[{} for _ in range(n)],
+    **arr,
+  )
 
 
-def traj_dict(batch, b: int) -> Dict[str, np.ndarray]:
+def traj_dict(batch, b: int) -> dict[str, np.ndarray]:
   """Trajectory ``b`` of a Batch as a dict of float64 arrays (for the reference)."""
   keys = ("imu_quat", "gyro", "acc", "q", "qd", "contact", "contact_force", "joint_fresh", "mask")
-  return {k: np.asarray(getattr(batch, k)[b], np.float64 if k not in ("joint_fresh", "mask") else bool)
-          for k in keys}
+  return {k: np.asarray(getattr(batch, k)[b], np.float64 if k not in ("joint_fresh", "mask") else bool) for k in keys}

@@ -19,7 +19,7 @@ import json
 import os
 import sys
 import time
-from typing import Optional, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -30,10 +30,11 @@ SWEEP_Q = (0.1, 1.0, 10.0)
 @dataclasses.dataclass(frozen=True)
 class ReplayConfig:
   """Replay a biped dataset through the report's Kalman filter."""
+
   data: str  # HDF5 dataset (estimator.data schema)
-  params: Optional[str] = None  # JSON of filter parameters ({"base": "report"|"cheetah", ...})
+  params: str | None = None  # JSON of filter parameters ({"base": "report"|"cheetah", ...})
   preset: str = "cheetah"  # parameters when --params is not given: report | cheetah
-  out: Optional[str] = None  # output folder (default runs/replay/<data stem>)
+  out: str | None = None  # output folder (default runs/replay/<data stem>)
   chunk: int = 64  # trajectories per chunk (memory bound)
   dtype: str = "float32"  # float32 | float64
   smoother: bool = False  # also run the RTS smoother and report its error beside the filter's
@@ -41,7 +42,7 @@ class ReplayConfig:
   decimation: int = 1  # report §1.3.2: measurement only every N steps (1: the fix)
   decimation_mode: str = "update"  # update | filter_dt (the report's literal bug)
   plots: bool = True
-  max_steps: Optional[int] = None  # truncate trajectories (quick looks)
+  max_steps: int | None = None  # truncate trajectories (quick looks)
 
 
 def _parse(argv) -> ReplayConfig:
@@ -78,6 +79,7 @@ def _pad_batch(batch, B: int, T: int):
 
 def _load_params(cfg: ReplayConfig):
   from estimator import filter as F  # pylint: disable=g-import-not-at-top
+
   if cfg.params:
     with open(cfg.params) as fh:
       d = json.load(fh)
@@ -90,21 +92,28 @@ def _load_params(cfg: ReplayConfig):
 
 
 def _table(rows, overall, title):
-  lines = [title, f"{'trajectory':<28}{'steps':>7}{'dist m':>8}{'vx':>8}{'vy':>8}{'vz':>8}"
-           f"{'|v| m/s':>9}{'drift %':>9}{'z m':>8}{'NEES':>8}{'NIS':>7}"]
+  lines = [
+    title,
+    f"{'trajectory':<28}{'steps':>7}{'dist m':>8}{'vx':>8}{'vy':>8}{'vz':>8}"
+    f"{'|v| m/s':>9}{'drift %':>9}{'z m':>8}{'NEES':>8}{'NIS':>7}",
+  ]
   for r in rows + [dict(overall, name="overall")]:
     v = r["vel_rmse_mps"]
-    lines.append(f"{r['name'][:27]:<28}{r['steps']:>7}{r['distance_m']:>8.2f}{v['x']:>8.4f}"
-                 f"{v['y']:>8.4f}{v['z']:>8.4f}{v['norm']:>9.4f}{r['drift_pct']:>9.2f}"
-                 f"{r['z_error_m']:>8.4f}{r.get('nees_mean', float('nan')):>8.2f}"
-                 f"{r.get('nis_mean', float('nan')):>7.3f}")
+    lines.append(
+      f"{r['name'][:27]:<28}{r['steps']:>7}{r['distance_m']:>8.2f}{v['x']:>8.4f}"
+      f"{v['y']:>8.4f}{v['z']:>8.4f}{v['norm']:>9.4f}{r['drift_pct']:>9.2f}"
+      f"{r['z_error_m']:>8.4f}{r.get('nees_mean', float('nan')):>8.2f}"
+      f"{r.get('nis_mean', float('nan')):>7.3f}"
+    )
   return "\n".join(lines)
 
 
 def _fig1(path, t, true_v, est_v, smooth_v, title):
   import matplotlib  # pylint: disable=g-import-not-at-top
+
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+
   fig, ax = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
   for i, name in enumerate("xyz"):
     a = ax.flat[i]
@@ -133,13 +142,19 @@ def noise_sweep(params, batch, r_scales=SWEEP_R, q_scales=SWEEP_Q, dtype="float3
   velocity and foot blocks) scaled. Params are traced leaves: one compile for the whole grid."""
   from estimator import filter as F  # pylint: disable=g-import-not-at-top
   from estimator import metrics as M  # pylint: disable=g-import-not-at-top
+
   grid = []
   for qs in q_scales:
     for rs in r_scales:
-      p = params.replace(r_pos=params.r_pos * rs, r_vel=params.r_vel * rs,
-                         r_height_l=params.r_height_l * rs, r_height_r=params.r_height_r * rs,
-                         q_vel=params.q_vel * qs, q_foot_l=params.q_foot_l * qs,
-                         q_foot_r=params.q_foot_r * qs)
+      p = params.replace(
+        r_pos=params.r_pos * rs,
+        r_vel=params.r_vel * rs,
+        r_height_l=params.r_height_l * rs,
+        r_height_r=params.r_height_r * rs,
+        q_vel=params.q_vel * qs,
+        q_foot_l=params.q_foot_l * qs,
+        q_foot_r=params.q_foot_r * qs,
+      )
       est = F.run_filter(p, batch, dtype=dtype)
       grid.append({"r_scale": rs, "q_scale": qs, "vel_rmse_mps": M.vel_rmse(batch, est.x)})
   return grid
@@ -147,8 +162,10 @@ def noise_sweep(params, batch, r_scales=SWEEP_R, q_scales=SWEEP_Q, dtype="float3
 
 def _sweep_plot(path, grid, title):
   import matplotlib  # pylint: disable=g-import-not-at-top
+
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+
   fig, ax = plt.subplots(figsize=(6.5, 4.2))
   for qs in sorted({g["q_scale"] for g in grid}):
     pts = sorted((g["r_scale"], g["vel_rmse_mps"]) for g in grid if g["q_scale"] == qs)
@@ -166,8 +183,8 @@ def _sweep_plot(path, grid, title):
 
 def replay(cfg: ReplayConfig) -> dict:
   import jax  # pylint: disable=g-import-not-at-top
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
   from tqdm import tqdm  # pylint: disable=g-import-not-at-top
+
   from estimator import data as D  # pylint: disable=g-import-not-at-top
   from estimator import filter as F  # pylint: disable=g-import-not-at-top
   from estimator import metrics as M  # pylint: disable=g-import-not-at-top
@@ -181,7 +198,7 @@ def replay(cfg: ReplayConfig) -> dict:
   out = cfg.out or os.path.join("runs", "replay", os.path.splitext(os.path.basename(cfg.data))[0])
   os.makedirs(out, exist_ok=True)
   names = D.trajectory_names(cfg.data)
-  chunks = [names[i:i + cfg.chunk] for i in range(0, len(names), cfg.chunk)]
+  chunks = [names[i : i + cfg.chunk] for i in range(0, len(names), cfg.chunk)]
   B = min(cfg.chunk, len(names))
   rows, rows_s = [], []
   t_filter, steps_total, compile_s = 0.0, 0, None
@@ -214,17 +231,26 @@ def replay(cfg: ReplayConfig) -> dict:
       first = (batch, x, xs)
   overall = M.combine(rows)
   overall["filter_steps_per_s"] = steps_total / max(t_filter, 1e-12)
-  overall["filter_steps_per_s_note"] = ("valid steps / wall time of the jitted filter incl. "
-                                        "measurement model and covariance output, compile excluded, "
-                                        f"{jax.device_count()} {jax.default_backend()} device(s), "
-                                        f"{os.cpu_count()} cores (shared: noisy)")
+  overall["filter_steps_per_s_note"] = (
+    "valid steps / wall time of the jitted filter incl. "
+    "measurement model and covariance output, compile excluded, "
+    f"{jax.device_count()} {jax.default_backend()} device(s), "
+    f"{os.cpu_count()} cores (shared: noisy)"
+  )
   overall["compile_plus_first_run_s"] = compile_s
-  result = {"data": cfg.data, "config": dataclasses.asdict(cfg),
-            "params": F.params_to_dict(params), "overall": overall, "trajectories": rows}
+  result = {
+    "data": cfg.data,
+    "config": dataclasses.asdict(cfg),
+    "params": F.params_to_dict(params),
+    "overall": overall,
+    "trajectories": rows,
+  }
   print(_table(rows, overall, f"filter ({cfg.params or cfg.preset}, {cfg.dtype}) on {cfg.data}"))
-  print(f"filter: {overall['filter_steps_per_s'] / 1e6:.2f} M steps/s; NIS/dof {overall['nis_mean']:.3f} "
-        f"(95 % band {overall['nis_band95'][0]:.3f}-{overall['nis_band95'][1]:.3f}); NEES "
-        f"{overall['nees_mean']:.1f} (band {overall['nees_band95'][0]:.1f}-{overall['nees_band95'][1]:.1f})")
+  print(
+    f"filter: {overall['filter_steps_per_s'] / 1e6:.2f} M steps/s; NIS/dof {overall['nis_mean']:.3f} "
+    f"(95 % band {overall['nis_band95'][0]:.3f}-{overall['nis_band95'][1]:.3f}); NEES "
+    f"{overall['nees_mean']:.1f} (band {overall['nees_band95'][0]:.1f}-{overall['nees_band95'][1]:.1f})"
+  )
   if cfg.smoother:
     so = M.combine(rows_s)
     result["smoother"] = {"overall": so, "trajectories": rows_s}
@@ -233,9 +259,14 @@ def replay(cfg: ReplayConfig) -> dict:
   if cfg.plots:
     L = int(batch0.lengths[0]) if cfg.max_steps is None else min(int(batch0.lengths[0]), cfg.max_steps)
     t = np.asarray(batch0.t[0, :L]) - float(batch0.t[0, 0])
-    _fig1(os.path.join(out, "fig1.png"), t, np.asarray(batch0.true_vel[0, :L]), x0[0, :L, 3:6],
-          None if xs0 is None else xs0[0, :L, 3:6],
-          f"{batch0.names[0]}: world velocity, true vs estimated ({cfg.params or cfg.preset})")
+    _fig1(
+      os.path.join(out, "fig1.png"),
+      t,
+      np.asarray(batch0.true_vel[0, :L]),
+      x0[0, :L, 3:6],
+      None if xs0 is None else xs0[0, :L, 3:6],
+      f"{batch0.names[0]}: world velocity, true vs estimated ({cfg.params or cfg.preset})",
+    )
   if cfg.sweep:
     b_sw = _pad_batch(batch0, B, T_grid)
     b_sw = b_sw._replace(mask=b_sw.mask.copy())
@@ -244,22 +275,31 @@ def replay(cfg: ReplayConfig) -> dict:
     with open(os.path.join(out, "sweep.json"), "w") as fh:
       json.dump(grid, fh, indent=1)
     if cfg.plots:
-      _sweep_plot(os.path.join(out, "sweep.png"), grid,
-                  f"noise-level sweep on {len(batch0.names)} trajectories ({cfg.params or cfg.preset})")
+      _sweep_plot(
+        os.path.join(out, "sweep.png"),
+        grid,
+        f"noise-level sweep on {len(batch0.names)} trajectories ({cfg.params or cfg.preset})",
+      )
     best = min(grid, key=lambda g: g["vel_rmse_mps"])
-    print("sweep (velocity RMSE m/s):", ", ".join(
-        f"R x{g['r_scale']:g} Q x{g['q_scale']:g}: {g['vel_rmse_mps']:.4f}" for g in grid))
+    print(
+      "sweep (velocity RMSE m/s):",
+      ", ".join(f"R x{g['r_scale']:g} Q x{g['q_scale']:g}: {g['vel_rmse_mps']:.4f}" for g in grid),
+    )
     print(f"best: R x{best['r_scale']:g}, Q x{best['q_scale']:g} -> {best['vel_rmse_mps']:.4f} m/s")
   with open(os.path.join(out, "metrics.json"), "w") as fh:
     json.dump(result, fh, indent=1)
-  print(f"wrote {out}/metrics.json" + (", fig1.png" if cfg.plots else "")
-        + (", sweep.png" if cfg.sweep and cfg.plots else ""))
+  print(
+    f"wrote {out}/metrics.json"
+    + (", fig1.png" if cfg.plots else "")
+    + (", sweep.png" if cfg.sweep and cfg.plots else "")
+  )
   return result
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
   cfg = _parse(argv)
   from estimator import data as D  # pylint: disable=g-import-not-at-top
+
   try:
     replay(cfg)
   except (D.DatasetError, FileNotFoundError, ValueError) as e:

@@ -24,6 +24,7 @@ from estimator import filter as F
 
 class Smoothed(NamedTuple):
   """x: (..., T, 12) smoothed means (eq. (2) order); P_axes: (..., T, 3, 4, 4)."""
+
   x: jax.Array
   P_axes: jax.Array
 
@@ -48,8 +49,9 @@ def smooth_trajectory(params: F.FilterParams, inputs: F.Inputs, est: F.Estimates
     xs_next, Ps_next = carry
     x_k, P_k, dt1, gate1, u1, uf1 = k_inputs  # dt, gate, u, u_foot of step k+1
     A = jnp.eye(4, dtype=dtype).at[0, 1].set(dt1)
-    q = dt1 * jnp.stack([params.q_pos * one, params.q_vel * one, params.q_foot_l * gate1[0],
-                         params.q_foot_r * gate1[1]])
+    q = dt1 * jnp.stack(
+      [params.q_pos * one, params.q_vel * one, params.q_foot_l * gate1[0], params.q_foot_r * gate1[1]]
+    )
     P_pred = jnp.einsum("ab,cbd,ed->cae", A, P_k, A) + jnp.diag(q)[None]
     x_pred = jnp.einsum("ab,cb->ca", A, x_k)
     x_pred = x_pred.at[:, 0].add(0.5 * dt1 * dt1 * u1).at[:, 1].add(dt1 * u1)

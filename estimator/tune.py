@@ -17,28 +17,35 @@ import dataclasses
 import json
 import os
 import sys
-from typing import Optional, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 # log-parameterised leaves (tied pairs share one value): positive by construction
-TUNED = {"q_pos": ("q_pos",), "q_vel": ("q_vel",), "q_foot": ("q_foot_l", "q_foot_r"),
-         "r_pos": ("r_pos",), "r_vel": ("r_vel",), "r_height": ("r_height_l", "r_height_r"),
-         "swing_scale": ("swing_scale",)}
+TUNED = {
+  "q_pos": ("q_pos",),
+  "q_vel": ("q_vel",),
+  "q_foot": ("q_foot_l", "q_foot_r"),
+  "r_pos": ("r_pos",),
+  "r_vel": ("r_vel",),
+  "r_height": ("r_height_l", "r_height_r"),
+  "swing_scale": ("swing_scale",),
+}
 
 
 @dataclasses.dataclass(frozen=True)
 class TuneConfig:
   """Tune the filter's noise variances by gradient descent on a training split."""
+
   data: str  # HDF5 dataset with ground truth
   init: str = "cheetah"  # starting preset: report | cheetah
   roll_radius_m: float = 0.03  # rolling-foot correction used while tuning (0: the report's point foot)
   steps: int = 60  # Adam steps
   lr: float = 0.1  # Adam learning rate on log-variances
   test_fraction: float = 0.25  # held-out share of the trajectories (at least one)
-  max_steps: Optional[int] = 4000  # truncate trajectories for the gradient (memory, time)
+  max_steps: int | None = 4000  # truncate trajectories for the gradient (memory, time)
   seed: int = 0  # split seed
-  out: Optional[str] = None  # output folder (default runs/tune/<data stem>)
+  out: str | None = None  # output folder (default runs/tune/<data stem>)
 
 
 def _split(n: int, frac: float, seed: int):
@@ -67,7 +74,9 @@ def make_loss(base, batch, remat=True):
   """loss(log_theta) = mean |v_est - v_true|^2 over the valid steps; pure and jittable."""
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+
   from estimator import filter as F  # pylint: disable=g-import-not-at-top
+
   arrays = F.sensor_arrays(batch)
   true_v = jnp.asarray(batch.true_vel, jnp.float32)
   mask = jnp.asarray(batch.mask)
@@ -100,9 +109,11 @@ def make_loss(base, batch, remat=True):
 def tune(cfg: TuneConfig) -> dict:
   import jax  # pylint: disable=g-import-not-at-top
   import optax  # pylint: disable=g-import-not-at-top
+
   from estimator import data as D  # pylint: disable=g-import-not-at-top
   from estimator import filter as F  # pylint: disable=g-import-not-at-top
   from estimator import metrics as M  # pylint: disable=g-import-not-at-top
+
   batch = D.load(cfg.data)
   if not batch.has_truth:
     raise ValueError(f"{cfg.data}: no ground truth; tuning needs truth/base_vel")
@@ -122,48 +133,69 @@ def tune(cfg: TuneConfig) -> dict:
       print(f"step {i:3d}  train velocity RMSE {np.sqrt(float(loss)):.4f} m/s")
   tuned = params_of(theta)
   tuned = jax.tree_util.tree_map(lambda a: np.float32(a), tuned)
-  candidates = {"report": F.report_defaults(), "report+roll": F.report_defaults(roll_radius_m=0.03),
-                "cheetah": F.cheetah_defaults(), "cheetah+roll": F.cheetah_defaults(roll_radius_m=0.03),
-                "tuned": tuned}
+  candidates = {
+    "report": F.report_defaults(),
+    "report+roll": F.report_defaults(roll_radius_m=0.03),
+    "cheetah": F.cheetah_defaults(),
+    "cheetah+roll": F.cheetah_defaults(roll_radius_m=0.03),
+    "tuned": tuned,
+  }
   rows = {}
   for name, p in candidates.items():
     r = {}
     for split, b in (("train", train), ("test", test)):
       est = F.run_filter(p, b)
-      o = M.combine(M.per_trajectory(b, np.asarray(est.x), None, np.asarray(est.nis),
-                                     np.asarray(est.nis_dof)))
-      r[split] = {"vel_rmse_mps": o["vel_rmse_mps"], "drift_pct": o["drift_pct"],
-                  "z_error_m": o["z_error_m"], "nis_mean": o["nis_mean"]}
+      o = M.combine(M.per_trajectory(b, np.asarray(est.x), None, np.asarray(est.nis), np.asarray(est.nis_dof)))
+      r[split] = {
+        "vel_rmse_mps": o["vel_rmse_mps"],
+        "drift_pct": o["drift_pct"],
+        "z_error_m": o["z_error_m"],
+        "nis_mean": o["nis_mean"],
+      }
     rows[name] = r
   print(f"{'params':<14}{'train |v| m/s':>15}{'test |v| m/s':>14}{'test drift %':>14}{'test NIS/dof':>14}")
   for name, r in rows.items():
-    print(f"{name:<14}{r['train']['vel_rmse_mps']['norm']:>15.4f}{r['test']['vel_rmse_mps']['norm']:>14.4f}"
-          f"{r['test']['drift_pct']:>14.2f}{r['test']['nis_mean']:>14.3f}")
+    print(
+      f"{name:<14}{r['train']['vel_rmse_mps']['norm']:>15.4f}{r['test']['vel_rmse_mps']['norm']:>14.4f}"
+      f"{r['test']['drift_pct']:>14.2f}{r['test']['nis_mean']:>14.3f}"
+    )
   out = cfg.out or os.path.join("runs", "tune", os.path.splitext(os.path.basename(cfg.data))[0])
   os.makedirs(out, exist_ok=True)
   pd = F.params_to_dict(tuned)
   with open(os.path.join(out, "tuned_params.json"), "w") as fh:
     json.dump({"base": cfg.init, **pd}, fh, indent=1)
-  result = {"config": dataclasses.asdict(cfg), "train": [batch.names[i] for i in tr],
-            "test": [batch.names[i] for i in te], "loss_history": history, "tuned": pd,
-            "comparison": rows}
+  result = {
+    "config": dataclasses.asdict(cfg),
+    "train": [batch.names[i] for i in tr],
+    "test": [batch.names[i] for i in te],
+    "loss_history": history,
+    "tuned": pd,
+    "comparison": rows,
+  }
   with open(os.path.join(out, "tune.json"), "w") as fh:
     json.dump(result, fh, indent=1)
   print(f"wrote {out}/tuned_params.json, tune.json")
   return result
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
   p = argparse.ArgumentParser(prog="python -m estimator.tune", description=__doc__.split("\n\n")[0])
   for f in dataclasses.fields(TuneConfig):
     if f.name == "data":
       p.add_argument("data")
       continue
-    typ = {"steps": int, "seed": int, "max_steps": int, "lr": float, "test_fraction": float,
-           "roll_radius_m": float}.get(f.name, str)
+    typ = {
+      "steps": int,
+      "seed": int,
+      "max_steps": int,
+      "lr": float,
+      "test_fraction": float,
+      "roll_radius_m": float,
+    }.get(f.name, str)
     p.add_argument("--" + f.name.replace("_", "-"), type=typ, default=f.default)
   cfg = TuneConfig(**vars(p.parse_args(argv)))
   from estimator import data as D  # pylint: disable=g-import-not-at-top
+
   try:
     tune(cfg)
   except (D.DatasetError, FileNotFoundError, ValueError) as e:

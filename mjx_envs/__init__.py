@@ -11,5 +11,4 @@ from mjx_envs.cartpole import CartPole, CartPoleConfig
 from mjx_envs.registry import default_config, make, names
 from mjx_envs.wrappers import wrap_for_training
 
-__all__ = ["MjxEnv", "State", "CartPole", "CartPoleConfig", "default_config",
-           "make", "names", "wrap_for_training"]
+__all__ = ["CartPole", "CartPoleConfig", "MjxEnv", "State", "default_config", "make", "names", "wrap_for_training"]

@@ -20,6 +20,6 @@ if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 with contextlib.redirect_stdout(io.StringIO()):
-  from mujoco import mjx  # noqa: F401  pylint: disable=g-import-not-at-top
+  from mujoco import mjx
 
 __all__ = ["mjx"]

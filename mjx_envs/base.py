@@ -12,7 +12,7 @@ env from :func:`mjx_envs.make` directly, with no adapter.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Dict
+from typing import Any
 
 import jax
 from brax.envs import base as brax_base
@@ -40,8 +40,8 @@ class State:
   obs: jax.Array
   reward: jax.Array
   done: jax.Array
-  metrics: Dict[str, jax.Array] = struct.field(default_factory=dict)
-  info: Dict[str, Any] = struct.field(default_factory=dict)
+  metrics: dict[str, jax.Array] = struct.field(default_factory=dict)
+  info: dict[str, Any] = struct.field(default_factory=dict)
 
   @property
   def pipeline_state(self) -> mjx.Data:
@@ -74,5 +74,5 @@ class MjxEnv(brax_base.Env):
     return "mjx"
 
   @property
-  def unwrapped(self) -> "MjxEnv":
+  def unwrapped(self) -> MjxEnv:
     return self

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from typing import Dict, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -41,9 +40,9 @@ ASSETS = os.path.join(os.path.dirname(__file__), "assets")
 
 # model name -> (asset file, family)
 MODELS = {
-    "cartpole": ("cartpole.xml", "single"),
-    "double_cartpole": ("double_cartpole.xml", "double"),
-    "cartpole_dmc": ("cartpole_dmc.xml", "dmc"),
+  "cartpole": ("cartpole.xml", "single"),
+  "double_cartpole": ("double_cartpole.xml", "double"),
+  "cartpole_dmc": ("cartpole_dmc.xml", "dmc"),
 }
 _REWARDS = {"single": rw.SINGLE, "double": rw.DOUBLE, "dmc": rw.DMC}
 _INITS = {"single": inits.SINGLE, "double": inits.DOUBLE, "dmc": inits.DMC}
@@ -66,11 +65,11 @@ class CartPoleConfig:
   """Physics steps per control step (control period = physics_dt_s * n_substeps)."""
   episode_seconds: float = 15.0
   """Time limit, seconds (applied by the time-limit wrapper, see module doc)."""
-  angle_limit_rad: Optional[float] = None
+  angle_limit_rad: float | None = None
   """Balance end rule: episode ends when |θ1| (wrapped) exceeds this; None = no rule."""
-  min_tip_height_m: Optional[float] = None
+  min_tip_height_m: float | None = None
   """Double balance end rule (Table 2): ends when the tip height y drops below; None = off."""
-  tip_rule_after_s: Optional[float] = None
+  tip_rule_after_s: float | None = None
   """Apply the ``min_tip_height_m`` rule only once this much episode time has passed, s
   (None: from the start). A swing-up trained with it must be up by then and stay up."""
   end_at_rail: bool = True
@@ -94,28 +93,30 @@ class CartPoleConfig:
     fam = self.family()
     return inits.lookup(_INITS[fam], self.init, 2 * _N_JOINTS[fam])
 
-  def validate(self) -> "CartPoleConfig":
+  def validate(self) -> CartPoleConfig:
     """Raise ValueError naming the field for any value out of range."""
     if self.model not in MODELS:
       raise ValueError(f"model={self.model!r}: expected one of {sorted(MODELS)}")
     fam = self.family()
     if self.reward not in _REWARDS[fam]:
       raise ValueError(
-          f"reward={self.reward!r} is not a reward of model {self.model!r}; "
-          f"valid: {sorted(_REWARDS[fam])}")
+        f"reward={self.reward!r} is not a reward of model {self.model!r}; valid: {sorted(_REWARDS[fam])}"
+      )
     try:
       spec = self.init_spec()
     except KeyError:
       raise ValueError(
-          f"init={self.init!r} is not an initial state of model {self.model!r}; "
-          f"valid: {sorted(_INITS[fam])} or {inits.FILE_PREFIX}PATH.npy") from None
+        f"init={self.init!r} is not an initial state of model {self.model!r}; "
+        f"valid: {sorted(_INITS[fam])} or {inits.FILE_PREFIX}PATH.npy"
+      ) from None
     for name in ("physics_dt_s", "episode_seconds", "rail_limit_m"):
       v = getattr(self, name)
       if not (isinstance(v, (int, float)) and v > 0):
         raise ValueError(f"{name}={v!r}: expected a number > 0")
     if self.physics_dt_s > 0.05:
-      raise ValueError(f"physics_dt_s={self.physics_dt_s}: expected <= 0.05 s "
-                       "(larger steps are unstable for these pendulums)")
+      raise ValueError(
+        f"physics_dt_s={self.physics_dt_s}: expected <= 0.05 s (larger steps are unstable for these pendulums)"
+      )
     for name in ("n_substeps", "solver_iterations", "ls_iterations"):
       v = getattr(self, name)
       if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
@@ -126,17 +127,20 @@ class CartPoleConfig:
       reach = abs(spec.center[1]) + spec.max_abs_theta1()
       if reach >= self.angle_limit_rad:
         raise ValueError(
-            f"angle_limit_rad={self.angle_limit_rad} does not contain the starts of "
-            f"init={self.init!r} (|θ1| up to {reach:.3f} rad): expected a limit "
-            f"> {reach:.3f}, or None to switch the angle rule off")
+          f"angle_limit_rad={self.angle_limit_rad} does not contain the starts of "
+          f"init={self.init!r} (|θ1| up to {reach:.3f} rad): expected a limit "
+          f"> {reach:.3f}, or None to switch the angle rule off"
+        )
     if self.min_tip_height_m is not None and fam != "double":
       raise ValueError("min_tip_height_m: only the double cart-pole has a tip height rule")
     if self.tip_rule_after_s is not None:
       if self.min_tip_height_m is None:
         raise ValueError("tip_rule_after_s: given without min_tip_height_m (the rule it delays)")
       if not (isinstance(self.tip_rule_after_s, (int, float)) and 0 <= self.tip_rule_after_s < self.episode_seconds):
-        raise ValueError(f"tip_rule_after_s={self.tip_rule_after_s!r}: expected a number in "
-                         f"[0, episode_seconds={self.episode_seconds})")
+        raise ValueError(
+          f"tip_rule_after_s={self.tip_rule_after_s!r}: expected a number in "
+          f"[0, episode_seconds={self.episode_seconds})"
+        )
     for name in ("end_at_rail", "observe_angles"):
       if not isinstance(getattr(self, name), bool):
         raise ValueError(f"{name}={getattr(self, name)!r}: expected True or False")
@@ -232,7 +236,7 @@ class CartPole(MjxEnv):
     return int(round(self.config.episode_seconds / self.dt))
 
   @property
-  def ctrl_range(self) -> Tuple[float, float]:
+  def ctrl_range(self) -> tuple[float, float]:
     """Motor ctrl range the action [-1, 1] maps onto (times the gear = N)."""
     return (self._ctrl_mid - self._ctrl_half, self._ctrl_mid + self._ctrl_half)
 
@@ -249,25 +253,29 @@ class CartPole(MjxEnv):
     zero = jnp.zeros_like(qpos[0])
     double = self.family == "double"
     return rw.PoleState(
-        x=qpos[0], x_dot=qvel[0],
-        theta1=rw.wrap_angle(qpos[1]), theta1_dot=qvel[1],
-        theta2=rw.wrap_angle(qpos[2]) if double else zero,
-        theta2_dot=qvel[2] if double else zero,
-        tip_height_m=self.tip_height(qpos), ctrl=ctrl)
+      x=qpos[0],
+      x_dot=qvel[0],
+      theta1=rw.wrap_angle(qpos[1]),
+      theta1_dot=qvel[1],
+      theta2=rw.wrap_angle(qpos[2]) if double else zero,
+      theta2_dot=qvel[2] if double else zero,
+      tip_height_m=self.tip_height(qpos),
+      ctrl=ctrl,
+    )
 
   def _obs(self, qpos, qvel) -> jax.Array:
     th = rw.wrap_angle(qpos[1:])
     parts = [qpos[:1], qvel[:1]]
     for i in range(th.shape[0]):
       if self.config.observe_angles:
-        parts.append(th[i:i + 1])
-      parts.append(qvel[1 + i:2 + i])
+        parts.append(th[i : i + 1])
+      parts.append(qvel[1 + i : 2 + i])
     parts += [jnp.stack([jnp.sin(t), jnp.cos(t)]) for t in th]
     if self.family == "double":
       parts.append(self.tip_height(qpos)[None])
     return jnp.concatenate(parts)
 
-  def _ends(self, s: rw.PoleState, time_s) -> Dict[str, jax.Array]:
+  def _ends(self, s: rw.PoleState, time_s) -> dict[str, jax.Array]:
     c = self.config
     f = lambda b: b.astype(jnp.float32)
     ends = {}
@@ -321,8 +329,8 @@ class CartPole(MjxEnv):
     action = jnp.asarray(action)
     if action.shape != (self.action_size,):
       raise ValueError(
-          f"action has shape {action.shape}; expected ({self.action_size},) "
-          "per env (vmap the env for a batch)")
+        f"action has shape {action.shape}; expected ({self.action_size},) per env (vmap the env for a batch)"
+      )
     bad_action = ~jnp.all(jnp.isfinite(action))
     a = jnp.where(bad_action, 0.0, jnp.clip(action, -1.0, 1.0))
     data = state.data.replace(ctrl=self._ctrl_mid + self._ctrl_half * a)
@@ -337,8 +345,9 @@ class CartPole(MjxEnv):
     # step reaches |x| ~ 1e4 and then 1e22 while still finite, which poisons
     # observation normalisers. No physical motion of these models comes near
     # MAX_SPEED.
-    bad_phys = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
-                 & jnp.all(jnp.abs(data.qvel) < MAX_SPEED))
+    bad_phys = ~(
+      jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)) & jnp.all(jnp.abs(data.qvel) < MAX_SPEED)
+    )
     nan = bad_action | bad_phys
     # Keep the state finite: fall back to the last good qpos/qvel. The
     # episode ends here (flagged end/nan); the auto-reset replaces it.
@@ -350,5 +359,4 @@ class CartPole(MjxEnv):
     reward = jnp.where(nan, 0.0, reward)
     # Keep keys that wrappers put into metrics (Brax's EvalWrapper adds one).
     metrics = {**state.metrics, **metrics}
-    return state.replace(data=data, obs=self._obs(qpos, qvel), reward=reward,
-                         done=done, metrics=metrics)
+    return state.replace(data=data, obs=self._obs(qpos, qvel), reward=reward, done=done, metrics=metrics)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Dict, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -20,9 +19,9 @@ PI = math.pi
 
 @dataclasses.dataclass(frozen=True)
 class InitSpec:
-  center: Tuple[float, ...]
-  half: Tuple[float, ...]  # uniform half-widths
-  std: Tuple[float, ...]  # Gaussian standard deviations
+  center: tuple[float, ...]
+  half: tuple[float, ...]  # uniform half-widths
+  std: tuple[float, ...]  # Gaussian standard deviations
   doc: str
 
   def sample(self, key: jax.Array) -> jax.Array:
@@ -43,56 +42,62 @@ class InitSpec:
 def _spec(center, half=None, std=None, doc=""):
   n = len(center)
   return InitSpec(
-      tuple(float(c) for c in center),
-      tuple(float(h) for h in (half or [0.0] * n)),
-      tuple(float(s) for s in (std or [0.0] * n)),
-      doc,
+    tuple(float(c) for c in center),
+    tuple(float(h) for h in (half or [0.0] * n)),
+    tuple(float(s) for s in (std or [0.0] * n)),
+    doc,
   )
 
 
 # Single pole: state (x, θ, ẋ, θ̇).
-SINGLE: Dict[str, InitSpec] = {
-    "balance_1": _spec([0, 0, 0, 0], [0.1, 0.1, 0.1, 0.1],
-                       doc="Table 3 balance level (1): every value U(-0.1, 0.1)."),
-    "balance_2": _spec([0, 0, 0, 0], [0.4, 0.2, 0.8, 0.6],
-                       doc="Table 3 balance level (2): x±0.4, θ±0.2, ẋ±0.8, θ̇±0.6."),
-    "balance_3": _spec([0, 0, 0, 0], [0.6, 0.3, 1.8, 1.8],
-                       doc="Table 3 balance level (3): x±0.6, θ±0.3, ẋ±1.8, θ̇±1.8."),
-    "swingup": _spec([0, -PI, 0, 0],
-                     doc="Table 3 swing-up: hanging still at x = 0 (deterministic)."),
-    "swingup_noise": _spec([0, -PI, 0, 0], [0.5, PI, 2.0, 2.0],
-                           doc="Table 1 noise: x U(-0.5,0.5), θ U(-π,π) about hanging "
-                               "(so any angle), ẋ U(-2,2), θ̇ U(-2,2)."),
-    "thrower": _spec([0, -PI, 0, 0], [0.1, 0.1, 0, 0], [0, 0, 0.1, 0.1],
-                     doc="§2.4.3 thrower: U(-0.1,0.1) on x and θ, N(0, 0.1) on the "
-                         "velocities, then θ -= π (hanging)."),
-    "catcher": _spec([0, 0, 0, 0], [0.5, 0.5, 1.5, 3.0],
-                     doc="§2.4.3 catcher: near-upright states with speed, as a thrower "
-                         "delivers them. The report gives no ranges; ours: x±0.5, "
-                         "θ±0.5, ẋ±1.5, θ̇±3.0."),
+SINGLE: dict[str, InitSpec] = {
+  "balance_1": _spec([0, 0, 0, 0], [0.1, 0.1, 0.1, 0.1], doc="Table 3 balance level (1): every value U(-0.1, 0.1)."),
+  "balance_2": _spec([0, 0, 0, 0], [0.4, 0.2, 0.8, 0.6], doc="Table 3 balance level (2): x±0.4, θ±0.2, ẋ±0.8, θ̇±0.6."),
+  "balance_3": _spec([0, 0, 0, 0], [0.6, 0.3, 1.8, 1.8], doc="Table 3 balance level (3): x±0.6, θ±0.3, ẋ±1.8, θ̇±1.8."),
+  "swingup": _spec([0, -PI, 0, 0], doc="Table 3 swing-up: hanging still at x = 0 (deterministic)."),
+  "swingup_noise": _spec(
+    [0, -PI, 0, 0],
+    [0.5, PI, 2.0, 2.0],
+    doc="Table 1 noise: x U(-0.5,0.5), θ U(-π,π) about hanging (so any angle), ẋ U(-2,2), θ̇ U(-2,2).",
+  ),
+  "thrower": _spec(
+    [0, -PI, 0, 0],
+    [0.1, 0.1, 0, 0],
+    [0, 0, 0.1, 0.1],
+    doc="§2.4.3 thrower: U(-0.1,0.1) on x and θ, N(0, 0.1) on the velocities, then θ -= π (hanging).",
+  ),
+  "catcher": _spec(
+    [0, 0, 0, 0],
+    [0.5, 0.5, 1.5, 3.0],
+    doc="§2.4.3 catcher: near-upright states with speed, as a thrower "
+    "delivers them. The report gives no ranges; ours: x±0.5, "
+    "θ±0.5, ẋ±1.5, θ̇±3.0.",
+  ),
 }
 
 # Double pole: state (x, θ1, θ2, ẋ, θ̇1, θ̇2).
-DOUBLE: Dict[str, InitSpec] = {
-    "balance": _spec([0] * 6, [0.1] * 6,
-                     doc="Table 3 double balance: every value U(-0.1, 0.1)."),
-    "swingup": _spec([0, -PI, 0, 0, 0, 0],
-                     doc="Table 3 double swing-up: hanging still (deterministic)."),
-    "swingup_noise": _spec([0, -PI, 0, 0, 0, 0], [0, 0.1, 0.1, 0, 0, 0],
-                           doc="Hanging, still, θ1 and θ2 each U(-0.1, 0.1)."),
-    "thrower": _spec([0, -PI, 0, 0, 0, 0], [0.1, 0.1, 0.1, 0, 0, 0],
-                     [0, 0, 0, 0.1, 0.1, 0.1],
-                     doc="§2.4.3 thrower, double: U(-0.1,0.1) on positions, "
-                         "N(0, 0.1) on velocities, θ1 -= π."),
-    "catcher": _spec([0] * 6, [0.3, 0.2, 0.3, 1.0, 1.5, 2.0],
-                     doc="§2.4.3 catcher, double (ranges ours): x±0.3, θ1±0.2, "
-                         "θ2±0.3, ẋ±1, θ̇1±1.5, θ̇2±2."),
+DOUBLE: dict[str, InitSpec] = {
+  "balance": _spec([0] * 6, [0.1] * 6, doc="Table 3 double balance: every value U(-0.1, 0.1)."),
+  "swingup": _spec([0, -PI, 0, 0, 0, 0], doc="Table 3 double swing-up: hanging still (deterministic)."),
+  "swingup_noise": _spec(
+    [0, -PI, 0, 0, 0, 0], [0, 0.1, 0.1, 0, 0, 0], doc="Hanging, still, θ1 and θ2 each U(-0.1, 0.1)."
+  ),
+  "thrower": _spec(
+    [0, -PI, 0, 0, 0, 0],
+    [0.1, 0.1, 0.1, 0, 0, 0],
+    [0, 0, 0, 0.1, 0.1, 0.1],
+    doc="§2.4.3 thrower, double: U(-0.1,0.1) on positions, N(0, 0.1) on velocities, θ1 -= π.",
+  ),
+  "catcher": _spec(
+    [0] * 6,
+    [0.3, 0.2, 0.3, 1.0, 1.5, 2.0],
+    doc="§2.4.3 catcher, double (ranges ours): x±0.3, θ1±0.2, θ2±0.3, ẋ±1, θ̇1±1.5, θ̇2±2.",
+  ),
 }
 
 # DMC cartpole: state (x, θ, ẋ, θ̇).
-DMC: Dict[str, InitSpec] = {
-    "dmc": _spec([0, PI, 0, 0], std=[0.01, 0.01, 0.01, 0.01],
-                 doc="DMC swing_up: x, θ-π, ẋ, θ̇ each N(0, 0.01)."),
+DMC: dict[str, InitSpec] = {
+  "dmc": _spec([0, PI, 0, 0], std=[0.01, 0.01, 0.01, 0.01], doc="DMC swing_up: x, θ-π, ẋ, θ̇ each N(0, 0.01)."),
 }
 
 
@@ -106,33 +111,42 @@ class MixSpec(InitSpec):
   then a start from it.
   """
 
-  parts: Tuple[InitSpec, ...] = ()
-  weights: Tuple[float, ...] = ()
+  parts: tuple[InitSpec, ...] = ()
+  weights: tuple[float, ...] = ()
 
   def sample(self, key: jax.Array) -> jax.Array:
     kc, kp = jax.random.split(key)
     p = jnp.asarray(self.weights, jnp.float32)
     i = jax.random.choice(kc, len(self.parts), p=p / jnp.sum(p))
-    xs = jnp.stack([part.sample(k) for part, k in
-                    zip(self.parts, jax.random.split(kp, len(self.parts)))])
+    xs = jnp.stack([part.sample(k) for part, k in zip(self.parts, jax.random.split(kp, len(self.parts)))])
     return xs[i]
 
 
-_DOUBLE_BROAD = _spec([0, -PI, 0, 0, 0, 0], [0.5, PI, PI, 1.0, 2.0, 2.0],
-                      doc="Double, broad: x U(-0.5,0.5), θ1 U(-π,π) about hanging (any "
-                          "angle), θ2 U(-π,π), ẋ U(-1,1), θ̇1, θ̇2 U(-2,2).")
+_DOUBLE_BROAD = _spec(
+  [0, -PI, 0, 0, 0, 0],
+  [0.5, PI, PI, 1.0, 2.0, 2.0],
+  doc="Double, broad: x U(-0.5,0.5), θ1 U(-π,π) about hanging (any angle), θ2 U(-π,π), ẋ U(-1,1), θ̇1, θ̇2 U(-2,2).",
+)
 DOUBLE["swingup_broad"] = _DOUBLE_BROAD
 DOUBLE["swingup_mix"] = MixSpec(
-    _DOUBLE_BROAD.center, _DOUBLE_BROAD.half, _DOUBLE_BROAD.std,
-    doc="Half §2.4.3 thrower starts (hanging), half 'swingup_broad' (any angles, "
-        "moving): the broad half puts the learner near upright from the first "
-        "update, the hanging half is the test's start.",
-    parts=(DOUBLE["thrower"], _DOUBLE_BROAD), weights=(0.5, 0.5))
+  _DOUBLE_BROAD.center,
+  _DOUBLE_BROAD.half,
+  _DOUBLE_BROAD.std,
+  doc="Half §2.4.3 thrower starts (hanging), half 'swingup_broad' (any angles, "
+  "moving): the broad half puts the learner near upright from the first "
+  "update, the hanging half is the test's start.",
+  parts=(DOUBLE["thrower"], _DOUBLE_BROAD),
+  weights=(0.5, 0.5),
+)
 
-DOUBLE["handover"] = _spec([0] * 6, [0.3, 0.2, 0.2, 0.5, 1.5, 1.5],
-                           doc="Double, the default throw-catch hand-over region as a start box "
-                               "(|θ1|, |θ2| < 0.2 rad, |θ̇1|, |θ̇2| < 1.5 rad/s) with x±0.3, ẋ±0.5: "
-                               "to measure what a catcher holds of it.")
+DOUBLE["handover"] = _spec(
+  [0] * 6,
+  [0.3, 0.2, 0.2, 0.5, 1.5, 1.5],
+  doc="Double, the default throw-catch hand-over region as a start box "
+  "(|θ1|, |θ2| < 0.2 rad, |θ̇1|, |θ̇2| < 1.5 rad/s) with x±0.3, ẋ±0.5: "
+  "to measure what a catcher holds of it.",
+)
+
 
 def _bounding(*parts: InitSpec):
   """(center, half) of the box holding every part's uniform box (Gaussian parts: ±4 std)."""
@@ -142,17 +156,20 @@ def _bounding(*parts: InitSpec):
 
 
 DOUBLE["swingup_mix3"] = MixSpec(
-    *_bounding(_DOUBLE_BROAD, DOUBLE["catcher"]), _DOUBLE_BROAD.std,
-    doc="0.4 §2.4.3 thrower (hanging), 0.4 'swingup_broad', 0.2 §2.4.3 'catcher' "
-        "(near upright, moving). Measured with 'swingup_mix' (PPO, 6 M steps): the "
-        "learner never held a near-upright start, which the broad box draws with "
-        "p < 1 %; the catcher part trains the hold from the start.",
-    parts=(DOUBLE["thrower"], _DOUBLE_BROAD, DOUBLE["catcher"]), weights=(0.4, 0.4, 0.2))
+  *_bounding(_DOUBLE_BROAD, DOUBLE["catcher"]),
+  _DOUBLE_BROAD.std,
+  doc="0.4 §2.4.3 thrower (hanging), 0.4 'swingup_broad', 0.2 §2.4.3 'catcher' "
+  "(near upright, moving). Measured with 'swingup_mix' (PPO, 6 M steps): the "
+  "learner never held a near-upright start, which the broad box draws with "
+  "p < 1 %; the catcher part trains the hold from the start.",
+  parts=(DOUBLE["thrower"], _DOUBLE_BROAD, DOUBLE["catcher"]),
+  weights=(0.4, 0.4, 0.2),
+)
 
 
 # ---- issue 7: a reverse curriculum from time-reversed falls ---------------
-_FALL_BANKS: Dict[Tuple, Tuple[np.ndarray, np.ndarray]] = {}  # (states, tip heights)
-_FILTERED_BANKS: Dict[Tuple, np.ndarray] = {}
+_FALL_BANKS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # (states, tip heights)
+_FILTERED_BANKS: dict[tuple, np.ndarray] = {}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,23 +205,30 @@ class ReversedFallSpec(InitSpec):
   perturb_rad: float = 0.05
   record_every: int = 5
   bank_seed: int = 0
-  min_tip_m: Optional[float] = None
+  min_tip_m: float | None = None
   """Keep only states whose tip is at least this high above the hinge, m (None: all)."""
-  max_abs_x_m: Optional[float] = None
+  max_abs_x_m: float | None = None
   """Keep only states with the cart within this distance of the rail's centre, m (None: all)."""
   drain_gain: float = 0.0
   """> 0: the fall is *driven*: ``u = clip(drain_gain p - 0.5 x - 0.3 ẋ, -1, 1)`` with ``p``
   the links' horizontal momentum relative to the cart, kg·m/s (see :func:`_simulate_falls`)."""
-  stop_energy_j: Optional[float] = None
+  stop_energy_j: float | None = None
   """End a fall's record once the links' energy (cart frame) is below this, J (None: run ``seconds``)."""
-  energy_bin_j: Optional[float] = None
+  energy_bin_j: float | None = None
   """Thin the bank to (about) the same number of states in every energy bin this wide, J:
   a drained fall spends most of its time near hanging (None: keep every state)."""
 
   def bank(self):
     """The bank, ``(N, 6)`` float32 numpy array of starts ``(x, θ1, θ2, ẋ, θ̇1, θ̇2)``."""
-    key = (self.seconds, self.n_falls, self.perturb_rad, self.record_every, self.bank_seed,
-           self.drain_gain, self.stop_energy_j)
+    key = (
+      self.seconds,
+      self.n_falls,
+      self.perturb_rad,
+      self.record_every,
+      self.bank_seed,
+      self.drain_gain,
+      self.stop_energy_j,
+    )
     if key not in _FALL_BANKS:
       _FALL_BANKS[key] = _simulate_falls(*key)
     fkey = key + (self.min_tip_m, self.max_abs_x_m, self.energy_bin_j)
@@ -228,8 +252,7 @@ class ReversedFallSpec(InitSpec):
     if self.max_abs_x_m is not None:
       keep &= np.abs(rows[:, 0]) <= self.max_abs_x_m
     if not keep.any():
-      raise ValueError(f"ReversedFallSpec: no state passes min_tip_m={self.min_tip_m}, "
-                       f"max_abs_x_m={self.max_abs_x_m}")
+      raise ValueError(f"ReversedFallSpec: no state passes min_tip_m={self.min_tip_m}, max_abs_x_m={self.max_abs_x_m}")
     _FILTERED_BANKS[fkey] = rows[keep]
     return _FILTERED_BANKS[fkey]
 
@@ -242,11 +265,11 @@ def _link_energy_np(q, v):
   """The links' energy (J, :func:`mjx_envs.rewards.link_energy` in NumPy) from positions
   ``q = (x, θ1, θ2)`` and velocities ``v``, one state or columns of many (``q[i]`` arrays)."""
   from mjx_envs import rewards as rw  # pylint: disable=g-import-not-at-top
+
   return rw.link_energy(q[1], q[2], v[1], v[1] + v[2], np)
 
 
-def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed, drain_gain=0.0,
-                    stop_energy_j=None):
+def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed, drain_gain=0.0, stop_energy_j=None):
   """Falls from upright; with ``drain_gain`` > 0 a swing-*down* controller drains the links'
   energy: the cart frame's fictitious force does work ``-ẍ p`` on the links (``p`` their
   horizontal momentum relative to the cart), so accelerating the cart along ``p`` removes
@@ -257,9 +280,11 @@ def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed, drain_gai
   the way up. Measured (gain 0.02): 60-65 s from upright to within 0.5 J of hanging still,
   the cart within ±0.4 m."""
   import mujoco  # pylint: disable=g-import-not-at-top
+
   from mjx_envs import registry  # pylint: disable=g-import-not-at-top
   from mjx_envs import rewards as rw  # pylint: disable=g-import-not-at-top
   from mjx_envs.cartpole import load_mj_model  # pylint: disable=g-import-not-at-top
+
   cfg = registry.default_config("double_cartpole_swingup")
   m = load_mj_model(cfg)
   d = mujoco.MjData(m)
@@ -292,61 +317,87 @@ def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed, drain_gai
 
 
 DOUBLE["reversed_fall"] = ReversedFallSpec(
-    (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), (1.0, PI, PI, 4.0, 20.0, 40.0), (0.0,) * 6,
-    doc="Time-reversed passive falls from upright (0-3 s back): states that coast up "
-        "to near upright with the motor off (a reverse curriculum; see ReversedFallSpec).")
+  (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+  (1.0, PI, PI, 4.0, 20.0, 40.0),
+  (0.0,) * 6,
+  doc="Time-reversed passive falls from upright (0-3 s back): states that coast up "
+  "to near upright with the motor off (a reverse curriculum; see ReversedFallSpec).",
+)
 for _t in (1.0, 2.0):
   DOUBLE[f"reversed_fall_{_t:.0f}s"] = ReversedFallSpec(
-      (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), (1.0, PI, PI, 4.0, 20.0, 40.0), (0.0,) * 6,
-      doc=f"'reversed_fall' cut at {_t:.0f} s back (the falls' first {_t:.0f} s): an earlier "
-          "stage of the reverse curriculum (train stage by stage with --thrower-init-run).",
-      seconds=_t)
+    (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    (1.0, PI, PI, 4.0, 20.0, 40.0),
+    (0.0,) * 6,
+    doc=f"'reversed_fall' cut at {_t:.0f} s back (the falls' first {_t:.0f} s): an earlier "
+    "stage of the reverse curriculum (train stage by stage with --thrower-init-run).",
+    seconds=_t,
+  )
 DOUBLE["swingup_reverse_mix"] = MixSpec(
-    *_bounding(DOUBLE["reversed_fall"], DOUBLE["thrower"]), (0.0,) * 6,
-    doc="0.4 §2.4.3 thrower (hanging, the test's start), 0.6 'reversed_fall' (on the way "
-        "up at the upright energy: the balance and the approach are trained from the "
-        "first update).",
-    parts=(DOUBLE["thrower"], DOUBLE["reversed_fall"]), weights=(0.4, 0.6))
+  *_bounding(DOUBLE["reversed_fall"], DOUBLE["thrower"]),
+  (0.0,) * 6,
+  doc="0.4 §2.4.3 thrower (hanging, the test's start), 0.6 'reversed_fall' (on the way "
+  "up at the upright energy: the balance and the approach are trained from the "
+  "first update).",
+  parts=(DOUBLE["thrower"], DOUBLE["reversed_fall"]),
+  weights=(0.4, 0.6),
+)
 
 DOUBLE["reversed_swingdown"] = ReversedFallSpec(
-    (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), (1.0, PI, PI, 4.0, 20.0, 40.0), (0.0,) * 6,
-    doc="Time-reversed *driven* falls: a swing-down controller drains the links' energy "
-        "from upright to within 0.5 J of hanging still (about 60 s), played backwards: "
-        "states on whole swing-up paths from hanging to upright, at every energy between "
-        "(a reverse curriculum over the whole task; see _simulate_falls), thinned to the "
-        "same count in every 2-J energy bin.",
-    seconds=90.0, n_falls=128, drain_gain=0.02, stop_energy_j=-48.9, energy_bin_j=2.0)
+  (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+  (1.0, PI, PI, 4.0, 20.0, 40.0),
+  (0.0,) * 6,
+  doc="Time-reversed *driven* falls: a swing-down controller drains the links' energy "
+  "from upright to within 0.5 J of hanging still (about 60 s), played backwards: "
+  "states on whole swing-up paths from hanging to upright, at every energy between "
+  "(a reverse curriculum over the whole task; see _simulate_falls), thinned to the "
+  "same count in every 2-J energy bin.",
+  seconds=90.0,
+  n_falls=128,
+  drain_gain=0.02,
+  stop_energy_j=-48.9,
+  energy_bin_j=2.0,
+)
 DOUBLE["swingdown_mix"] = MixSpec(
-    *_bounding(DOUBLE["reversed_swingdown"], DOUBLE["thrower"], DOUBLE["reversed_fall"]), (0.0,) * 6,
-    doc="0.3 §2.4.3 thrower (hanging, the test's start), 0.5 'reversed_swingdown', 0.2 "
-        "'reversed_fall' (the approach to the top, thin in the energy-thinned bank).",
-    parts=(DOUBLE["thrower"], DOUBLE["reversed_swingdown"], DOUBLE["reversed_fall"]),
-    weights=(0.3, 0.5, 0.2))
+  *_bounding(DOUBLE["reversed_swingdown"], DOUBLE["thrower"], DOUBLE["reversed_fall"]),
+  (0.0,) * 6,
+  doc="0.3 §2.4.3 thrower (hanging, the test's start), 0.5 'reversed_swingdown', 0.2 "
+  "'reversed_fall' (the approach to the top, thin in the energy-thinned bank).",
+  parts=(DOUBLE["thrower"], DOUBLE["reversed_swingdown"], DOUBLE["reversed_fall"]),
+  weights=(0.3, 0.5, 0.2),
+)
 
 DOUBLE["reverse_curriculum_mix"] = MixSpec(
-    *_bounding(DOUBLE["reversed_fall_1s"], DOUBLE["reversed_fall"], DOUBLE["reversed_swingdown"],
-               DOUBLE["thrower"]), (0.0,) * 6,
-    doc="All stages of the reverse curriculum in one draw: 0.3 'reversed_fall_1s', 0.3 "
-        "'reversed_fall', 0.25 'reversed_swingdown', 0.15 §2.4.3 thrower (hanging).",
-    parts=(DOUBLE["reversed_fall_1s"], DOUBLE["reversed_fall"], DOUBLE["reversed_swingdown"],
-           DOUBLE["thrower"]), weights=(0.3, 0.3, 0.25, 0.15))
+  *_bounding(DOUBLE["reversed_fall_1s"], DOUBLE["reversed_fall"], DOUBLE["reversed_swingdown"], DOUBLE["thrower"]),
+  (0.0,) * 6,
+  doc="All stages of the reverse curriculum in one draw: 0.3 'reversed_fall_1s', 0.3 "
+  "'reversed_fall', 0.25 'reversed_swingdown', 0.15 §2.4.3 thrower (hanging).",
+  parts=(DOUBLE["reversed_fall_1s"], DOUBLE["reversed_fall"], DOUBLE["reversed_swingdown"], DOUBLE["thrower"]),
+  weights=(0.3, 0.3, 0.25, 0.15),
+)
 
 # ---- issue 7: a catcher for the states a swing-up arrives in ---------------
 DOUBLE["arrival"] = ReversedFallSpec(
-    (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), (0.5, 0.8, 1.6, 4.0, 10.0, 20.0), (0.0,) * 6,
-    doc="The 'reversed_fall' states with the tip at least 1.08 m up (of 1.2) and the cart "
-        "within 0.5 m of the centre: poles arriving at the top with the upright energy, "
-        "what a catcher must take over from a thrower.",
-    min_tip_m=1.08, max_abs_x_m=0.5)
+  (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+  (0.5, 0.8, 1.6, 4.0, 10.0, 20.0),
+  (0.0,) * 6,
+  doc="The 'reversed_fall' states with the tip at least 1.08 m up (of 1.2) and the cart "
+  "within 0.5 m of the centre: poles arriving at the top with the upright energy, "
+  "what a catcher must take over from a thrower.",
+  min_tip_m=1.08,
+  max_abs_x_m=0.5,
+)
 DOUBLE["catch_mix"] = MixSpec(
-    *_bounding(DOUBLE["arrival"], DOUBLE["balance"]), (0.0,) * 6,
-    doc="0.7 'arrival' (poles coasting up into the top), 0.3 Table 3 double balance.",
-    parts=(DOUBLE["arrival"], DOUBLE["balance"]), weights=(0.7, 0.3))
+  *_bounding(DOUBLE["arrival"], DOUBLE["balance"]),
+  (0.0,) * 6,
+  doc="0.7 'arrival' (poles coasting up into the top), 0.3 Table 3 double balance.",
+  parts=(DOUBLE["arrival"], DOUBLE["balance"]),
+  weights=(0.7, 0.3),
+)
 
 
 # ---- starts recorded elsewhere: a bank in a .npy file ----------------------
 FILE_PREFIX = "file:"
-_FILE_BANKS: Dict[str, np.ndarray] = {}
+_FILE_BANKS: dict[str, np.ndarray] = {}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -368,7 +419,7 @@ class FileBankSpec(InitSpec):
     return b[jax.random.randint(key, (), 0, b.shape[0])]
 
 
-def lookup(table: Dict[str, InitSpec], name: str, n_state: int) -> InitSpec:
+def lookup(table: dict[str, InitSpec], name: str, n_state: int) -> InitSpec:
   """The spec named ``name`` in ``table``, or a :class:`FileBankSpec` for ``file:PATH``.
 
   Raises ValueError naming ``init`` for an unknown name or a bad file.
@@ -377,19 +428,25 @@ def lookup(table: Dict[str, InitSpec], name: str, n_state: int) -> InitSpec:
     if name not in table:
       raise KeyError(name)
     return table[name]
-  path = name[len(FILE_PREFIX):]
+  path = name[len(FILE_PREFIX) :]
   if path not in _FILE_BANKS:
     try:
       rows = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as e:
       raise ValueError(f"init={name!r}: cannot read {path!r} as a .npy array ({e})") from None
     if rows.ndim != 2 or rows.shape[1] != n_state or rows.shape[0] < 1:
-      raise ValueError(f"init={name!r}: expected an array of shape (N >= 1, {n_state}) "
-                       f"(positions then velocities), got {rows.shape}")
+      raise ValueError(
+        f"init={name!r}: expected an array of shape (N >= 1, {n_state}) (positions then velocities), got {rows.shape}"
+      )
     if not np.all(np.isfinite(rows)):
       raise ValueError(f"init={name!r}: the array has non-finite values")
     _FILE_BANKS[path] = rows.astype(np.float32)
   rows = _FILE_BANKS[path]
   lo, hi = rows.min(0), rows.max(0)
-  return FileBankSpec(tuple(float(v) for v in (lo + hi) / 2), tuple(float(v) for v in (hi - lo) / 2),
-                      (0.0,) * n_state, doc=f"{len(rows)} starts from {path}", path=path)
+  return FileBankSpec(
+    tuple(float(v) for v in (lo + hi) / 2),
+    tuple(float(v) for v in (hi - lo) / 2),
+    (0.0,) * n_state,
+    doc=f"{len(rows)} starts from {path}",
+    path=path,
+  )

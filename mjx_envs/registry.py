@@ -35,35 +35,65 @@ Each task has exactly one default config, here. Why each default:
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Dict, List
+from collections.abc import Callable
 
 from mjx_envs.cartpole import CartPole, CartPoleConfig
 
-_DEFAULTS: Dict[str, Callable[[], CartPoleConfig]] = {
-    "cartpole_balance": lambda: CartPoleConfig(
-        model="cartpole", reward="balance", init="balance_3",
-        physics_dt_s=0.01, n_substeps=4, episode_seconds=15.0,
-        angle_limit_rad=0.6, end_at_rail=True),
-    "cartpole_swingup": lambda: CartPoleConfig(
-        model="cartpole", reward="swingup_1_alive", init="swingup_noise",
-        physics_dt_s=0.01, n_substeps=4, episode_seconds=10.0,
-        angle_limit_rad=None, end_at_rail=True),
-    "double_cartpole_balance": lambda: CartPoleConfig(
-        model="double_cartpole", reward="balance", init="balance",
-        physics_dt_s=0.01, n_substeps=5, episode_seconds=15.0,
-        min_tip_height_m=1.02, end_at_rail=True),
-    "double_cartpole_swingup": lambda: CartPoleConfig(
-        model="double_cartpole", reward="swingup_2", init="thrower",
-        physics_dt_s=0.01, n_substeps=5, episode_seconds=15.0,
-        end_at_rail=False),
-    "cartpole_swingup_dmc": lambda: CartPoleConfig(
-        model="cartpole_dmc", reward="dmc_smooth", init="dmc",
-        physics_dt_s=0.01, n_substeps=1, episode_seconds=10.0,
-        end_at_rail=False, rail_limit_m=1.8, observe_angles=False),
+_DEFAULTS: dict[str, Callable[[], CartPoleConfig]] = {
+  "cartpole_balance": lambda: CartPoleConfig(
+    model="cartpole",
+    reward="balance",
+    init="balance_3",
+    physics_dt_s=0.01,
+    n_substeps=4,
+    episode_seconds=15.0,
+    angle_limit_rad=0.6,
+    end_at_rail=True,
+  ),
+  "cartpole_swingup": lambda: CartPoleConfig(
+    model="cartpole",
+    reward="swingup_1_alive",
+    init="swingup_noise",
+    physics_dt_s=0.01,
+    n_substeps=4,
+    episode_seconds=10.0,
+    angle_limit_rad=None,
+    end_at_rail=True,
+  ),
+  "double_cartpole_balance": lambda: CartPoleConfig(
+    model="double_cartpole",
+    reward="balance",
+    init="balance",
+    physics_dt_s=0.01,
+    n_substeps=5,
+    episode_seconds=15.0,
+    min_tip_height_m=1.02,
+    end_at_rail=True,
+  ),
+  "double_cartpole_swingup": lambda: CartPoleConfig(
+    model="double_cartpole",
+    reward="swingup_2",
+    init="thrower",
+    physics_dt_s=0.01,
+    n_substeps=5,
+    episode_seconds=15.0,
+    end_at_rail=False,
+  ),
+  "cartpole_swingup_dmc": lambda: CartPoleConfig(
+    model="cartpole_dmc",
+    reward="dmc_smooth",
+    init="dmc",
+    physics_dt_s=0.01,
+    n_substeps=1,
+    episode_seconds=10.0,
+    end_at_rail=False,
+    rail_limit_m=1.8,
+    observe_angles=False,
+  ),
 }
 
 
-def names() -> List[str]:
+def names() -> list[str]:
   """Registered task names, sorted."""
   return sorted(_DEFAULTS)
 
@@ -86,6 +116,5 @@ def make(name: str, **overrides) -> CartPole:
   valid = [f.name for f in dataclasses.fields(cfg)]
   unknown = sorted(set(overrides) - set(valid))
   if unknown:
-    raise ValueError(
-        f"unknown override(s) {unknown} for env {name!r}; valid keys: {', '.join(valid)}")
+    raise ValueError(f"unknown override(s) {unknown} for env {name!r}; valid keys: {', '.join(valid)}")
   return CartPole(dataclasses.replace(cfg, **overrides))

@@ -9,7 +9,8 @@ pole never inflates ``theta**2`` (report §2.4.5).
 
 from __future__ import annotations
 
-from typing import Callable, Dict, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -38,36 +39,36 @@ def wrap_angle(theta: jax.Array) -> jax.Array:
   return jnp.arctan2(jnp.sin(theta), jnp.cos(theta))
 
 
-Terms = Dict[str, jax.Array]
+Terms = dict[str, jax.Array]
 
 
 def balance(s: PoleState) -> Terms:
   """Table 2 row 1: ``1 - 0.6x^2 - 0.01θ^2 - 0.01ẋ^2 - 0.01θ̇^2``."""
   return {
-      "alive": jnp.ones_like(s.x),
-      "x": -0.6 * s.x**2,
-      "theta": -0.01 * s.theta1**2,
-      "x_dot": -0.01 * s.x_dot**2,
-      "theta_dot": -0.01 * s.theta1_dot**2,
+    "alive": jnp.ones_like(s.x),
+    "x": -0.6 * s.x**2,
+    "theta": -0.01 * s.theta1**2,
+    "x_dot": -0.01 * s.x_dot**2,
+    "theta_dot": -0.01 * s.theta1_dot**2,
   }
 
 
 def swingup_1(s: PoleState) -> Terms:
   """Table 2 row 2: ``2·exp(cos θ) - θ^2``."""
   return {
-      "exp_cos": 2.0 * jnp.exp(jnp.cos(s.theta1)),
-      "theta": -s.theta1**2,
+    "exp_cos": 2.0 * jnp.exp(jnp.cos(s.theta1)),
+    "theta": -(s.theta1**2),
   }
 
 
 def swingup_2(s: PoleState) -> Terms:
   """Table 2 row 3: ``-0.2x^2 - 1.8θ^2 - 0.002θ̇^2``, -20 if |x| > 0.95, +3.5 if |θ| < 0.2."""
   return {
-      "x": -0.2 * s.x**2,
-      "theta": -1.8 * s.theta1**2,
-      "theta_dot": -0.002 * s.theta1_dot**2,
-      "rail": jnp.where(jnp.abs(s.x) > 0.95, -20.0, 0.0),
-      "upright": jnp.where(jnp.abs(s.theta1) < 0.2, 3.5, 0.0),
+    "x": -0.2 * s.x**2,
+    "theta": -1.8 * s.theta1**2,
+    "theta_dot": -0.002 * s.theta1_dot**2,
+    "rail": jnp.where(jnp.abs(s.x) > 0.95, -20.0, 0.0),
+    "upright": jnp.where(jnp.abs(s.theta1) < 0.2, 3.5, 0.0),
   }
 
 
@@ -80,9 +81,9 @@ def swingup_1_rail(s: PoleState) -> Terms:
   near the rail is the report's own remedy for that.
   """
   return {
-      "exp_cos": 2.0 * jnp.exp(jnp.cos(s.theta1)),
-      "theta": -s.theta1**2,
-      "rail": jnp.where(jnp.abs(s.x) > 0.95, -20.0, 0.0),
+    "exp_cos": 2.0 * jnp.exp(jnp.cos(s.theta1)),
+    "theta": -(s.theta1**2),
+    "rail": jnp.where(jnp.abs(s.x) > 0.95, -20.0, 0.0),
   }
 
 
@@ -95,9 +96,9 @@ def swingup_1_alive(s: PoleState) -> Terms:
   as printed is negative when hanging, which makes ending early attractive.
   """
   return {
-      "alive": 10.0 * jnp.ones_like(s.x),
-      "exp_cos": 2.0 * jnp.exp(jnp.cos(s.theta1)),
-      "theta": -s.theta1**2,
+    "alive": 10.0 * jnp.ones_like(s.x),
+    "exp_cos": 2.0 * jnp.exp(jnp.cos(s.theta1)),
+    "theta": -(s.theta1**2),
   }
 
 
@@ -109,11 +110,11 @@ def double_balance(s: PoleState) -> Terms:
   grows monotonically with the tip height, which is what it is for.
   """
   return {
-      "alive": 10.0 * jnp.ones_like(s.x),
-      "x": -0.08 * s.x**2,
-      "tip_height": -10.0 * (s.tip_height_m - 2.0) ** 2,
-      "theta1_dot": -0.008 * s.theta1_dot**2,
-      "theta2_dot": -0.04 * s.theta2_dot**2,
+    "alive": 10.0 * jnp.ones_like(s.x),
+    "x": -0.08 * s.x**2,
+    "tip_height": -10.0 * (s.tip_height_m - 2.0) ** 2,
+    "theta1_dot": -0.008 * s.theta1_dot**2,
+    "theta2_dot": -0.04 * s.theta2_dot**2,
   }
 
 
@@ -125,8 +126,8 @@ def double_swingup_1(s: PoleState) -> Terms:
 def double_swingup_2(s: PoleState) -> Terms:
   """Table 2 row 6: ``-θ1^2 - (θ1+θ2)^2``, with θ1+θ2 wrapped as one angle."""
   return {
-      "theta1": -s.theta1**2,
-      "theta12": -wrap_angle(s.theta1 + s.theta2) ** 2,
+    "theta1": -(s.theta1**2),
+    "theta12": -(wrap_angle(s.theta1 + s.theta2) ** 2),
   }
 
 
@@ -152,29 +153,29 @@ def dmc_smooth(s: PoleState) -> Terms:
   small_velocity = (1 + tol(θ̇, margin 5))/2.
   """
   return {
-      "upright": (jnp.cos(s.theta1) + 1.0) / 2.0,
-      "centered": (1.0 + _tolerance_gaussian(s.x, 2.0)) / 2.0,
-      "small_control": (4.0 + _tolerance_quadratic(s.ctrl[0], 1.0)) / 5.0,
-      "small_velocity": (1.0 + _tolerance_gaussian(s.theta1_dot, 5.0)) / 2.0,
+    "upright": (jnp.cos(s.theta1) + 1.0) / 2.0,
+    "centered": (1.0 + _tolerance_gaussian(s.x, 2.0)) / 2.0,
+    "small_control": (4.0 + _tolerance_quadratic(s.ctrl[0], 1.0)) / 5.0,
+    "small_velocity": (1.0 + _tolerance_gaussian(s.theta1_dot, 5.0)) / 2.0,
   }
 
 
 RewardFn = Callable[[PoleState], Terms]
 
 # name -> function, per pendulum family.
-SINGLE: Dict[str, RewardFn] = {
-    "balance": balance,
-    "swingup_1": swingup_1,
-    "swingup_2": swingup_2,
-    "swingup_1_rail": swingup_1_rail,
-    "swingup_1_alive": swingup_1_alive,
+SINGLE: dict[str, RewardFn] = {
+  "balance": balance,
+  "swingup_1": swingup_1,
+  "swingup_2": swingup_2,
+  "swingup_1_rail": swingup_1_rail,
+  "swingup_1_alive": swingup_1_alive,
 }
-DOUBLE: Dict[str, RewardFn] = {
-    "balance": double_balance,
-    "swingup_1": double_swingup_1,
-    "swingup_2": double_swingup_2,
+DOUBLE: dict[str, RewardFn] = {
+  "balance": double_balance,
+  "swingup_1": double_swingup_1,
+  "swingup_2": double_swingup_2,
 }
-DMC: Dict[str, RewardFn] = {"dmc_smooth": dmc_smooth}
+DMC: dict[str, RewardFn] = {"dmc_smooth": dmc_smooth}
 
 # Rewards whose terms multiply instead of add.
 PRODUCT = frozenset({"dmc_smooth"})
@@ -212,11 +213,11 @@ def double_swingup_smooth(s: PoleState) -> Terms:
   u2 = (1.0 + jnp.cos(s.theta1 + s.theta2)) / 2.0
   still = jnp.exp(-0.1 * (s.x_dot**2 + s.theta1_dot**2 + s.theta2_dot**2))
   return {
-      "upright": 0.25 * (u1 + u2),
-      "top": (u1 * u2) ** 4 * (0.5 + 0.5 * still),
-      "x": -0.1 * jnp.minimum(s.x**2, 1.0),
-      "ctrl": -0.01 * s.ctrl[0] ** 2,
-      "rail": -2.0 * jnp.clip((jnp.abs(s.x) - 0.7) / 0.25, 0.0, 1.0),
+    "upright": 0.25 * (u1 + u2),
+    "top": (u1 * u2) ** 4 * (0.5 + 0.5 * still),
+    "x": -0.1 * jnp.minimum(s.x**2, 1.0),
+    "ctrl": -0.01 * s.ctrl[0] ** 2,
+    "rail": -2.0 * jnp.clip((jnp.abs(s.x) - 0.7) / 0.25, 0.0, 1.0),
   }
 
 
@@ -233,7 +234,7 @@ def double_swingup_still(s: PoleState) -> Terms:
   scores below hanging still, while a 1-2 s swing-up costs little.
   """
   t = double_swingup_smooth(s)
-  t["spin"] = -jnp.minimum(0.002 * (s.theta1_dot**2 + (s.theta1_dot + s.theta2_dot)**2), 1.0)
+  t["spin"] = -jnp.minimum(0.002 * (s.theta1_dot**2 + (s.theta1_dot + s.theta2_dot) ** 2), 1.0)
   return t
 
 
@@ -343,7 +344,9 @@ def manifold_bank(n: int = MANIFOLD_BANK_SIZE, seed: int = 0):
   replacement, seeded): the states from which the unforced poles coast up to near
   upright. Built once per process."""
   import numpy as np  # pylint: disable=g-import-not-at-top
+
   from mjx_envs import initial_states as inits  # pylint: disable=g-import-not-at-top
+
   if (n, seed) not in _MANIFOLD_BANK:
     rows = inits.DOUBLE["reversed_fall"].bank()
     idx = np.random.default_rng(seed).choice(len(rows), size=min(n, len(rows)), replace=False)

@@ -14,5 +14,4 @@ def wrap_for_training(env, episode_length=None, action_repeat: int = 1):
   """
   if episode_length is None:
     episode_length = env.episode_length
-  return brax_training.wrap(env, episode_length=episode_length,
-                            action_repeat=action_repeat)
+  return brax_training.wrap(env, episode_length=episode_length, action_repeat=action_repeat)

@@ -26,7 +26,8 @@ axes in front. ``E`` = ensemble size.
 from __future__ import annotations
 
 import dataclasses
-from typing import Dict, NamedTuple, Optional, Sequence, Tuple
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import flax.linen as nn
 import jax
@@ -39,7 +40,7 @@ import optax
 class DynamicsConfig:
   """MLP dynamics model. Defaults are the report's (§2.7.1, Fig. 9) where it gives one."""
 
-  hidden: Tuple[int, ...] = (128, 64)
+  hidden: tuple[int, ...] = (128, 64)
   """Hidden layer widths (report: 128 and 64)."""
   learning_rate: float = 1e-3
   """Adam learning rate (report: 1e-3)."""
@@ -49,12 +50,11 @@ class DynamicsConfig:
   """Transitions per gradient step and member."""
   ensemble_size: int = 1
   """Members (1 = a single MLP as in the report; > 1 = PETS-style ensemble)."""
-  angle_dims: Tuple[int, ...] = ()
+  angle_dims: tuple[int, ...] = ()
   """State indices that are angles (fed to the net as sin, cos)."""
 
-  def validate(self) -> "DynamicsConfig":
-    if not (isinstance(self.hidden, tuple) and self.hidden and all(
-        isinstance(h, int) and h >= 1 for h in self.hidden)):
+  def validate(self) -> DynamicsConfig:
+    if not (isinstance(self.hidden, tuple) and self.hidden and all(isinstance(h, int) and h >= 1 for h in self.hidden)):
       raise ValueError(f"hidden={self.hidden!r}: expected a non-empty tuple of ints >= 1")
     if not (isinstance(self.learning_rate, (int, float)) and self.learning_rate > 0):
       raise ValueError(f"learning_rate={self.learning_rate!r}: expected > 0")
@@ -63,16 +63,17 @@ class DynamicsConfig:
       if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
         raise ValueError(f"{k}={v!r}: expected an integer >= 1")
     if len(set(self.angle_dims)) != len(self.angle_dims) or any(
-        not isinstance(i, int) or i < 0 for i in self.angle_dims):
+      not isinstance(i, int) or i < 0 for i in self.angle_dims
+    ):
       raise ValueError(f"angle_dims={self.angle_dims!r}: expected distinct state indices >= 0")
     return self
 
 
 class Normaliser(NamedTuple):
-  in_mean: jax.Array   # (n_features,)
-  in_std: jax.Array    # (n_features,)
+  in_mean: jax.Array  # (n_features,)
+  in_std: jax.Array  # (n_features,)
   out_mean: jax.Array  # (n_state,)
-  out_std: jax.Array   # (n_state,)
+  out_std: jax.Array  # (n_state,)
 
 
 class MLP(nn.Module):
@@ -109,7 +110,7 @@ def _net(cfg: DynamicsConfig, n_state: int) -> MLP:
   return MLP(tuple(cfg.hidden), n_state)
 
 
-def init(cfg: DynamicsConfig, key: jax.Array, n_state: int, n_act: int) -> Dict:
+def init(cfg: DynamicsConfig, key: jax.Array, n_state: int, n_act: int) -> dict:
   """Fresh params (identity normaliser; :func:`fit` sets it from data)."""
   cfg = cfg.validate()
   nf = n_state + len(cfg.angle_dims) + n_act
@@ -133,30 +134,37 @@ def _member_delta(cfg: DynamicsConfig, net_params, norm: Normaliser, s, a):
   return y * norm.out_std + norm.out_mean
 
 
-def member(params: Dict, i) -> Dict:
+def member(params: dict, i) -> dict:
   """Params of member ``i`` alone (ensemble axis removed)."""
   return {"net": jax.tree.map(lambda x: x[i], params["net"]), "norm": params["norm"]}
 
 
-def predict_member(cfg: DynamicsConfig, params_i: Dict, s: jax.Array, a: jax.Array) -> jax.Array:
+def predict_member(cfg: DynamicsConfig, params_i: dict, s: jax.Array, a: jax.Array) -> jax.Array:
   """s' of one member (params from :func:`member`); any leading batch axes."""
   return s + _member_delta(cfg, params_i["net"], params_i["norm"], s, a)
 
 
-def predict_all(cfg: DynamicsConfig, params: Dict, s: jax.Array, a: jax.Array) -> jax.Array:
+def predict_all(cfg: DynamicsConfig, params: dict, s: jax.Array, a: jax.Array) -> jax.Array:
   """s' of every member, shape (E, ..., n_state)."""
   d = jax.vmap(lambda p: _member_delta(cfg, p, params["norm"], s, a))(params["net"])
   return s + d
 
 
-def predict(cfg: DynamicsConfig, params: Dict, s: jax.Array, a: jax.Array) -> jax.Array:
+def predict(cfg: DynamicsConfig, params: dict, s: jax.Array, a: jax.Array) -> jax.Array:
   """Ensemble-mean s' (..., n_state)."""
   return predict_all(cfg, params, s, a).mean(0)
 
 
-def fit(cfg: DynamicsConfig, key: jax.Array, s: jax.Array, a: jax.Array, s_next: jax.Array,
-        params: Optional[Dict] = None, weights: Optional[jax.Array] = None,
-        iterations: Optional[int] = None) -> Tuple[Dict, jax.Array]:
+def fit(
+  cfg: DynamicsConfig,
+  key: jax.Array,
+  s: jax.Array,
+  a: jax.Array,
+  s_next: jax.Array,
+  params: dict | None = None,
+  weights: jax.Array | None = None,
+  iterations: int | None = None,
+) -> tuple[dict, jax.Array]:
   """Fit (or continue fitting) the ensemble on transitions ``s (N, n)``, ``a (N, m)``, ``s_next (N, n)``.
 
   Minibatches are drawn with replacement, each member its own stream, with
@@ -218,14 +226,15 @@ _fit_jit = jax.jit(_fit_impl, static_argnums=(0, 1))
 
 
 # ---- model quality -------------------------------------------------------
-def one_step_rmse(cfg: DynamicsConfig, params: Dict, s, a, s_next) -> np.ndarray:
+def one_step_rmse(cfg: DynamicsConfig, params: dict, s, a, s_next) -> np.ndarray:
   """RMSE of the ensemble-mean s' per state dimension on held-out data, (n_state,)."""
   pred = jax.jit(lambda s, a: predict(cfg, params, s, a))(s, a)
   return np.sqrt(np.mean((np.asarray(pred) - np.asarray(s_next)) ** 2, axis=0))
 
 
-def open_loop_errors(cfg: DynamicsConfig, params: Dict, s0: jax.Array, actions: jax.Array,
-                     true_states: jax.Array) -> np.ndarray:
+def open_loop_errors(
+  cfg: DynamicsConfig, params: dict, s0: jax.Array, actions: jax.Array, true_states: jax.Array
+) -> np.ndarray:
   """Open-loop error growth: RMSE per step and state dim of the mean model fed only s0.
 
   ``s0`` (B, n), ``actions`` (B, T, m), ``true_states`` (B, T, n) (the states
@@ -237,6 +246,7 @@ def open_loop_errors(cfg: DynamicsConfig, params: Dict, s0: jax.Array, actions: 
     def body(s, a):
       s2 = predict(cfg, params, s, a)
       return s2, s2
+
     return jax.vmap(lambda s, u: jax.lax.scan(body, s, u)[1])(s0, acts)
 
   pred = np.asarray(roll(jnp.asarray(s0), jnp.asarray(actions)))

@@ -26,14 +26,14 @@ actions ``U (T, m)``, gains ``K (T, m, n)``.
 
 from __future__ import annotations
 
-from typing import Callable, Optional, Sequence, Tuple
+from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
 import optax
 
 
-def rollout(step_fn: Callable, s0: jax.Array, U: jax.Array, bias: Optional[jax.Array] = None) -> jax.Array:
+def rollout(step_fn: Callable, s0: jax.Array, U: jax.Array, bias: jax.Array | None = None) -> jax.Array:
   """States ``(T+1, n)`` of ``step_fn(s, a) -> s'`` from ``s0`` under actions ``U (T, m)``.
 
   ``bias (T, n)``: a time-indexed correction, ``s_{t+1} = step_fn(s_t, u_t) + bias[t]``
@@ -59,8 +59,14 @@ def bias_along(step_fn: Callable, S: jax.Array, U: jax.Array) -> jax.Array:
   return S[1 : T + 1] - jax.vmap(step_fn)(S[:T], U)
 
 
-def trajectory_cost(step_fn: Callable, stage_cost: Callable, final_cost: Callable,
-                    s0: jax.Array, U: jax.Array, bias: Optional[jax.Array] = None) -> jax.Array:
+def trajectory_cost(
+  step_fn: Callable,
+  stage_cost: Callable,
+  final_cost: Callable,
+  s0: jax.Array,
+  U: jax.Array,
+  bias: jax.Array | None = None,
+) -> jax.Array:
   """``Σ_t stage_cost(t, s_{t+1}, u_t) + final_cost(s_T)`` of the rollout from ``s0``."""
   S = rollout(step_fn, s0, U, bias)
   T = U.shape[0]
@@ -68,11 +74,19 @@ def trajectory_cost(step_fn: Callable, stage_cost: Callable, final_cost: Callabl
   return c.sum() + final_cost(S[-1])
 
 
-def optimise_actions(step_fn: Callable, stage_cost: Callable, final_cost: Callable,
-                     s0: jax.Array, U0: jax.Array, iterations: int, lr: float = 0.05,
-                     u_max: float = 1.0, grad_clip: float = 10.0,
-                     lr_final_fraction: float = 1.0,
-                     bias: Optional[jax.Array] = None) -> Tuple[jax.Array, jax.Array]:
+def optimise_actions(
+  step_fn: Callable,
+  stage_cost: Callable,
+  final_cost: Callable,
+  s0: jax.Array,
+  U0: jax.Array,
+  iterations: int,
+  lr: float = 0.05,
+  u_max: float = 1.0,
+  grad_clip: float = 10.0,
+  lr_final_fraction: float = 1.0,
+  bias: jax.Array | None = None,
+) -> tuple[jax.Array, jax.Array]:
   """Adam on the squashed action sequence; returns (U (T, m), cost per iteration).
 
   The learning rate decays from ``lr`` to ``lr · lr_final_fraction`` (cosine).
@@ -104,13 +118,12 @@ def optimise_actions(step_fn: Callable, stage_cost: Callable, final_cost: Callab
   return u_max * jnp.tanh(best_z), losses
 
 
-def linearise_along(step_fn: Callable, S: jax.Array, U: jax.Array) -> Tuple[jax.Array, jax.Array]:
+def linearise_along(step_fn: Callable, S: jax.Array, U: jax.Array) -> tuple[jax.Array, jax.Array]:
   """``A_t = ∂s'/∂s``, ``B_t = ∂s'/∂a`` at ``(S[t], U[t])``: (T, n, n), (T, n, m)."""
   return jax.vmap(jax.jacobian(step_fn, argnums=(0, 1)))(S[: U.shape[0]], U)
 
 
-def tvlqr(A: jax.Array, B: jax.Array, Q: jax.Array, R: jax.Array,
-          P_final: jax.Array) -> Tuple[jax.Array, jax.Array]:
+def tvlqr(A: jax.Array, B: jax.Array, Q: jax.Array, R: jax.Array, P_final: jax.Array) -> tuple[jax.Array, jax.Array]:
   """Finite-horizon discrete LQR (backward Riccati): gains K (T, m, n), cost-to-go P (T+1, n, n).
 
   Minimises ``Σ_t e_t'Q e_t + v_t'R v_t + e_T'P_final e_T`` for
@@ -140,8 +153,9 @@ def state_error(s: jax.Array, ref: jax.Array, angle_dims: Sequence[int]) -> jax.
   return e
 
 
-def nearest_index(S: jax.Array, s: jax.Array, weights: jax.Array,
-                  angle_dims: Sequence[int]) -> Tuple[jax.Array, jax.Array]:
+def nearest_index(
+  S: jax.Array, s: jax.Array, weights: jax.Array, angle_dims: Sequence[int]
+) -> tuple[jax.Array, jax.Array]:
   """(index, weighted squared distance) of the state in ``S (N, n)`` nearest to ``s``."""
   e = state_error(s[None], S, angle_dims)
   d = jnp.sum(weights * e**2, axis=-1)
@@ -160,10 +174,18 @@ def window_mask(phase: jax.Array, t: jax.Array, window: int) -> jax.Array:
   return (jnp.abs(phase - c) <= window) | (t > last)
 
 
-def tracking_action(S: jax.Array, U: jax.Array, K: jax.Array, s: jax.Array, weights: jax.Array,
-                    angle_dims: Sequence[int], temperature: float = 0.0,
-                    phase: Optional[jax.Array] = None, t: Optional[jax.Array] = None,
-                    window: int = -1) -> jax.Array:
+def tracking_action(
+  S: jax.Array,
+  U: jax.Array,
+  K: jax.Array,
+  s: jax.Array,
+  weights: jax.Array,
+  angle_dims: Sequence[int],
+  temperature: float = 0.0,
+  phase: jax.Array | None = None,
+  t: jax.Array | None = None,
+  window: int = -1,
+) -> jax.Array:
   """TVLQR around the nearest nominal step: ``U[k] - K[k] (s - S[k])`` (T = U.shape[0] rows).
 
   With ``t`` (control steps since the start), ``phase`` (T,) (each row's step

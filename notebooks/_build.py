@@ -12,7 +12,7 @@ from nbformat import v4
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
-SETUP = '''\
+SETUP = """\
 import os, sys, tempfile
 # Run from notebooks/ or from the repository root: find the root (it holds pyproject.toml).
 ROOT = os.path.abspath(os.getcwd())
@@ -23,29 +23,28 @@ QUICK = os.environ.get("QUICK", "0") == "1"   # tiny settings (CI); unset for re
 import numpy as np
 import matplotlib.pyplot as plt
 %matplotlib inline
-print("repo:", ROOT, "| QUICK:", QUICK)'''
+print("repo:", ROOT, "| QUICK:", QUICK)"""
 
 
 def nb(cells):
   book = v4.new_notebook()
   book.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
   book.metadata["language_info"] = {"name": "python"}
-  book.cells = [v4.new_markdown_cell(c[3:]) if c.startswith("md:") else v4.new_code_cell(c)
-                for c in cells]
+  book.cells = [v4.new_markdown_cell(c[3:]) if c.startswith("md:") else v4.new_code_cell(c) for c in cells]
   for i, c in enumerate(book.cells):  # stable ids: rebuilding gives the same file
     c.id = f"cell-{i:02d}"
   return book
 
 
 CARTPOLE = [
-    "md:# 01 — Cart-pole reinforcement learning\n\n"
-    "Make an MJX cart-pole env, train PPO briefly, plot the reward curve and watch a rollout.\n"
-    "Set `QUICK=1` in the environment for a ~1 minute run (CI does); the full setting is the "
-    "tiny run of `tests/test_train.py`, which learns to balance level-(1) starts.",
-    SETUP,
-    "md:## The environment\n\nEnvs are `brax.envs.Env`s; every reward, start and rate is a config "
-    "field (`mjx_envs/registry.py`).",
-    '''\
+  "md:# 01 — Cart-pole reinforcement learning\n\n"
+  "Make an MJX cart-pole env, train PPO briefly, plot the reward curve and watch a rollout.\n"
+  "Set `QUICK=1` in the environment for a ~1 minute run (CI does); the full setting is the "
+  "tiny run of `tests/test_train.py`, which learns to balance level-(1) starts.",
+  SETUP,
+  "md:## The environment\n\nEnvs are `brax.envs.Env`s; every reward, start and rate is a config "
+  "field (`mjx_envs/registry.py`).",
+  """\
 import jax, jax.numpy as jnp
 import mjx_envs
 print(mjx_envs.names())
@@ -53,10 +52,10 @@ env = mjx_envs.make("cartpole_balance", init="balance_1")
 state = jax.jit(env.reset)(jax.random.PRNGKey(0))
 state = jax.jit(env.step)(state, jnp.zeros(env.action_size))
 print("observation", env.observation_size, "action", env.action_size, "dt", env.dt, "s")
-print("obs after one step:", np.round(np.asarray(state.obs), 3), "reward", float(state.reward))''',
-    "md:## Train PPO briefly\n\nOne frozen config (`train.ppo.defaults_for`) with a few fields "
-    "shrunk; the run folder holds `config.json`, checkpoints, `metrics.jsonl` and `eval.json`.",
-    '''\
+print("obs after one step:", np.round(np.asarray(state.obs), 3), "reward", float(state.reward))""",
+  "md:## Train PPO briefly\n\nOne frozen config (`train.ppo.defaults_for`) with a few fields "
+  "shrunk; the run folder holds `config.json`, checkpoints, `metrics.jsonl` and `eval.json`.",
+  """\
 import dataclasses
 from train import ppo
 tiny = dict(num_timesteps=245_760, num_envs=64, batch_size=64, num_minibatches=4, unroll_length=20,
@@ -69,9 +68,9 @@ cfg = dataclasses.replace(ppo.defaults_for("cartpole_balance"), out=out, init="b
                           seed=0, **tiny)
 res = ppo.train_ppo(cfg, quiet=True)
 print("run folder:", res.run_dir)
-print("final eval: mean return %.1f, success %.0f %%" % (res.eval["mean_return"], 100 * res.eval["success_rate"]))''',
-    "md:## Reward curve",
-    '''\
+print("final eval: mean return %.1f, success %.0f %%" % (res.eval["mean_return"], 100 * res.eval["success_rate"]))""",
+  "md:## Reward curve",
+  """\
 %matplotlib inline
 # (train.ppo saved reward_curve.png with matplotlib's Agg backend; switch back to inline)
 from train import io as run_io
@@ -83,9 +82,9 @@ plt.figure(figsize=(6, 3.5))
 plt.plot(steps, rew, "o-")
 plt.fill_between(steps, rew - std, rew + std, alpha=0.2)
 plt.xlabel("env steps"); plt.ylabel("eval reward"); plt.title("PPO on cartpole_balance (balance_1 starts)")
-plt.grid(alpha=0.3); plt.show()''',
-    "md:## A rollout, as a video if rendering is available",
-    '''\
+plt.grid(alpha=0.3); plt.show()""",
+  "md:## A rollout, as a video if rendering is available",
+  """\
 from train import evaluate, policies, video
 algo, cfg2, env_name, over, params, step = evaluate.load_run(res.run_dir, "best")
 policy = policies.make_policy(algo, cfg2, env.observation_size, env.action_size, params)
@@ -101,31 +100,31 @@ if why is None:
     path = video.render_qpos(r["_env"].mj_model, q, r["_env"].dt, os.path.join(res.run_dir, "nb_rollout.mp4"))
     display(Video(path, embed=True))
 else:
-    print("video skipped:", why)''',
+    print("video skipped:", why)""",
 ]
 
 BIPED = [
-    "md:# 02 — Biped state estimation (the report's Kalman filter)\n\n"
-    "Load a recorded walking dataset, run the report's IMU + leg-kinematics filter (eqs. (26)-(27), "
-    "`estimator.filter.report_defaults`) under three measurement-noise settings, plot true vs "
-    "estimated velocity like the report's Fig. 1, and sweep the noise levels.",
-    SETUP,
-    '''\
+  "md:# 02 — Biped state estimation (the report's Kalman filter)\n\n"
+  "Load a recorded walking dataset, run the report's IMU + leg-kinematics filter (eqs. (26)-(27), "
+  "`estimator.filter.report_defaults`) under three measurement-noise settings, plot true vs "
+  "estimated velocity like the report's Fig. 1, and sweep the noise levels.",
+  SETUP,
+  """\
 from estimator import data as D, filter as F, metrics as M, replay
 path = os.path.join(ROOT, "examples", "biped_small.h5")
 batch = D.load(path, max_steps=2000 if QUICK else None)
-print(len(batch.names), "trajectories, padded shape", batch.mask.shape, "dt", batch.meta["dt_s"], "s")''',
-    "md:## Three R settings (Fig. 1)\n\nThe report: \"with R gets larger, the error of the "
-    "estimate gets smaller\". Its values did not survive; here R is the preset's times 0.1, 1, 10.",
-    '''\
+print(len(batch.names), "trajectories, padded shape", batch.mask.shape, "dt", batch.meta["dt_s"], "s")""",
+  'md:## Three R settings (Fig. 1)\n\nThe report: "with R gets larger, the error of the '
+  "estimate gets smaller\". Its values did not survive; here R is the preset's times 0.1, 1, 10.",
+  """\
 base = F.report_defaults()
 ests = {}
 for rs in (0.1, 1.0, 10.0):
     p = base.replace(r_pos=base.r_pos * rs, r_vel=base.r_vel * rs,
                      r_height_l=base.r_height_l * rs, r_height_r=base.r_height_r * rs)
     ests[rs] = np.asarray(F.run_filter(p, batch).x)
-    print(f"R x {rs:g}: velocity RMSE {M.vel_rmse(batch, ests[rs]):.4f} m/s")''',
-    '''\
+    print(f"R x {rs:g}: velocity RMSE {M.vel_rmse(batch, ests[rs]):.4f} m/s")""",
+  """\
 L = int(batch.lengths[0]); t = np.asarray(batch.t[0, :L]) - float(batch.t[0, 0])
 vt = np.asarray(batch.true_vel[0, :L])
 fig, ax = plt.subplots(3, 4, figsize=(14, 7), sharex=True)
@@ -137,10 +136,10 @@ for r, (rs, x) in enumerate(ests.items()):
     ax[r, 3].plot(t, np.linalg.norm(x[0, :L, 3:6] - vt, axis=-1), color="tab:red", lw=0.8)
     ax[r, 3].set_ylabel("|v error| (m/s)"); ax[r, 0].set_title(f"R x {rs:g}", loc="left")
 ax[0, 0].legend(); [a.set_xlabel("t (s)") for a in ax[-1]]
-fig.suptitle(batch.names[0] + ": true vs estimated world velocity"); fig.tight_layout(); plt.show()''',
-    "md:## Noise sweep\n\n`estimator.replay.noise_sweep` scales R (all rows) and Q (velocity and "
-    "foot blocks); the parameters are traced leaves, so the grid compiles once.",
-    '''\
+fig.suptitle(batch.names[0] + ": true vs estimated world velocity"); fig.tight_layout(); plt.show()""",
+  "md:## Noise sweep\n\n`estimator.replay.noise_sweep` scales R (all rows) and Q (velocity and "
+  "foot blocks); the parameters are traced leaves, so the grid compiles once.",
+  """\
 r_scales = (0.1, 1.0, 10.0) if QUICK else replay.SWEEP_R
 q_scales = (1.0,) if QUICK else replay.SWEEP_Q
 grid = replay.noise_sweep(base, batch, r_scales=r_scales, q_scales=q_scales)
@@ -151,22 +150,22 @@ for qs in q_scales:
 plt.xscale("log"); plt.xlabel("R scale"); plt.ylabel("velocity RMSE (m/s)"); plt.legend(); plt.grid(alpha=0.3)
 plt.show()
 best = min(grid, key=lambda g: g["vel_rmse_mps"])
-print("best: R x %g, Q x %g -> %.4f m/s" % (best["r_scale"], best["q_scale"], best["vel_rmse_mps"]))''',
-    "md:More: `python -m estimator.replay examples/biped_small.h5 --sweep --smoother` (metrics "
-    "table, NEES/NIS, RTS smoother), `python -m estimator.tune` (gradient-tuned noise).",
+print("best: R x %g, Q x %g -> %.4f m/s" % (best["r_scale"], best["q_scale"], best["vel_rmse_mps"]))""",
+  "md:More: `python -m estimator.replay examples/biped_small.h5 --sweep --smoother` (metrics "
+  "table, NEES/NIS, RTS smoother), `python -m estimator.tune` (gradient-tuned noise).",
 ]
 
 PILCO = [
-    "md:# 03 — Model-based double swing-up (report §2.7.1, PILCO-style)\n\n"
-    "Fit the report's MLP dynamics model (hidden 128 and 64) of the double cart-pole on random "
-    "MJX-labelled transitions, measure its one-step and open-loop prediction error, and run a "
-    "short collect → fit → improve loop. With `QUICK=1` every setting is tiny (the swing-up will "
-    "not succeed); `python -m train.pilco` runs the real one, whose default controller is a "
-    "swing-up trajectory optimised through the model and tracked by a time-varying LQR "
-    "(`models/trajopt.py`; 98 % of 100 hanging starts held on seed 0, see README). The cells "
-    "below show the model and the balance hand-over.",
-    SETUP,
-    '''\
+  "md:# 03 — Model-based double swing-up (report §2.7.1, PILCO-style)\n\n"
+  "Fit the report's MLP dynamics model (hidden 128 and 64) of the double cart-pole on random "
+  "MJX-labelled transitions, measure its one-step and open-loop prediction error, and run a "
+  "short collect → fit → improve loop. With `QUICK=1` every setting is tiny (the swing-up will "
+  "not succeed); `python -m train.pilco` runs the real one, whose default controller is a "
+  "swing-up trajectory optimised through the model and tracked by a time-varying LQR "
+  "(`models/trajopt.py`; 98 % of 100 hanging starts held on seed 0, see README). The cells "
+  "below show the model and the balance hand-over.",
+  SETUP,
+  """\
 import dataclasses, jax, jax.numpy as jnp
 import mjx_envs
 from models import dynamics as dyn
@@ -181,10 +180,10 @@ held = (s[:n_hold], a[:n_hold], s2[:n_hold])
 dcfg = cfg.dynamics_config()
 model, losses = dyn.fit(dcfg, jax.random.PRNGKey(1), s[n_hold:], a[n_hold:], s2[n_hold:])
 plt.figure(figsize=(5, 3)); plt.semilogy(np.asarray(losses)); plt.xlabel("iteration")
-plt.ylabel("normalised MSE"); plt.title("dynamics fit"); plt.grid(alpha=0.3); plt.show()''',
-    "md:## Prediction error\n\nOne step on held-out random transitions (relative to the spread "
-    "of the true deltas), and open loop: the model gets only the start and the actions.",
-    '''\
+plt.ylabel("normalised MSE"); plt.title("dynamics fit"); plt.grid(alpha=0.3); plt.show()""",
+  "md:## Prediction error\n\nOne step on held-out random transitions (relative to the spread "
+  "of the true deltas), and open loop: the model gets only the start and the actions.",
+  """\
 names = ["x", "θ1", "θ2", "ẋ", "θ̇1", "θ̇2"]
 rmse = dyn.one_step_rmse(dcfg, model, *held)
 rel = rmse / np.asarray(held[2] - held[0]).std(0)
@@ -204,15 +203,15 @@ plt.figure(figsize=(6, 3.5))
 for i, nm in enumerate(names):
     plt.semilogy(t, err[:, i], label=nm)
 plt.xlabel("prediction horizon (s)"); plt.ylabel("RMSE"); plt.legend(fontsize=7); plt.grid(alpha=0.3)
-plt.title("open-loop model error"); plt.show()''',
-    "md:## The controller on the real system\n\nThe controller is a swing-up part with an LQR "
-    "hand-over at upright; here the LQR is designed on the *learned* model (linearised at "
-    "upright). Without `QUICK`, a short collect → fit → improve loop (`pilco.run_loop` with the "
-    "default trajectory-optimisation controller, one real trial per iteration) builds the "
-    "swing-up first; with `QUICK` the swing-up part is an untrained MLP (the search's compile "
-    "alone exceeds CI's budget), so only the balance half is shown. Two starts: hanging, and "
-    "0.05 rad off upright.",
-    '''\
+plt.title("open-loop model error"); plt.show()""",
+  "md:## The controller on the real system\n\nThe controller is a swing-up part with an LQR "
+  "hand-over at upright; here the LQR is designed on the *learned* model (linearised at "
+  "upright). Without `QUICK`, a short collect → fit → improve loop (`pilco.run_loop` with the "
+  "default trajectory-optimisation controller, one real trial per iteration) builds the "
+  "swing-up first; with `QUICK` the swing-up part is an untrained MLP (the search's compile "
+  "alone exceeds CI's budget), so only the balance half is shown. Two starts: hanging, and "
+  "0.05 rad off upright.",
+  """\
 if QUICK:
     lp = pilco.Loop(cfg, env)
     lp.set_lqr(model, "learned")
@@ -232,8 +231,8 @@ for b, lab in enumerate(["hanging start", "near-upright start"]):
 plt.axhline(0.95 * geom.max_tip_m, color="k", ls=":", label="95 % of the tip's height")
 plt.xlabel("t (s)"); plt.ylabel("tip height (m)"); plt.title("controller on the real (MJX) system")
 plt.legend(fontsize=7); plt.grid(alpha=0.3); plt.show()
-S = S[0]''',
-    '''\
+S = S[0]""",
+  """\
 from train import video
 why = video.render_available()
 if why is None:
@@ -241,13 +240,16 @@ if why is None:
     path = video.render_qpos(env.mj_model, S[:, :3], env.dt, os.path.join(tempfile.mkdtemp(), "swing.mp4"))
     display(Video(path, embed=True))
 else:
-    print("video skipped:", why)''',
+    print("video skipped:", why)""",
 ]
 
 
 def main():
-  for name, cells in (("01_cartpole_rl.ipynb", CARTPOLE), ("02_biped_ekf.ipynb", BIPED),
-                      ("03_pilco_double_pendulum.ipynb", PILCO)):
+  for name, cells in (
+    ("01_cartpole_rl.ipynb", CARTPOLE),
+    ("02_biped_ekf.ipynb", BIPED),
+    ("03_pilco_double_pendulum.ipynb", PILCO),
+  ):
     book = nb(cells)
     nbformat.validate(book)
     path = os.path.join(HERE, name)

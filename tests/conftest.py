@@ -2,7 +2,7 @@ import os
 
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
-import jax  # noqa: E402
+import jax
 
 # Many tests build equal envs and jit the same step; a run-local persistent
 # cache lets the second compile of an identical program be a cache hit.

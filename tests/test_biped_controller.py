@@ -4,11 +4,11 @@ The MJX walking test compiles one chunked rollout (the cost of this file, ~1 min
 on an idle 2-core machine) and reuses it for the rerun that checks determinism.
 """
 
+import jax
+import jax.numpy as jp
 import mujoco
 import numpy as np
 import pytest
-import jax
-import jax.numpy as jp
 
 from mjx_envs.biped import controller as ctl
 from mjx_envs.biped import model as bm
@@ -31,12 +31,11 @@ def test_foot_kinematics_match_mujoco_sites():
   for m, d in _random_poses():
     for leg, site in enumerate(bm.FEET):
       sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, site)
-      want = d.site_xpos[sid] - d.xpos[1]          # base frame = world frame (identity quat)
-      q_leg = jp.asarray(d.qpos[7 + 3 * leg:10 + 3 * leg])
+      want = d.site_xpos[sid] - d.xpos[1]  # base frame = world frame (identity quat)
+      q_leg = jp.asarray(d.qpos[7 + 3 * leg : 10 + 3 * leg])
       np.testing.assert_allclose(ctl.foot_pos_body(q_leg, leg), want, atol=1e-6)
       # IK of the true foot position gives back the joint angles.
-      np.testing.assert_allclose(ctl.leg_ik(jp.asarray(want), leg), d.qpos[7 + 3 * leg:10 + 3 * leg],
-                                 atol=1e-5)
+      np.testing.assert_allclose(ctl.leg_ik(jp.asarray(want), leg), d.qpos[7 + 3 * leg : 10 + 3 * leg], atol=1e-5)
 
 
 def test_foot_jacobian_matches_mujoco():
@@ -45,14 +44,22 @@ def test_foot_jacobian_matches_mujoco():
       sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, site)
       jacp = np.zeros((3, m.nv))
       mujoco.mj_jacSite(m, d, jacp, None, sid)
-      want = jacp[:, 6 + 3 * leg:9 + 3 * leg]
-      got = ctl.foot_jacobian_body(jp.asarray(d.qpos[7 + 3 * leg:10 + 3 * leg]), leg)
+      want = jacp[:, 6 + 3 * leg : 9 + 3 * leg]
+      got = ctl.foot_jacobian_body(jp.asarray(d.qpos[7 + 3 * leg : 10 + 3 * leg]), leg)
       np.testing.assert_allclose(got, want, atol=1e-5)
 
 
-@pytest.mark.parametrize("field,value", [("step_period_s", 0.0), ("swing_kp", (1.0, 2.0)),
-                                          ("base_height_m", 0.9), ("pitch_kd", -1.0),
-                                          ("control_dt_s", 1e-4), ("k_vx", float("nan"))])
+@pytest.mark.parametrize(
+  "field,value",
+  [
+    ("step_period_s", 0.0),
+    ("swing_kp", (1.0, 2.0)),
+    ("base_height_m", 0.9),
+    ("pitch_kd", -1.0),
+    ("control_dt_s", 1e-4),
+    ("k_vx", float("nan")),
+  ],
+)
 def test_bad_walker_config_names_the_field(field, value):
   with pytest.raises(ValueError, match=field):
     ctl.WalkerConfig(**{field: value}).validate()
@@ -66,8 +73,14 @@ def test_bad_eval_config_names_the_field():
 
 
 def _standing_meas(t=0.0):
-  return {"quat": jp.array([1.0, 0, 0, 0]), "gyro": jp.zeros(3), "q": jp.zeros(6),
-          "qd": jp.zeros(6), "contact": jp.ones(2), "time": jp.asarray(t)}
+  return {
+    "quat": jp.array([1.0, 0, 0, 0]),
+    "gyro": jp.zeros(3),
+    "q": jp.zeros(6),
+    "qd": jp.zeros(6),
+    "contact": jp.ones(2),
+    "time": jp.asarray(t),
+  }
 
 
 def test_control_contract_jit_vmap_and_hold():
@@ -86,8 +99,7 @@ def test_control_contract_jit_vmap_and_hold():
   tau2, _ = f(cs2, {**meas, "time": jp.asarray(0.002)}, jp.zeros(3), jp.array([0.5, 0.0, 0.0]))
   assert np.abs(tau2 - tau0).max() > 0.1
   # Torques saturate at the motor limit.
-  tau_big, _ = f(cs, {**_standing_meas(0.0), "gyro": jp.array([100.0, 100.0, 0.0])}, jp.zeros(3),
-                 jp.zeros(3))
+  tau_big, _ = f(cs, {**_standing_meas(0.0), "gyro": jp.array([100.0, 100.0, 0.0])}, jp.zeros(3), jp.zeros(3))
   assert np.abs(tau_big).max() == pytest.approx(bm.TORQUE_LIMIT_NM)
   # vmap over a batch of states.
   B = 3
@@ -110,10 +122,16 @@ def walk():
   ep = we.sample_episodes(cfg)
   mx, d0 = we.initial_data(bm.load_model(), ep)
   bias = np.zeros((8, 3), np.float32)
-  bias[4:, 0] = BIAS_MPS                    # episodes 4-7 see 0.1 m/s more forward speed
-  kw = dict(friction=jp.asarray(ep["friction"]), push_time_s=jp.asarray(ep["push_time_s"]),
-            push_force_n=jp.asarray(ep["push_force_n"]), velocity_source=we.biased_velocity,
-            vel_state0=jp.asarray(bias), settle_s=3.0, chunk_steps=1000)
+  bias[4:, 0] = BIAS_MPS  # episodes 4-7 see 0.1 m/s more forward speed
+  kw = dict(
+    friction=jp.asarray(ep["friction"]),
+    push_time_s=jp.asarray(ep["push_time_s"]),
+    push_force_n=jp.asarray(ep["push_force_n"]),
+    velocity_source=we.biased_velocity,
+    vel_state0=jp.asarray(bias),
+    settle_s=3.0,
+    chunk_steps=1000,
+  )
   n = int(round(SECONDS / bm.PHYSICS_DT_S))
   tr = we.simulate(mx, d0, jp.asarray(ep["command"], jp.float32), n, **kw)
   tr2 = we.simulate(mx, d0, jp.asarray(ep["command"], jp.float32), n, **kw)

@@ -1,6 +1,5 @@
 """Biped dataset: writer/loader round trip, every bad-input case, CSV import, recorder timing."""
 
-import dataclasses
 import os
 
 import h5py
@@ -18,12 +17,21 @@ def _traj(T=50, joint_every=1, seed=0):
   q /= np.linalg.norm(q, axis=1, keepdims=True)
   tj = t[::joint_every]
   Tj = tj.shape[0]
-  return {"time": t, "imu/quat": q, "imu/gyro": r.normal(size=(T, 3)),
-          "imu/acc": r.normal(size=(T, 3)), "joints/time": tj, "joints/q": r.normal(size=(Tj, 6)),
-          "joints/qd": r.normal(size=(Tj, 6)), "contact/flag": (r.random((Tj, 2)) > 0.5) * 1.0,
-          "contact/force": r.random((Tj, 2)) * 100, "truth/base_pos": r.normal(size=(T, 3)),
-          "truth/base_vel": r.normal(size=(T, 3)), "truth/base_quat": q,
-          "truth/foot_pos": r.normal(size=(T, 2, 3))}
+  return {
+    "time": t,
+    "imu/quat": q,
+    "imu/gyro": r.normal(size=(T, 3)),
+    "imu/acc": r.normal(size=(T, 3)),
+    "joints/time": tj,
+    "joints/q": r.normal(size=(Tj, 6)),
+    "joints/qd": r.normal(size=(Tj, 6)),
+    "contact/flag": (r.random((Tj, 2)) > 0.5) * 1.0,
+    "contact/force": r.random((Tj, 2)) * 100,
+    "truth/base_pos": r.normal(size=(T, 3)),
+    "truth/base_vel": r.normal(size=(T, 3)),
+    "truth/base_quat": q,
+    "truth/foot_pos": r.normal(size=(T, 2, 3)),
+  }
 
 
 def _write(path, trajs):
@@ -67,19 +75,32 @@ def _replace(g, path, value):
   g[path] = value
 
 
-@pytest.mark.parametrize("case, fn, words", [
+@pytest.mark.parametrize(
+  "case, fn, words",
+  [
     ("missing channel", lambda f, g: g.__delitem__("imu/gyro"), ["'t7'", "imu/gyro", "missing"]),
     ("wrong shape", lambda f, g: _replace(g, "imu/acc", np.zeros((20, 4))), ["'t7'", "imu/acc", "(T, 3)"]),
     ("NaN", lambda f, g: g["joints/q"].__setitem__((5, 2), np.nan), ["'t7'", "joints/q", "NaN", "sample 5"]),
     ("Inf", lambda f, g: g["imu/acc"].__setitem__((3, 0), np.inf), ["'t7'", "imu/acc", "NaN/Inf"]),
     ("time not increasing", lambda f, g: g["time"].__setitem__(10, 0.0), ["'t7'", "'time'", "increasing"]),
-    ("streams of different lengths", lambda f, g: _replace(g, "joints/qd", np.zeros((19, 6))),
-     ["'t7'", "joints/qd", "19", "20"]),
-    ("quaternion not unit", lambda f, g: g["imu/quat"].__setitem__(4, [1.0, 0.1, 0, 0]),
-     ["'t7'", "imu/quat", "unit", "sample 4"]),
-    ("unknown schema version", lambda f, g: f.attrs.__setitem__("schema_version", 99), ["schema_version=99", "unknown"]),
+    (
+      "streams of different lengths",
+      lambda f, g: _replace(g, "joints/qd", np.zeros((19, 6))),
+      ["'t7'", "joints/qd", "19", "20"],
+    ),
+    (
+      "quaternion not unit",
+      lambda f, g: g["imu/quat"].__setitem__(4, [1.0, 0.1, 0, 0]),
+      ["'t7'", "imu/quat", "unit", "sample 4"],
+    ),
+    (
+      "unknown schema version",
+      lambda f, g: f.attrs.__setitem__("schema_version", 99),
+      ["schema_version=99", "unknown"],
+    ),
     ("wrong schema", lambda f, g: f.attrs.__setitem__("schema", "other"), ["schema='other'"]),
-])
+  ],
+)
 def test_bad_input_is_named(tmp_path, case, fn, words):
   p = _corrupt(tmp_path, fn)
   with pytest.raises(data.DatasetError) as e:
@@ -110,21 +131,30 @@ def test_writer_leaves_no_half_file(tmp_path):
 
 def test_csv_import_round_trips_and_names_missing_columns(tmp_path):
   tr = _traj(25, seed=5)
-  cols = {"t": tr["time"], "qw": tr["imu/quat"][:, 0], "qx": tr["imu/quat"][:, 1],
-          "qy": tr["imu/quat"][:, 2], "qz": tr["imu/quat"][:, 3]}
+  cols = {
+    "t": tr["time"],
+    "qw": tr["imu/quat"][:, 0],
+    "qx": tr["imu/quat"][:, 1],
+    "qy": tr["imu/quat"][:, 2],
+    "qz": tr["imu/quat"][:, 3],
+  }
   for i, ax in enumerate("xyz"):
     cols[f"gyro_{ax}"] = tr["imu/gyro"][:, i]
     cols[f"acc_{ax}"] = tr["imu/acc"][:, i]
   from mjx_envs.biped import model as bm
+
   for j, n in enumerate(bm.JOINTS):
     cols[f"q_{n}"] = tr["joints/q"][:, j]
     cols[f"qd_{n}"] = tr["joints/qd"][:, j]
-  cols.update(contact_L=tr["contact/flag"][:, 0], contact_R=tr["contact/flag"][:, 1],
-              force_L=tr["contact/force"][:, 0], force_R=tr["contact/force"][:, 1])
+  cols.update(
+    contact_L=tr["contact/flag"][:, 0],
+    contact_R=tr["contact/flag"][:, 1],
+    force_L=tr["contact/force"][:, 0],
+    force_R=tr["contact/force"][:, 1],
+  )
   path = tmp_path / "walk01.csv"
   names = list(cols)
-  np.savetxt(path, np.stack([cols[n] for n in names], 1), delimiter=",", header=",".join(names),
-             comments="")
+  np.savetxt(path, np.stack([cols[n] for n in names], 1), delimiter=",", header=",".join(names), comments="")
   out = data.import_csv([str(path)], str(tmp_path / "robot.h5"))
   b = data.load(out)
   assert b.names == ["walk01"] and not b.has_truth
@@ -145,4 +175,4 @@ def test_iter_chunks_covers_every_trajectory(tmp_path):
 def test_example_dataset_loads():
   p = os.path.join(os.path.dirname(__file__), "..", "examples", "biped_small.h5")
   b = data.load(p)
-  assert b.has_truth and len(b.names) >= 2 and os.path.getsize(p) <= 5 * 2 ** 20
+  assert b.has_truth and len(b.names) >= 2 and os.path.getsize(p) <= 5 * 2**20

@@ -11,8 +11,7 @@ import pytest
 
 from estimator import data
 from mjx_envs.biped import model as bm
-from mjx_envs.biped import record
-from mjx_envs.biped import sensors
+from mjx_envs.biped import record, sensors
 
 
 class _Hold:
@@ -36,13 +35,20 @@ class _Hold:
 
 
 def _clean_row():
-  return {"quat": jp.array([1.0, 0, 0, 0]), "gyro": jp.zeros(3), "acc": jp.array([0, 0, 9.81]),
-          "q": jp.zeros(6), "qd": jp.zeros(6), "force": jp.array([0.0, 80.0])}
+  return {
+    "quat": jp.array([1.0, 0, 0, 0]),
+    "gyro": jp.zeros(3),
+    "acc": jp.array([0, 0, 9.81]),
+    "q": jp.zeros(6),
+    "qd": jp.zeros(6),
+    "force": jp.array([0.0, 80.0]),
+  }
 
 
 def test_white_noise_matches_its_density():
-  cfg = dataclasses.replace(sensors.NoiseConfig(), gyro_bias_init=0.0, gyro_bias_walk=0.0,
-                            acc_bias_init=0.0, acc_bias_walk=0.0)
+  cfg = dataclasses.replace(
+    sensors.NoiseConfig(), gyro_bias_init=0.0, gyro_bias_walk=0.0, acc_bias_init=0.0, acc_bias_walk=0.0
+  )
   ns = sensors.init_noise(cfg, jax.random.PRNGKey(0))
   keys = jax.random.split(jax.random.PRNGKey(1), 20000)
   out, _ = jax.vmap(lambda k: sensors.corrupt(cfg, ns, _clean_row(), k))(keys)
@@ -55,13 +61,17 @@ def test_white_noise_matches_its_density():
 
 def test_bias_random_walk_grows_like_sqrt_time():
   cfg = sensors.NoiseConfig(gyro_bias_init=0.0)
+
   def walk(key):
     ns = sensors.init_noise(cfg, key)
+
     def body(ns, k):
       _, ns = sensors.corrupt(cfg, ns, _clean_row(), k)
       return ns, None
+
     ns, _ = jax.lax.scan(body, ns, jax.random.split(key, 1000))
     return ns.gyro_bias
+
   b = jax.jit(jax.vmap(walk))(jax.random.split(jax.random.PRNGKey(2), 512))
   assert np.std(np.asarray(b)) == pytest.approx(cfg.gyro_bias_walk * math.sqrt(1.0), rel=0.1)
 
@@ -83,8 +93,16 @@ def test_record_config_errors_name_the_field():
 @pytest.fixture(scope="module")
 def clean_recording(tmp_path_factory):
   d = tmp_path_factory.mktemp("rec")
-  cfg = record.RecordConfig(episodes=3, seconds=0.3, chunk_seconds=0.1, noise_scale=0.0,
-                            push_min_n=0.0, push_max_n=0.0, seed=4, out=str(d / "a.h5"))
+  cfg = record.RecordConfig(
+    episodes=3,
+    seconds=0.3,
+    chunk_seconds=0.1,
+    noise_scale=0.0,
+    push_min_n=0.0,
+    push_max_n=0.0,
+    seed=4,
+    out=str(d / "a.h5"),
+  )
   rec = record.Recorder(cfg, controller=_Hold())
   rec.run(progress=False)
   rec.cfg = dataclasses.replace(cfg, out=str(d / "b.h5"))
@@ -94,9 +112,13 @@ def clean_recording(tmp_path_factory):
 
 def _rot(q):
   w, x, y, z = q
-  return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                   [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                   [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+  return np.array(
+    [
+      [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ]
+  )
 
 
 def test_accelerometer_is_specific_force_of_the_recorded_motion(clean_recording):

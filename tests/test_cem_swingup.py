@@ -11,14 +11,12 @@ import pytest
 
 import mjx_envs
 from train import cem_swingup as cs
-from train import evaluate, policies
+from train import evaluate, policies, ppo
 from train import io as run_io
-from train import ppo
 
 
 def _obs(x=0.0, th1=0.0, th2=0.0, xd=0.0, w1=0.0, w2=0.0, tip=1.2):
-  return jnp.array([x, xd, th1, w1, th2, w2, np.sin(th1), np.cos(th1), np.sin(th2), np.cos(th2), tip],
-                   jnp.float32)
+  return jnp.array([x, xd, th1, w1, th2, w2, np.sin(th1), np.cos(th1), np.sin(th2), np.cos(th2), tip], jnp.float32)
 
 
 def test_interp_knots_is_numpys_linear_interpolation():
@@ -64,30 +62,50 @@ def test_cem_update_finds_a_quadratic_optimum():
 def _catcher_run(tmp_path):
   """A PPO double-balance run folder with untrained 8-wide nets (what load_run needs)."""
   from brax.training.acme import running_statistics, specs
-  cfg = dataclasses.replace(ppo.defaults_for("double_cartpole_balance"), policy_hidden=(8,),
-                            value_hidden=(8,))
+
+  cfg = dataclasses.replace(ppo.defaults_for("double_cartpole_balance"), policy_hidden=(8,), value_hidden=(8,))
   nets = policies.ppo_networks(cfg, 11, 1)
   k1, k2 = jax.random.split(jax.random.PRNGKey(0))
   norm = running_statistics.init_state(specs.Array((11,), jnp.float32))
   run = tmp_path / "catcher"
   run.mkdir()
   from train import cli
-  run_io.write_json(str(run / "config.json"), {"algo": "ppo", "config": cli.to_dict(cfg),
-                                               "env": "double_cartpole_balance", "env_overrides": {}})
+
+  run_io.write_json(
+    str(run / "config.json"),
+    {"algo": "ppo", "config": cli.to_dict(cfg), "env": "double_cartpole_balance", "env_overrides": {}},
+  )
   run_io.save_checkpoint(str(run), 0, (norm, nets.policy_network.init(k1), nets.value_network.init(k2)))
   return str(run)
 
 
-TINY = dict(ff_seconds=0.5, ff_knots=4, ff_population=8, ff_elite=2, ff_iterations=2, ff_restarts=2,
-            ff_episode_seconds=1.0, gain_knots=2, feedback_population=6, feedback_elite=2,
-            feedback_starts=2, noise_schedule=(0.01, 0.1), feedback_iterations=(2, 1),
-            feedback_std=(1.0, 0.4), feedback_episode_seconds=2.0, eval_episodes=3,
-            hold_seconds=1.0, eval_seconds=5.0, video=False)
+TINY = dict(
+  ff_seconds=0.5,
+  ff_knots=4,
+  ff_population=8,
+  ff_elite=2,
+  ff_iterations=2,
+  ff_restarts=2,
+  ff_episode_seconds=1.0,
+  gain_knots=2,
+  feedback_population=6,
+  feedback_elite=2,
+  feedback_starts=2,
+  noise_schedule=(0.01, 0.1),
+  feedback_iterations=(2, 1),
+  feedback_std=(1.0, 0.4),
+  feedback_episode_seconds=2.0,
+  eval_episodes=3,
+  hold_seconds=1.0,
+  eval_seconds=5.0,
+  video=False,
+)
 
 
 def test_policy_replays_the_search_episode_and_the_catcher_acts_in_its_region(tmp_path):
-  cfg = cs._with_catcher_fields(dataclasses.replace(cs.defaults_for("double_cartpole_swingup"),
-                                                    catcher_run=_catcher_run(tmp_path), **TINY))
+  cfg = cs._with_catcher_fields(
+    dataclasses.replace(cs.defaults_for("double_cartpole_swingup"), catcher_run=_catcher_run(tmp_path), **TINY)
+  )
   _, _, _, _, cp, _ = evaluate.load_run(cfg.catcher_run, "best")
   n = 10
   rng = np.random.default_rng(0)
@@ -119,8 +137,9 @@ def test_policy_replays_the_search_episode_and_the_catcher_acts_in_its_region(tm
 
 
 def test_tiny_run_folder_evaluates_like_any_run(tmp_path):
-  cfg = dataclasses.replace(cs.defaults_for("double_cartpole_swingup"), out=str(tmp_path / "runs"),
-                            catcher_run=_catcher_run(tmp_path), **TINY)
+  cfg = dataclasses.replace(
+    cs.defaults_for("double_cartpole_swingup"), out=str(tmp_path / "runs"), catcher_run=_catcher_run(tmp_path), **TINY
+  )
   res = cs.train_cem_swingup(cfg, quiet=True)
   e = json.load(open(os.path.join(res.run_dir, "eval.json")))
   assert e["algo"] == "cem_swingup" and e["hold_test"]["episodes"] == 3
@@ -136,11 +155,11 @@ def test_tiny_run_folder_evaluates_like_any_run(tmp_path):
   algo, cfg2, env_name, over, params, _ = evaluate.load_run(res.run_dir)
   assert algo == "cem_swingup" and cfg2 == dataclasses.replace(res_cfg(res), resume=None)
   assert params[0].shape == (10,) and params[1].shape == (10, 6) and params[2].shape == (10, 6)
-  again = evaluate.evaluate_run(res.run_dir, episodes=3, seconds=5.0, seed=10_000, videos=False,
-                                out_name="eval2.json")
+  again = evaluate.evaluate_run(res.run_dir, episodes=3, seconds=5.0, seed=10_000, videos=False, out_name="eval2.json")
   assert again["mean_return"] == pytest.approx(e["mean_return"], rel=1e-5)  # same starts, same actions
   # same seed, same search (CPU)
   from train import throw_catch
+
   catcher = throw_catch._ppo_policy(cs._catcher_cfg(cfg2), 11, 1, params[3], params[4], True)
   out = cs.search(cfg2, catcher)
   np.testing.assert_array_equal(out["U"], np.asarray(params[0]))
@@ -151,10 +170,13 @@ def test_tiny_run_folder_evaluates_like_any_run(tmp_path):
 def res_cfg(res):
   with open(os.path.join(res.run_dir, "config.json")) as f:
     from train import cli
+
     return cli.from_dict(cs.CEMSwingupConfig, json.load(f)["config"])
 
 
-@pytest.mark.parametrize("over, field", [
+@pytest.mark.parametrize(
+  "over, field",
+  [
     (dict(catcher_run=None), "catcher_run"),
     (dict(env="double_cartpole_balance"), "env"),
     (dict(ff_elite=2000), "ff_elite"),
@@ -163,7 +185,8 @@ def res_cfg(res):
     (dict(gain_knots=1), "gain_knots"),
     (dict(smoothing=0.0), "smoothing"),
     (dict(feedback_episode_seconds=1.0), "feedback_episode_seconds"),
-])
+  ],
+)
 def test_config_errors_name_the_field(over, field):
   base = dataclasses.replace(cs.defaults_for("double_cartpole_swingup"), catcher_run="somewhere")
   with pytest.raises(ValueError, match=field):
@@ -172,8 +195,9 @@ def test_config_errors_name_the_field(over, field):
 
 def test_catcher_run_must_be_a_ppo_double_balance_run(tmp_path):
   with pytest.raises(ValueError, match="catcher_run.*no config.json"):
-    cs._with_catcher_fields(dataclasses.replace(cs.defaults_for("double_cartpole_swingup"),
-                                                catcher_run=str(tmp_path / "nope")))
+    cs._with_catcher_fields(
+      dataclasses.replace(cs.defaults_for("double_cartpole_swingup"), catcher_run=str(tmp_path / "nope"))
+    )
   with pytest.raises(SystemExit) as e:
     cs.main(["--ff-elite", "0"])
   assert e.value.code == 2

@@ -11,15 +11,24 @@ import numpy as np
 import pytest
 
 import mjx_envs
-from train import a2c, ddpg, dqn, evaluate, policies
 from train import _offpolicy as op
+from train import a2c, ddpg, dqn, evaluate, policies
 from train import io as run_io
 
 # Level-(1) balance starts: a random policy keeps the pole up ≈ 0.1 s (eval
 # reward ≈ 4), the 15 s maximum is ≈ 375.
-TINY_OFF = dict(env="cartpole_balance", init="balance_1", num_envs=32, min_replay_size=1024,
-                num_evals=3, num_eval_envs=32, eval_episodes=32, video=False, hidden=(64, 64),
-                seed=0)
+TINY_OFF = dict(
+  env="cartpole_balance",
+  init="balance_1",
+  num_envs=32,
+  min_replay_size=1024,
+  num_evals=3,
+  num_eval_envs=32,
+  eval_episodes=32,
+  video=False,
+  hidden=(64, 64),
+  seed=0,
+)
 
 
 # ---- pure pieces ---------------------------------------------------------------
@@ -33,12 +42,10 @@ def test_a2c_gradient_is_the_policy_gradient():
   from brax.training.agents.ppo import networks as ppo_nets
 
   obs_size, B, T, gamma, lam, cv = 4, 3, 5, 0.9, 0.8, 0.5
-  nets = ppo_nets.make_ppo_networks(obs_size, 1, policy_hidden_layer_sizes=(8,),
-                                    value_hidden_layer_sizes=(8,))
+  nets = ppo_nets.make_ppo_networks(obs_size, 1, policy_hidden_layer_sizes=(8,), value_hidden_layer_sizes=(8,))
   k = jax.random.split(jax.random.PRNGKey(0), 8)
   norm = running_statistics.init_state(specs.Array((obs_size,), jnp.float32))
-  params = ppo_losses.PPONetworkParams(policy=nets.policy_network.init(k[0]),
-                                       value=nets.value_network.init(k[1]))
+  params = ppo_losses.PPONetworkParams(policy=nets.policy_network.init(k[0]), value=nets.value_network.init(k[1]))
   obs = jax.random.normal(k[2], (B, T, obs_size))
   nxt = jax.random.normal(k[3], (B, T, obs_size))
   logits = nets.policy_network.apply(norm, params.policy, obs)
@@ -46,16 +53,32 @@ def test_a2c_gradient_is_the_policy_gradient():
   logp_b = nets.parametric_action_distribution.log_prob(logits, raw)
   reward = jax.random.normal(k[5], (B, T))
   discount = (jax.random.uniform(k[6], (B, T)) > 0.2).astype(jnp.float32)
-  data = types.Transition(observation=obs, action=jnp.tanh(raw), reward=reward, discount=discount,
-                          next_observation=nxt,
-                          extras={"policy_extras": {"raw_action": raw, "log_prob": logp_b,
-                                                    "distribution_params": logits},
-                                  "state_extras": {"truncation": jnp.zeros((B, T))}})
+  data = types.Transition(
+    observation=obs,
+    action=jnp.tanh(raw),
+    reward=reward,
+    discount=discount,
+    next_observation=nxt,
+    extras={
+      "policy_extras": {"raw_action": raw, "log_prob": logp_b, "distribution_params": logits},
+      "state_extras": {"truncation": jnp.zeros((B, T))},
+    },
+  )
 
   def brax_loss(p):
-    return ppo_losses.compute_ppo_loss(p, norm, data, k[7], nets, entropy_cost=0.0, discounting=gamma,
-                                       gae_lambda=lam, clipping_epsilon=1e9, normalize_advantage=False,
-                                       vf_coefficient=cv)[0]
+    return ppo_losses.compute_ppo_loss(
+      p,
+      norm,
+      data,
+      k[7],
+      nets,
+      entropy_cost=0.0,
+      discounting=gamma,
+      gae_lambda=lam,
+      clipping_epsilon=1e9,
+      normalize_advantage=False,
+      vf_coefficient=cv,
+    )[0]
 
   def a2c_loss(p):
     # GAE by its definition, a plain backward loop (no truncation in this data).
@@ -73,8 +96,7 @@ def test_a2c_gradient_is_the_policy_gradient():
     # Brax's advantage (and so A2C's here): one-step TD on the λ-return.
     vs_next = jnp.concatenate([vs[:, 1:], bsg[:, None]], axis=1)
     adv = reward + gamma * discount * vs_next - vsg
-    logp = nets.parametric_action_distribution.log_prob(
-        nets.policy_network.apply(norm, p.policy, obs), raw)
+    logp = nets.parametric_action_distribution.log_prob(nets.policy_network.apply(norm, p.policy, obs), raw)
     return -jnp.mean(adv * logp) + 0.5 * cv * jnp.mean((vs - v) ** 2)
 
   g1, g2 = jax.grad(brax_loss)(params), jax.grad(a2c_loss)(params)
@@ -86,16 +108,23 @@ def test_a2c_gradient_is_the_policy_gradient():
 def test_dqn_bins_and_epsilon_schedule():
   np.testing.assert_allclose(np.asarray(dqn.bins(5)), [-1.0, -0.5, 0.0, 0.5, 1.0])
   cfg = dqn.DQNConfig(num_timesteps=1000, epsilon_start=1.0, epsilon_end=0.1, epsilon_decay_fraction=0.5)
-  np.testing.assert_allclose([float(dqn.epsilon(cfg, s)) for s in (0, 250, 500, 900)],
-                             [1.0, 0.55, 0.1, 0.1], rtol=1e-6)
+  np.testing.assert_allclose([float(dqn.epsilon(cfg, s)) for s in (0, 250, 500, 900)], [1.0, 0.55, 0.1, 0.1], rtol=1e-6)
 
 
 def test_dqn_target_is_double_q_with_terminal_and_truncation_masks():
   """One update on hand-made transitions: the TD target by hand, terminations and time-outs."""
   from brax.training import types
   from brax.training.acme import running_statistics, specs
-  cfg = dqn.DQNConfig(num_bins=3, hidden=(4,), normalize_observations=False, discounting=0.5,
-                      reward_scaling=2.0, learning_rate=1e-9, target_update_period=10**6)
+
+  cfg = dqn.DQNConfig(
+    num_bins=3,
+    hidden=(4,),
+    normalize_observations=False,
+    discounting=0.5,
+    reward_scaling=2.0,
+    learning_rate=1e-9,
+    target_update_period=10**6,
+  )
   agent = dqn.make_agent(cfg)
   lrn = agent.init(jax.random.PRNGKey(1), 2, 1)
   lrn["q_t"] = jax.tree.map(lambda x: x * 0.5, lrn["q"])  # distinct target network
@@ -103,11 +132,19 @@ def test_dqn_target_is_double_q_with_terminal_and_truncation_masks():
   net = op.mlp(cfg.hidden, 3)
   o = jnp.array([[0.1, -0.2], [0.3, 0.4], [-0.5, 0.6]])
   o2 = jnp.array([[1.0, 0.0], [0.0, 1.0], [0.5, 0.5]])
-  b = types.Transition(observation=o, action=jnp.array([[0.0], [2.0], [1.0]]),
-                       reward=jnp.array([1.0, -1.0, 0.5]), discount=jnp.array([1.0, 0.0, 1.0]),
-                       next_observation=o2, extras={"truncation": jnp.array([0.0, 0.0, 1.0])})
-  q, q2_on, q2_t = (np.asarray(net.apply(lrn["q"], o)), np.asarray(net.apply(lrn["q"], o2)),
-                    np.asarray(net.apply(lrn["q_t"], o2)))
+  b = types.Transition(
+    observation=o,
+    action=jnp.array([[0.0], [2.0], [1.0]]),
+    reward=jnp.array([1.0, -1.0, 0.5]),
+    discount=jnp.array([1.0, 0.0, 1.0]),
+    next_observation=o2,
+    extras={"truncation": jnp.array([0.0, 0.0, 1.0])},
+  )
+  q, q2_on, q2_t = (
+    np.asarray(net.apply(lrn["q"], o)),
+    np.asarray(net.apply(lrn["q"], o2)),
+    np.asarray(net.apply(lrn["q_t"], o2)),
+  )
   a_star = q2_on.argmax(axis=1)
   y = 2.0 * np.array([1.0, -1.0, 0.5]) + 0.5 * np.array([1.0, 0.0, 1.0]) * q2_t[np.arange(3), a_star]
   err = q[np.arange(3), [0, 2, 1]] - y
@@ -120,6 +157,7 @@ def test_dqn_target_is_double_q_with_terminal_and_truncation_masks():
 def test_ddpg_critic_target_by_hand():
   from brax.training import types
   from brax.training.acme import running_statistics, specs
+
   cfg = ddpg.DDPGConfig(hidden=(4,), normalize_observations=False, discounting=0.9, reward_scaling=1.0)
   agent = ddpg.make_agent(cfg)
   lrn = agent.init(jax.random.PRNGKey(2), 3, 1)
@@ -128,9 +166,14 @@ def test_ddpg_critic_target_by_hand():
   o = jax.random.normal(jax.random.PRNGKey(3), (4, 3))
   o2 = jax.random.normal(jax.random.PRNGKey(4), (4, 3))
   a = jnp.array([[0.5], [-0.5], [0.0], [1.0]])
-  b = types.Transition(observation=o, action=a, reward=jnp.array([1.0, 2.0, 3.0, 4.0]),
-                       discount=jnp.array([1.0, 1.0, 0.0, 1.0]), next_observation=o2,
-                       extras={"truncation": jnp.zeros(4)})
+  b = types.Transition(
+    observation=o,
+    action=a,
+    reward=jnp.array([1.0, 2.0, 3.0, 4.0]),
+    discount=jnp.array([1.0, 1.0, 0.0, 1.0]),
+    next_observation=o2,
+    extras={"truncation": jnp.zeros(4)},
+  )
   mu2 = np.tanh(np.asarray(actor.apply(lrn["actor_t"], o2)))
   q2 = np.asarray(critic.apply(lrn["critic_t"], np.concatenate([np.asarray(o2), mu2], 1)))[:, 0]
   y = np.array([1.0, 2.0, 3.0, 4.0]) + 0.9 * np.array([1.0, 1.0, 0.0, 1.0]) * q2
@@ -145,24 +188,30 @@ def test_iteration_plan_covers_the_budget():
   assert pre * 64 + 2 * per * 64 >= 10_000
 
 
-@pytest.mark.parametrize("argv,field", [
+@pytest.mark.parametrize(
+  "argv,field",
+  [
     (["--num-bins", "1"], "num_bins"),
     (["--epsilon-end", "2"], "epsilon_end"),
     (["--min-replay-size", "999999999"], "min_replay_size"),
     (["--hidden", "0"], "hidden"),
-])
+  ],
+)
 def test_bad_dqn_values_fail_fast_with_the_field(argv, field, capsys):
   with pytest.raises(SystemExit):
     dqn.main(["--env", "cartpole_balance"] + argv)
   assert field in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("mod,argv,field", [
+@pytest.mark.parametrize(
+  "mod,argv,field",
+  [
     (ddpg, ["--tau", "0"], "tau"),
     (ddpg, ["--exploration-std", "-1"], "exploration_std"),
     (a2c, ["--gae-lambda", "2"], "gae_lambda"),
     (a2c, ["--unroll-length", "0"], "unroll_length"),
-])
+  ],
+)
 def test_bad_ddpg_a2c_values_fail_fast_with_the_field(mod, argv, field, capsys):
   with pytest.raises(SystemExit):
     mod.main(["--env", "cartpole_balance"] + argv)
@@ -197,8 +246,7 @@ def _folder_complete(res, cfg):
 
 
 def test_ddpg_learns_to_balance_and_reloads(tmp_path):
-  cfg = dataclasses.replace(ddpg.defaults_for("cartpole_balance"), out=str(tmp_path),
-                            num_timesteps=32_768, **TINY_OFF)
+  cfg = dataclasses.replace(ddpg.defaults_for("cartpole_balance"), out=str(tmp_path), num_timesteps=32_768, **TINY_OFF)
   res = ddpg.train_ddpg(cfg, quiet=True)
   rows = _folder_complete(res, cfg)
   assert rows[0]["eval_reward"] < 50
@@ -207,8 +255,9 @@ def test_ddpg_learns_to_balance_and_reloads(tmp_path):
 
 
 def test_dqn_run_plays_only_bins_and_same_seed_gives_same_run(tmp_path):
-  cfg = dataclasses.replace(dqn.defaults_for("cartpole_balance"), out=str(tmp_path),
-                            num_timesteps=4096, num_bins=5, **TINY_OFF)
+  cfg = dataclasses.replace(
+    dqn.defaults_for("cartpole_balance"), out=str(tmp_path), num_timesteps=4096, num_bins=5, **TINY_OFF
+  )
   r1 = dqn.train_dqn(cfg, quiet=True)
   _folder_complete(r1, cfg)
   a = _reload_same_actions(r1, "dqn")
@@ -222,10 +271,19 @@ def test_dqn_run_plays_only_bins_and_same_seed_gives_same_run(tmp_path):
 
 
 def test_a2c_run_folder_and_reload(tmp_path):
-  cfg = dataclasses.replace(a2c.defaults_for("cartpole_balance"), out=str(tmp_path),
-                            env="cartpole_balance", init="balance_1", num_timesteps=40_960,
-                            num_envs=64, unroll_length=8, num_evals=3, num_eval_envs=32,
-                            eval_episodes=32, video=False)
+  cfg = dataclasses.replace(
+    a2c.defaults_for("cartpole_balance"),
+    out=str(tmp_path),
+    env="cartpole_balance",
+    init="balance_1",
+    num_timesteps=40_960,
+    num_envs=64,
+    unroll_length=8,
+    num_evals=3,
+    num_eval_envs=32,
+    eval_episodes=32,
+    video=False,
+  )
   res = a2c.train_a2c(cfg, quiet=True)
   _folder_complete(res, cfg)
   _reload_same_actions(res, "a2c")

@@ -15,8 +15,16 @@ from mjx_envs import rewards as rw
 
 def _state(x=0.0, th1=0.0, th2=0.0, xd=0.0, w1=0.0, w2=0.0, u=0.0):
   f = lambda v: jnp.float32(v)
-  return rw.PoleState(x=f(x), x_dot=f(xd), theta1=f(th1), theta1_dot=f(w1), theta2=f(th2),
-                      theta2_dot=f(w2), tip_height_m=f(0.0), ctrl=jnp.array([u], jnp.float32))
+  return rw.PoleState(
+    x=f(x),
+    x_dot=f(xd),
+    theta1=f(th1),
+    theta1_dot=f(w1),
+    theta2=f(th2),
+    theta2_dot=f(w2),
+    tip_height_m=f(0.0),
+    ctrl=jnp.array([u], jnp.float32),
+  )
 
 
 def _r(**kw):
@@ -60,8 +68,9 @@ def test_mixture_draws_each_part_by_its_weight():
   c, h = np.asarray(spec.center), np.asarray(spec.half)
   assert np.all(x >= c - h - 1.0) and np.all(x <= c + h + 1.0)  # thrower's N(0, .1) tails at most
   # a one-part mixture is that part
-  only = inits.MixSpec(thrower.center, thrower.half, thrower.std, doc="", parts=(thrower, inits.DOUBLE["balance"]),
-                       weights=(1.0, 0.0))
+  only = inits.MixSpec(
+    thrower.center, thrower.half, thrower.std, doc="", parts=(thrower, inits.DOUBLE["balance"]), weights=(1.0, 0.0)
+  )
   y = np.asarray(jax.vmap(only.sample)(jax.random.split(jax.random.PRNGKey(1), 200)))
   assert np.all(np.abs(y[:, 1] + math.pi) <= 0.1 + 1e-6)
 
@@ -89,7 +98,8 @@ def test_still_reward_is_smooth_plus_a_bounded_spin_penalty():
   spin = _state(th1=-math.pi / 2, w1=15.0, w2=0.0)
   assert float(rw.double_swingup_still(spin)["spin"]) == pytest.approx(-0.9)
   assert float(rw.combine("swingup_still", rw.double_swingup_still(_state(w1=40.0)))) == pytest.approx(
-      float(rw.combine("swingup_smooth", rw.double_swingup_smooth(_state(w1=40.0)))) - 1.0, abs=1e-5)
+    float(rw.combine("swingup_smooth", rw.double_swingup_smooth(_state(w1=40.0)))) - 1.0, abs=1e-5
+  )
 
 
 def test_handover_box_is_the_default_double_region():
@@ -109,13 +119,16 @@ def test_still_alive_reward_is_positive_everywhere():
   # states drawn at random (any angle, speed, position, action): every reward > 0
   k = jax.random.split(jax.random.PRNGKey(5), 8)
   n = 5000
-  s = rw.PoleState(x=jax.random.uniform(k[0], (n,), minval=-3, maxval=3),
-                   x_dot=jax.random.normal(k[1], (n,)) * 5,
-                   theta1=jax.random.uniform(k[2], (n,), minval=-math.pi, maxval=math.pi),
-                   theta1_dot=jax.random.normal(k[3], (n,)) * 20,
-                   theta2=jax.random.uniform(k[4], (n,), minval=-math.pi, maxval=math.pi),
-                   theta2_dot=jax.random.normal(k[5], (n,)) * 20, tip_height_m=jnp.zeros(n),
-                   ctrl=jax.random.uniform(k[6], (1, n), minval=-1, maxval=1))
+  s = rw.PoleState(
+    x=jax.random.uniform(k[0], (n,), minval=-3, maxval=3),
+    x_dot=jax.random.normal(k[1], (n,)) * 5,
+    theta1=jax.random.uniform(k[2], (n,), minval=-math.pi, maxval=math.pi),
+    theta1_dot=jax.random.normal(k[3], (n,)) * 20,
+    theta2=jax.random.uniform(k[4], (n,), minval=-math.pi, maxval=math.pi),
+    theta2_dot=jax.random.normal(k[5], (n,)) * 20,
+    tip_height_m=jnp.zeros(n),
+    ctrl=jax.random.uniform(k[6], (1, n), minval=-1, maxval=1),
+  )
   r = np.asarray(rw.combine("swingup_still_alive", rw.double_swingup_still_alive(s)))
   assert r.min() > 0 and r.max() <= 4.7 + 1e-5
 
@@ -136,6 +149,7 @@ def test_mix3_draws_hanging_broad_and_near_upright_starts():
 
 def test_link_energy_matches_mujoco_and_the_energy_term_by_hand():
   import mujoco
+
   m = mujoco.MjModel.from_xml_path(mjx_envs.cartpole.os.path.join(mjx_envs.cartpole.ASSETS, "double_cartpole.xml"))
   m.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_ENERGY)
   d = mujoco.MjData(m)
@@ -149,7 +163,8 @@ def test_link_energy_matches_mujoco_and_the_energy_term_by_hand():
   assert t() == pytest.approx(0.0, abs=1e-6)
   assert t(th1=-math.pi) == pytest.approx(-1.0, abs=1e-5)  # hanging still: 2 E_up below
   assert t(th1=math.pi / 2, th2=-math.pi / 2) == pytest.approx(
-      -0.5 * (1 - 0.3 / 1.2), rel=1e-4)  # link 1 level, link 2 up: PE 0.3/1.2 of E_up, still
+    -0.5 * (1 - 0.3 / 1.2), rel=1e-4
+  )  # link 1 level, link 2 up: PE 0.3/1.2 of E_up, still
   assert t(w1=30.0) == pytest.approx(-1.0)  # far above: capped
   r = lambda **kw: float(rw.combine("swingup_energy_alive", rw.double_swingup_energy_alive(_state(**kw))))
   assert r() == pytest.approx(5.7) and r(x=5.0, th1=-math.pi, w1=40.0, u=1.0) == pytest.approx(0.09, abs=1e-5)
@@ -168,8 +183,10 @@ def test_reversed_fall_bank_is_a_fall_played_backwards():
   un-reversed row forward ``record_every`` native MuJoCo steps gives the next row
   of the same fall, un-reversed (same integrator, so to float32 rounding)."""
   import mujoco
+
   from mjx_envs import registry
   from mjx_envs.cartpole import load_mj_model
+
   spec = inits.DOUBLE["reversed_fall"]
   bank = spec.bank()
   assert bank.dtype == np.float32 and bank.shape[1] == 6
@@ -243,8 +260,7 @@ def test_delayed_tip_rule_ends_only_after_its_time_and_restarts_with_the_episode
   start, but the episode ends only at the first control step at or after 0.5 s;
   the auto-reset restores the start's physics time, so the next episode again
   runs its first 0.5 s."""
-  env = mjx_envs.make("double_cartpole_swingup", init="swingup", min_tip_height_m=1.02,
-                      tip_rule_after_s=0.5)
+  env = mjx_envs.make("double_cartpole_swingup", init="swingup", min_tip_height_m=1.02, tip_rule_after_s=0.5)
   n_free = int(round(0.5 / env.dt))  # 10 control steps of 50 ms
   w = mjx_envs.wrap_for_training(env)
   s = w.reset(jax.random.split(jax.random.PRNGKey(0), 2))
@@ -273,8 +289,7 @@ def test_file_bank_init_draws_the_rows_and_bad_files_name_init(tmp_path):
   s = env.reset_to(jnp.asarray(rows[0, :3]), jnp.asarray(rows[0, 3:]))
   np.testing.assert_allclose(np.asarray(s.data.qvel), rows[0, 3:])
   np.save(str(tmp_path / "bad.npy"), rows[:, :4])
-  for bad, msg in ((str(tmp_path / "bad.npy"), r"shape \(N >= 1, 6\)"),
-                   (str(tmp_path / "missing.npy"), "cannot read")):
+  for bad, msg in ((str(tmp_path / "bad.npy"), r"shape \(N >= 1, 6\)"), (str(tmp_path / "missing.npy"), "cannot read")):
     with pytest.raises(ValueError, match=msg) as e:
       mjx_envs.make("double_cartpole_balance", init=f"file:{bad}")
     assert "init=" in str(e.value)
@@ -297,9 +312,11 @@ def test_manifold_reward_is_the_nearest_bank_state_by_numpy():
     return float(np.min(np.sum((d[:, use] / scale[use]) ** 2, axis=1)))
 
   rng = np.random.default_rng(3)
-  rows = [bank[7] + np.array([5.0, 0.1, -0.2, 0.3, 0.5, -1.0]),  # near a row; x is left out
-          np.array([0.2, math.pi - 0.05, 0.1, 0.0, 1.0, -2.0]),  # hanging: wraps at ±π
-          *rng.normal(0.0, 2.0, (4, 6))]
+  rows = [
+    bank[7] + np.array([5.0, 0.1, -0.2, 0.3, 0.5, -1.0]),  # near a row; x is left out
+    np.array([0.2, math.pi - 0.05, 0.1, 0.0, 1.0, -2.0]),  # hanging: wraps at ±π
+    *rng.normal(0.0, 2.0, (4, 6)),
+  ]
   for st in rows:
     s = _state(x=st[0], th1=st[1], th2=st[2], xd=st[3], w1=st[4], w2=st[5])
     assert float(rw.manifold_distance2(s, bank)) == pytest.approx(oracle(st), rel=1e-4, abs=1e-4)
@@ -318,10 +335,16 @@ def test_link_energy_numpy_twin_matches_the_reward_energy():
   rng = np.random.default_rng(5)
   x = rng.uniform(-4.0, 4.0, (50, 6))
   e_np = inits._link_energy_np(x[:, :3].T, x[:, 3:].T)
-  s = rw.PoleState(x=jnp.asarray(x[:, 0], jnp.float32), x_dot=jnp.asarray(x[:, 3], jnp.float32),
-                   theta1=jnp.asarray(x[:, 1], jnp.float32), theta1_dot=jnp.asarray(x[:, 4], jnp.float32),
-                   theta2=jnp.asarray(x[:, 2], jnp.float32), theta2_dot=jnp.asarray(x[:, 5], jnp.float32),
-                   tip_height_m=jnp.zeros(50), ctrl=jnp.zeros(1))
+  s = rw.PoleState(
+    x=jnp.asarray(x[:, 0], jnp.float32),
+    x_dot=jnp.asarray(x[:, 3], jnp.float32),
+    theta1=jnp.asarray(x[:, 1], jnp.float32),
+    theta1_dot=jnp.asarray(x[:, 4], jnp.float32),
+    theta2=jnp.asarray(x[:, 2], jnp.float32),
+    theta2_dot=jnp.asarray(x[:, 5], jnp.float32),
+    tip_height_m=jnp.zeros(50),
+    ctrl=jnp.zeros(1),
+  )
   np.testing.assert_allclose(e_np, np.asarray(rw.double_pole_energy(s)), rtol=1e-4, atol=1e-3)
   assert inits._link_energy_np(np.zeros(3), np.zeros(3)) == pytest.approx(rw.DOUBLE_UPRIGHT_ENERGY_J)
 
@@ -345,7 +368,9 @@ def test_swingdown_controller_drains_the_energy_and_the_bank_spans_hanging_to_up
   assert np.mean(eb < 0.0) < 0.8  # the near-hanging tail no longer dominates
   env = mjx_envs.make("double_cartpole_swingup", init="swingdown_mix")
   x = np.asarray(jax.vmap(env._init.sample)(jax.random.split(jax.random.PRNGKey(4), 2000)))
-  hanging = np.all(np.abs(x[:, 1:3] - np.array([-math.pi, 0.0])) <= 0.1 + 1e-6, axis=1) & (np.abs(x[:, 0]) <= 0.1 + 1e-6)
+  hanging = np.all(np.abs(x[:, 1:3] - np.array([-math.pi, 0.0])) <= 0.1 + 1e-6, axis=1) & (
+    np.abs(x[:, 0]) <= 0.1 + 1e-6
+  )
   assert 0.25 < hanging.mean() < 0.40  # 0.3 thrower (+ the bank's few near-hanging rows)
 
 

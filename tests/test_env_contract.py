@@ -13,7 +13,7 @@ NAMES = mjx_envs.names()
 T = 12  # control steps per test rollout: enough to move, small to compile
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _env(name):
   env = mjx_envs.make(name)
 
@@ -33,9 +33,15 @@ def _env(name):
 
 
 def test_registry_lists_the_five_tasks():
-  assert NAMES == sorted([
-      "cartpole_balance", "cartpole_swingup", "cartpole_swingup_dmc",
-      "double_cartpole_balance", "double_cartpole_swingup"])
+  assert NAMES == sorted(
+    [
+      "cartpole_balance",
+      "cartpole_swingup",
+      "cartpole_swingup_dmc",
+      "double_cartpole_balance",
+      "double_cartpole_swingup",
+    ]
+  )
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -85,8 +91,7 @@ def test_observation_size_is_derived_not_typed():
   assert single.observation_size == 6
   assert double.observation_size == 11
   s = single.reset_to(jnp.array([0.3, 1.0]), jnp.array([-0.5, 2.0]))
-  np.testing.assert_allclose(
-      s.obs, [0.3, -0.5, 1.0, 2.0, np.sin(1.0), np.cos(1.0)], rtol=1e-6, atol=1e-7)
+  np.testing.assert_allclose(s.obs, [0.3, -0.5, 1.0, 2.0, np.sin(1.0), np.cos(1.0)], rtol=1e-6, atol=1e-7)
   # DMC observes as DeepMind Control does: sin/cos only, no wrapped angle (the
   # hanging start sits on the ±π wrap); x, ẋ, θ̇, sin θ, cos θ
   dmc = mjx_envs.make("cartpole_swingup_dmc")
@@ -100,6 +105,7 @@ def test_observation_size_is_derived_not_typed():
 def test_control_step_is_n_substeps_of_physics():
   """One control step of n substeps equals n native mj_step calls."""
   import mujoco
+
   env = mjx_envs.make("cartpole_balance", n_substeps=3, physics_dt_s=0.005)
   assert env.dt == pytest.approx(0.015)
   s = env.reset_to(jnp.array([0.1, 0.2]), jnp.array([0.0, -0.3]))
@@ -119,6 +125,7 @@ def test_control_step_is_n_substeps_of_physics():
 @pytest.mark.parametrize("name", ["double_cartpole_balance", "cartpole_swingup_dmc"])
 def test_tip_height_matches_mujoco_site(name):
   import mujoco
+
   env = mjx_envs.make(name)
   m = env.mj_model
   d = mujoco.MjData(m)

@@ -15,8 +15,8 @@ from estimator import kinematics as K
 from estimator import numpy_ref as nr
 from mjx_envs.biped import model as bm
 
-
 # ---- kinematics ------------------------------------------------------------------------------
+
 
 def test_foot_kinematics_equals_mujoco_site_positions():
   m = bm.load_model()
@@ -76,8 +76,9 @@ def test_modified_dh_transform_by_hand():
   want = [0.3 * np.cos(0.4) + 0.2 * np.cos(-0.3), 0.3 * np.sin(0.4) + 0.2 * np.sin(-0.3), 0.0]
   np.testing.assert_allclose(t[:3, 3], want, atol=1e-12)
   # classic DH: a rotation about the new x by alpha after the translation
-  np.testing.assert_allclose(K.dh_transform(0.1, np.pi / 2, 0.2, 0.0, modified=False)[:3, 3],
-                             [0.1, 0.0, 0.2], atol=1e-12)
+  np.testing.assert_allclose(
+    K.dh_transform(0.1, np.pi / 2, 0.2, 0.0, modified=False)[:3, 3], [0.1, 0.0, 0.2], atol=1e-12
+  )
 
 
 def test_report_dh_tables_describe_a_different_leg_than_the_mjcf():
@@ -92,10 +93,10 @@ def test_report_dh_tables_describe_a_different_leg_than_the_mjcf():
 
 # ---- filter vs the literal float64 NumPy filter ------------------------------------------------
 
-@functools.lru_cache(maxsize=None)
+
+@functools.cache
 def _noisy_batch():
-  return nr.synthetic_batch(3, 2.0, seed=3, noise=nr.DEFAULT_NOISE, lengths=[2000, 1500, 1730],
-                            dtype=np.float64)
+  return nr.synthetic_batch(3, 2.0, seed=3, noise=nr.DEFAULT_NOISE, lengths=[2000, 1500, 1730], dtype=np.float64)
 
 
 def _compare(params, batch, traj_ids=(0, 1, 2)):
@@ -146,21 +147,24 @@ def test_noise_free_synthetic_walk_is_tracked():
   b = nr.synthetic_batch(2, 3.0, seed=5)
   est = F.run_filter(F.report_defaults(), b)
   v_err = np.asarray(est.x[..., 3:6]) - b.true_vel
-  assert np.sqrt(np.mean(v_err ** 2)) < 2e-3  # m/s
+  assert np.sqrt(np.mean(v_err**2)) < 2e-3  # m/s
 
 
 def test_decimation_bug_costs_velocity_accuracy():
   """Report §1.3.2: the filter run only every `decimation` steps with the physics dt."""
   b = nr.synthetic_batch(2, 3.0, seed=6, noise=nr.DEFAULT_NOISE)
   rmse = {}
-  for name, p in [("fixed", F.report_defaults()),
-                  ("bug", F.report_defaults(decimation=10, decimation_mode="filter_dt"))]:
+  for name, p in [
+    ("fixed", F.report_defaults()),
+    ("bug", F.report_defaults(decimation=10, decimation_mode="filter_dt")),
+  ]:
     e = np.asarray(F.run_filter(p, b).x[..., 3:6]) - b.true_vel
-    rmse[name] = float(np.sqrt(np.mean(e ** 2)))
+    rmse[name] = float(np.sqrt(np.mean(e**2)))
   assert rmse["bug"] > 3 * rmse["fixed"], rmse
 
 
 # ---- consistency on the filter's own linear-Gaussian model --------------------------------------
+
 
 def _simulate_lg(params, n_runs, T, seed):
   sim = nr.simulate_linear_gaussian(params, n_runs, T, seed)
@@ -175,8 +179,7 @@ def test_filter_is_consistent_on_a_linear_gaussian_model():
     p64 = params.astype(jnp.float64)
     x0_axes = jnp.asarray(x0.reshape(4, 3).T)
     P0_axes = jnp.asarray(np.stack([P0[c::3, c::3] for c in range(3)]))
-    run = jax.jit(jax.vmap(lambda inp: F.filter_trajectory(p64, inp, return_cov=True,
-                                                           init=(x0_axes, P0_axes))))
+    run = jax.jit(jax.vmap(lambda inp: F.filter_trajectory(p64, inp, return_cov=True, init=(x0_axes, P0_axes))))
     est = run(jax.tree_util.tree_map(jnp.asarray, inputs))
     x, P = np.asarray(est.x), np.asarray(F.full_cov(est.P_axes))
     nis, dof = np.asarray(est.nis), np.asarray(est.nis_dof)
@@ -192,12 +195,14 @@ def test_filter_is_consistent_on_a_linear_gaussian_model():
   # ... and a mis-tuned filter (R 4x too small) fails the same band
   bad = params.replace(r_pos=params.r_pos / 4, r_vel=params.r_vel / 4)
   with jax.enable_x64(True):
-    est_bad = jax.jit(jax.vmap(lambda inp: F.filter_trajectory(
-        bad.astype(jnp.float64), inp, init=(x0_axes, P0_axes))))(jax.tree_util.tree_map(jnp.asarray, inputs))
+    est_bad = jax.jit(jax.vmap(lambda inp: F.filter_trajectory(bad.astype(jnp.float64), inp, init=(x0_axes, P0_axes))))(
+      jax.tree_util.tree_map(jnp.asarray, inputs)
+    )
     assert float(est_bad.nis.sum() / est_bad.nis_dof.sum()) > hi
 
 
 # ---- the batch-last scan against the literal per-axis step ---------------------------------------
+
 
 def test_batch_last_scan_equals_the_per_axis_step():
   """run_filter and filter_inputs (batch last, one x/y covariance for both axes) equal vmap of the
@@ -205,16 +210,21 @@ def test_batch_last_scan_equals_the_per_axis_step():
   explicit init whose axes differ carries three covariances."""
   b = _noisy_batch()
   with jax.enable_x64(True):
-    for p in (F.cheetah_defaults(force_full_n=60.0, joseph=True, roll_radius_m=0.03, decimation=3),
-              F.report_defaults(decimation=5, decimation_mode="filter_dt")):
+    for p in (
+      F.cheetah_defaults(force_full_n=60.0, joseph=True, roll_radius_m=0.03, decimation=3),
+      F.report_defaults(decimation=5, decimation_mode="filter_dt"),
+    ):
       p64 = p.astype(jnp.float64)
       inp = F.make_inputs(p64, b, jnp.float64)
       ref = jax.jit(jax.vmap(lambda i: F._filter_trajectory_axes(p64, i, return_cov=True)))(inp)
-      for est in (F.run_filter(p, b, dtype=jnp.float64, return_cov=True),
-                  jax.jit(lambda i: F.filter_inputs(p64, i, return_cov=True))(inp)):
+      for est in (
+        F.run_filter(p, b, dtype=jnp.float64, return_cov=True),
+        jax.jit(lambda i: F.filter_inputs(p64, i, return_cov=True))(inp),
+      ):
         for field in F.Estimates._fields:
-          np.testing.assert_allclose(np.asarray(getattr(est, field)), np.asarray(getattr(ref, field)),
-                                     rtol=0, atol=1e-12, err_msg=field)
+          np.testing.assert_allclose(
+            np.asarray(getattr(est, field)), np.asarray(getattr(ref, field)), rtol=0, atol=1e-12, err_msg=field
+          )
     rng = np.random.default_rng(0)
     x0 = jnp.asarray(rng.normal(size=(3, 4)) * 0.01)
     L = rng.normal(size=(3, 4, 4)) * 0.01
@@ -223,8 +233,9 @@ def test_batch_last_scan_equals_the_per_axis_step():
     est = jax.jit(lambda i: F.filter_trajectory(p64, i, return_cov=True, init=(x0, P0)))(one)
     ref = jax.jit(lambda i: F._filter_trajectory_axes(p64, i, return_cov=True, init=(x0, P0)))(one)
     for field in F.Estimates._fields:
-      np.testing.assert_allclose(np.asarray(getattr(est, field)), np.asarray(getattr(ref, field)),
-                                 rtol=0, atol=1e-12, err_msg=field)
+      np.testing.assert_allclose(
+        np.asarray(getattr(est, field)), np.asarray(getattr(ref, field)), rtol=0, atol=1e-12, err_msg=field
+      )
 
 
 def test_a_trajectory_gives_the_same_bits_in_any_batch():
@@ -232,11 +243,13 @@ def test_a_trajectory_gives_the_same_bits_in_any_batch():
   B: a trajectory's estimates do not depend on the batch it is in (nor, so, on the sharding)."""
   b = nr.synthetic_batch(17, 0.3, seed=12, noise=nr.DEFAULT_NOISE)
   p = F.cheetah_defaults()
-  sub = lambda n: b._replace(**{k: getattr(b, k)[:n] for k in F.SENSOR_FIELDS},
-                             names=b.names[:n], lengths=b.lengths[:n])
+  sub = lambda n: b._replace(
+    **{k: getattr(b, k)[:n] for k in F.SENSOR_FIELDS}, names=b.names[:n], lengths=b.lengths[:n]
+  )
   full = F.run_filter(p, b, return_cov=True)
   for n in (9, 12):
     part = F.run_filter(p, sub(n), return_cov=True)
     for field in F.Estimates._fields:
-      np.testing.assert_array_equal(np.asarray(getattr(part, field)),
-                                    np.asarray(getattr(full, field))[:n], err_msg=field)
+      np.testing.assert_array_equal(
+        np.asarray(getattr(part, field)), np.asarray(getattr(full, field))[:n], err_msg=field
+      )

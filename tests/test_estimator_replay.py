@@ -7,15 +7,13 @@ import pytest
 
 from estimator import replay, tune
 
-DATA = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "examples",
-                    "biped_small.h5")
+DATA = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "examples", "biped_small.h5")
 needs_data = pytest.mark.skipif(not os.path.exists(DATA), reason="examples/biped_small.h5 absent")
 
 
 @needs_data
 def test_replay_writes_metrics_and_figures(tmp_path):
-  rc = replay.main([DATA, "--out", str(tmp_path), "--chunk", "3", "--max-steps", "1500",
-                    "--sweep", "--smoother"])
+  rc = replay.main([DATA, "--out", str(tmp_path), "--chunk", "3", "--max-steps", "1500", "--sweep", "--smoother"])
   assert rc == 0
   m = json.load(open(tmp_path / "metrics.json"))
   o = m["overall"]

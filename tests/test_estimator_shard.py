@@ -22,9 +22,14 @@ _SCRIPT = textwrap.dedent("""
 
 
 def test_two_host_devices_give_the_one_device_result():
-  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
-             JAX_PLATFORMS="cpu")
-  r = subprocess.run([sys.executable, "-c", _SCRIPT], env=env, capture_output=True, text=True,
-                     timeout=300, cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+  r = subprocess.run(
+    [sys.executable, "-c", _SCRIPT],
+    env=env,
+    capture_output=True,
+    text=True,
+    timeout=300,
+    cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+  )
   assert r.returncode == 0, r.stderr[-3000:]
   assert "OK (3, 1000, 12)" in r.stdout

@@ -18,8 +18,7 @@ def test_smoother_equals_dense_gaussian_conditioning():
   with jax.enable_x64(True):
     p = params.astype(jnp.float64)
     inputs = F.Inputs(**jax.tree_util.tree_map(jnp.asarray, one))
-    init = (jnp.asarray(sim["x0"].reshape(4, 3).T),
-            jnp.asarray(np.stack([P0[c::3, c::3] for c in range(3)])))
+    init = (jnp.asarray(sim["x0"].reshape(4, 3).T), jnp.asarray(np.stack([P0[c::3, c::3] for c in range(3)])))
     est = F.filter_trajectory(p, inputs, return_cov=True, init=init)
     sm = S.smooth_trajectory(p, inputs, est)
     x_s, x_f = np.asarray(sm.x), np.asarray(est.x)
@@ -43,7 +42,7 @@ def test_smoother_reduces_velocity_error_on_a_linear_gaussian_model():
     sm = jax.jit(jax.vmap(lambda i, e: S.smooth_trajectory(p, i, e)))(inputs, est)
     ef = np.asarray(est.x)[..., 3:6] - sim["truth"][..., 3:6]
     es = np.asarray(sm.x)[..., 3:6] - sim["truth"][..., 3:6]
-  assert np.sqrt(np.mean(es ** 2)) < 0.8 * np.sqrt(np.mean(ef ** 2))
+  assert np.sqrt(np.mean(es**2)) < 0.8 * np.sqrt(np.mean(ef**2))
 
 
 def test_run_smoother_on_a_padded_batch():

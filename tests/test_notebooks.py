@@ -28,28 +28,48 @@ def test_committed_notebook_has_no_outputs(name):
 def test_notebooks_are_what_the_builder_writes(tmp_path):
   """notebooks/_build.py is the source: the committed files equal what it writes."""
   import importlib.util  # pylint: disable=g-import-not-at-top
+
   spec = importlib.util.spec_from_file_location("_nb_build", os.path.join(NB_DIR, "_build.py"))
   mod = importlib.util.module_from_spec(spec)
   spec.loader.exec_module(mod)
   import nbformat  # pylint: disable=g-import-not-at-top
-  for name, cells in (("01_cartpole_rl.ipynb", mod.CARTPOLE), ("02_biped_ekf.ipynb", mod.BIPED),
-                      ("03_pilco_double_pendulum.ipynb", mod.PILCO)):
+
+  for name, cells in (
+    ("01_cartpole_rl.ipynb", mod.CARTPOLE),
+    ("02_biped_ekf.ipynb", mod.BIPED),
+    ("03_pilco_double_pendulum.ipynb", mod.PILCO),
+  ):
     with open(os.path.join(NB_DIR, name)) as fh:
       committed = fh.read()
-    assert json.loads(nbformat.writes(mod.nb(cells))) == json.loads(committed), f"{name}: re-run python notebooks/_build.py"
+    assert json.loads(nbformat.writes(mod.nb(cells))) == json.loads(committed), (
+      f"{name}: re-run python notebooks/_build.py"
+    )
 
 
 def _kernel_name() -> str:
   """A kernelspec whose python is this interpreter (installed into sys.prefix if missing)."""
   from jupyter_client.kernelspec import KernelSpecManager  # pylint: disable=g-import-not-at-top
+
   ksm = KernelSpecManager()
   for name, spec in ksm.get_all_specs().items():
     argv = spec["spec"]["argv"]
     if argv and os.path.realpath(argv[0]) == os.path.realpath(sys.executable):
       return name
-  subprocess.run([sys.executable, "-m", "ipykernel", "install", "--sys-prefix", "--name",
-                  "mjx-pendulum-biped", "--display-name", "mjx-pendulum-biped"], check=True,
-                 capture_output=True)
+  subprocess.run(
+    [
+      sys.executable,
+      "-m",
+      "ipykernel",
+      "install",
+      "--sys-prefix",
+      "--name",
+      "mjx-pendulum-biped",
+      "--display-name",
+      "mjx-pendulum-biped",
+    ],
+    check=True,
+    capture_output=True,
+  )
   return "mjx-pendulum-biped"
 
 
@@ -62,16 +82,17 @@ def test_notebook_runs_headless(name, tmp_path, monkeypatch):
   monkeypatch.setenv("MPLBACKEND", "Agg")
   with open(os.path.join(NB_DIR, name)) as fh:
     nb = nbformat.read(fh, as_version=4)
-  client = nbclient.NotebookClient(nb, timeout=TIMEOUT_S, kernel_name=_kernel_name(),
-                                   resources={"metadata": {"path": NB_DIR}})
+  client = nbclient.NotebookClient(
+    nb, timeout=TIMEOUT_S, kernel_name=_kernel_name(), resources={"metadata": {"path": NB_DIR}}
+  )
   import time  # pylint: disable=g-import-not-at-top
+
   t0 = time.perf_counter()
   client.execute()  # raises CellExecutionError on the first failing cell
   wall = time.perf_counter() - t0
   errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"]
   assert not errors, errors
   # the plots were drawn: every notebook shows at least two figures
-  images = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs
-            if "image/png" in o.get("data", {})]
+  images = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if "image/png" in o.get("data", {})]
   assert len(images) >= 2, f"{name}: {len(images)} figures"
   print(f"{name}: {wall:.0f} s")

@@ -58,13 +58,23 @@ def test_fit_is_deterministic_and_weights_select_data():
 
 
 def test_dynamics_config_errors_name_the_field():
-  for kw, field in [(dict(hidden=()), "hidden"), (dict(learning_rate=0.0), "learning_rate"),
-                    (dict(ensemble_size=0), "ensemble_size"), (dict(angle_dims=(1, 1)), "angle_dims")]:
+  for kw, field in [
+    (dict(hidden=()), "hidden"),
+    (dict(learning_rate=0.0), "learning_rate"),
+    (dict(ensemble_size=0), "ensemble_size"),
+    (dict(angle_dims=(1, 1)), "angle_dims"),
+  ]:
     with pytest.raises(ValueError, match=field):
       dyn.DynamicsConfig(**kw).validate()
   with pytest.raises(ValueError, match="weights"):
-    dyn.fit(dyn.DynamicsConfig(hidden=(4,), iterations=1), jax.random.PRNGKey(0),
-            jnp.zeros((3, 1)), jnp.zeros((3, 1)), jnp.zeros((3, 1)), weights=jnp.zeros(3))
+    dyn.fit(
+      dyn.DynamicsConfig(hidden=(4,), iterations=1),
+      jax.random.PRNGKey(0),
+      jnp.zeros((3, 1)),
+      jnp.zeros((3, 1)),
+      jnp.zeros((3, 1)),
+      weights=jnp.zeros(3),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -83,8 +93,7 @@ def test_obs_from_state_is_the_envs_observation(env):
 
 
 def test_gradient_through_model_rollout_matches_finite_differences(env):
-  cfg = pilco.PILCOConfig(model_hidden=(16,), policy_hidden=(8,), ensemble_size=2,
-                          lqr_switch=1e-6, cost_width_m=1.0)
+  cfg = pilco.PILCOConfig(model_hidden=(16,), policy_hidden=(8,), ensemble_size=2, lqr_switch=1e-6, cost_width_m=1.0)
   geom = pilco.Geometry(env)
   model = dyn.init(cfg.dynamics_config(), jax.random.PRNGKey(1), 6, 1)
   swing = pilco.init_swing(cfg, jax.random.PRNGKey(2))
@@ -139,12 +148,31 @@ def test_gradient_through_model_trajectory_cost_matches_finite_differences(env):
   np.testing.assert_allclose(float(an), float(fd), rtol=2e-2)
 
 
-TINY = dict(random_samples=4000, model_iterations=300, model_refit_iterations=50, policy_first_steps=60,
-            policy_steps=0, iterations=1, trial_seconds=0.5, policy_batch=8, horizon_s=0.5,
-            policy_hidden=(16,), model_hidden=(32,), ensemble_size=2, policy_lr=3e-3,
-            traj_seconds=0.5, traj_restarts=2, traj_iterations=30, traj_reopt_iterations=10,
-            track_tail_steps=2,
-            eval_episodes=3, hold_seconds=1.0, eval_seconds=5.0, upper_bound=False, video=False)
+TINY = dict(
+  random_samples=4000,
+  model_iterations=300,
+  model_refit_iterations=50,
+  policy_first_steps=60,
+  policy_steps=0,
+  iterations=1,
+  trial_seconds=0.5,
+  policy_batch=8,
+  horizon_s=0.5,
+  policy_hidden=(16,),
+  model_hidden=(32,),
+  ensemble_size=2,
+  policy_lr=3e-3,
+  traj_seconds=0.5,
+  traj_restarts=2,
+  traj_iterations=30,
+  traj_reopt_iterations=10,
+  track_tail_steps=2,
+  eval_episodes=3,
+  hold_seconds=1.0,
+  eval_seconds=5.0,
+  upper_bound=False,
+  video=False,
+)
 
 
 def test_short_trajopt_loop_lowers_the_model_cost(env):
@@ -197,11 +225,13 @@ def test_freeze_on_success_keeps_the_controller_and_stops_on_its_streak(env, mon
   a = [t[1][0] for t in out["trials"]]
   geom = pilco.Geometry(env)
   for S, A in out["trials"]:  # ... one controller: each trial's first action is its action
-    np.testing.assert_allclose(A[0], pilco.act(cfg, out["params"], pilco.obs_from_state(geom, S[0]),
-                                               jnp.int32(0)), atol=1e-5)
+    np.testing.assert_allclose(
+      A[0], pilco.act(cfg, out["params"], pilco.obs_from_state(geom, S[0]), jnp.int32(0)), atol=1e-5
+    )
   # the controller counts its steps (windowed lookup); train.evaluate's rollout carries the
   # count and replays a trial's actions exactly
   from train import evaluate as ev
+
   pol = pilco.make_policy(cfg, 11, 1, out["params"])
   assert cfg.track_window >= 0 and hasattr(pol, "step") and int(pol.init_carry) == 0
   S, A = out["trials"][-1]
@@ -212,8 +242,9 @@ def test_freeze_on_success_keeps_the_controller_and_stops_on_its_streak(env, mon
   assert not hasattr(free, "step")
   # without the freeze it re-optimises after every trial (two trials show it)
   calls.clear()
-  out = pilco.run_loop(dataclasses.replace(cfg, freeze_on_success=False, stop_after_successes=2),
-                       env, jax.random.PRNGKey(0))
+  out = pilco.run_loop(
+    dataclasses.replace(cfg, freeze_on_success=False, stop_after_successes=2), env, jax.random.PRNGKey(0)
+  )
   assert len(out["history"]) == 2 and len(calls) == 2
 
 
@@ -251,41 +282,69 @@ def test_short_loop_lowers_the_model_cost(env):
 
 def test_run_folder_and_train_evaluate(tmp_path):
   from train import evaluate as ev
+
   cfg = pilco.PILCOConfig(out=str(tmp_path), **TINY)
   res = pilco.train_pilco(cfg, quiet=True)
   e = res.eval
-  for k in ("success_rate", "episodes", "mean_return", "median_time_to_upright_s", "action_jitter",
-            "hold_test", "interaction_s", "model_quality"):
+  for k in (
+    "success_rate",
+    "episodes",
+    "mean_return",
+    "median_time_to_upright_s",
+    "action_jitter",
+    "hold_test",
+    "interaction_s",
+    "model_quality",
+  ):
     assert k in e
   assert e["interaction_s"] == pytest.approx(0.5)
   for h in ("10_steps", "50_steps", "100_steps"):
     assert set(e["model_quality"]["open_loop"]["controller"][h]) == {
-        "x", "theta1", "theta2", "x_dot", "theta1_dot", "theta2_dot"}
+      "x",
+      "theta1",
+      "theta2",
+      "x_dot",
+      "theta1_dot",
+      "theta2_dot",
+    }
   again = ev.evaluate_run(res.run_dir, episodes=3, seconds=5.0, videos=False, out_name="eval2.json")
   # same checkpoint, same starts (seed) -> same scores as the run's own evaluation
   assert again["algo"] == "pilco"
-  e2 = ev.evaluate_run(res.run_dir, episodes=3, seconds=5.0, seed=10_000, videos=False,
-                       out_name="eval3.json")
+  e2 = ev.evaluate_run(res.run_dir, episodes=3, seconds=5.0, seed=10_000, videos=False, out_name="eval3.json")
   assert e2["mean_return"] == pytest.approx(e["mean_return"], rel=1e-5)
 
 
 def test_config_errors_name_the_field():
-  for kw, field in [(dict(env="cartpole_swingup"), "env"), (dict(cost="nope"), "cost"),
-                    (dict(trial_weight=1.0), "trial_weight"), (dict(lqr_q=(1.0,)), "lqr_q"),
-                    (dict(policy_batch=0), "policy_batch"), (dict(horizon_s=-1.0), "horizon_s"),
-                    (dict(eval_init="nope"), "init"), (dict(rail_soft_m=1.5), "rail_soft_m"),
-                    (dict(controller="mpc"), "controller"), (dict(track_scale=(1.0,)), "track_scale"),
-                    (dict(traj_max_action=2.0), "traj_max_action"), (dict(traj_restarts=0), "traj_restarts"),
-                    (dict(track_window=-2), "track_window"), (dict(verify_starts="corners"), "verify_starts")]:
+  for kw, field in [
+    (dict(env="cartpole_swingup"), "env"),
+    (dict(cost="nope"), "cost"),
+    (dict(trial_weight=1.0), "trial_weight"),
+    (dict(lqr_q=(1.0,)), "lqr_q"),
+    (dict(policy_batch=0), "policy_batch"),
+    (dict(horizon_s=-1.0), "horizon_s"),
+    (dict(eval_init="nope"), "init"),
+    (dict(rail_soft_m=1.5), "rail_soft_m"),
+    (dict(controller="mpc"), "controller"),
+    (dict(track_scale=(1.0,)), "track_scale"),
+    (dict(traj_max_action=2.0), "traj_max_action"),
+    (dict(traj_restarts=0), "traj_restarts"),
+    (dict(track_window=-2), "track_window"),
+    (dict(verify_starts="corners"), "verify_starts"),
+  ]:
     with pytest.raises(ValueError, match=field):
       pilco.PILCOConfig(**kw).validate()
 
 
 def test_cli_parses_float_tuples_and_widths():
   from train import common
-  cfg = common.parse_cli(pilco.PILCOConfig, pilco.defaults_for,
-                         ["--lqr-q", "10,10,10,0.1,0.1,0.1", "--model-hidden", "32x16",
-                          "--track-scale", "0.5,0.2,0.2,1,2,3"], prog="t", description="")
+
+  cfg = common.parse_cli(
+    pilco.PILCOConfig,
+    pilco.defaults_for,
+    ["--lqr-q", "10,10,10,0.1,0.1,0.1", "--model-hidden", "32x16", "--track-scale", "0.5,0.2,0.2,1,2,3"],
+    prog="t",
+    description="",
+  )
   assert cfg.lqr_q == (10.0, 10.0, 10.0, 0.1, 0.1, 0.1)
   assert cfg.model_hidden == (32, 16)
   assert cfg.track_scale == (0.5, 0.2, 0.2, 1.0, 2.0, 3.0)

@@ -18,10 +18,17 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 @pytest.fixture(scope="module")
 def quick_subset(tmp_path_factory):
   out = tmp_path_factory.mktemp("repro")
-  cfg = rp.ReproduceConfig(quick=True, out=str(out / "plots"), md=str(out / "REPRODUCTION.md"),
-                           runs_dir=str(out / "runs"), only="ekf_noise,decimation,dh_tables,boom")
+  cfg = rp.ReproduceConfig(
+    quick=True,
+    out=str(out / "plots"),
+    md=str(out / "REPRODUCTION.md"),
+    runs_dir=str(out / "runs"),
+    only="ekf_noise,decimation,dh_tables,boom",
+  )
+
   def boom(ctx):
     raise RuntimeError("component missing")
+
   rp.EXPERIMENTS["boom"] = ("An experiment whose component is missing", boom)
   try:
     rows = rp.reproduce(cfg)
@@ -72,8 +79,13 @@ def test_markdown_and_results_json(quick_subset):
 
 def test_same_seed_same_numbers(quick_subset, tmp_path):
   _, rows = quick_subset
-  cfg = rp.ReproduceConfig(quick=True, out=str(tmp_path), md=str(tmp_path / "R.md"),
-                           runs_dir=str(tmp_path / "runs"), only="ekf_noise,decimation")
+  cfg = rp.ReproduceConfig(
+    quick=True,
+    out=str(tmp_path),
+    md=str(tmp_path / "R.md"),
+    runs_dir=str(tmp_path / "runs"),
+    only="ekf_noise,decimation",
+  )
   again = rp.reproduce(cfg)
   first = {r["name"]: r["details"]["rows"] for r in rows if r["name"] in ("ekf_noise", "decimation")}
   for r in again:
@@ -86,9 +98,12 @@ def test_unknown_experiment_is_an_error_listing_the_names(tmp_path):
 
 def test_only_keeps_the_other_rows_of_the_same_settings(tmp_path):
   """Re-running one experiment with --only keeps the rest of the table; another seed does not."""
+
   def cfg(only, seed=0):
-    return rp.ReproduceConfig(quick=True, out=str(tmp_path), md=str(tmp_path / "R.md"),
-                              runs_dir=str(tmp_path / "runs"), only=only, seed=seed)
+    return rp.ReproduceConfig(
+      quick=True, out=str(tmp_path), md=str(tmp_path / "R.md"), runs_dir=str(tmp_path / "runs"), only=only, seed=seed
+    )
+
   first = {r["name"]: r for r in rp.reproduce(cfg("dh_tables,decimation"))}
   rows = rp.reproduce(cfg("dh_tables"))
   assert [r["name"] for r in rows] == ["decimation", "dh_tables"]  # the EXPERIMENTS order

@@ -14,8 +14,9 @@ from mjx_envs import rewards as rw
 
 def _ps(x=0.0, xd=0.0, t1=0.0, t1d=0.0, t2=0.0, t2d=0.0, y=0.0, u=0.0):
   f = lambda v: jnp.float32(v)
-  return rw.PoleState(f(x), f(xd), rw.wrap_angle(f(t1)), f(t1d), rw.wrap_angle(f(t2)),
-                      f(t2d), f(y), jnp.array([u], jnp.float32))
+  return rw.PoleState(
+    f(x), f(xd), rw.wrap_angle(f(t1)), f(t1d), rw.wrap_angle(f(t2)), f(t2d), f(y), jnp.array([u], jnp.float32)
+  )
 
 
 def _r(name, fam, s):
@@ -66,7 +67,9 @@ def test_double_balance_by_hand():
 def test_double_swingup_rewards_by_hand():
   # row 6: θ1 = 3, θ1+θ2 = 3.5 wraps to 3.5 - 2π: -9 - (3.5-2π)^2 = -16.7461205
   assert _r("swingup_2", "double", _ps(t1=3.0, t2=0.5)) == pytest.approx(-16.7461205, abs=1e-4)
-  assert _r("swingup_2", "double", _ps(t1=3.0 - 2 * math.pi, t2=0.5 + 2 * math.pi)) == pytest.approx(-16.7461205, abs=1e-4)
+  assert _r("swingup_2", "double", _ps(t1=3.0 - 2 * math.pi, t2=0.5 + 2 * math.pi)) == pytest.approx(
+    -16.7461205, abs=1e-4
+  )
   # row 5: -1 per step
   assert _r("swingup_1", "double", _ps()) == -1.0
 
@@ -89,7 +92,7 @@ def test_env_reward_terms_are_logged_and_sum_to_reward():
   # And it is Table 2 row 3 of the state reached.
   q, v = np.asarray(s.data.qpos), np.asarray(s.data.qvel)
   th = math.atan2(math.sin(q[1]), math.cos(q[1]))
-  want = -0.2 * q[0]**2 - 1.8 * th**2 - 0.002 * v[1]**2
+  want = -0.2 * q[0] ** 2 - 1.8 * th**2 - 0.002 * v[1] ** 2
   assert float(s.reward) == pytest.approx(want, abs=1e-4)
 
 
@@ -104,6 +107,7 @@ def test_full_turn_gives_same_obs_and_reward():
 
 
 # ---- end rules ----------------------------------------------------------
+
 
 def _one_step(env, qpos, qvel, action=(0.0,)):
   s = env.reset_to(jnp.asarray(qpos), jnp.asarray(qvel))
@@ -168,6 +172,7 @@ def test_time_limit_is_a_truncation():
 
 # ---- bad input ----------------------------------------------------------
 
+
 def test_nan_action_ends_and_is_flagged():
   env = mjx_envs.make("cartpole_balance")
   s = _one_step(env, [0.0, 0.1], [0.0, 0.0], action=(float("nan"),))
@@ -179,6 +184,7 @@ def test_diverged_speed_ends_as_nan_and_keeps_the_last_state():
   # finite but diverged (|qvel| above MAX_SPEED): ended and flagged like a NaN,
   # the state falls back to the last good one; a fast but physical spin does not
   from mjx_envs import cartpole as cp
+
   env = mjx_envs.make("double_cartpole_swingup")
   s = _one_step(env, [0.0, 3.0, 0.0], [0.0, 2 * cp.MAX_SPEED, 0.0])
   assert float(s.done) == 1.0 and float(s.metrics["end/nan"]) == 1.0
@@ -221,14 +227,17 @@ def test_unknown_override_lists_keys():
   assert "episode_secs" in str(e.value) and "episode_seconds" in str(e.value)
 
 
-@pytest.mark.parametrize("override, field", [
+@pytest.mark.parametrize(
+  "override, field",
+  [
     ({"reward": "swingup_3"}, "reward"),
     ({"init": "balance_9"}, "init"),
     ({"n_substeps": 0}, "n_substeps"),
     ({"physics_dt_s": -0.01}, "physics_dt_s"),
     ({"angle_limit_rad": 0.2}, "angle_limit_rad"),  # level (3) starts reach 0.3
     ({"min_tip_height_m": 1.0}, "min_tip_height_m"),  # single pole has no tip rule
-])
+  ],
+)
 def test_bad_values_name_the_field(override, field):
   with pytest.raises(ValueError, match=field):
     mjx_envs.make("cartpole_balance", **override)
@@ -236,8 +245,7 @@ def test_bad_values_name_the_field(override, field):
 
 # ---- initial states -----------------------------------------------------
 
-_FAMILY_ENV = {"single": "cartpole_balance", "double": "double_cartpole_balance",
-               "dmc": "cartpole_swingup_dmc"}
+_FAMILY_ENV = {"single": "cartpole_balance", "double": "double_cartpole_balance", "dmc": "cartpole_swingup_dmc"}
 
 
 def _all_inits():
@@ -255,8 +263,7 @@ def test_initial_states_inside_their_bounds(fam, name):
   assert np.all(x >= lo - 1e-6) and np.all(x <= hi + 1e-6)
   noisy = (h > 0) | (sd > 0)
   assert np.all(x[:, noisy].std(0) > 0), "a noisy coordinate came out constant"
-  np.testing.assert_array_equal(
-      x[:, ~noisy], np.broadcast_to(c[~noisy].astype(np.float32), x[:, ~noisy].shape))
+  np.testing.assert_array_equal(x[:, ~noisy], np.broadcast_to(c[~noisy].astype(np.float32), x[:, ~noisy].shape))
   # A start bank (time-reversed falls, a file) declares an envelope, not a uniform box:
   # its rows lie inside it and every draw is a row. Mixtures with a bank part likewise.
   parts = getattr(spec, "parts", ()) or (spec,)

@@ -12,16 +12,27 @@ import jax
 import numpy as np
 import pytest
 
-from train import cli, evaluate, policies
+from train import cli, evaluate, policies, ppo, sac
 from train import io as run_io
-from train import ppo, sac
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 # Small enough to compile and train within the test budget, big enough to learn.
-TINY = dict(env="cartpole_balance", num_timesteps=245_760, num_envs=64, batch_size=64,
-            num_minibatches=4, unroll_length=20, num_updates_per_batch=4, num_evals=3,
-            num_eval_envs=32, eval_episodes=64, video=False, init="balance_1", seed=0)
+TINY = dict(
+  env="cartpole_balance",
+  num_timesteps=245_760,
+  num_envs=64,
+  batch_size=64,
+  num_minibatches=4,
+  unroll_length=20,
+  num_updates_per_batch=4,
+  num_evals=3,
+  num_eval_envs=32,
+  eval_episodes=64,
+  video=False,
+  init="balance_1",
+  seed=0,
+)
 
 
 @pytest.fixture(scope="module")
@@ -69,6 +80,7 @@ def test_checkpoint_reloads_to_identical_actions(tiny_run):
   # the final evaluation scored (and returned) the best checkpoint
   algo, cfg2, env_name, over, params, step = evaluate.load_run(res.run_dir, res.eval["checkpoint_step"])
   import mjx_envs
+
   env = mjx_envs.make(env_name, **over)
   p_mem = policies.make_policy("ppo", cfg, env.observation_size, 1, res.params)
   p_disk = policies.make_policy(algo, cfg2, env.observation_size, 1, params)
@@ -81,6 +93,7 @@ def test_checkpoint_reloads_to_identical_actions(tiny_run):
 
 def test_resume_keeps_the_step_counter(tiny_run, tmp_path):
   import shutil
+
   cfg, res = tiny_run
   run_dir = str(tmp_path / "run")
   shutil.copytree(res.run_dir, run_dir)
@@ -106,10 +119,33 @@ def test_resume_keeps_the_step_counter(tiny_run, tmp_path):
 
 def test_sigkill_loses_at_most_one_interval_and_no_half_checkpoint(tmp_path):
   out = tmp_path / "runs"
-  cmd = [sys.executable, "-m", "train.ppo", "--env", "cartpole_balance", "--out", str(out),
-         "--num-timesteps", str(10 * 40_960), "--num-envs", "64", "--batch-size", "64",
-         "--num-minibatches", "4", "--unroll-length", "20", "--num-updates-per-batch", "2",
-         "--num-evals", "11", "--num-eval-envs", "16", "--video", "false"]
+  cmd = [
+    sys.executable,
+    "-m",
+    "train.ppo",
+    "--env",
+    "cartpole_balance",
+    "--out",
+    str(out),
+    "--num-timesteps",
+    str(10 * 40_960),
+    "--num-envs",
+    "64",
+    "--batch-size",
+    "64",
+    "--num-minibatches",
+    "4",
+    "--unroll-length",
+    "20",
+    "--num-updates-per-batch",
+    "2",
+    "--num-evals",
+    "11",
+    "--num-eval-envs",
+    "16",
+    "--video",
+    "false",
+  ]
   proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
   try:
     deadline = time.time() + 400
@@ -133,14 +169,17 @@ def test_sigkill_loses_at_most_one_interval_and_no_half_checkpoint(tmp_path):
   assert rows and ckpts[-1][0] >= rows[-1]["step"] - 40_960  # at most one interval lost
 
 
-@pytest.mark.parametrize("argv, field", [
+@pytest.mark.parametrize(
+  "argv, field",
+  [
     (["--num-envs", "0"], "num_envs"),
     (["--discounting", "1.5"], "discounting"),
     (["--env", "cartpole_swingup_v9"], "cartpole_balance"),  # lists the valid names
     (["--init", "nowhere"], "init"),
     (["--batch-size", "100", "--num-envs", "256"], "multiple of num_envs"),
     (["--num-timesteps", "ten"], "num-timesteps"),
-])
+  ],
+)
 def test_bad_cli_values_fail_fast_with_the_field(argv, field, capsys):
   t = time.perf_counter()
   with pytest.raises(SystemExit) as e:
@@ -183,12 +222,38 @@ def test_same_command_runs_on_two_devices(tmp_path):
   """Brax pmaps over every local device; two forced CPU devices stand in for two GPUs."""
   env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
   code = (
-      "import jax, json, sys; assert jax.local_device_count() == 2, jax.devices();"
-      "from train import ppo; sys.exit(ppo.main(sys.argv[1:]))")
-  cmd = [sys.executable, "-c", code, "--env", "cartpole_balance", "--out", str(tmp_path),
-         "--num-timesteps", "81920", "--num-envs", "64", "--batch-size", "64",
-         "--num-minibatches", "4", "--unroll-length", "20", "--num-updates-per-batch", "2",
-         "--num-evals", "2", "--num-eval-envs", "16", "--eval-episodes", "16", "--video", "false"]
+    "import jax, json, sys; assert jax.local_device_count() == 2, jax.devices();"
+    "from train import ppo; sys.exit(ppo.main(sys.argv[1:]))"
+  )
+  cmd = [
+    sys.executable,
+    "-c",
+    code,
+    "--env",
+    "cartpole_balance",
+    "--out",
+    str(tmp_path),
+    "--num-timesteps",
+    "81920",
+    "--num-envs",
+    "64",
+    "--batch-size",
+    "64",
+    "--num-minibatches",
+    "4",
+    "--unroll-length",
+    "20",
+    "--num-updates-per-batch",
+    "2",
+    "--num-evals",
+    "2",
+    "--num-eval-envs",
+    "16",
+    "--eval-episodes",
+    "16",
+    "--video",
+    "false",
+  ]
   p = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
   assert p.returncode == 0, p.stderr[-3000:]
   (run_dir,) = list(tmp_path.glob("cartpole_balance-ppo-*"))
@@ -199,14 +264,24 @@ def test_same_command_runs_on_two_devices(tmp_path):
 
 def test_sac_run_writes_a_complete_folder(tmp_path):
   cfg = dataclasses.replace(
-      sac.defaults_for("cartpole_balance"), out=str(tmp_path), num_timesteps=12_288,
-      num_envs=64, min_replay_size=2048, batch_size=128, grad_updates_per_step=1, num_evals=3,
-      num_eval_envs=16, eval_episodes=16, video=False, hidden=(32, 32))
+    sac.defaults_for("cartpole_balance"),
+    out=str(tmp_path),
+    num_timesteps=12_288,
+    num_envs=64,
+    min_replay_size=2048,
+    batch_size=128,
+    grad_updates_per_step=1,
+    num_evals=3,
+    num_eval_envs=16,
+    eval_episodes=16,
+    video=False,
+    hidden=(32, 32),
+  )
   res = sac.train_sac(cfg, quiet=True)
   steps = [s for s, _ in run_io.list_checkpoints(res.run_dir)]
   assert len(steps) == 2 and steps[-1] >= 12_288 - 2048
   assert not os.path.exists(os.path.join(res.run_dir, ".staging"))
-  algo, cfg2, *_ , params, step = evaluate.load_run(res.run_dir)
+  algo, cfg2, *_, params, step = evaluate.load_run(res.run_dir)
   assert algo == "sac" and cfg2 == cfg and step == steps[-1]
   assert res.eval["episodes"] == 16
   _assert_export_matches(res.run_dir, "last")
@@ -214,8 +289,9 @@ def test_sac_run_writes_a_complete_folder(tmp_path):
 
 def _assert_export_matches(run_dir, which):
   """The NumPy export gives the JAX policy's deterministic action to 1e-5."""
-  from train import export
   import mjx_envs
+  from train import export
+
   algo, cfg, env_name, over, params, _ = evaluate.load_run(run_dir, which)
   env = mjx_envs.make(env_name, **over)
   pol = policies.make_policy(algo, cfg, env.observation_size, env.action_size, params)
@@ -228,6 +304,7 @@ def _assert_export_matches(run_dir, which):
   np.testing.assert_allclose(a_np, a_jax, atol=1e-5)
   # the ONNX model written from the same arrays, run by onnxruntime
   import onnxruntime as ort
+
   onnx_path = os.path.join(run_dir, "policy.onnx")
   export.save_onnx(onnx_path, export.load(path))
   sess = ort.InferenceSession(onnx_path, providers=["CPUExecutionProvider"])
@@ -245,9 +322,11 @@ def test_best_checkpoint_skips_evaluations_with_nan_episodes(tmp_path):
   """A NaN-ended episode scores 0 and would beat any real policy on a negative reward."""
   for step in (100, 200, 300):
     run_io.save_checkpoint(str(tmp_path), step, {"w": np.full(2, float(step))})
-  rows = [{"step": 100, "eval_reward": -900.0, "eval/episode_end/nan": 0.0},
-          {"step": 200, "eval_reward": 0.0, "eval/episode_end/nan": 1.0},
-          {"step": 300, "eval_reward": -500.0, "eval/episode_end/nan": 0.0}]
+  rows = [
+    {"step": 100, "eval_reward": -900.0, "eval/episode_end/nan": 0.0},
+    {"step": 200, "eval_reward": 0.0, "eval/episode_end/nan": 1.0},
+    {"step": 300, "eval_reward": -500.0, "eval/episode_end/nan": 0.0},
+  ]
   for r in rows:
     run_io.append_jsonl(os.path.join(tmp_path, "metrics.jsonl"), r)
   assert evaluate.pick_checkpoint(str(tmp_path), "best")[0] == 300
@@ -267,7 +346,9 @@ def test_action_repeat_policy_holds_each_decision_like_brax_training():
   on the observation after every ``k`` steps and sums the rewards in between (what
   Brax's EpisodeWrapper does for ``action_repeat``)."""
   import jax.numpy as jnp
+
   import mjx_envs
+
   env = mjx_envs.make("cartpole_swingup_dmc")
   w = jnp.linspace(-1.0, 1.0, env.observation_size)
   inner = lambda obs, key: (jnp.tanh(obs @ w + 0.3)[..., None], {})
@@ -296,15 +377,18 @@ def test_sac_action_repeat_is_checked_and_exported(capsys):
     sac.main(["--action-repeat", "0"])
   assert "action_repeat" in capsys.readouterr().err
   from train import export
+
   cfg = dataclasses.replace(sac.defaults_for("cartpole_swingup_dmc"), hidden=(8,))
   assert cfg.action_repeat == 4  # the DMC default (train/defaults.py, BENCHMARKS.md)
-  import mjx_envs
   from brax.training.agents.sac import networks as sac_nets
+
+  import mjx_envs
+
   env = mjx_envs.make("cartpole_swingup_dmc")
   nets = policies.sac_networks(cfg, env.observation_size, env.action_size)
   pol_params = nets.policy_network.init(jax.random.PRNGKey(0))
-  from brax.training.acme import running_statistics
-  from brax.training.acme import specs
+  from brax.training.acme import running_statistics, specs
+
   norm = running_statistics.init_state(specs.Array((env.observation_size,), np.dtype("float32")))
   del sac_nets
   assert export.export_params("sac", cfg, (norm, pol_params))["action_repeat"] == 4

@@ -1,6 +1,5 @@
 """Trajectory optimisation and TVLQR (models.trajopt) against closed-form oracles."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -53,8 +52,7 @@ def test_tvlqr_converges_to_the_infinite_horizon_lqr():
     v = -K0[t] @ e
     cost += e @ Q @ e + v @ R @ v
     e = jnp.asarray(A) @ e + jnp.asarray(B) @ v
-  np.testing.assert_allclose(float(cost), float(jnp.array([1.0, -0.5]) @ P0[0] @ jnp.array([1.0, -0.5])),
-                             rtol=1e-3)
+  np.testing.assert_allclose(float(cost), float(jnp.array([1.0, -0.5]) @ P0[0] @ jnp.array([1.0, -0.5])), rtol=1e-3)
 
 
 def test_optimise_actions_finds_the_least_squares_optimum():
@@ -66,8 +64,9 @@ def test_optimise_actions_finds_the_least_squares_optimum():
   def stage(t, s, a):
     return jnp.sum(s**2) + r * jnp.sum(a**2)
 
-  U, losses = to.optimise_actions(lin_step, stage, lambda s: 10.0 * jnp.sum(s**2), s0,
-                                  jnp.zeros((T, 1)), iterations=3000, lr=0.02, u_max=20.0)
+  U, losses = to.optimise_actions(
+    lin_step, stage, lambda s: 10.0 * jnp.sum(s**2), s0, jnp.zeros((T, 1)), iterations=3000, lr=0.02, u_max=20.0
+  )
   # s_{t+1} = A^{t+1} s0 + sum_j A^{t-j} B u_j ; stack as s = F s0 + G u
   F = np.stack([np.linalg.matrix_power(A, t + 1) for t in range(T)])
   G = np.zeros((T, 2, T))
@@ -102,8 +101,7 @@ def test_tracking_action_is_time_free_and_angle_periodic():
   s = S[2] + jnp.array([0.01, 0.02, -0.01, 0.0, 0.05, 0.0])
   k, d = to.nearest_index(S[:T], s, w, (1, 2))
   assert int(k) == 2 and float(d) > 0
-  np.testing.assert_allclose(to.tracking_action(S, U, K, s, w, (1, 2)),
-                             U[2] - K[2] @ (s - S[2]), atol=1e-5)
+  np.testing.assert_allclose(to.tracking_action(S, U, K, s, w, (1, 2)), U[2] - K[2] @ (s - S[2]), atol=1e-5)
 
 
 def test_windowed_lookup_tracks_the_step_near_the_time_since_the_start():
@@ -125,12 +123,10 @@ def test_windowed_lookup_tracks_the_step_near_the_time_since_the_start():
   assert float(got[0]) == 2.0
   # past the nominal's last step every row is open again (time-free)
   np.testing.assert_array_equal(to.window_mask(phase, jnp.int32(T), 2), np.ones(T, bool))
-  np.testing.assert_array_equal(to.window_mask(phase, jnp.int32(T - 1), 2),
-                                np.arange(T) >= T - 3)
+  np.testing.assert_array_equal(to.window_mask(phase, jnp.int32(T - 1), 2), np.arange(T) >= T - 3)
   # stacked nominals: each row's own phase is compared with t
   ph2 = jnp.concatenate([jnp.arange(5), jnp.arange(5)]).astype(jnp.int32)
-  np.testing.assert_array_equal(to.window_mask(ph2, jnp.int32(0), 1),
-                                np.array([1, 1, 0, 0, 0] * 2, bool))
+  np.testing.assert_array_equal(to.window_mask(ph2, jnp.int32(0), 1), np.array([1, 1, 0, 0, 0] * 2, bool))
   # the blend over the window only: at T -> 0 it is the hard windowed step
   got = to.tracking_action(S, U, K, s, w, (1, 2), 1e-4, phase=phase, t=jnp.int32(8), window=2)
   np.testing.assert_allclose(got, [7.0], atol=1e-4)
@@ -155,8 +151,9 @@ def test_bias_correction_reproduces_the_real_trajectory():
   assert float(jnp.abs(to.rollout(model, s0, U) - S_real).max()) > 1e-2
   # linear model: a change dU moves the corrected rollout exactly as the model says
   dU = 0.1 * jnp.ones_like(U)
-  np.testing.assert_allclose(to.rollout(model, s0, U + dU, bias) - S_real,
-                             to.rollout(model, jnp.zeros(2), dU), atol=1e-5)
+  np.testing.assert_allclose(
+    to.rollout(model, s0, U + dU, bias) - S_real, to.rollout(model, jnp.zeros(2), dU), atol=1e-5
+  )
 
 
 def test_tracking_blend_limits():

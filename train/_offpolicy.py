@@ -25,7 +25,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Callable, NamedTuple, Optional, Tuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 from train import common
 
@@ -35,30 +36,64 @@ class OffPolicyConfig:
   """Fields shared by the replay-buffer algorithms. Every field is a CLI flag."""
 
   env: str = dataclasses.field(default="cartpole_balance", metadata={"help": "registered env name (mjx_envs.names())"})
-  num_timesteps: int = dataclasses.field(default=200_000, metadata={"help": "total env (control) steps to train for, replay prefill included"})
+  num_timesteps: int = dataclasses.field(
+    default=200_000, metadata={"help": "total env (control) steps to train for, replay prefill included"}
+  )
   seed: int = dataclasses.field(default=0, metadata={"help": "PRNG seed (same seed, same run on CPU)"})
-  num_envs: int = dataclasses.field(default=64, metadata={"help": "parallel envs feeding the replay buffer (env steps per iteration)"})
-  num_evals: int = dataclasses.field(default=11, metadata={"help": "evaluations (and checkpoints) over the run, including the one at step 0"})
-  out: str = dataclasses.field(default="runs", metadata={"help": "folder under which runs/<env>-<algo>-<timestamp>/ is created"})
-  resume: Optional[str] = dataclasses.field(default=None, metadata={"help": "run folder to continue from its last checkpoint (networks restored; optimiser and replay buffer restart)"})
-  init: Optional[str] = dataclasses.field(default=None, metadata={"help": "env initial-state name for training (None: the env's default)"})
-  reward: Optional[str] = dataclasses.field(default=None, metadata={"help": "env reward name (None: the env's default)"})
-  episode_seconds: Optional[float] = dataclasses.field(default=None, metadata={"help": "training episode length, seconds (None: the env's default)"})
+  num_envs: int = dataclasses.field(
+    default=64, metadata={"help": "parallel envs feeding the replay buffer (env steps per iteration)"}
+  )
+  num_evals: int = dataclasses.field(
+    default=11, metadata={"help": "evaluations (and checkpoints) over the run, including the one at step 0"}
+  )
+  out: str = dataclasses.field(
+    default="runs", metadata={"help": "folder under which runs/<env>-<algo>-<timestamp>/ is created"}
+  )
+  resume: str | None = dataclasses.field(
+    default=None,
+    metadata={
+      "help": "run folder to continue from its last checkpoint (networks restored; optimiser and replay buffer restart)"
+    },
+  )
+  init: str | None = dataclasses.field(
+    default=None, metadata={"help": "env initial-state name for training (None: the env's default)"}
+  )
+  reward: str | None = dataclasses.field(
+    default=None, metadata={"help": "env reward name (None: the env's default)"}
+  )
+  episode_seconds: float | None = dataclasses.field(
+    default=None, metadata={"help": "training episode length, seconds (None: the env's default)"}
+  )
   batch_size: int = dataclasses.field(default=256, metadata={"help": "transitions per gradient step"})
-  grad_updates_per_step: int = dataclasses.field(default=8, metadata={"help": "gradient steps per iteration (one iteration = num_envs env steps)"})
+  grad_updates_per_step: int = dataclasses.field(
+    default=8, metadata={"help": "gradient steps per iteration (one iteration = num_envs env steps)"}
+  )
   learning_rate: float = dataclasses.field(default=1e-3, metadata={"help": "Adam learning rate"})
   discounting: float = dataclasses.field(default=0.99, metadata={"help": "discount factor per control step (0, 1]"})
   reward_scaling: float = dataclasses.field(default=1.0, metadata={"help": "multiplier on rewards before learning"})
-  min_replay_size: int = dataclasses.field(default=8192, metadata={"help": "transitions collected with random actions before learning starts"})
-  max_replay_size: Optional[int] = dataclasses.field(default=None, metadata={"help": "replay capacity, transitions (None: min(num_timesteps, 1,000,000))"})
-  normalize_observations: bool = dataclasses.field(default=True, metadata={"help": "running mean/std observation normaliser"})
-  hidden: Tuple[int, ...] = dataclasses.field(default=(256, 256), metadata={"help": "MLP hidden sizes (every network)"})
+  min_replay_size: int = dataclasses.field(
+    default=8192, metadata={"help": "transitions collected with random actions before learning starts"}
+  )
+  max_replay_size: int | None = dataclasses.field(
+    default=None, metadata={"help": "replay capacity, transitions (None: min(num_timesteps, 1,000,000))"}
+  )
+  normalize_observations: bool = dataclasses.field(
+    default=True, metadata={"help": "running mean/std observation normaliser"}
+  )
+  hidden: tuple[int, ...] = dataclasses.field(default=(256, 256), metadata={"help": "MLP hidden sizes (every network)"})
   num_eval_envs: int = dataclasses.field(default=128, metadata={"help": "episodes per periodic evaluation"})
   eval_episodes: int = dataclasses.field(default=200, metadata={"help": "episodes of the final evaluation"})
-  eval_init: Optional[str] = dataclasses.field(default=None, metadata={"help": "initial state of the final evaluation (None: per-task)"})
-  eval_seconds: Optional[float] = dataclasses.field(default=None, metadata={"help": "episode length of the final evaluation, s (None: per-task)"})
+  eval_init: str | None = dataclasses.field(
+    default=None, metadata={"help": "initial state of the final evaluation (None: per-task)"}
+  )
+  eval_seconds: float | None = dataclasses.field(
+    default=None, metadata={"help": "episode length of the final evaluation, s (None: per-task)"}
+  )
   video: bool = dataclasses.field(default=True, metadata={"help": "render rollout.mp4 and the eval videos"})
-  final_checkpoint: str = dataclasses.field(default="best", metadata={"help": "checkpoint the final evaluation scores: 'best' (highest periodic eval reward) or 'last'"})
+  final_checkpoint: str = dataclasses.field(
+    default="best",
+    metadata={"help": "checkpoint the final evaluation scores: 'best' (highest periodic eval reward) or 'last'"},
+  )
 
   def validate_offpolicy(self) -> None:
     common.validate_common(self)
@@ -68,11 +103,14 @@ class OffPolicyConfig:
       if not (isinstance(v, int) and v >= 1):
         raise ValueError(f"{k}={v!r}: expected an integer >= 1")
     if not (isinstance(c.min_replay_size, int) and 0 <= c.min_replay_size < c.num_timesteps):
-      raise ValueError(f"min_replay_size={c.min_replay_size!r}: expected an integer in "
-                       f"[0, num_timesteps={c.num_timesteps})")
+      raise ValueError(
+        f"min_replay_size={c.min_replay_size!r}: expected an integer in [0, num_timesteps={c.num_timesteps})"
+      )
     if c.max_replay_size is not None and not c.max_replay_size >= max(c.batch_size, c.min_replay_size, c.num_envs):
-      raise ValueError(f"max_replay_size={c.max_replay_size}: expected >= batch_size, min_replay_size "
-                       f"and num_envs ({max(c.batch_size, c.min_replay_size, c.num_envs)})")
+      raise ValueError(
+        f"max_replay_size={c.max_replay_size}: expected >= batch_size, min_replay_size "
+        f"and num_envs ({max(c.batch_size, c.min_replay_size, c.num_envs)})"
+      )
     if not c.hidden or any((not isinstance(h, int)) or h < 1 for h in c.hidden):
       raise ValueError(f"hidden={c.hidden!r}: expected one or more positive layer sizes, e.g. 256,256")
     if not c.reward_scaling > 0:
@@ -106,6 +144,7 @@ class Agent(NamedTuple):
 
 def normalize_fn(cfg):
   from brax.training.acme import running_statistics  # pylint: disable=g-import-not-at-top
+
   if cfg.normalize_observations:
     return running_statistics.normalize
   return lambda obs, norm: obs
@@ -114,15 +153,17 @@ def normalize_fn(cfg):
 def mlp(hidden, out: int):
   from brax.training import networks  # pylint: disable=g-import-not-at-top
   from flax import linen  # pylint: disable=g-import-not-at-top
+
   return networks.MLP(layer_sizes=list(hidden) + [out], activation=linen.relu)
 
 
 def polyak(target, online, tau: float):
   import jax  # pylint: disable=g-import-not-at-top
+
   return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
 
 
-def iteration_plan(steps_left: int, num_evals: int, num_envs: int, prefill: int) -> Tuple[int, int]:
+def iteration_plan(steps_left: int, num_evals: int, num_envs: int, prefill: int) -> tuple[int, int]:
   """(prefill iterations, training iterations per evaluation interval).
 
   Env steps come in whole iterations of ``num_envs``; the prefill is counted
@@ -163,11 +204,18 @@ def train(algo: str, cfg, agent: Agent, quiet: bool = False):
     learner = agent.load(learner, run.restore)
 
   dummy = types.Transition(
-      observation=jnp.zeros((obs_size,)), action=jnp.zeros((act_size,)), reward=0.0,
-      discount=0.0, next_observation=jnp.zeros((obs_size,)), extras={"truncation": 0.0})
+    observation=jnp.zeros((obs_size,)),
+    action=jnp.zeros((act_size,)),
+    reward=0.0,
+    discount=0.0,
+    next_observation=jnp.zeros((obs_size,)),
+    extras={"truncation": 0.0},
+  )
   buffer = replay_buffers.UniformSamplingQueue(
-      max_replay_size=cfg.replay_capacity(), dummy_data_sample=dummy,
-      sample_batch_size=cfg.batch_size * cfg.grad_updates_per_step)
+    max_replay_size=cfg.replay_capacity(),
+    dummy_data_sample=dummy,
+    sample_batch_size=cfg.batch_size * cfg.grad_updates_per_step,
+  )
   buf = buffer.init(k_buf)
   env_state = jax.jit(tenv.reset)(jax.random.split(k_env, cfg.num_envs))
 
@@ -175,9 +223,14 @@ def train(algo: str, cfg, agent: Agent, quiet: bool = False):
     obs = env_state.obs
     a_env, a_store = agent.explore(learner, norm, obs, key, env_step, random)
     nstate = tenv.step(env_state, a_env)
-    tr = types.Transition(observation=obs, action=a_store, reward=nstate.reward,
-                          discount=1.0 - nstate.done, next_observation=nstate.obs,
-                          extras={"truncation": nstate.info["truncation"]})
+    tr = types.Transition(
+      observation=obs,
+      action=a_store,
+      reward=nstate.reward,
+      discount=1.0 - nstate.done,
+      next_observation=nstate.obs,
+      extras={"truncation": nstate.info["truncation"]},
+    )
     if cfg.normalize_observations:
       norm = running_statistics.update(norm, obs)
     return norm, nstate, buffer.insert(buf, tr)
@@ -188,6 +241,7 @@ def train(algo: str, cfg, agent: Agent, quiet: bool = False):
       key, k = jax.random.split(key)
       norm, env_state, buf = collect(norm, learner, env_state, buf, k, env_step, True)
       return (norm, learner, env_state, buf, key, env_step + cfg.num_envs), None
+
     return jax.lax.scan(body, carry, None, length=pre_iters)[0]
 
   def chunk_scan(carry):
@@ -196,8 +250,7 @@ def train(algo: str, cfg, agent: Agent, quiet: bool = False):
       key, k_act, k_upd = jax.random.split(key, 3)
       norm, env_state, buf = collect(norm, learner, env_state, buf, k_act, env_step, False)
       buf, batch = buffer.sample(buf)
-      batch = jax.tree.map(
-          lambda x: x.reshape((cfg.grad_updates_per_step, cfg.batch_size) + x.shape[1:]), batch)
+      batch = jax.tree.map(lambda x: x.reshape((cfg.grad_updates_per_step, cfg.batch_size) + x.shape[1:]), batch)
 
       def upd(lk, b):
         lrn, kk = lk
@@ -208,6 +261,7 @@ def train(algo: str, cfg, agent: Agent, quiet: bool = False):
       (learner, _), ms = jax.lax.scan(upd, (learner, k_upd), batch)
       ms = jax.tree.map(jnp.mean, ms)
       return (norm, learner, env_state, buf, key, env_step + cfg.num_envs), ms
+
     carry, ms = jax.lax.scan(body, carry, None, length=iters)
     return carry, jax.tree.map(jnp.mean, ms)
 
@@ -215,9 +269,14 @@ def train(algo: str, cfg, agent: Agent, quiet: bool = False):
   chunk_fn = jax.jit(chunk_scan, donate_argnums=(0,))
 
   eval_env = mjx_envs.wrap_for_training(env)
-  evaluator = acting.Evaluator(eval_env, lambda p: agent.policy(p, True),
-                               num_eval_envs=cfg.num_eval_envs,
-                               episode_length=env.episode_length, action_repeat=1, key=k_eval)
+  evaluator = acting.Evaluator(
+    eval_env,
+    lambda p: agent.policy(p, True),
+    num_eval_envs=cfg.num_eval_envs,
+    episode_length=env.episode_length,
+    action_repeat=1,
+    key=k_eval,
+  )
 
   def report(step, params, train_metrics):
     metrics = evaluator.run_evaluation(params, train_metrics)
@@ -244,6 +303,7 @@ def train(algo: str, cfg, agent: Agent, quiet: bool = False):
       # A NaN policy ends every eval episode at once with reward 0, which can
       # outscore a real (negative-reward) policy: stop rather than pick it.
       raise FloatingPointError(
-          f"{algo} diverged before step {run.start_step + step:,}: non-finite {', '.join(bad)} "
-          f"(run folder {run.run_dir}); lower --learning-rate or --reward-scaling")
+        f"{algo} diverged before step {run.start_step + step:,}: non-finite {', '.join(bad)} "
+        f"(run folder {run.run_dir}); lower --learning-rate or --reward-scaling"
+      )
   return run.finish(params)

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import dataclasses
 import sys
-from typing import Optional, Tuple
 
 import train  # noqa: F401  (GL backend before mujoco)
 from train import common
@@ -41,33 +40,68 @@ class A2CConfig:
   env: str = dataclasses.field(default="cartpole_balance", metadata={"help": "registered env name (mjx_envs.names())"})
   num_timesteps: int = dataclasses.field(default=2_000_000, metadata={"help": "total env (control) steps to train for"})
   seed: int = dataclasses.field(default=0, metadata={"help": "PRNG seed (same seed, same run on CPU)"})
-  num_envs: int = dataclasses.field(default=128, metadata={"help": "parallel envs: A3C's workers, stepped synchronously in one vmapped batch"})
-  num_evals: int = dataclasses.field(default=17, metadata={"help": "evaluations (and checkpoints) over the run, including the one at step 0"})
-  out: str = dataclasses.field(default="runs", metadata={"help": "folder under which runs/<env>-a2c-<timestamp>/ is created"})
-  resume: Optional[str] = dataclasses.field(default=None, metadata={"help": "run folder to continue from its last checkpoint (its config.json is used)"})
-  init: Optional[str] = dataclasses.field(default=None, metadata={"help": "env initial-state name for training (None: the env's default)"})
-  reward: Optional[str] = dataclasses.field(default=None, metadata={"help": "env reward name (None: the env's default)"})
-  episode_seconds: Optional[float] = dataclasses.field(default=None, metadata={"help": "training episode length, seconds (None: the env's default)"})
-  unroll_length: int = dataclasses.field(default=8, metadata={"help": "control steps per env per update (the n of n-step returns)"})
-  discounting: float = dataclasses.field(default=0.97, metadata={"help": "discount factor gamma per control step (0, 1]"})
+  num_envs: int = dataclasses.field(
+    default=128, metadata={"help": "parallel envs: A3C's workers, stepped synchronously in one vmapped batch"}
+  )
+  num_evals: int = dataclasses.field(
+    default=17, metadata={"help": "evaluations (and checkpoints) over the run, including the one at step 0"}
+  )
+  out: str = dataclasses.field(
+    default="runs", metadata={"help": "folder under which runs/<env>-a2c-<timestamp>/ is created"}
+  )
+  resume: str | None = dataclasses.field(
+    default=None, metadata={"help": "run folder to continue from its last checkpoint (its config.json is used)"}
+  )
+  init: str | None = dataclasses.field(
+    default=None, metadata={"help": "env initial-state name for training (None: the env's default)"}
+  )
+  reward: str | None = dataclasses.field(
+    default=None, metadata={"help": "env reward name (None: the env's default)"}
+  )
+  episode_seconds: float | None = dataclasses.field(
+    default=None, metadata={"help": "training episode length, seconds (None: the env's default)"}
+  )
+  unroll_length: int = dataclasses.field(
+    default=8, metadata={"help": "control steps per env per update (the n of n-step returns)"}
+  )
+  discounting: float = dataclasses.field(
+    default=0.97, metadata={"help": "discount factor gamma per control step (0, 1]"}
+  )
   gae_lambda: float = dataclasses.field(default=0.95, metadata={"help": "GAE lambda [0, 1] (1: n-step returns)"})
   learning_rate: float = dataclasses.field(default=1e-3, metadata={"help": "Adam learning rate"})
   entropy_cost: float = dataclasses.field(default=1e-3, metadata={"help": "entropy bonus coefficient"})
   vf_loss_coefficient: float = dataclasses.field(default=0.5, metadata={"help": "weight of the value loss"})
-  normalize_advantage: bool = dataclasses.field(default=False, metadata={"help": "standardise advantages per batch (not in textbook A2C)"})
+  normalize_advantage: bool = dataclasses.field(
+    default=False, metadata={"help": "standardise advantages per batch (not in textbook A2C)"}
+  )
   reward_scaling: float = dataclasses.field(default=0.1, metadata={"help": "multiplier on rewards before learning"})
-  max_grad_norm: Optional[float] = dataclasses.field(default=0.5, metadata={"help": "global gradient-norm clip (None: off)"})
-  normalize_observations: bool = dataclasses.field(default=True, metadata={"help": "running mean/std observation normaliser"})
-  policy_hidden: Tuple[int, ...] = dataclasses.field(default=(64, 64), metadata={"help": "policy MLP hidden sizes, e.g. 64,64"})
-  value_hidden: Tuple[int, ...] = dataclasses.field(default=(64, 64), metadata={"help": "value MLP hidden sizes"})
+  max_grad_norm: float | None = dataclasses.field(
+    default=0.5, metadata={"help": "global gradient-norm clip (None: off)"}
+  )
+  normalize_observations: bool = dataclasses.field(
+    default=True, metadata={"help": "running mean/std observation normaliser"}
+  )
+  policy_hidden: tuple[int, ...] = dataclasses.field(
+    default=(64, 64), metadata={"help": "policy MLP hidden sizes, e.g. 64,64"}
+  )
+  value_hidden: tuple[int, ...] = dataclasses.field(default=(64, 64), metadata={"help": "value MLP hidden sizes"})
   num_eval_envs: int = dataclasses.field(default=128, metadata={"help": "episodes per periodic evaluation"})
-  eval_episodes: int = dataclasses.field(default=200, metadata={"help": "episodes of the final evaluation (train.evaluate protocol)"})
-  eval_init: Optional[str] = dataclasses.field(default=None, metadata={"help": "initial state of the final evaluation (None: per-task, see train.common)"})
-  eval_seconds: Optional[float] = dataclasses.field(default=None, metadata={"help": "episode length of the final evaluation, s (None: per-task)"})
+  eval_episodes: int = dataclasses.field(
+    default=200, metadata={"help": "episodes of the final evaluation (train.evaluate protocol)"}
+  )
+  eval_init: str | None = dataclasses.field(
+    default=None, metadata={"help": "initial state of the final evaluation (None: per-task, see train.common)"}
+  )
+  eval_seconds: float | None = dataclasses.field(
+    default=None, metadata={"help": "episode length of the final evaluation, s (None: per-task)"}
+  )
   video: bool = dataclasses.field(default=True, metadata={"help": "render rollout.mp4 and the eval videos"})
-  final_checkpoint: str = dataclasses.field(default="best", metadata={"help": "checkpoint the final evaluation scores: 'best' (highest periodic eval reward) or 'last'"})
+  final_checkpoint: str = dataclasses.field(
+    default="best",
+    metadata={"help": "checkpoint the final evaluation scores: 'best' (highest periodic eval reward) or 'last'"},
+  )
 
-  def validate(self) -> "A2CConfig":
+  def validate(self) -> A2CConfig:
     common.validate_common(self)
     c = self
     if not (isinstance(c.unroll_length, int) and c.unroll_length >= 1):
@@ -94,17 +128,22 @@ def defaults_for(env: str) -> A2CConfig:
 
 def networks(cfg, obs_size: int, act_size: int):
   from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
+
   from train import policies  # pylint: disable=g-import-not-at-top
+
   return ppo_nets.make_ppo_networks(
-      obs_size, act_size,
-      preprocess_observations_fn=policies._preprocess(cfg.normalize_observations),  # pylint: disable=protected-access
-      policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
-      value_hidden_layer_sizes=tuple(cfg.value_hidden))
+    obs_size,
+    act_size,
+    preprocess_observations_fn=policies._preprocess(cfg.normalize_observations),  # pylint: disable=protected-access
+    policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
+    value_hidden_layer_sizes=tuple(cfg.value_hidden),
+  )
 
 
 def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool = True):
   """``policy(obs, key) -> (action, extras)``: the tanh-Gaussian's mode when deterministic."""
   from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
+
   nets = networks(cfg, obs_size, act_size)
   return ppo_nets.make_inference_fn(nets)(tuple(params[:2]), deterministic=deterministic)
 
@@ -112,51 +151,57 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
 def train_a2c(cfg: A2CConfig, quiet: bool = False):
   """Run A2C per ``cfg``; returns a TrainResult (run_dir, eval, params)."""
   from brax.training.agents.ppo import train as ppo  # pylint: disable=g-import-not-at-top
+
   run = common.Run.start("a2c", cfg, quiet=quiet)
   env = run.env
 
   def network_factory(observation_size, action_size, preprocess_observations_fn):
     from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
+
     return ppo_nets.make_ppo_networks(
-        observation_size, action_size, preprocess_observations_fn=preprocess_observations_fn,
-        policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
-        value_hidden_layer_sizes=tuple(cfg.value_hidden))
+      observation_size,
+      action_size,
+      preprocess_observations_fn=preprocess_observations_fn,
+      policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
+      value_hidden_layer_sizes=tuple(cfg.value_hidden),
+    )
 
   steps_left, num_evals = run.remaining()
   _, params, _ = ppo.train(
-      environment=env,
-      num_timesteps=steps_left,
-      num_evals=num_evals,
-      episode_length=env.episode_length,
-      num_envs=cfg.num_envs,
-      unroll_length=cfg.unroll_length,
-      # one minibatch of every env's unroll, one pass: a single on-policy step
-      batch_size=cfg.num_envs,
-      num_minibatches=1,
-      num_updates_per_batch=1,
-      discounting=cfg.discounting,
-      gae_lambda=cfg.gae_lambda,
-      learning_rate=cfg.learning_rate,
-      entropy_cost=cfg.entropy_cost,
-      vf_loss_coefficient=cfg.vf_loss_coefficient,
-      normalize_advantage=cfg.normalize_advantage,
-      clipping_epsilon=1e9,  # never binds (ratio = 1 at the one step); A2C has no clip
-      reward_scaling=cfg.reward_scaling,
-      max_grad_norm=cfg.max_grad_norm,
-      normalize_observations=cfg.normalize_observations,
-      network_factory=network_factory,
-      num_eval_envs=cfg.num_eval_envs,
-      seed=run.train_seed(),
-      restore_params=run.restore,
-      progress_fn=run.progress,
-      policy_params_fn=run.checkpoint,
+    environment=env,
+    num_timesteps=steps_left,
+    num_evals=num_evals,
+    episode_length=env.episode_length,
+    num_envs=cfg.num_envs,
+    unroll_length=cfg.unroll_length,
+    # one minibatch of every env's unroll, one pass: a single on-policy step
+    batch_size=cfg.num_envs,
+    num_minibatches=1,
+    num_updates_per_batch=1,
+    discounting=cfg.discounting,
+    gae_lambda=cfg.gae_lambda,
+    learning_rate=cfg.learning_rate,
+    entropy_cost=cfg.entropy_cost,
+    vf_loss_coefficient=cfg.vf_loss_coefficient,
+    normalize_advantage=cfg.normalize_advantage,
+    clipping_epsilon=1e9,  # never binds (ratio = 1 at the one step); A2C has no clip
+    reward_scaling=cfg.reward_scaling,
+    max_grad_norm=cfg.max_grad_norm,
+    normalize_observations=cfg.normalize_observations,
+    network_factory=network_factory,
+    num_eval_envs=cfg.num_eval_envs,
+    seed=run.train_seed(),
+    restore_params=run.restore,
+    progress_fn=run.progress,
+    policy_params_fn=run.checkpoint,
   )
   return run.finish(params)
 
 
 def main(argv=None) -> int:
-  cfg = common.parse_cli(A2CConfig, defaults_for, argv, prog="python -m train.a2c",
-                         description=__doc__.split("\n\n")[0])
+  cfg = common.parse_cli(
+    A2CConfig, defaults_for, argv, prog="python -m train.a2c", description=__doc__.split("\n\n")[0]
+  )
   train_a2c(cfg)
   return 0
 

@@ -54,7 +54,7 @@ import os
 import sys
 import time
 import types
-from typing import Any, Dict, Optional, Tuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -73,54 +73,139 @@ GAIN_SCALE = (1.0, 3.0, 3.0, 0.3, 0.3, 0.3)
 class CEMSwingupConfig:
   """Open-loop + time-varying feedback swing-up by CEM, PPO catcher. Every field is a CLI flag."""
 
-  env: str = dataclasses.field(default="double_cartpole_swingup", metadata={"help": "registered env name (only the double cart-pole swing-up)"})
-  seed: int = dataclasses.field(default=0, metadata={"help": "seed of the searches' NumPy generator (same seed, same run on CPU)"})
-  out: str = dataclasses.field(default="runs", metadata={"help": "folder under which runs/<env>-cem_swingup-<timestamp>/ is created"})
-  resume: Optional[str] = dataclasses.field(default=None, metadata={"help": "not supported (must be None); kept for the shared run shell"})
-  catcher_run: Optional[str] = dataclasses.field(default=None, metadata={"help": "PPO double_cartpole_balance run folder: the catcher inside the hand-over region (required)"})
-  catcher_policy_hidden: Optional[Tuple[int, ...]] = dataclasses.field(default=None, metadata={"help": "filled from catcher_run at the start (kept so the run folder is self-contained)"})
-  catcher_value_hidden: Optional[Tuple[int, ...]] = dataclasses.field(default=None, metadata={"help": "filled from catcher_run at the start"})
-  catcher_normalize: Optional[bool] = dataclasses.field(default=None, metadata={"help": "filled from catcher_run at the start"})
-  handover_theta_rad: float = dataclasses.field(default=0.7, metadata={"help": "hand-over region: |θ1| below this, rad"})
-  handover_theta2_rad: float = dataclasses.field(default=1.0, metadata={"help": "hand-over region: |θ2| (relative) below this, rad"})
-  handover_omega_rad_s: float = dataclasses.field(default=3.0, metadata={"help": "hand-over region: |θ̇1| below this, rad/s"})
-  handover_omega2_rad_s: float = dataclasses.field(default=6.0, metadata={"help": "hand-over region: |θ̇2| below this, rad/s"})
-  handover_min_tip_m: float = dataclasses.field(default=1.08, metadata={"help": "hand-over region: tip at least this high, m (0.9 of the 1.2 m maximum)"})
-  train_rail_limit_m: float = dataclasses.field(default=0.95, metadata={"help": "search episodes end at |x| > this, m (evaluation keeps the task's ±1 m joint limit)"})
+  env: str = dataclasses.field(
+    default="double_cartpole_swingup", metadata={"help": "registered env name (only the double cart-pole swing-up)"}
+  )
+  seed: int = dataclasses.field(
+    default=0, metadata={"help": "seed of the searches' NumPy generator (same seed, same run on CPU)"}
+  )
+  out: str = dataclasses.field(
+    default="runs", metadata={"help": "folder under which runs/<env>-cem_swingup-<timestamp>/ is created"}
+  )
+  resume: str | None = dataclasses.field(
+    default=None, metadata={"help": "not supported (must be None); kept for the shared run shell"}
+  )
+  catcher_run: str | None = dataclasses.field(
+    default=None,
+    metadata={"help": "PPO double_cartpole_balance run folder: the catcher inside the hand-over region (required)"},
+  )
+  catcher_policy_hidden: tuple[int, ...] | None = dataclasses.field(
+    default=None, metadata={"help": "filled from catcher_run at the start (kept so the run folder is self-contained)"}
+  )
+  catcher_value_hidden: tuple[int, ...] | None = dataclasses.field(
+    default=None, metadata={"help": "filled from catcher_run at the start"}
+  )
+  catcher_normalize: bool | None = dataclasses.field(
+    default=None, metadata={"help": "filled from catcher_run at the start"}
+  )
+  handover_theta_rad: float = dataclasses.field(
+    default=0.7, metadata={"help": "hand-over region: |θ1| below this, rad"}
+  )
+  handover_theta2_rad: float = dataclasses.field(
+    default=1.0, metadata={"help": "hand-over region: |θ2| (relative) below this, rad"}
+  )
+  handover_omega_rad_s: float = dataclasses.field(
+    default=3.0, metadata={"help": "hand-over region: |θ̇1| below this, rad/s"}
+  )
+  handover_omega2_rad_s: float = dataclasses.field(
+    default=6.0, metadata={"help": "hand-over region: |θ̇2| below this, rad/s"}
+  )
+  handover_min_tip_m: float = dataclasses.field(
+    default=1.08, metadata={"help": "hand-over region: tip at least this high, m (0.9 of the 1.2 m maximum)"}
+  )
+  train_rail_limit_m: float = dataclasses.field(
+    default=0.95,
+    metadata={"help": "search episodes end at |x| > this, m (evaluation keeps the task's ±1 m joint limit)"},
+  )
   # --- 1. the open-loop nominal
-  ff_seconds: float = dataclasses.field(default=4.0, metadata={"help": "length of the open-loop swing-up (and of the feedback), s"})
-  ff_knots: int = dataclasses.field(default=40, metadata={"help": "knots of the open-loop force sequence (linear interpolation)"})
+  ff_seconds: float = dataclasses.field(
+    default=4.0, metadata={"help": "length of the open-loop swing-up (and of the feedback), s"}
+  )
+  ff_knots: int = dataclasses.field(
+    default=40, metadata={"help": "knots of the open-loop force sequence (linear interpolation)"}
+  )
   ff_population: int = dataclasses.field(default=1024, metadata={"help": "CEM candidates per iteration (nominal)"})
   ff_elite: int = dataclasses.field(default=64, metadata={"help": "CEM elite size (nominal)"})
   ff_iterations: int = dataclasses.field(default=150, metadata={"help": "CEM iterations (nominal)"})
-  ff_std: float = dataclasses.field(default=0.6, metadata={"help": "initial CEM std of the knots (action units, ±1 = ±500 N)"})
-  ff_episode_seconds: float = dataclasses.field(default=10.0, metadata={"help": "episode length that scores a nominal candidate, s"})
-  ff_min_upright_s: float = dataclasses.field(default=7.5, metadata={"help": "a nominal search whose best candidate is upright less than this in its episode after ff_iterations is run again, s (the earlier the catch, the less time start errors have to grow)"})
-  ff_restarts: int = dataclasses.field(default=6, metadata={"help": "nominal searches at most (each from scratch, on the same generator); the best nominal of all is kept"})
+  ff_std: float = dataclasses.field(
+    default=0.6, metadata={"help": "initial CEM std of the knots (action units, ±1 = ±500 N)"}
+  )
+  ff_episode_seconds: float = dataclasses.field(
+    default=10.0, metadata={"help": "episode length that scores a nominal candidate, s"}
+  )
+  ff_min_upright_s: float = dataclasses.field(
+    default=7.5,
+    metadata={
+      "help": "a nominal search whose best candidate is upright less than this in its episode after ff_iterations is run again, s (the earlier the catch, the less time start errors have to grow)"
+    },
+  )
+  ff_restarts: int = dataclasses.field(
+    default=6,
+    metadata={
+      "help": "nominal searches at most (each from scratch, on the same generator); the best nominal of all is kept"
+    },
+  )
   # --- 2. the feedback gains
-  gain_knots: int = dataclasses.field(default=10, metadata={"help": "knots of the time-varying gains K(t) (linear interpolation)"})
+  gain_knots: int = dataclasses.field(
+    default=10, metadata={"help": "knots of the time-varying gains K(t) (linear interpolation)"}
+  )
   feedback_population: int = dataclasses.field(default=512, metadata={"help": "CEM candidates per iteration (gains)"})
   feedback_elite: int = dataclasses.field(default=48, metadata={"help": "CEM elite size (gains)"})
-  feedback_starts: int = dataclasses.field(default=16, metadata={"help": "hanging starts scoring every candidate, drawn anew each iteration"})
-  noise_schedule: Tuple[float, ...] = dataclasses.field(default=(0.003, 0.01, 0.03, 0.1), metadata={"help": "start-noise curriculum: θ1, θ2 each U(-n, n) rad, one stage per value"})
-  feedback_iterations: Tuple[int, ...] = dataclasses.field(default=(40, 40, 30, 60), metadata={"help": "CEM iterations per noise stage"})
-  feedback_std: Tuple[float, ...] = dataclasses.field(default=(1.0, 0.5, 0.4, 0.4), metadata={"help": "CEM std at each stage's start (gain search units)"})
-  advance_after: int = dataclasses.field(default=5, metadata={"help": "a stage before the last ends early once the mean candidate holds every start this many iterations running"})
-  feedback_episode_seconds: float = dataclasses.field(default=8.0, metadata={"help": "episode length that scores a gain candidate, s (held = upright its last 2 s)"})
+  feedback_starts: int = dataclasses.field(
+    default=16, metadata={"help": "hanging starts scoring every candidate, drawn anew each iteration"}
+  )
+  noise_schedule: tuple[float, ...] = dataclasses.field(
+    default=(0.003, 0.01, 0.03, 0.1),
+    metadata={"help": "start-noise curriculum: θ1, θ2 each U(-n, n) rad, one stage per value"},
+  )
+  feedback_iterations: tuple[int, ...] = dataclasses.field(
+    default=(40, 40, 30, 60), metadata={"help": "CEM iterations per noise stage"}
+  )
+  feedback_std: tuple[float, ...] = dataclasses.field(
+    default=(1.0, 0.5, 0.4, 0.4), metadata={"help": "CEM std at each stage's start (gain search units)"}
+  )
+  advance_after: int = dataclasses.field(
+    default=5,
+    metadata={
+      "help": "a stage before the last ends early once the mean candidate holds every start this many iterations running"
+    },
+  )
+  feedback_episode_seconds: float = dataclasses.field(
+    default=8.0, metadata={"help": "episode length that scores a gain candidate, s (held = upright its last 2 s)"}
+  )
   std_floor: float = dataclasses.field(default=0.05, metadata={"help": "lower bound of every CEM std"})
-  smoothing: float = dataclasses.field(default=0.7, metadata={"help": "CEM update of the gains: new mean/std = s * elite's + (1 - s) * old"})
+  smoothing: float = dataclasses.field(
+    default=0.7, metadata={"help": "CEM update of the gains: new mean/std = s * elite's + (1 - s) * old"}
+  )
   ff_smoothing: float = dataclasses.field(default=0.8, metadata={"help": "CEM update of the nominal, as smoothing"})
   # --- final evaluation (train.evaluate's protocol + the hold test)
-  eval_episodes: int = dataclasses.field(default=100, metadata={"help": "hanging starts of the final evaluation and of the hold test"})
-  eval_init: Optional[str] = dataclasses.field(default=None, metadata={"help": "starts of the final evaluation (None: swingup_noise)"})
-  eval_seconds: Optional[float] = dataclasses.field(default=None, metadata={"help": "episode length of the train.evaluate-style evaluation, s (None: 25 as train.common)"})
-  hold_seconds: float = dataclasses.field(default=20.0, metadata={"help": "hold test: upright for at least the last this-many s of (this + 10) s, never at the rail"})
+  eval_episodes: int = dataclasses.field(
+    default=100, metadata={"help": "hanging starts of the final evaluation and of the hold test"}
+  )
+  eval_init: str | None = dataclasses.field(
+    default=None, metadata={"help": "starts of the final evaluation (None: swingup_noise)"}
+  )
+  eval_seconds: float | None = dataclasses.field(
+    default=None,
+    metadata={"help": "episode length of the train.evaluate-style evaluation, s (None: 25 as train.common)"},
+  )
+  hold_seconds: float = dataclasses.field(
+    default=20.0,
+    metadata={"help": "hold test: upright for at least the last this-many s of (this + 10) s, never at the rail"},
+  )
   video: bool = dataclasses.field(default=True, metadata={"help": "render the evaluation videos"})
-  init: Optional[str] = dataclasses.field(default="swingup_noise", metadata={"help": "env initial state saved with the run (train.evaluate's default starts)"})
-  reward: Optional[str] = dataclasses.field(default=None, metadata={"help": "env reward saved with the run (None: the env's)"})
-  episode_seconds: Optional[float] = dataclasses.field(default=None, metadata={"help": "unused (search episodes: ff/feedback_episode_seconds); kept for the shared run shell"})
+  init: str | None = dataclasses.field(
+    default="swingup_noise", metadata={"help": "env initial state saved with the run (train.evaluate's default starts)"}
+  )
+  reward: str | None = dataclasses.field(
+    default=None, metadata={"help": "env reward saved with the run (None: the env's)"}
+  )
+  episode_seconds: float | None = dataclasses.field(
+    default=None,
+    metadata={"help": "unused (search episodes: ff/feedback_episode_seconds); kept for the shared run shell"},
+  )
 
-  def validate(self) -> "CEMSwingupConfig":
+  def validate(self) -> CEMSwingupConfig:
     c = self
     if c.env != "double_cartpole_swingup":
       if c.env not in mjx_envs.names():
@@ -130,9 +215,19 @@ class CEMSwingupConfig:
       raise ValueError(f"resume={c.resume!r}: train.cem_swingup does not resume; expected None")
     if not c.catcher_run:
       raise ValueError("catcher_run: required (a PPO double_cartpole_balance run folder)")
-    for k in ("ff_knots", "ff_population", "ff_elite", "ff_iterations", "ff_restarts", "gain_knots",
-              "feedback_population", "feedback_elite", "feedback_starts", "advance_after",
-              "eval_episodes"):
+    for k in (
+      "ff_knots",
+      "ff_population",
+      "ff_elite",
+      "ff_iterations",
+      "ff_restarts",
+      "gain_knots",
+      "feedback_population",
+      "feedback_elite",
+      "feedback_starts",
+      "advance_after",
+      "eval_episodes",
+    ):
       v = getattr(c, k)
       if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
         raise ValueError(f"{k}={v!r}: expected an integer >= 1")
@@ -142,9 +237,21 @@ class CEMSwingupConfig:
     for k, pop in (("ff_elite", "ff_population"), ("feedback_elite", "feedback_population")):
       if getattr(c, k) > getattr(c, pop):
         raise ValueError(f"{k}={getattr(c, k)}: expected <= {pop}={getattr(c, pop)}")
-    for k in ("ff_seconds", "ff_std", "ff_episode_seconds", "ff_min_upright_s", "feedback_episode_seconds", "std_floor",
-              "hold_seconds", "train_rail_limit_m", "handover_theta_rad", "handover_theta2_rad",
-              "handover_omega_rad_s", "handover_omega2_rad_s", "handover_min_tip_m"):
+    for k in (
+      "ff_seconds",
+      "ff_std",
+      "ff_episode_seconds",
+      "ff_min_upright_s",
+      "feedback_episode_seconds",
+      "std_floor",
+      "hold_seconds",
+      "train_rail_limit_m",
+      "handover_theta_rad",
+      "handover_theta2_rad",
+      "handover_omega_rad_s",
+      "handover_omega2_rad_s",
+      "handover_min_tip_m",
+    ):
       v = getattr(c, k)
       if not (isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0):
         raise ValueError(f"{k}={v!r}: expected a number > 0")
@@ -204,8 +311,9 @@ def thrower_action(U: jax.Array, K: jax.Array, S: jax.Array, obs: jax.Array, t) 
   return jnp.where(t < n, u, 0.0)
 
 
-def cem_update(mean: np.ndarray, std: np.ndarray, pop: np.ndarray, scores: np.ndarray, n_elite: int,
-               smoothing: float, floor: float) -> Tuple[np.ndarray, np.ndarray]:
+def cem_update(
+  mean: np.ndarray, std: np.ndarray, pop: np.ndarray, scores: np.ndarray, n_elite: int, smoothing: float, floor: float
+) -> tuple[np.ndarray, np.ndarray]:
   """One CEM step: the ``n_elite`` best candidates' mean and std, blended with the old ones."""
   elite = pop[np.argsort(-scores, kind="stable")[:n_elite]]
   new_mean = smoothing * elite.mean(0) + (1.0 - smoothing) * mean
@@ -214,13 +322,16 @@ def cem_update(mean: np.ndarray, std: np.ndarray, pop: np.ndarray, scores: np.nd
 
 
 def _catcher_cfg(cfg):
-  return types.SimpleNamespace(policy_hidden=tuple(cfg.catcher_policy_hidden),
-                               value_hidden=tuple(cfg.catcher_value_hidden),
-                               normalize_observations=bool(cfg.catcher_normalize))
+  return types.SimpleNamespace(
+    policy_hidden=tuple(cfg.catcher_policy_hidden),
+    value_hidden=tuple(cfg.catcher_value_hidden),
+    normalize_observations=bool(cfg.catcher_normalize),
+  )
 
 
 def _handover(cfg):
   from train import throw_catch  # pylint: disable=g-import-not-at-top
+
   lims = throw_catch.handover_limits(cfg)
   return lambda obs: throw_catch.in_catch_region(obs, *lims, cfg.handover_min_tip_m)
 
@@ -240,6 +351,7 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
   """
   del deterministic  # the controller is deterministic; the catcher plays its mode
   from train import throw_catch  # pylint: disable=g-import-not-at-top
+
   U, K, S = (jnp.asarray(p, jnp.float32) for p in params[:3])
   catcher = throw_catch._ppo_policy(_catcher_cfg(cfg), obs_size, act_size, params[3], params[4], True)  # pylint: disable=protected-access
   n = U.shape[0]
@@ -258,6 +370,7 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
 def restore_params(raw):
   """The 5-tuple from a checkpoint, the catcher's normaliser as a running-statistics state."""
   from train import policies  # pylint: disable=g-import-not-at-top
+
   raw = list(raw) if isinstance(raw, (list, tuple)) else [raw[k] for k in sorted(raw, key=int)]
   raw[3] = policies.as_normalizer(raw[3])
   return tuple(raw)
@@ -337,7 +450,7 @@ def hanging(q_noise: np.ndarray) -> np.ndarray:
   return q
 
 
-def search(cfg: CEMSwingupConfig, catcher, log=lambda row: None) -> Dict[str, Any]:
+def search(cfg: CEMSwingupConfig, catcher, log=lambda row: None) -> dict[str, Any]:
   """Both searches; returns U, K, S and the bookkeeping (env steps, walls)."""
   rng = np.random.default_rng(cfg.seed)
   sr = Search(cfg, catcher)
@@ -360,8 +473,17 @@ def search(cfg: CEMSwingupConfig, catcher, log=lambda row: None) -> Dict[str, An
       i = int(np.argmax(sc))
       if sc[i] > r_score:
         r_best, r_score, r_up = pop[i].copy(), float(sc[i]), float(up[i] * dt)
-      log({"stage": "nominal", "restart": restart, "iteration": it, "env_steps": steps,
-           "wall_s": time.perf_counter() - t0, "score": r_score, "best_upright_s": r_up})
+      log(
+        {
+          "stage": "nominal",
+          "restart": restart,
+          "iteration": it,
+          "env_steps": steps,
+          "wall_s": time.perf_counter() - t0,
+          "score": r_score,
+          "best_upright_s": r_up,
+        }
+      )
     if r_score > best_score:
       best, best_score, best_up = r_best, r_score, r_up
     if best_up >= cfg.ff_min_upright_s:
@@ -383,29 +505,45 @@ def search(cfg: CEMSwingupConfig, catcher, log=lambda row: None) -> Dict[str, An
       q0s = hanging(rng.uniform(-noise, noise, (cfg.feedback_starts, 2)))
       pop = theta + std * rng.standard_normal((cfg.feedback_population, D))
       pop[0] = theta  # the current mean, scored on the same starts
-      sc, held = (np.asarray(v) for v in sr.feedback_scores(U, S, jnp.asarray(pop, jnp.float32),
-                                                            jnp.asarray(q0s)))
+      sc, held = (np.asarray(v) for v in sr.feedback_scores(U, S, jnp.asarray(pop, jnp.float32), jnp.asarray(q0s)))
       steps += cfg.feedback_population * cfg.feedback_starts * T_fb
       last_held = float(held[0].mean())
-      theta, std = cem_update(theta, std, pop, sc.mean(1), cfg.feedback_elite, cfg.smoothing,
-                              cfg.std_floor)
-      log({"stage": f"feedback_{si}", "noise_rad": noise, "iteration": it, "env_steps": steps,
-           "wall_s": time.perf_counter() - t0, "score": float(sc[0].mean()),
-           "mean_candidate_held": last_held, "best_held": float(held.mean(1).max())})
+      theta, std = cem_update(theta, std, pop, sc.mean(1), cfg.feedback_elite, cfg.smoothing, cfg.std_floor)
+      log(
+        {
+          "stage": f"feedback_{si}",
+          "noise_rad": noise,
+          "iteration": it,
+          "env_steps": steps,
+          "wall_s": time.perf_counter() - t0,
+          "score": float(sc[0].mean()),
+          "mean_candidate_held": last_held,
+          "best_held": float(held.mean(1).max()),
+        }
+      )
       streak = streak + 1 if last_held == 1.0 else 0
       if si < len(cfg.noise_schedule) - 1 and streak >= cfg.advance_after:
         break
     stages.append({"noise_rad": noise, "iterations": it + 1, "mean_candidate_held": last_held})
   K = interp_knots(jnp.asarray(theta, jnp.float32).reshape(cfg.gain_knots, 6), n) * jnp.asarray(GAIN_SCALE)
-  return {"U": np.asarray(U), "K": np.asarray(K), "S": np.asarray(S), "env_steps": steps,
-          "nominal_wall_s": ff_wall, "search_wall_s": time.perf_counter() - t0,
-          "nominal_score": best_score, "nominal_upright_s": best_up, "nominal_searches": n_restarts,
-          "stages": stages}
+  return {
+    "U": np.asarray(U),
+    "K": np.asarray(K),
+    "S": np.asarray(S),
+    "env_steps": steps,
+    "nominal_wall_s": ff_wall,
+    "search_wall_s": time.perf_counter() - t0,
+    "nominal_score": best_score,
+    "nominal_upright_s": best_up,
+    "nominal_searches": n_restarts,
+    "stages": stages,
+  }
 
 
 # ---- the impure shell -----------------------------------------------------------
 def _with_catcher_fields(cfg: CEMSwingupConfig) -> CEMSwingupConfig:
   from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+
   if not cfg.catcher_run:
     raise ValueError("catcher_run: required (a PPO double_cartpole_balance run folder)")
   try:
@@ -413,35 +551,50 @@ def _with_catcher_fields(cfg: CEMSwingupConfig) -> CEMSwingupConfig:
   except (FileNotFoundError, ValueError) as e:
     raise ValueError(f"catcher_run={cfg.catcher_run!r}: {e}") from None
   if algo != "ppo" or c_env != "double_cartpole_balance":
-    raise ValueError(f"catcher_run={cfg.catcher_run!r}: a {algo} run of {c_env}; expected a PPO "
-                     "double_cartpole_balance run")
-  return dataclasses.replace(cfg, catcher_policy_hidden=tuple(c_cfg.policy_hidden),
-                             catcher_value_hidden=tuple(c_cfg.value_hidden),
-                             catcher_normalize=bool(c_cfg.normalize_observations))
+    raise ValueError(
+      f"catcher_run={cfg.catcher_run!r}: a {algo} run of {c_env}; expected a PPO double_cartpole_balance run"
+    )
+  return dataclasses.replace(
+    cfg,
+    catcher_policy_hidden=tuple(c_cfg.policy_hidden),
+    catcher_value_hidden=tuple(c_cfg.value_hidden),
+    catcher_normalize=bool(c_cfg.normalize_observations),
+  )
 
 
 def train_cem_swingup(cfg: CEMSwingupConfig, quiet: bool = False):
   """Both searches, the run folder, train.evaluate's protocol and the hold test."""
-  from train import common  # pylint: disable=g-import-not-at-top
+  from train import (
+    common,  # pylint: disable=g-import-not-at-top
+    pilco,  # pylint: disable=g-import-not-at-top
+    throw_catch,  # pylint: disable=g-import-not-at-top
+  )
   from train import evaluate as ev  # pylint: disable=g-import-not-at-top
-  from train import pilco  # pylint: disable=g-import-not-at-top
-  from train import throw_catch  # pylint: disable=g-import-not-at-top
 
   cfg = _with_catcher_fields(cfg.validate())
   _, _, _, _, c_params, c_step = ev.load_run(cfg.catcher_run, "best")
   run = common.Run.start("cem_swingup", cfg, quiet=quiet)
   env = run.env
-  catcher = throw_catch._ppo_policy(_catcher_cfg(cfg), env.observation_size, env.action_size,  # pylint: disable=protected-access
-                                    c_params[0], c_params[1], True)
+  catcher = throw_catch._ppo_policy(
+    _catcher_cfg(cfg),
+    env.observation_size,
+    env.action_size,  # pylint: disable=protected-access
+    c_params[0],
+    c_params[1],
+    True,
+  )
   t0 = time.perf_counter()
 
   def log(row):
-    run_io.append_jsonl(run.metrics_path, {**row, "step": row["env_steps"],
-                                           "eval_reward": row["score"], "eval_reward_std": 0.0})
+    run_io.append_jsonl(
+      run.metrics_path, {**row, "step": row["env_steps"], "eval_reward": row["score"], "eval_reward_std": 0.0}
+    )
     if not quiet and (row["iteration"] % 10 == 0 or row["stage"] != "nominal"):
-      extra = (f"search {row['restart'] + 1}, best upright {row['best_upright_s']:.1f} s"
-               if row["stage"] == "nominal" else
-               f"noise {row['noise_rad']:.3f} rad, mean candidate holds {100 * row['mean_candidate_held']:.0f} %")
+      extra = (
+        f"search {row['restart'] + 1}, best upright {row['best_upright_s']:.1f} s"
+        if row["stage"] == "nominal"
+        else f"noise {row['noise_rad']:.3f} rad, mean candidate holds {100 * row['mean_candidate_held']:.0f} %"
+      )
       print(f"[{row['wall_s']:6.0f} s] {row['stage']} it {row['iteration']}: {extra}", flush=True)
 
   out = search(cfg, catcher, log)
@@ -451,13 +604,25 @@ def train_cem_swingup(cfg: CEMSwingupConfig, quiet: bool = False):
   t_eval = time.perf_counter()
   e = pilco.evaluate_controller(cfg, env, policy, seed=cfg.seed + 10_000)
   result = ev._public(e["res"])  # pylint: disable=protected-access
-  result.update(env=cfg.env, algo="cem_swingup", checkpoint_step=int(out["env_steps"]),
-                checkpoint="last", last_step=int(out["env_steps"]), train_wall_s=out["search_wall_s"],
-                compile_s=None, eval_wall_total_s=time.perf_counter() - t_eval, hold_test=e["hold"],
-                env_steps=int(out["env_steps"]), nominal_wall_s=out["nominal_wall_s"],
-                nominal_score=out["nominal_score"], nominal_upright_s=out["nominal_upright_s"],
-                nominal_searches=out["nominal_searches"], stages=out["stages"],
-                catcher={"run": cfg.catcher_run, "checkpoint_step": c_step}, cpu_count=os.cpu_count())
+  result.update(
+    env=cfg.env,
+    algo="cem_swingup",
+    checkpoint_step=int(out["env_steps"]),
+    checkpoint="last",
+    last_step=int(out["env_steps"]),
+    train_wall_s=out["search_wall_s"],
+    compile_s=None,
+    eval_wall_total_s=time.perf_counter() - t_eval,
+    hold_test=e["hold"],
+    env_steps=int(out["env_steps"]),
+    nominal_wall_s=out["nominal_wall_s"],
+    nominal_score=out["nominal_score"],
+    nominal_upright_s=out["nominal_upright_s"],
+    nominal_searches=out["nominal_searches"],
+    stages=out["stages"],
+    catcher={"run": cfg.catcher_run, "checkpoint_step": c_step},
+    cpu_count=os.cpu_count(),
+  )
   if cfg.video:
     result["videos"] = ev.write_videos(e["res"], run.run_dir)
   result["wall_s_total"] = time.perf_counter() - t0
@@ -465,16 +630,20 @@ def train_cem_swingup(cfg: CEMSwingupConfig, quiet: bool = False):
   if not quiet:
     print(ev.format_result(result))
     h = result["hold_test"]
-    print(f"hold test: {100 * h['success_rate']:.1f} % of {h['episodes']} held >= {h['hold_seconds']:.0f} s; "
-          f"{out['env_steps']:,} env steps, search wall {out['search_wall_s']:.0f} s")
+    print(
+      f"hold test: {100 * h['success_rate']:.1f} % of {h['episodes']} held >= {h['hold_seconds']:.0f} s; "
+      f"{out['env_steps']:,} env steps, search wall {out['search_wall_s']:.0f} s"
+    )
     print(f"run folder: {run.run_dir}")
   return common.TrainResult(run.run_dir, result, params)
 
 
 def main(argv=None) -> int:
   from train import common  # pylint: disable=g-import-not-at-top
-  cfg = common.parse_cli(CEMSwingupConfig, defaults_for, argv, prog="python -m train.cem_swingup",
-                         description=__doc__.split("\n\n")[0])
+
+  cfg = common.parse_cli(
+    CEMSwingupConfig, defaults_for, argv, prog="python -m train.cem_swingup", description=__doc__.split("\n\n")[0]
+  )
   try:
     train_cem_swingup(cfg)
   except ValueError as e:

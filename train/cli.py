@@ -12,7 +12,8 @@ import argparse
 import dataclasses
 import json
 import typing
-from typing import Any, Dict, Optional, Sequence, Type, TypeVar
+from collections.abc import Sequence
+from typing import Any, TypeVar
 
 C = TypeVar("C")
 
@@ -57,21 +58,27 @@ def _arg_type(tp):
   return str
 
 
-def build_parser(cls: Type[C], defaults: C, prog: str, description: str) -> argparse.ArgumentParser:
-  p = argparse.ArgumentParser(prog=prog, description=description,
-                              formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+def build_parser(cls: type[C], defaults: C, prog: str, description: str) -> argparse.ArgumentParser:
+  p = argparse.ArgumentParser(
+    prog=prog, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
+  )
   hints = typing.get_type_hints(cls)
   for f in dataclasses.fields(cls):
     flag = "--" + f.name.replace("_", "-")
     default = getattr(defaults, f.name)
     shown = ",".join(map(str, default)) if isinstance(default, tuple) else default
-    p.add_argument(flag, dest=f.name, type=_arg_type(hints[f.name]), default=default,
-                   metavar=f.metadata.get("metavar", f.name.upper()),
-                   help=f"{f.metadata.get('help', '')} [default: {shown}]".replace("%", "%%"))
+    p.add_argument(
+      flag,
+      dest=f.name,
+      type=_arg_type(hints[f.name]),
+      default=default,
+      metavar=f.metadata.get("metavar", f.name.upper()),
+      help=f"{f.metadata.get('help', '')} [default: {shown}]".replace("%", "%%"),
+    )
   return p
 
 
-def parse(cls: Type[C], defaults: C, argv: Optional[Sequence[str]], prog: str, description: str) -> C:
+def parse(cls: type[C], defaults: C, argv: Sequence[str] | None, prog: str, description: str) -> C:
   p = build_parser(cls, defaults, prog, description)
   # Suppress argparse's own "(default: ...)" since the help text has it.
   p.formatter_class = argparse.HelpFormatter
@@ -79,11 +86,11 @@ def parse(cls: Type[C], defaults: C, argv: Optional[Sequence[str]], prog: str, d
   return dataclasses.replace(defaults, **vars(ns))
 
 
-def to_dict(cfg: Any) -> Dict[str, Any]:
+def to_dict(cfg: Any) -> dict[str, Any]:
   return json.loads(json.dumps(dataclasses.asdict(cfg)))
 
 
-def from_dict(cls: Type[C], d: Dict[str, Any]) -> C:
+def from_dict(cls: type[C], d: dict[str, Any]) -> C:
   """Rebuild a config from ``config.json``.
 
   Unknown keys are errors; a key missing from an older run's file (a field
@@ -92,12 +99,13 @@ def from_dict(cls: Type[C], d: Dict[str, Any]) -> C:
   """
   fields = {f.name: f for f in dataclasses.fields(cls)}
   unknown = sorted(set(d) - set(fields))
-  missing = sorted(k for k in set(fields) - set(d)
-                   if fields[k].default is dataclasses.MISSING
-                   and fields[k].default_factory is dataclasses.MISSING)
+  missing = sorted(
+    k
+    for k in set(fields) - set(d)
+    if fields[k].default is dataclasses.MISSING and fields[k].default_factory is dataclasses.MISSING
+  )
   if unknown or missing:
-    raise ValueError(f"config does not match {cls.__name__}: unknown keys {unknown}, "
-                     f"missing keys {missing}")
+    raise ValueError(f"config does not match {cls.__name__}: unknown keys {unknown}, missing keys {missing}")
   hints = typing.get_type_hints(cls)
   kw = {}
   for k, v in d.items():

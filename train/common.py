@@ -15,23 +15,24 @@ import datetime
 import os
 import sys
 import time
-from typing import Any, Callable, Dict, NamedTuple, Optional, Sequence, Tuple, Type
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
 
 import mjx_envs
 from train import cli
 from train import io as run_io
 
 # Final evaluation per task: (init, seconds); None = the env's own.
-EVAL_DEFAULTS: Dict[str, Tuple[Optional[str], Optional[float]]] = {
-    "cartpole_balance": ("balance_3", 15.0),
-    "cartpole_swingup": ("swingup_noise", 10.0),
-    "double_cartpole_balance": ("balance", 30.0),
-    "double_cartpole_swingup": ("swingup_noise", 25.0),
-    "cartpole_swingup_dmc": ("dmc", 10.0),
+EVAL_DEFAULTS: dict[str, tuple[str | None, float | None]] = {
+  "cartpole_balance": ("balance_3", 15.0),
+  "cartpole_swingup": ("swingup_noise", 10.0),
+  "double_cartpole_balance": ("balance", 30.0),
+  "double_cartpole_swingup": ("swingup_noise", 25.0),
+  "cartpole_swingup_dmc": ("dmc", 10.0),
 }
 
 
-def env_overrides(cfg) -> Dict[str, Any]:
+def env_overrides(cfg) -> dict[str, Any]:
   over = {}
   for k in ("init", "reward", "episode_seconds"):
     v = getattr(cfg, k, None)
@@ -72,17 +73,18 @@ def validate_common(cfg) -> None:
     raise ValueError(f"env overrides: {e}") from None
 
 
-def parse_cli(cls: Type, defaults_for: Callable[[str], Any], argv: Optional[Sequence[str]],
-              prog: str, description: str):
+def parse_cli(
+  cls: type, defaults_for: Callable[[str], Any], argv: Sequence[str] | None, prog: str, description: str
+):
   """Parse ``--env`` first so that ``--help`` and defaults are the env's tuned ones."""
   import argparse  # pylint: disable=g-import-not-at-top
+
   argv = list(sys.argv[1:] if argv is None else argv)
   pre = argparse.ArgumentParser(add_help=False)
   pre.add_argument("--env", default=cls().env)
   known, _ = pre.parse_known_args(argv)
   if known.env not in mjx_envs.names():
-    print(f"{prog}: error: --env {known.env!r}: unknown; valid names: {', '.join(mjx_envs.names())}",
-          file=sys.stderr)
+    print(f"{prog}: error: --env {known.env!r}: unknown; valid names: {', '.join(mjx_envs.names())}", file=sys.stderr)
     raise SystemExit(2)
   cfg = cli.parse(cls, defaults_for(known.env), argv, prog=prog, description=description)
   try:
@@ -95,8 +97,7 @@ def parse_cli(cls: Type, defaults_for: Callable[[str], Any], argv: Optional[Sequ
 class Run:
   """One training run's folder and its impure outer loop."""
 
-  def __init__(self, algo: str, cfg, run_dir: str, start_step: int, restore, wall_offset: float,
-               quiet: bool):
+  def __init__(self, algo: str, cfg, run_dir: str, start_step: int, restore, wall_offset: float, quiet: bool):
     self.algo, self.cfg, self.run_dir = algo, cfg, run_dir
     self.start_step, self.restore, self.wall_offset = start_step, restore, wall_offset
     self.quiet = quiet
@@ -109,7 +110,7 @@ class Run:
 
   # ---- construction --------------------------------------------------
   @classmethod
-  def start(cls, algo: str, cfg, quiet: bool = False) -> "Run":
+  def start(cls, algo: str, cfg, quiet: bool = False) -> Run:
     cfg = cfg.validate()
     if cfg.resume:
       return cls._resume(algo, cfg, quiet)
@@ -125,9 +126,11 @@ class Run:
     return run
 
   @classmethod
-  def _resume(cls, algo: str, cfg, quiet: bool) -> "Run":
+  def _resume(cls, algo: str, cfg, quiet: bool) -> Run:
     import json  # pylint: disable=g-import-not-at-top
+
     from train import policies  # pylint: disable=g-import-not-at-top
+
     run_dir = cfg.resume
     with open(os.path.join(run_dir, "config.json")) as f:
       saved = json.load(f)
@@ -153,11 +156,14 @@ class Run:
     return run
 
   def _write_config(self) -> None:
-    import jax  # pylint: disable=g-import-not-at-top
     import brax  # pylint: disable=g-import-not-at-top
+    import jax  # pylint: disable=g-import-not-at-top
     import mujoco  # pylint: disable=g-import-not-at-top
+
     cfg = dataclasses.replace(self.cfg, resume=None)
-    run_io.write_json(os.path.join(self.run_dir, "config.json"), {
+    run_io.write_json(
+      os.path.join(self.run_dir, "config.json"),
+      {
         "algo": self.algo,
         "config": cli.to_dict(cfg),
         "env": cfg.env,
@@ -165,10 +171,11 @@ class Run:
         "env_config": dataclasses.asdict(self.env.config),
         "versions": {"jax": jax.__version__, "brax": brax.__version__, "mujoco": mujoco.__version__},
         "created": datetime.datetime.now().isoformat(timespec="seconds"),
-    })
+      },
+    )
 
   # ---- what the Brax call needs --------------------------------------
-  def remaining(self) -> Tuple[int, int]:
+  def remaining(self) -> tuple[int, int]:
     """(env steps still to train, num_evals for the Brax call)."""
     interval = self.cfg.num_timesteps / (self.cfg.num_evals - 1)
     left = max(0, self.cfg.num_timesteps - self.start_step)
@@ -179,7 +186,7 @@ class Run:
     # A resumed run must not replay the exact env randomness of its start.
     return int(self.cfg.seed) + int(self.start_step)
 
-  def progress(self, step: int, metrics: Dict[str, Any]) -> None:
+  def progress(self, step: int, metrics: dict[str, Any]) -> None:
     now = time.perf_counter() - self.t0
     self._calls.append(now)
     abs_step = self.start_step + int(step)
@@ -199,15 +206,22 @@ class Run:
       run_io.append_jsonl(self.metrics_path, row)
     self._update_bar(abs_step, row)
 
-  def _update_bar(self, abs_step: int, row: Dict[str, Any]) -> None:
+  def _update_bar(self, abs_step: int, row: dict[str, Any]) -> None:
     if self.quiet:
       return
     if self._bar is None:
       from tqdm.auto import tqdm  # pylint: disable=g-import-not-at-top
-      self._bar = tqdm(total=self.cfg.num_timesteps, initial=self.start_step, unit="step",
-                       unit_scale=True, dynamic_ncols=True, desc=f"{self.cfg.env} {self.algo}",
-                       bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} "
-                                  "[{elapsed}<{remaining}, {rate_fmt}] {postfix}")
+
+      self._bar = tqdm(
+        total=self.cfg.num_timesteps,
+        initial=self.start_step,
+        unit="step",
+        unit_scale=True,
+        dynamic_ncols=True,
+        desc=f"{self.cfg.env} {self.algo}",
+        bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} "
+        "[{elapsed}<{remaining}, {rate_fmt}] {postfix}",
+      )
     if abs_step > self._bar.total:  # Brax rounds the run up to whole epochs
       self._bar.total = abs_step
     self._bar.update(max(0, abs_step - self._bar.n))
@@ -221,10 +235,12 @@ class Run:
     run_io.save_checkpoint(self.run_dir, self.start_step + int(step), params)
 
   # ---- the end -------------------------------------------------------
-  def finish(self, params) -> "TrainResult":
+  def finish(self, params) -> TrainResult:
     from train import evaluate as ev  # pylint: disable=g-import-not-at-top
-    from train import plots  # pylint: disable=g-import-not-at-top
-    from train import policies  # pylint: disable=g-import-not-at-top
+    from train import (
+      plots,  # pylint: disable=g-import-not-at-top
+      policies,  # pylint: disable=g-import-not-at-top
+    )
 
     if self._bar is not None:
       self._bar.close()
@@ -232,8 +248,7 @@ class Run:
     cfg, env = self.cfg, self.env
     rows = run_io.read_jsonl(self.metrics_path)
     if rows:
-      plots.reward_curve(rows, os.path.join(self.run_dir, "reward_curve.png"),
-                         f"{cfg.env} — {self.algo.upper()}")
+      plots.reward_curve(rows, os.path.join(self.run_dir, "reward_curve.png"), f"{cfg.env} — {self.algo.upper()}")
     ck_step, ck_path = ev.pick_checkpoint(self.run_dir, cfg.final_checkpoint)
     if cfg.final_checkpoint != "last":
       # PPO on these tasks can collapse late in a run (measured: double
@@ -245,42 +260,53 @@ class Run:
     init = cfg.eval_init or d_init
     secs = cfg.eval_seconds or d_secs
     over = env_overrides(cfg)
-    res = ev.evaluate_policy(cfg.env, over, policy, episodes=cfg.eval_episodes, init=init,
-                             seconds=secs, seed=cfg.seed + 10_000)
+    res = ev.evaluate_policy(
+      cfg.env, over, policy, episodes=cfg.eval_episodes, init=init, seconds=secs, seed=cfg.seed + 10_000
+    )
     result = ev._public(res)  # pylint: disable=protected-access
-    result.update(env=cfg.env, algo=self.algo, checkpoint_step=ck_step,
-                  checkpoint=cfg.final_checkpoint,
-                  last_step=run_io.latest_checkpoint(self.run_dir)[0],
-                  train_wall_s=train_wall, compile_s=self.compile_s)
+    result.update(
+      env=cfg.env,
+      algo=self.algo,
+      checkpoint_step=ck_step,
+      checkpoint=cfg.final_checkpoint,
+      last_step=run_io.latest_checkpoint(self.run_dir)[0],
+      train_wall_s=train_wall,
+      compile_s=self.compile_s,
+    )
     protocol = {}
     if env.family == "single" and not ev.is_balance(cfg.env):
       # The report's three tests (§2.5.1), at the final evaluation's episode count.
       for tag, ini, s, rep in ev.REPORT_PROTOCOL:
-        protocol[tag] = ev.evaluate_policy(cfg.env, over, policy, episodes=cfg.eval_episodes,
-                                           init=ini, seconds=s, seed=cfg.seed + 20_000)
-        result.setdefault("report_protocol", {})[tag] = {
-            **ev._public(protocol[tag]), "report_success_rate": rep}  # pylint: disable=protected-access
+        protocol[tag] = ev.evaluate_policy(
+          cfg.env, over, policy, episodes=cfg.eval_episodes, init=ini, seconds=s, seed=cfg.seed + 20_000
+        )
+        result.setdefault("report_protocol", {})[tag] = {**ev._public(protocol[tag]), "report_success_rate": rep}  # pylint: disable=protected-access
     if cfg.video:
       result["videos"] = ev.write_videos(res, self.run_dir)
       from train import video  # pylint: disable=g-import-not-at-top
+
       if video.render_available() is None:
         import numpy as np  # pylint: disable=g-import-not-at-top
+
         # rollout.mp4: from the still start where the task has one.
         one = protocol.get("still_10s", res)
         tr = one["_traj"]
         q = np.concatenate([tr["qpos0"][0][None], tr["qpos"][0]], axis=0)
-        result["videos"]["rollout"] = os.path.basename(video.render_qpos(
-            one["_env"].mj_model, q, one["_env"].dt, os.path.join(self.run_dir, "rollout.mp4")))
+        result["videos"]["rollout"] = os.path.basename(
+          video.render_qpos(one["_env"].mj_model, q, one["_env"].dt, os.path.join(self.run_dir, "rollout.mp4"))
+        )
     run_io.write_json(os.path.join(self.run_dir, "eval.json"), result)
     if not self.quiet:
       print(ev.format_result(result))
-      print(f"wall time {train_wall:.0f} s (training incl. compile; compile ≈ "
-            f"{self.compile_s if self.compile_s is not None else float('nan'):.0f} s); "
-            f"run folder: {self.run_dir}")
+      print(
+        f"wall time {train_wall:.0f} s (training incl. compile; compile ≈ "
+        f"{self.compile_s if self.compile_s is not None else float('nan'):.0f} s); "
+        f"run folder: {self.run_dir}"
+      )
     return TrainResult(self.run_dir, result, params)
 
 
 class TrainResult(NamedTuple):
   run_dir: str
-  eval: Dict[str, Any]
+  eval: dict[str, Any]
   params: Any

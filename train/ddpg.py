@@ -32,12 +32,20 @@ from train import defaults as per_env
 class DDPGConfig(op.OffPolicyConfig):
   """DDPG run. Every field is a CLI flag (``--exploration-std`` ...)."""
 
-  tau: float = dataclasses.field(default=0.005, metadata={"help": "target-network Polyak rate per gradient step (0, 1]"})
-  exploration_std: float = dataclasses.field(default=0.2, metadata={"help": "std of the Gaussian action noise while collecting, in action units ([-1, 1])"})
-  actor_learning_rate: float = dataclasses.field(default=3e-4, metadata={"help": "Adam learning rate of the actor (learning_rate is the critic's)"})
-  max_grad_norm: float = dataclasses.field(default=10.0, metadata={"help": "global gradient-norm clip of both networks (> 0)"})
+  tau: float = dataclasses.field(
+    default=0.005, metadata={"help": "target-network Polyak rate per gradient step (0, 1]"}
+  )
+  exploration_std: float = dataclasses.field(
+    default=0.2, metadata={"help": "std of the Gaussian action noise while collecting, in action units ([-1, 1])"}
+  )
+  actor_learning_rate: float = dataclasses.field(
+    default=3e-4, metadata={"help": "Adam learning rate of the actor (learning_rate is the critic's)"}
+  )
+  max_grad_norm: float = dataclasses.field(
+    default=10.0, metadata={"help": "global gradient-norm clip of both networks (> 0)"}
+  )
 
-  def validate(self) -> "DDPGConfig":
+  def validate(self) -> DDPGConfig:
     self.validate_offpolicy()
     if not 0 < self.tau <= 1:
       raise ValueError(f"tau={self.tau}: expected in (0, 1]")
@@ -65,6 +73,7 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
   """``policy(obs, key) -> (μ(obs), {})``; DDPG's policy is deterministic either way."""
   del obs_size, deterministic
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+
   actor, _ = _nets(cfg, act_size)
   norm_fn = op.normalize_fn(cfg)
   norm, actor_params = params[0], params[1]
@@ -95,8 +104,7 @@ def make_agent(cfg) -> op.Agent:
     ka, kq = jax.random.split(key)
     ap = actor.init(ka, jnp.zeros((1, obs_size)))
     qp = critic.init(kq, jnp.zeros((1, obs_size + act_size)))
-    return dict(actor=ap, critic=qp, actor_t=ap, critic_t=qp,
-                actor_opt=a_opt.init(ap), critic_opt=q_opt.init(qp))
+    return dict(actor=ap, critic=qp, actor_t=ap, critic_t=qp, actor_opt=a_opt.init(ap), critic_opt=q_opt.init(qp))
 
   def mu(ap, o):
     return jnp.tanh(state["actor"].apply(ap, o))
@@ -116,8 +124,7 @@ def make_agent(cfg) -> op.Agent:
   def update(lrn, norm, b, key):
     del key
     o, o2 = norm_fn(b.observation, norm), norm_fn(b.next_observation, norm)
-    y = (cfg.reward_scaling * b.reward
-         + cfg.discounting * b.discount * q(lrn["critic_t"], o2, mu(lrn["actor_t"], o2)))
+    y = cfg.reward_scaling * b.reward + cfg.discounting * b.discount * q(lrn["critic_t"], o2, mu(lrn["actor_t"], o2))
     y = jax.lax.stop_gradient(y)
     keep = 1.0 - b.extras["truncation"]
 
@@ -134,17 +141,21 @@ def make_agent(cfg) -> op.Agent:
     la, ga = jax.value_and_grad(actor_loss)(lrn["actor"])
     ua, a_state = a_opt.update(ga, lrn["actor_opt"], lrn["actor"])
     ap = optax.apply_updates(lrn["actor"], ua)
-    new = dict(actor=ap, critic=qp, actor_opt=a_state, critic_opt=q_state,
-               actor_t=op.polyak(lrn["actor_t"], ap, cfg.tau),
-               critic_t=op.polyak(lrn["critic_t"], qp, cfg.tau))
+    new = dict(
+      actor=ap,
+      critic=qp,
+      actor_opt=a_state,
+      critic_opt=q_state,
+      actor_t=op.polyak(lrn["actor_t"], ap, cfg.tau),
+      critic_t=op.polyak(lrn["critic_t"], qp, cfg.tau),
+    )
     return new, {"critic_loss": lq, "actor_loss": la}
 
   def export(lrn, norm):
     return (norm, lrn["actor"], lrn["critic"])
 
   def load(lrn, params):
-    return {**lrn, "actor": params[1], "critic": params[2], "actor_t": params[1],
-            "critic_t": params[2]}
+    return {**lrn, "actor": params[1], "critic": params[2], "actor_t": params[1], "critic_t": params[2]}
 
   def policy(params, deterministic):
     return make_policy(cfg, None, state["act_size"], params, deterministic)
@@ -158,8 +169,9 @@ def train_ddpg(cfg: DDPGConfig, quiet: bool = False):
 
 
 def main(argv=None) -> int:
-  cfg = common.parse_cli(DDPGConfig, defaults_for, argv, prog="python -m train.ddpg",
-                         description=__doc__.split("\n\n")[0])
+  cfg = common.parse_cli(
+    DDPGConfig, defaults_for, argv, prog="python -m train.ddpg", description=__doc__.split("\n\n")[0]
+  )
   train_ddpg(cfg)
   return 0
 

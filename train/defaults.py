@@ -5,65 +5,75 @@ The numbers were tuned on 2 CPU cores (see BENCHMARKS.md for the runs).
 """
 
 PPO = {
-    # 15 s episodes of level-(3) starts; the eval reward plateaus after ~0.3 M
-    # steps (longer runs, gamma 0.99, lr 3e-4 or 128x128 nets: same 87-90 %).
-    "cartpole_balance": dict(num_timesteps=600_000),
-    # 100 % of 200 Table 1 starts at 3.3 M steps (eval reward saturates ~1 M).
-    "cartpole_swingup": dict(num_timesteps=3_000_000),
-    # lr 1e-3 collapsed mid-run (eval reward 1070 -> 33); 3e-4 with gamma 0.99 is stable.
-    # Training episodes as long as the 30 s test: with the env's 15 s episodes a slow cart
-    # drift is never penalised and 1 % of the 30 s tests ran into the rail (99.0-99.5 %);
-    # with 30 s episodes and a gradient-norm clip of 1 every checkpoint from 2 M steps on
-    # held 200/200 (measured 2.0, 2.9, 4.6, 5.2 M steps; notes in BENCHMARKS.md).
-    "double_cartpole_balance": dict(num_timesteps=3_000_000, learning_rate=3e-4, discounting=0.99,
-                                    episode_seconds=30.0, max_grad_norm=1.0),
-    "double_cartpole_swingup": dict(num_timesteps=20_000_000),
-    # The CPU-sized peer config of the training issue (512 envs, 64x64,
-    # 16 minibatches x 8 updates, gamma 0.995), reward scaling 10 as in
-    # Playground's recipe. Measured: 825 after 11.8 M steps, still rising;
-    # reward-scaling 1 or 256 envs stayed near 240 at 6 M steps.
-    "cartpole_swingup_dmc": dict(num_timesteps=16_000_000, discounting=0.995, unroll_length=30,
-                                 num_envs=512, batch_size=512, num_minibatches=16,
-                                 num_updates_per_batch=8, entropy_cost=1e-2, reward_scaling=10.0),
+  # 15 s episodes of level-(3) starts; the eval reward plateaus after ~0.3 M
+  # steps (longer runs, gamma 0.99, lr 3e-4 or 128x128 nets: same 87-90 %).
+  "cartpole_balance": dict(num_timesteps=600_000),
+  # 100 % of 200 Table 1 starts at 3.3 M steps (eval reward saturates ~1 M).
+  "cartpole_swingup": dict(num_timesteps=3_000_000),
+  # lr 1e-3 collapsed mid-run (eval reward 1070 -> 33); 3e-4 with gamma 0.99 is stable.
+  # Training episodes as long as the 30 s test: with the env's 15 s episodes a slow cart
+  # drift is never penalised and 1 % of the 30 s tests ran into the rail (99.0-99.5 %);
+  # with 30 s episodes and a gradient-norm clip of 1 every checkpoint from 2 M steps on
+  # held 200/200 (measured 2.0, 2.9, 4.6, 5.2 M steps; notes in BENCHMARKS.md).
+  "double_cartpole_balance": dict(
+    num_timesteps=3_000_000, learning_rate=3e-4, discounting=0.99, episode_seconds=30.0, max_grad_norm=1.0
+  ),
+  "double_cartpole_swingup": dict(num_timesteps=20_000_000),
+  # The CPU-sized peer config of the training issue (512 envs, 64x64,
+  # 16 minibatches x 8 updates, gamma 0.995), reward scaling 10 as in
+  # Playground's recipe. Measured: 825 after 11.8 M steps, still rising;
+  # reward-scaling 1 or 256 envs stayed near 240 at 6 M steps.
+  "cartpole_swingup_dmc": dict(
+    num_timesteps=16_000_000,
+    discounting=0.995,
+    unroll_length=30,
+    num_envs=512,
+    batch_size=512,
+    num_minibatches=16,
+    num_updates_per_batch=8,
+    entropy_cost=1e-2,
+    reward_scaling=10.0,
+  ),
 }
 
 SAC = {
-    "cartpole_balance": dict(num_timesteps=100_000),
-    "cartpole_swingup": dict(num_timesteps=300_000),
-    "double_cartpole_balance": dict(num_timesteps=300_000),
-    "double_cartpole_swingup": dict(num_timesteps=1_000_000),
-    # Each action held 4 control steps (40 ms decisions; gamma 0.99 per decision is
-    # 0.9975 per 10 ms step), 64x64 networks, replay starts after 2048 decisions (8192
-    # env steps). Seeds 0-3 (session 6, BENCHMARKS.md): first periodic eval >= 820 at
-    # 455-554 k env steps, 71 s on the quiet machine (seed 3); final evaluations 862
-    # (50 episodes). Before (128x128, every step a decision, 800 k): only 1 of 4
-    # seeds passed 820 by 650 k, at 2.4x the compute per env step. It swings up
-    # against the +-1.8 m rail (DMC's walls are a joint limit its reward ignores).
-    "cartpole_swingup_dmc": dict(num_timesteps=800_000, hidden=(64, 64), discounting=0.99,
-                                 action_repeat=4, min_replay_size=2048, num_evals=17),
+  "cartpole_balance": dict(num_timesteps=100_000),
+  "cartpole_swingup": dict(num_timesteps=300_000),
+  "double_cartpole_balance": dict(num_timesteps=300_000),
+  "double_cartpole_swingup": dict(num_timesteps=1_000_000),
+  # Each action held 4 control steps (40 ms decisions; gamma 0.99 per decision is
+  # 0.9975 per 10 ms step), 64x64 networks, replay starts after 2048 decisions (8192
+  # env steps). Seeds 0-3 (session 6, BENCHMARKS.md): first periodic eval >= 820 at
+  # 455-554 k env steps, 71 s on the quiet machine (seed 3); final evaluations 862
+  # (50 episodes). Before (128x128, every step a decision, 800 k): only 1 of 4
+  # seeds passed 820 by 650 k, at 2.4x the compute per env step. It swings up
+  # against the +-1.8 m rail (DMC's walls are a joint limit its reward ignores).
+  "cartpole_swingup_dmc": dict(
+    num_timesteps=800_000, hidden=(64, 64), discounting=0.99, action_repeat=4, min_replay_size=2048, num_evals=17
+  ),
 }
 
 # ---- issue 7: the report's other algorithms (measured in ALGORITHMS.md) ----
 # Generic defaults live in each config; these are the per-task budgets.
 DQN = {
-    "cartpole_balance": dict(num_timesteps=200_000),
-    "cartpole_swingup": dict(num_timesteps=300_000),
-    "double_cartpole_balance": dict(num_timesteps=300_000),
-    "double_cartpole_swingup": dict(num_timesteps=500_000),
+  "cartpole_balance": dict(num_timesteps=200_000),
+  "cartpole_swingup": dict(num_timesteps=300_000),
+  "double_cartpole_balance": dict(num_timesteps=300_000),
+  "double_cartpole_swingup": dict(num_timesteps=500_000),
 }
 
 DDPG = {
-    "cartpole_balance": dict(num_timesteps=100_000),
-    "cartpole_swingup": dict(num_timesteps=300_000),
-    "double_cartpole_balance": dict(num_timesteps=300_000),
-    "double_cartpole_swingup": dict(num_timesteps=500_000),
+  "cartpole_balance": dict(num_timesteps=100_000),
+  "cartpole_swingup": dict(num_timesteps=300_000),
+  "double_cartpole_balance": dict(num_timesteps=300_000),
+  "double_cartpole_swingup": dict(num_timesteps=500_000),
 }
 
 A2C = {
-    "cartpole_balance": dict(num_timesteps=1_000_000),
-    "cartpole_swingup": dict(num_timesteps=3_000_000),
-    "double_cartpole_balance": dict(num_timesteps=3_000_000, learning_rate=3e-4, discounting=0.99),
-    "double_cartpole_swingup": dict(num_timesteps=5_000_000),
+  "cartpole_balance": dict(num_timesteps=1_000_000),
+  "cartpole_swingup": dict(num_timesteps=3_000_000),
+  "double_cartpole_balance": dict(num_timesteps=3_000_000, learning_rate=3e-4, discounting=0.99),
+  "double_cartpole_swingup": dict(num_timesteps=5_000_000),
 }
 
 # Throw-catch (train.throw_catch): the catcher's curriculum is Table 3
@@ -71,13 +81,22 @@ A2C = {
 # row, so its curriculum is that row, then the §2.4.3 catcher starts. The
 # hand-over region lies inside the last level's starts.
 THROW_CATCH = {
-    "cartpole_swingup": dict(catcher_curriculum="balance_1,balance_2,balance_3",
-                             catcher_steps_per_level=300_000, num_timesteps=2_000_000,
-                             handover_theta_rad=0.3, handover_omega_rad_s=1.8,
-                             hold_init="thrower"),
-    "double_cartpole_swingup": dict(catcher_curriculum="balance,catcher",
-                                    catcher_steps_per_level=1_000_000, num_timesteps=10_000_000,
-                                    handover_theta_rad=0.2, handover_omega_rad_s=1.5,
-                                    discounting=0.99, learning_rate=3e-4,
-                                    hold_init="swingup_noise"),
+  "cartpole_swingup": dict(
+    catcher_curriculum="balance_1,balance_2,balance_3",
+    catcher_steps_per_level=300_000,
+    num_timesteps=2_000_000,
+    handover_theta_rad=0.3,
+    handover_omega_rad_s=1.8,
+    hold_init="thrower",
+  ),
+  "double_cartpole_swingup": dict(
+    catcher_curriculum="balance,catcher",
+    catcher_steps_per_level=1_000_000,
+    num_timesteps=10_000_000,
+    handover_theta_rad=0.2,
+    handover_omega_rad_s=1.5,
+    discounting=0.99,
+    learning_rate=3e-4,
+    hold_init="swingup_noise",
+  ),
 }

@@ -38,15 +38,26 @@ from train import defaults as per_env
 class DQNConfig(op.OffPolicyConfig):
   """DQN run. Every field is a CLI flag (``--num-bins`` ...)."""
 
-  num_bins: int = dataclasses.field(default=11, metadata={"help": "discrete force values, evenly spaced over the action range [-1, 1] (>= 2; odd keeps 0)"})
-  double: bool = dataclasses.field(default=True, metadata={"help": "double-DQN target (online network picks, target network evaluates)"})
-  target_update_period: int = dataclasses.field(default=500, metadata={"help": "gradient steps between copies of the online Q into the target Q"})
-  epsilon_start: float = dataclasses.field(default=1.0, metadata={"help": "ε-greedy exploration rate at the start, [0, 1]"})
+  num_bins: int = dataclasses.field(
+    default=11,
+    metadata={"help": "discrete force values, evenly spaced over the action range [-1, 1] (>= 2; odd keeps 0)"},
+  )
+  double: bool = dataclasses.field(
+    default=True, metadata={"help": "double-DQN target (online network picks, target network evaluates)"}
+  )
+  target_update_period: int = dataclasses.field(
+    default=500, metadata={"help": "gradient steps between copies of the online Q into the target Q"}
+  )
+  epsilon_start: float = dataclasses.field(
+    default=1.0, metadata={"help": "ε-greedy exploration rate at the start, [0, 1]"}
+  )
   epsilon_end: float = dataclasses.field(default=0.05, metadata={"help": "ε after the decay, [0, 1]"})
-  epsilon_decay_fraction: float = dataclasses.field(default=0.3, metadata={"help": "share of num_timesteps over which ε decays linearly, (0, 1]"})
+  epsilon_decay_fraction: float = dataclasses.field(
+    default=0.3, metadata={"help": "share of num_timesteps over which ε decays linearly, (0, 1]"}
+  )
   max_grad_norm: float = dataclasses.field(default=10.0, metadata={"help": "global gradient-norm clip (> 0)"})
 
-  def validate(self) -> "DQNConfig":
+  def validate(self) -> DQNConfig:
     self.validate_offpolicy()
     c = self
     if not (isinstance(c.num_bins, int) and c.num_bins >= 2):
@@ -73,6 +84,7 @@ def defaults_for(env: str) -> DQNConfig:
 def bins(num_bins: int):
   """The discrete actions, shape ``(num_bins,)``, evenly spaced over [-1, 1]."""
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+
   return jnp.linspace(-1.0, 1.0, num_bins)
 
 
@@ -80,6 +92,7 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
   """Greedy ``policy(obs, key) -> (force bin of max Q, {})`` (deterministic either way)."""
   del obs_size, deterministic
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+
   if act_size != 1:
     raise ValueError(f"DQN discretises one force; the env has action_size={act_size}")
   net = op.mlp(cfg.hidden, cfg.num_bins)
@@ -98,6 +111,7 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
 def epsilon(cfg, env_step):
   """ε-greedy rate at ``env_step`` (linear decay, then flat)."""
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+
   frac = jnp.clip(env_step / (cfg.epsilon_decay_fraction * cfg.num_timesteps), 0.0, 1.0)
   return cfg.epsilon_start + frac * (cfg.epsilon_end - cfg.epsilon_start)
 
@@ -175,8 +189,9 @@ def train_dqn(cfg: DQNConfig, quiet: bool = False):
 
 
 def main(argv=None) -> int:
-  cfg = common.parse_cli(DQNConfig, defaults_for, argv, prog="python -m train.dqn",
-                         description=__doc__.split("\n\n")[0])
+  cfg = common.parse_cli(
+    DQNConfig, defaults_for, argv, prog="python -m train.dqn", description=__doc__.split("\n\n")[0]
+  )
   train_dqn(cfg)
   return 0
 

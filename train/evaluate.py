@@ -22,15 +22,14 @@ import math
 import os
 import sys
 import time
-from typing import Any, Dict, Optional
-
-import train  # noqa: F401  (picks the GL backend before mujoco is imported)
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import mjx_envs
+import train  # noqa: F401  (picks the GL backend before mujoco is imported)
 from train import io as run_io
 from train import policies
 
@@ -57,10 +56,14 @@ def pick_checkpoint(run_dir: str, which="best"):
     # An evaluation in which any episode ended on a NaN state is never "best":
     # such an episode ends at once with reward 0, which beats every real
     # policy on an all-negative reward (seen with DDPG on the double swing-up).
-    rows = [r for r in run_io.read_jsonl(os.path.join(run_dir, "metrics.jsonl"))
-            if r.get("step") in ckpts and r.get("eval_reward") is not None
-            and math.isfinite(r["eval_reward"])
-            and not (r.get("eval/episode_end/nan") or 0) > 0]
+    rows = [
+      r
+      for r in run_io.read_jsonl(os.path.join(run_dir, "metrics.jsonl"))
+      if r.get("step") in ckpts
+      and r.get("eval_reward") is not None
+      and math.isfinite(r["eval_reward"])
+      and not (r.get("eval/episode_end/nan") or 0) > 0
+    ]
     # ties go to the later checkpoint
     step = max(rows, key=lambda r: (r["eval_reward"], r["step"]))["step"] if rows else max(ckpts)
   else:
@@ -80,6 +83,7 @@ def load_run(run_dir: str, which="last"):
   algo = saved.get("algo")
   mod = policies.algo_module(algo, where=path)
   from train import cli  # pylint: disable=g-import-not-at-top
+
   cfg = cli.from_dict(mod.CONFIG_CLS, saved["config"])
   step, ck_path = pick_checkpoint(run_dir, which)
   params = policies.restore_for(algo, run_io.load_checkpoint(ck_path))
@@ -121,12 +125,10 @@ def _rollout_fn(env, policy, n_steps: int):
       s2 = env.step(s, a)
       # frozen after the end: keep the last state
       s2 = jax.tree.map(lambda new, old: jnp.where(alive, new, old), s2, s)
-      out = dict(qpos=s2.data.qpos, action=a, reward=s2.reward * alive,
-                 done=s2.done * alive, alive=alive)
+      out = dict(qpos=s2.data.qpos, action=a, reward=s2.reward * alive, done=s2.done * alive, alive=alive)
       return (s2, alive * (1.0 - s2.done), c), out
 
-    _, out = jax.lax.scan(body, (s, jnp.float32(1.0), initial_carry(policy)),
-                          jax.random.split(k, n_steps))
+    _, out = jax.lax.scan(body, (s, jnp.float32(1.0), initial_carry(policy)), jax.random.split(k, n_steps))
     out["qpos0"] = s.data.qpos
     return out
 
@@ -134,11 +136,18 @@ def _rollout_fn(env, policy, n_steps: int):
 
 
 # (id(policy), env name, overrides without init, n_steps) -> (env, fn, policy)
-_CACHE: Dict[Any, Any] = {}
+_CACHE: dict[Any, Any] = {}
 
 
-def rollout(env_name: str, overrides: Dict[str, Any], policy, key: jax.Array, episodes: int,
-            n_steps: int, init: Optional[str] = None):
+def rollout(
+  env_name: str,
+  overrides: dict[str, Any],
+  policy,
+  key: jax.Array,
+  episodes: int,
+  n_steps: int,
+  init: str | None = None,
+):
   """Episodes from ``init`` starts (default: the env's), one compiled program per horizon.
 
   Starts are drawn outside the compiled rollout, so tests that differ only
@@ -161,7 +170,7 @@ def rollout(env_name: str, overrides: Dict[str, Any], policy, key: jax.Array, ep
   return env, jax.tree.map(np.asarray, out)
 
 
-def score(env_name: str, env, traj: Dict[str, np.ndarray]) -> Dict[str, Any]:
+def score(env_name: str, env, traj: dict[str, np.ndarray]) -> dict[str, Any]:
   """Success, returns, time to upright and jitter from a batch of trajectories."""
   q = traj["qpos"]
   B, T = q.shape[:2]
@@ -200,23 +209,31 @@ def score(env_name: str, env, traj: Dict[str, np.ndarray]) -> Dict[str, Any]:
   returns = traj["reward"].sum(axis=1)
   med = float(np.median(t_up[success])) if success.any() else None
   return {
-      "success_rate": float(success.mean()),
-      "episodes": int(B),
-      "seconds": float(T * dt),
-      "mean_return": float(returns.mean()),
-      "std_return": float(returns.std()),
-      "median_time_to_upright_s": med,
-      "action_jitter": jitter,
-      "action_jitter_N": jitter * half * gear,
-      "rail_rate": float(rail.mean()),
-      "terminated_rate": float(ever_done.mean()),
-      "_success": success, "_returns": returns,
+    "success_rate": float(success.mean()),
+    "episodes": int(B),
+    "seconds": float(T * dt),
+    "mean_return": float(returns.mean()),
+    "std_return": float(returns.std()),
+    "median_time_to_upright_s": med,
+    "action_jitter": jitter,
+    "action_jitter_N": jitter * half * gear,
+    "rail_rate": float(rail.mean()),
+    "terminated_rate": float(ever_done.mean()),
+    "_success": success,
+    "_returns": returns,
   }
 
 
-def evaluate_policy(env_name: str, env_overrides: Dict[str, Any], policy, *, episodes: int = 200,
-                    init: Optional[str] = None, seconds: Optional[float] = None,
-                    seed: int = 0) -> Dict[str, Any]:
+def evaluate_policy(
+  env_name: str,
+  env_overrides: dict[str, Any],
+  policy,
+  *,
+  episodes: int = 200,
+  init: str | None = None,
+  seconds: float | None = None,
+  seed: int = 0,
+) -> dict[str, Any]:
   over = dict(env_overrides)
   if init is not None:
     over["init"] = init
@@ -224,8 +241,7 @@ def evaluate_policy(env_name: str, env_overrides: Dict[str, Any], policy, *, epi
   seconds = env.config.episode_seconds if seconds is None else float(seconds)
   n_steps = int(round(seconds / env.dt))
   t0 = time.perf_counter()
-  env, traj = rollout(env_name, env_overrides, policy, jax.random.PRNGKey(seed), episodes,
-                      n_steps, init=init)
+  env, traj = rollout(env_name, env_overrides, policy, jax.random.PRNGKey(seed), episodes, n_steps, init=init)
   res = score(env_name, env, traj)
   res.update(init=env.config.init, seed=seed, eval_wall_s=time.perf_counter() - t0)
   res["_traj"] = traj
@@ -234,18 +250,19 @@ def evaluate_policy(env_name: str, env_overrides: Dict[str, Any], policy, *, epi
 
 
 REPORT_PROTOCOL = (  # §2.5.1 (report's result in the last column)
-    ("still_10s", "swingup", 10.0, 1.00),
-    ("table1_noise_10s", "swingup_noise", 10.0, 0.90),
-    ("table1_noise_30s", "swingup_noise", 30.0, 1.00),
+  ("still_10s", "swingup", 10.0, 1.00),
+  ("table1_noise_10s", "swingup_noise", 10.0, 0.90),
+  ("table1_noise_30s", "swingup_noise", 30.0, 1.00),
 )
 
 
-def _public(res: Dict[str, Any]) -> Dict[str, Any]:
+def _public(res: dict[str, Any]) -> dict[str, Any]:
   return {k: v for k, v in res.items() if not k.startswith("_")}
 
 
-def write_videos(res: Dict[str, Any], run_dir: str, prefix: str = "episode") -> Dict[str, str]:
+def write_videos(res: dict[str, Any], run_dir: str, prefix: str = "episode") -> dict[str, str]:
   from train import video  # pylint: disable=g-import-not-at-top
+
   why = video.render_available()
   if why:
     print(f"[video] skipped: {why}")
@@ -262,15 +279,22 @@ def write_videos(res: Dict[str, Any], run_dir: str, prefix: str = "episode") -> 
   return out
 
 
-def evaluate_run(run_dir: str, *, episodes: int = 200, init: Optional[str] = None,
-                 seconds: Optional[float] = None, seed: int = 0, protocol: bool = False,
-                 videos: bool = True, out_name: str = "eval.json",
-                 checkpoint: str = "best") -> Dict[str, Any]:
+def evaluate_run(
+  run_dir: str,
+  *,
+  episodes: int = 200,
+  init: str | None = None,
+  seconds: float | None = None,
+  seed: int = 0,
+  protocol: bool = False,
+  videos: bool = True,
+  out_name: str = "eval.json",
+  checkpoint: str = "best",
+) -> dict[str, Any]:
   algo, cfg, env_name, overrides, params, step = load_run(run_dir, checkpoint)
   env = mjx_envs.make(env_name, **overrides)
   policy = policies.make_policy(algo, cfg, env.observation_size, env.action_size, params)
-  res = evaluate_policy(env_name, overrides, policy, episodes=episodes, init=init,
-                        seconds=seconds, seed=seed)
+  res = evaluate_policy(env_name, overrides, policy, episodes=episodes, init=init, seconds=seconds, seed=seed)
   result = _public(res)
   result.update(env=env_name, algo=algo, checkpoint_step=step)
   if protocol:
@@ -287,18 +311,24 @@ def evaluate_run(run_dir: str, *, episodes: int = 200, init: Optional[str] = Non
 
 
 def main(argv=None) -> int:
-  p = argparse.ArgumentParser(prog="python -m train.evaluate", description=__doc__,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("run_dir", help="run folder written by any train.<algo> entry point (ppo, sac, dqn, a2c, ddpg, throw_catch, pilco)")
+  p = argparse.ArgumentParser(
+    prog="python -m train.evaluate", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+  )
+  p.add_argument(
+    "run_dir", help="run folder written by any train.<algo> entry point (ppo, sac, dqn, a2c, ddpg, throw_catch, pilco)"
+  )
   p.add_argument("--episodes", type=int, default=200, help="episodes per test (vmapped)")
   p.add_argument("--init", default=None, help="initial-state name (default: the run's env init)")
   p.add_argument("--seconds", type=float, default=None, help="episode length, s (default: the env's)")
   p.add_argument("--seed", type=int, default=0, help="PRNG seed of the starts")
-  p.add_argument("--protocol", choices=["none", "report"], default="none",
-                 help="'report': also run the report's three swing-up tests (§2.5.1)")
+  p.add_argument(
+    "--protocol",
+    choices=["none", "report"],
+    default="none",
+    help="'report': also run the report's three swing-up tests (§2.5.1)",
+  )
   p.add_argument("--no-videos", action="store_true", help="skip the median/worst episode videos")
-  p.add_argument("--checkpoint", default="best",
-                 help="'best' (highest periodic eval reward), 'last', or a step number")
+  p.add_argument("--checkpoint", default="best", help="'best' (highest periodic eval reward), 'last', or a step number")
   a = p.parse_args(argv)
   if a.episodes < 1:
     p.error(f"--episodes {a.episodes}: expected >= 1")
@@ -306,22 +336,32 @@ def main(argv=None) -> int:
     p.error(f"--seconds {a.seconds}: expected > 0")
   if not os.path.isdir(a.run_dir):
     p.error(f"{a.run_dir}: not a folder")
-  res = evaluate_run(a.run_dir, episodes=a.episodes, init=a.init, seconds=a.seconds, seed=a.seed,
-                     protocol=a.protocol == "report", videos=not a.no_videos,
-                     checkpoint=a.checkpoint)
+  res = evaluate_run(
+    a.run_dir,
+    episodes=a.episodes,
+    init=a.init,
+    seconds=a.seconds,
+    seed=a.seed,
+    protocol=a.protocol == "report",
+    videos=not a.no_videos,
+    checkpoint=a.checkpoint,
+  )
   print(format_result(res))
   return 0
 
 
-def format_result(res: Dict[str, Any]) -> str:
-  lines = [f"{res['env']} ({res['algo']}, checkpoint at {res['checkpoint_step']:,} steps): "
-           f"success {100 * res['success_rate']:.1f} % of {res['episodes']} "
-           f"({res['init']} starts, {res['seconds']:.0f} s), mean return {res['mean_return']:.1f}, "
-           f"median time to upright {res['median_time_to_upright_s']} s, "
-           f"action jitter {res['action_jitter']:.3f}"]
+def format_result(res: dict[str, Any]) -> str:
+  lines = [
+    f"{res['env']} ({res['algo']}, checkpoint at {res['checkpoint_step']:,} steps): "
+    f"success {100 * res['success_rate']:.1f} % of {res['episodes']} "
+    f"({res['init']} starts, {res['seconds']:.0f} s), mean return {res['mean_return']:.1f}, "
+    f"median time to upright {res['median_time_to_upright_s']} s, "
+    f"action jitter {res['action_jitter']:.3f}"
+  ]
   for tag, r in res.get("report_protocol", {}).items():
-    lines.append(f"  report test {tag}: success {100 * r['success_rate']:.1f} % "
-                 f"(report: {100 * r['report_success_rate']:.0f} %)")
+    lines.append(
+      f"  report test {tag}: success {100 * r['success_rate']:.1f} % (report: {100 * r['report_success_rate']:.0f} %)"
+    )
   return "\n".join(lines)
 
 

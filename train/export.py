@@ -26,15 +26,16 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from typing import Any, Dict, Optional, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
 ACTIVATIONS = {
-    "swish": lambda x: x / (1.0 + np.exp(-x)),
-    "relu": lambda x: np.maximum(x, 0.0),
-    "tanh": np.tanh,
-    "identity": lambda x: x,
+  "swish": lambda x: x / (1.0 + np.exp(-x)),
+  "relu": lambda x: np.maximum(x, 0.0),
+  "tanh": np.tanh,
+  "identity": lambda x: x,
 }
 
 
@@ -44,16 +45,19 @@ def _dense_layers(policy_params: Any):
   return [(np.asarray(p[n]["kernel"], np.float64), np.asarray(p[n]["bias"], np.float64)) for n in names]
 
 
-def brax_export(algo: str, cfg, params) -> Dict[str, Any]:
+def brax_export(algo: str, cfg, params) -> dict[str, Any]:
   """Arrays of a Brax PPO/SAC policy: params = (normaliser, policy, ...)."""
   norm, pol = params[0], params[1]
   layers = _dense_layers(pol)
   act_size = layers[-1][1].shape[0] // 2
-  out = {"activation": "swish" if algo == "ppo" else "relu", "output": "tanh_loc",
-         "action_size": act_size,
-         # control steps each action is held for (1: act at every step); the
-         # exported function is one decision, the caller holds it that long
-         "action_repeat": int(getattr(cfg, "action_repeat", 1))}
+  out = {
+    "activation": "swish" if algo == "ppo" else "relu",
+    "output": "tanh_loc",
+    "action_size": act_size,
+    # control steps each action is held for (1: act at every step); the
+    # exported function is one decision, the caller holds it that long
+    "action_repeat": int(getattr(cfg, "action_repeat", 1)),
+  }
   if getattr(cfg, "normalize_observations", True):
     out["obs_mean"] = np.asarray(norm.mean, np.float64)
     out["obs_std"] = np.asarray(norm.std, np.float64)
@@ -65,10 +69,11 @@ def brax_export(algo: str, cfg, params) -> Dict[str, Any]:
   return out
 
 
-def export_params(algo: str, cfg, params) -> Dict[str, Any]:
+def export_params(algo: str, cfg, params) -> dict[str, Any]:
   if algo in ("ppo", "sac"):
     return brax_export(algo, cfg, params)
   from train import policies  # pylint: disable=g-import-not-at-top
+
   mod = policies.algo_module(algo)
   if not hasattr(mod, "export_numpy"):
     raise ValueError(f"algo={algo!r}: train.{algo} has no export_numpy(cfg, params); cannot export")
@@ -78,20 +83,21 @@ def export_params(algo: str, cfg, params) -> Dict[str, Any]:
 def _write_atomic(path: str, suffix: str, write) -> str:
   """``write(binary file)`` into a temp file beside ``path``, then rename: never a half file."""
   from train.io import write_atomic  # pylint: disable=g-import-not-at-top
+
   return write_atomic(path, suffix, write)
 
 
-def save(path: str, arrays: Dict[str, Any]) -> str:
+def save(path: str, arrays: dict[str, Any]) -> str:
   """Write the ``.npz`` atomically."""
   return _write_atomic(path, ".npz", lambda f: np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()}))
 
 
-def load(path: str) -> Dict[str, Any]:
+def load(path: str) -> dict[str, Any]:
   with np.load(path, allow_pickle=False) as z:
     return {k: (str(z[k]) if z[k].dtype.kind == "U" else z[k]) for k in z.files}
 
 
-def numpy_policy(exported: Dict[str, Any]):
+def numpy_policy(exported: dict[str, Any]):
   """``act(obs) -> action`` in NumPy (obs ``(..., obs_size)``), deterministic."""
   act_fn = ACTIVATIONS[str(exported["activation"])]
   n = sum(1 for k in exported if k.startswith("W"))
@@ -114,72 +120,86 @@ def numpy_policy(exported: Dict[str, Any]):
       bins = exported["bins"]
       return bins[np.argmax(h, axis=-1)][..., None]
     raise ValueError(f"output={rule!r}: unknown output rule")
+
   return act
 
 
-def to_onnx(exported: Dict[str, Any]):
+def to_onnx(exported: dict[str, Any]):
   """An ONNX model (input ``obs`` (N, obs_size) float32, output ``action``) computing
   :func:`numpy_policy` of ``exported``, built with ``onnx.helper``."""
   import onnx  # pylint: disable=g-import-not-at-top
   from onnx import TensorProto, helper, numpy_helper  # pylint: disable=g-import-not-at-top
+
   n = sum(1 for k in exported if k.startswith("W"))
   act, rule, k = str(exported["activation"]), str(exported["output"]), int(exported["action_size"])
   if act not in ACTIVATIONS:
     raise ValueError(f"activation={act!r}: expected one of {', '.join(ACTIVATIONS)}")
   f32 = lambda a: np.asarray(a, np.float32)
-  inits = [numpy_helper.from_array(f32(exported["obs_mean"]), "obs_mean"),
-           numpy_helper.from_array(f32(exported["obs_std"]), "obs_std")]
-  nodes = [helper.make_node("Sub", ["obs", "obs_mean"], ["c"]),
-           helper.make_node("Div", ["c", "obs_std"], ["h0"])]
+  inits = [
+    numpy_helper.from_array(f32(exported["obs_mean"]), "obs_mean"),
+    numpy_helper.from_array(f32(exported["obs_std"]), "obs_std"),
+  ]
+  nodes = [helper.make_node("Sub", ["obs", "obs_mean"], ["c"]), helper.make_node("Div", ["c", "obs_std"], ["h0"])]
   h = "h0"
   for i in range(n):
-    inits += [numpy_helper.from_array(f32(exported[f"W{i}"]), f"W{i}"),
-              numpy_helper.from_array(f32(exported[f"b{i}"]), f"b{i}")]
+    inits += [
+      numpy_helper.from_array(f32(exported[f"W{i}"]), f"W{i}"),
+      numpy_helper.from_array(f32(exported[f"b{i}"]), f"b{i}"),
+    ]
     nodes.append(helper.make_node("Gemm", [h, f"W{i}", f"b{i}"], [f"z{i}"]))
     h = f"z{i}"
     if i < n - 1 and act != "identity":
       if act == "swish":
-        nodes += [helper.make_node("Sigmoid", [h], [f"sig{i}"]),
-                  helper.make_node("Mul", [h, f"sig{i}"], [f"a{i}"])]
+        nodes += [helper.make_node("Sigmoid", [h], [f"sig{i}"]), helper.make_node("Mul", [h, f"sig{i}"], [f"a{i}"])]
       else:
         nodes.append(helper.make_node({"relu": "Relu", "tanh": "Tanh"}[act], [h], [f"a{i}"]))
       h = f"a{i}"
   if rule == "tanh_loc":
-    inits += [numpy_helper.from_array(np.array([0], np.int64), "s0"),
-              numpy_helper.from_array(np.array([k], np.int64), "s1"),
-              numpy_helper.from_array(np.array([1], np.int64), "ax")]
-    nodes += [helper.make_node("Slice", [h, "s0", "s1", "ax"], ["loc"]),
-              helper.make_node("Tanh", ["loc"], ["action"])]
+    inits += [
+      numpy_helper.from_array(np.array([0], np.int64), "s0"),
+      numpy_helper.from_array(np.array([k], np.int64), "s1"),
+      numpy_helper.from_array(np.array([1], np.int64), "ax"),
+    ]
+    nodes += [helper.make_node("Slice", [h, "s0", "s1", "ax"], ["loc"]), helper.make_node("Tanh", ["loc"], ["action"])]
   elif rule == "tanh":
     nodes.append(helper.make_node("Tanh", [h], ["action"]))
   elif rule == "argmax_bins":
-    inits += [numpy_helper.from_array(f32(exported["bins"]), "bins"),
-              numpy_helper.from_array(np.array([1], np.int64), "ax")]
-    nodes += [helper.make_node("ArgMax", [h], ["i"], axis=1, keepdims=0),
-              helper.make_node("Gather", ["bins", "i"], ["g"]),
-              helper.make_node("Unsqueeze", ["g", "ax"], ["action"])]
+    inits += [
+      numpy_helper.from_array(f32(exported["bins"]), "bins"),
+      numpy_helper.from_array(np.array([1], np.int64), "ax"),
+    ]
+    nodes += [
+      helper.make_node("ArgMax", [h], ["i"], axis=1, keepdims=0),
+      helper.make_node("Gather", ["bins", "i"], ["g"]),
+      helper.make_node("Unsqueeze", ["g", "ax"], ["action"]),
+    ]
   else:
     raise ValueError(f"output={rule!r}: unknown output rule")
   obs_size = int(np.asarray(exported["obs_mean"]).shape[0])
   graph = helper.make_graph(
-      nodes, "policy", [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["N", obs_size])],
-      [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["N", None])], inits)
-  model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)],
-                            producer_name="train.export")
+    nodes,
+    "policy",
+    [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["N", obs_size])],
+    [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["N", None])],
+    inits,
+  )
+  model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="train.export")
   model.ir_version = min(model.ir_version, 9)  # readable by older runtimes too
   onnx.checker.check_model(model)
   return model
 
 
-def save_onnx(path: str, exported: Dict[str, Any]) -> str:
+def save_onnx(path: str, exported: dict[str, Any]) -> str:
   """Write :func:`to_onnx` of ``exported`` atomically."""
   data = to_onnx(exported).SerializeToString()
   return _write_atomic(path, ".onnx", lambda f: f.write(data))
 
 
-def export_run(run_dir: str, out: Optional[str] = None, checkpoint: str = "best",
-               onnx_out: Optional[str] = None) -> str:
+def export_run(
+  run_dir: str, out: str | None = None, checkpoint: str = "best", onnx_out: str | None = None
+) -> str:
   from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+
   algo, cfg, env_name, _, params, step = ev.load_run(run_dir, checkpoint)
   arrays = export_params(algo, cfg, params)
   if onnx_out:
@@ -188,14 +208,20 @@ def export_run(run_dir: str, out: Optional[str] = None, checkpoint: str = "best"
   return save(out or os.path.join(run_dir, "policy.npz"), arrays)
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
   p = argparse.ArgumentParser(prog="python -m train.export", description=__doc__.split("\n\n")[0])
   p.add_argument("run_dir")
   p.add_argument("--out", default=None, help="output .npz [default: RUN_DIR/policy.npz]")
   p.add_argument("--checkpoint", default="best", help="'best', 'last' or a step")
-  p.add_argument("--onnx", nargs="?", const="", default=None, metavar="PATH",
-                 help="also write an ONNX model [default PATH: beside the .npz, policy.onnx]; "
-                      "needs `pip install onnx` (the 'onnx' extra)")
+  p.add_argument(
+    "--onnx",
+    nargs="?",
+    const="",
+    default=None,
+    metavar="PATH",
+    help="also write an ONNX model [default PATH: beside the .npz, policy.onnx]; "
+    "needs `pip install onnx` (the 'onnx' extra)",
+  )
   a = p.parse_args(argv)
   onnx_out = None
   if a.onnx is not None:
@@ -203,8 +229,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
       import onnx  # noqa: F401  pylint: disable=g-import-not-at-top,unused-import
     except ImportError:
-      print("python -m train.export: error: --onnx needs the onnx package: pip install -e '.[onnx]'",
-            file=sys.stderr)
+      print("python -m train.export: error: --onnx needs the onnx package: pip install -e '.[onnx]'", file=sys.stderr)
       return 2
   try:
     path = export_run(a.run_dir, a.out, a.checkpoint, onnx_out)

@@ -6,7 +6,7 @@ import json
 import os
 import shutil
 import tempfile
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any
 
 import numpy as np
 
@@ -67,7 +67,7 @@ def write_npy(path: str, arr: np.ndarray) -> None:
   write_atomic(path, ".npy", lambda f: np.save(f, np.asarray(arr), allow_pickle=False))
 
 
-def append_jsonl(path: str, obj: Dict[str, Any]) -> None:
+def append_jsonl(path: str, obj: dict[str, Any]) -> None:
   """Append one line; a line is written whole with one write call."""
   line = json.dumps(_jsonable(obj), sort_keys=True) + "\n"
   with open(path, "a") as f:
@@ -76,7 +76,7 @@ def append_jsonl(path: str, obj: Dict[str, Any]) -> None:
     os.fsync(f.fileno())
 
 
-def read_jsonl(path: str) -> List[Dict[str, Any]]:
+def read_jsonl(path: str) -> list[dict[str, Any]]:
   out = []
   if not os.path.exists(path):
     return out
@@ -113,7 +113,7 @@ def save_checkpoint(run_dir: str, step: int, params: Any) -> str:
   return final
 
 
-def list_checkpoints(run_dir: str) -> List[Tuple[int, str]]:
+def list_checkpoints(run_dir: str) -> list[tuple[int, str]]:
   root = os.path.join(run_dir, CKPT_DIR)
   if not os.path.isdir(root):
     return []
@@ -124,7 +124,7 @@ def list_checkpoints(run_dir: str) -> List[Tuple[int, str]]:
   return sorted(out)
 
 
-def latest_checkpoint(run_dir: str) -> Optional[Tuple[int, str]]:
+def latest_checkpoint(run_dir: str) -> tuple[int, str] | None:
   ck = list_checkpoints(run_dir)
   return ck[-1] if ck else None
 

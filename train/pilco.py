@@ -40,14 +40,12 @@ State ``s = (x, θ1, θ2, ẋ, θ̇1, θ̇2)`` = ``concat(qpos, qvel)`` of the e
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 import sys
 import time
-from typing import Any, Callable, Dict, Optional, Sequence, Tuple
-
-import train  # noqa: F401  (GL backend before mujoco)
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -56,6 +54,7 @@ import numpy as np
 import optax
 
 import mjx_envs
+import train  # noqa: F401  (GL backend before mujoco)
 from models import dynamics as dyn
 from models import trajopt as to
 from train import io as run_io
@@ -68,82 +67,238 @@ ANGLE_DIMS = (1, 2)
 class PILCOConfig:
   """Model-based swing-up run (collect → fit → improve). Every field is a CLI flag."""
 
-  env: str = dataclasses.field(default="double_cartpole_swingup", metadata={"help": "registered env name (only the double cart-pole swing-up is supported)"})
+  env: str = dataclasses.field(
+    default="double_cartpole_swingup",
+    metadata={"help": "registered env name (only the double cart-pole swing-up is supported)"},
+  )
   seed: int = dataclasses.field(default=0, metadata={"help": "PRNG seed (same seed, same run on CPU)"})
-  out: str = dataclasses.field(default="runs", metadata={"help": "folder under which runs/<env>-pilco-<timestamp>/ is created"})
-  resume: Optional[str] = dataclasses.field(default=None, metadata={"help": "not supported for this algorithm (must be None); kept for the shared run shell"})
+  out: str = dataclasses.field(
+    default="runs", metadata={"help": "folder under which runs/<env>-pilco-<timestamp>/ is created"}
+  )
+  resume: str | None = dataclasses.field(
+    default=None, metadata={"help": "not supported for this algorithm (must be None); kept for the shared run shell"}
+  )
   # --- initial random data and the model
-  random_samples: int = dataclasses.field(default=200_000, metadata={"help": "random (state, action) samples labelled by one MJX step (report: 2e5); not counted as interaction"})
+  random_samples: int = dataclasses.field(
+    default=200_000,
+    metadata={
+      "help": "random (state, action) samples labelled by one MJX step (report: 2e5); not counted as interaction"
+    },
+  )
   random_x_m: float = dataclasses.field(default=0.9, metadata={"help": "random states: cart position U(-r, r), m"})
   random_xdot: float = dataclasses.field(default=3.0, metadata={"help": "random states: cart speed U(-r, r), m/s"})
-  random_th1dot: float = dataclasses.field(default=10.0, metadata={"help": "random states: link-1 rate U(-r, r), rad/s"})
-  random_th2dot: float = dataclasses.field(default=15.0, metadata={"help": "random states: link-2 relative rate U(-r, r), rad/s"})
-  model_hidden: Tuple[int, ...] = dataclasses.field(default=(128, 64), metadata={"help": "dynamics MLP hidden widths (report: 128,64)"})
+  random_th1dot: float = dataclasses.field(
+    default=10.0, metadata={"help": "random states: link-1 rate U(-r, r), rad/s"}
+  )
+  random_th2dot: float = dataclasses.field(
+    default=15.0, metadata={"help": "random states: link-2 relative rate U(-r, r), rad/s"}
+  )
+  model_hidden: tuple[int, ...] = dataclasses.field(
+    default=(128, 64), metadata={"help": "dynamics MLP hidden widths (report: 128,64)"}
+  )
   model_lr: float = dataclasses.field(default=1e-3, metadata={"help": "dynamics Adam learning rate (report: 1e-3)"})
-  model_iterations: int = dataclasses.field(default=2000, metadata={"help": "dynamics gradient steps of the first fit (report: 2000)"})
-  model_refit_iterations: int = dataclasses.field(default=3000, metadata={"help": "dynamics gradient steps of each refit after a trial (continues from the last fit; 500 measured too few for the trajopt loop)"})
+  model_iterations: int = dataclasses.field(
+    default=2000, metadata={"help": "dynamics gradient steps of the first fit (report: 2000)"}
+  )
+  model_refit_iterations: int = dataclasses.field(
+    default=3000,
+    metadata={
+      "help": "dynamics gradient steps of each refit after a trial (continues from the last fit; 500 measured too few for the trajopt loop)"
+    },
+  )
   model_batch: int = dataclasses.field(default=1024, metadata={"help": "transitions per dynamics gradient step"})
-  ensemble_size: int = dataclasses.field(default=3, metadata={"help": "dynamics ensemble members (1 = the report's single MLP; the trajectory optimisation uses the members' mean)"})
-  trial_weight: float = dataclasses.field(default=0.5, metadata={"help": "share of each dynamics minibatch drawn from trial (on-policy) data, once there is some, [0, 1)"})
+  ensemble_size: int = dataclasses.field(
+    default=3,
+    metadata={
+      "help": "dynamics ensemble members (1 = the report's single MLP; the trajectory optimisation uses the members' mean)"
+    },
+  )
+  trial_weight: float = dataclasses.field(
+    default=0.5,
+    metadata={"help": "share of each dynamics minibatch drawn from trial (on-policy) data, once there is some, [0, 1)"},
+  )
   # --- the controller
-  swing_max_action: float = dataclasses.field(default=0.3, metadata={"help": "largest |action| of the swing-up MLP (1 = the motor's 500 N); the LQR may use the full range"})
-  policy_hidden: Tuple[int, ...] = dataclasses.field(default=(64, 64), metadata={"help": "swing-up policy MLP hidden widths"})
-  cost: str = dataclasses.field(default="saturating", metadata={"help": "'saturating' (PILCO: 1 - exp(-d²/2σ²), d the tip's distance from upright) or 'table2_row6' (θ1² + (θ1+θ2)²)"})
+  swing_max_action: float = dataclasses.field(
+    default=0.3,
+    metadata={"help": "largest |action| of the swing-up MLP (1 = the motor's 500 N); the LQR may use the full range"},
+  )
+  policy_hidden: tuple[int, ...] = dataclasses.field(
+    default=(64, 64), metadata={"help": "swing-up policy MLP hidden widths"}
+  )
+  cost: str = dataclasses.field(
+    default="saturating",
+    metadata={
+      "help": "'saturating' (PILCO: 1 - exp(-d²/2σ²), d the tip's distance from upright) or 'table2_row6' (θ1² + (θ1+θ2)²)"
+    },
+  )
   cost_width_m: float = dataclasses.field(default=1.0, metadata={"help": "σ of the saturating cost, m"})
   # Cart terms measured on the trajopt loop (100 hanging starts held >= 20 s): cost_x 0.05,
   # rail 1 @ 0.7 m: seed 0 98 %, seed 1 53 % (all failures at the rail); cost_x 0.2, rail 5
   # @ 0.5 m: seed 0 100 % (35 s of interaction), seed 1 94 % (50 s). notes/issue6.md.
   cost_x: float = dataclasses.field(default=0.2, metadata={"help": "weight of x² (cart off centre) in the cost"})
   cost_action: float = dataclasses.field(default=0.01, metadata={"help": "weight of a² in the cost"})
-  rail_soft_m: float = dataclasses.field(default=0.5, metadata={"help": "|x| beyond which the cost adds cost_rail·(1 - exp(-100·(|x| - r)²)) (keeps the cart off the rail stop at 1 m)"})
-  cost_rail: float = dataclasses.field(default=5.0, metadata={"help": "weight of the (saturating) rail term of the cost"})
+  rail_soft_m: float = dataclasses.field(
+    default=0.5,
+    metadata={
+      "help": "|x| beyond which the cost adds cost_rail·(1 - exp(-100·(|x| - r)²)) (keeps the cart off the rail stop at 1 m)"
+    },
+  )
+  cost_rail: float = dataclasses.field(
+    default=5.0, metadata={"help": "weight of the (saturating) rail term of the cost"}
+  )
   horizon_s: float = dataclasses.field(default=3.0, metadata={"help": "model-rollout horizon of the policy search, s"})
-  policy_batch: int = dataclasses.field(default=96, metadata={"help": "model rollouts per policy gradient step (split over ensemble members)"})
+  policy_batch: int = dataclasses.field(
+    default=96, metadata={"help": "model rollouts per policy gradient step (split over ensemble members)"}
+  )
   policy_steps: int = dataclasses.field(default=300, metadata={"help": "policy gradient steps per loop iteration"})
-  policy_first_steps: int = dataclasses.field(default=1500, metadata={"help": "policy gradient steps of the first iteration"})
+  policy_first_steps: int = dataclasses.field(
+    default=1500, metadata={"help": "policy gradient steps of the first iteration"}
+  )
   policy_lr: float = dataclasses.field(default=1e-3, metadata={"help": "policy Adam learning rate"})
   grad_clip: float = dataclasses.field(default=1.0, metadata={"help": "global gradient-norm clip of the policy search"})
-  start_noise_rad: float = dataclasses.field(default=0.1, metadata={"help": "policy-search starts: hanging, θ1 and θ2 each U(-r, r) (the eval's swingup_noise)"})
-  lqr_model: str = dataclasses.field(default="mjx", metadata={"help": "linearisation the LQR uses: 'learned' (the dynamics model) or 'mjx' (the true MJX step)"})
-  lqr_q: Tuple[float, ...] = dataclasses.field(default=(1.0, 10.0, 10.0, 0.1, 0.1, 0.1), metadata={"help": "LQR state weights on (x, θ1, θ2, ẋ, θ̇1, θ̇2)"})
+  start_noise_rad: float = dataclasses.field(
+    default=0.1, metadata={"help": "policy-search starts: hanging, θ1 and θ2 each U(-r, r) (the eval's swingup_noise)"}
+  )
+  lqr_model: str = dataclasses.field(
+    default="mjx",
+    metadata={"help": "linearisation the LQR uses: 'learned' (the dynamics model) or 'mjx' (the true MJX step)"},
+  )
+  lqr_q: tuple[float, ...] = dataclasses.field(
+    default=(1.0, 10.0, 10.0, 0.1, 0.1, 0.1), metadata={"help": "LQR state weights on (x, θ1, θ2, ẋ, θ̇1, θ̇2)"}
+  )
   lqr_r: float = dataclasses.field(default=1.0, metadata={"help": "LQR action weight (action in [-1, 1])"})
-  lqr_switch: float = dataclasses.field(default=10.0, metadata={"help": "hand over to the LQR when e' P e < this (P: the LQR's Riccati matrix)"})
+  lqr_switch: float = dataclasses.field(
+    default=10.0, metadata={"help": "hand over to the LQR when e' P e < this (P: the LQR's Riccati matrix)"}
+  )
   # --- the trajectory-optimisation controller (controller='trajopt')
-  controller: str = dataclasses.field(default="trajopt", metadata={"help": "'trajopt' (open-loop swing-up optimised through the model + TVLQR tracking, nearest-state indexed, + LQR) or 'policy' (swing-up MLP by policy search)"})
-  traj_seconds: float = dataclasses.field(default=3.0, metadata={"help": "length of the optimised swing-up (nominal), s"})
-  traj_restarts: int = dataclasses.field(default=16, metadata={"help": "vmapped restarts of the trajectory optimisation (random sine warm starts; after the first trial half of them start from the last nominal)"})
-  traj_iterations: int = dataclasses.field(default=600, metadata={"help": "Adam steps of the first trajectory optimisation"})
-  traj_reopt_iterations: int = dataclasses.field(default=300, metadata={"help": "Adam steps of each re-optimisation after a refit"})
-  traj_lr: float = dataclasses.field(default=0.05, metadata={"help": "Adam learning rate of the trajectory optimisation (on atanh(u/u_max); cosine decay to 5 %)"})
-  traj_max_action: float = dataclasses.field(default=0.5, metadata={"help": "largest |action| of the nominal (1 = 500 N); TVLQR feedback may use the full range"})
-  traj_reopt_lr: float = dataclasses.field(default=0.02, metadata={"help": "Adam learning rate of each re-optimisation (warm-started from the last trial's actions)"})
-  traj_bias_correction: bool = dataclasses.field(default=False, metadata={"help": "re-optimise on the model corrected along the last real trial (time-indexed bias s_real' - f(s_real, a_real), Abbeel et al. 2006), from that trial's start and actions (measured worse: off by default)"})
-  traj_terminal_weight: float = dataclasses.field(default=1.0, metadata={"help": "weight of e'Pe (the LQR's cost-to-go) at the end of the nominal"})
-  track_scale: Tuple[float, ...] = dataclasses.field(default=(0.2, 0.2, 0.2, 1.0, 2.0, 3.0), metadata={"help": "state scales of the nearest-nominal-step metric on (x, θ1, θ2, ẋ, θ̇1, θ̇2)"})
-  track_library: bool = dataclasses.field(default=False, metadata={"help": "also optimise nominals from the 8 hanging starts offset by ±start_noise_rad / 0 in (θ1, θ2) (warm-started by the main nominal) and track the nearest step of any of them"})
-  track_temperature: float = dataclasses.field(default=0.0, metadata={"help": "0: track the nearest nominal step; > 0: blend every step's TVLQR action, weights softmax(-(d - d_min)/T) of the weighted squared distance d"})
-  track_window: int = dataclasses.field(default=1, metadata={"help": "search the nominal step only within ±track_window control steps of the time since the start (the controller counts its steps; past the nominal's end, all steps); -1: the nearest step of the whole nominal (time-free)"})
-  track_tail_steps: int = dataclasses.field(default=20, metadata={"help": "upright-rest steps (u = 0, LQR gain) appended to the nominal"})
+  controller: str = dataclasses.field(
+    default="trajopt",
+    metadata={
+      "help": "'trajopt' (open-loop swing-up optimised through the model + TVLQR tracking, nearest-state indexed, + LQR) or 'policy' (swing-up MLP by policy search)"
+    },
+  )
+  traj_seconds: float = dataclasses.field(
+    default=3.0, metadata={"help": "length of the optimised swing-up (nominal), s"}
+  )
+  traj_restarts: int = dataclasses.field(
+    default=16,
+    metadata={
+      "help": "vmapped restarts of the trajectory optimisation (random sine warm starts; after the first trial half of them start from the last nominal)"
+    },
+  )
+  traj_iterations: int = dataclasses.field(
+    default=600, metadata={"help": "Adam steps of the first trajectory optimisation"}
+  )
+  traj_reopt_iterations: int = dataclasses.field(
+    default=300, metadata={"help": "Adam steps of each re-optimisation after a refit"}
+  )
+  traj_lr: float = dataclasses.field(
+    default=0.05,
+    metadata={"help": "Adam learning rate of the trajectory optimisation (on atanh(u/u_max); cosine decay to 5 %)"},
+  )
+  traj_max_action: float = dataclasses.field(
+    default=0.5, metadata={"help": "largest |action| of the nominal (1 = 500 N); TVLQR feedback may use the full range"}
+  )
+  traj_reopt_lr: float = dataclasses.field(
+    default=0.02,
+    metadata={"help": "Adam learning rate of each re-optimisation (warm-started from the last trial's actions)"},
+  )
+  traj_bias_correction: bool = dataclasses.field(
+    default=False,
+    metadata={
+      "help": "re-optimise on the model corrected along the last real trial (time-indexed bias s_real' - f(s_real, a_real), Abbeel et al. 2006), from that trial's start and actions (measured worse: off by default)"
+    },
+  )
+  traj_terminal_weight: float = dataclasses.field(
+    default=1.0, metadata={"help": "weight of e'Pe (the LQR's cost-to-go) at the end of the nominal"}
+  )
+  track_scale: tuple[float, ...] = dataclasses.field(
+    default=(0.2, 0.2, 0.2, 1.0, 2.0, 3.0),
+    metadata={"help": "state scales of the nearest-nominal-step metric on (x, θ1, θ2, ẋ, θ̇1, θ̇2)"},
+  )
+  track_library: bool = dataclasses.field(
+    default=False,
+    metadata={
+      "help": "also optimise nominals from the 8 hanging starts offset by ±start_noise_rad / 0 in (θ1, θ2) (warm-started by the main nominal) and track the nearest step of any of them"
+    },
+  )
+  track_temperature: float = dataclasses.field(
+    default=0.0,
+    metadata={
+      "help": "0: track the nearest nominal step; > 0: blend every step's TVLQR action, weights softmax(-(d - d_min)/T) of the weighted squared distance d"
+    },
+  )
+  track_window: int = dataclasses.field(
+    default=1,
+    metadata={
+      "help": "search the nominal step only within ±track_window control steps of the time since the start (the controller counts its steps; past the nominal's end, all steps); -1: the nearest step of the whole nominal (time-free)"
+    },
+  )
+  track_tail_steps: int = dataclasses.field(
+    default=20, metadata={"help": "upright-rest steps (u = 0, LQR gain) appended to the nominal"}
+  )
   # --- the loop
   iterations: int = dataclasses.field(default=20, metadata={"help": "most collect → fit → improve iterations"})
-  trial_seconds: float = dataclasses.field(default=5.0, metadata={"help": "seconds of real interaction per trial (PILCO's double pendulum: 5 s)"})
-  max_interaction_s: float = dataclasses.field(default=100.0, metadata={"help": "budget of real interaction beyond the random set, s"})
-  stop_after_successes: int = dataclasses.field(default=8, metadata={"help": "stop once this many consecutive trials end upright (tip > 0.95 max for their last second); with freeze_on_success and verify_starts='box': one random start, then 7 of the start square's corners and edges. If the budget ends first, the controller of the longest streak is returned"})
-  verify_starts: str = dataclasses.field(default="box", metadata={"help": "starts of the trials that re-test a controller (freeze_on_success): 'box' = the corners, then the edge midpoints, of the ±start_noise_rad square in (θ1, θ2); 'random' = uniform like the first trial"})
-  freeze_on_success: bool = dataclasses.field(default=True, metadata={"help": "after a trial that ends upright, keep the same controller for the next trial (the model is still refit); so the stop rule's streak is of one controller on that many starts (verify_starts). False: re-optimise after every trial"})
+  trial_seconds: float = dataclasses.field(
+    default=5.0, metadata={"help": "seconds of real interaction per trial (PILCO's double pendulum: 5 s)"}
+  )
+  max_interaction_s: float = dataclasses.field(
+    default=100.0, metadata={"help": "budget of real interaction beyond the random set, s"}
+  )
+  stop_after_successes: int = dataclasses.field(
+    default=8,
+    metadata={
+      "help": "stop once this many consecutive trials end upright (tip > 0.95 max for their last second); with freeze_on_success and verify_starts='box': one random start, then 7 of the start square's corners and edges. If the budget ends first, the controller of the longest streak is returned"
+    },
+  )
+  verify_starts: str = dataclasses.field(
+    default="box",
+    metadata={
+      "help": "starts of the trials that re-test a controller (freeze_on_success): 'box' = the corners, then the edge midpoints, of the ±start_noise_rad square in (θ1, θ2); 'random' = uniform like the first trial"
+    },
+  )
+  freeze_on_success: bool = dataclasses.field(
+    default=True,
+    metadata={
+      "help": "after a trial that ends upright, keep the same controller for the next trial (the model is still refit); so the stop rule's streak is of one controller on that many starts (verify_starts). False: re-optimise after every trial"
+    },
+  )
   # --- final evaluation
   eval_episodes: int = dataclasses.field(default=100, metadata={"help": "hanging starts of the final evaluation"})
-  eval_init: Optional[str] = dataclasses.field(default=None, metadata={"help": "initial state of the final evaluation (None: swingup_noise)"})
-  eval_seconds: Optional[float] = dataclasses.field(default=None, metadata={"help": "episode length of the train.evaluate-style evaluation, s (None: 25 as train.common)"})
-  hold_seconds: float = dataclasses.field(default=20.0, metadata={"help": "the hold test: upright (tip > 0.95 max) for at least this long, s"})
-  upper_bound: bool = dataclasses.field(default=True, metadata={"help": "also optimise the same controller through the true MJX dynamics and evaluate it (the upper bound)"})
-  upper_bound_steps: int = dataclasses.field(default=1500, metadata={"help": "policy gradient steps of the upper-bound search through MJX"})
+  eval_init: str | None = dataclasses.field(
+    default=None, metadata={"help": "initial state of the final evaluation (None: swingup_noise)"}
+  )
+  eval_seconds: float | None = dataclasses.field(
+    default=None,
+    metadata={"help": "episode length of the train.evaluate-style evaluation, s (None: 25 as train.common)"},
+  )
+  hold_seconds: float = dataclasses.field(
+    default=20.0, metadata={"help": "the hold test: upright (tip > 0.95 max) for at least this long, s"}
+  )
+  upper_bound: bool = dataclasses.field(
+    default=True,
+    metadata={
+      "help": "also optimise the same controller through the true MJX dynamics and evaluate it (the upper bound)"
+    },
+  )
+  upper_bound_steps: int = dataclasses.field(
+    default=1500, metadata={"help": "policy gradient steps of the upper-bound search through MJX"}
+  )
   video: bool = dataclasses.field(default=True, metadata={"help": "render rollout.mp4 and the eval videos"})
-  init: Optional[str] = dataclasses.field(default="swingup_noise", metadata={"help": "env initial state saved with the run (train.evaluate's default starts); trials start hanging with start_noise_rad"})
-  reward: Optional[str] = dataclasses.field(default=None, metadata={"help": "env reward name logged for trials (None: the env's, Table 2 row 6)"})
-  episode_seconds: Optional[float] = dataclasses.field(default=None, metadata={"help": "unused by the loop (trials last trial_seconds); kept for the shared run shell"})
+  init: str | None = dataclasses.field(
+    default="swingup_noise",
+    metadata={
+      "help": "env initial state saved with the run (train.evaluate's default starts); trials start hanging with start_noise_rad"
+    },
+  )
+  reward: str | None = dataclasses.field(
+    default=None, metadata={"help": "env reward name logged for trials (None: the env's, Table 2 row 6)"}
+  )
+  episode_seconds: float | None = dataclasses.field(
+    default=None, metadata={"help": "unused by the loop (trials last trial_seconds); kept for the shared run shell"}
+  )
 
-  def validate(self) -> "PILCOConfig":
+  def validate(self) -> PILCOConfig:
     c = self
     if c.env != "double_cartpole_swingup":
       if c.env not in mjx_envs.names():
@@ -151,9 +306,20 @@ class PILCOConfig:
       raise ValueError(f"env={c.env!r}: train.pilco supports only 'double_cartpole_swingup'")
     if c.resume is not None:
       raise ValueError(f"resume={c.resume!r}: train.pilco does not resume (a run is minutes); expected None")
-    ints = ("random_samples", "model_iterations", "model_batch", "ensemble_size", "policy_batch",
-            "policy_first_steps", "iterations", "stop_after_successes", "eval_episodes",
-            "upper_bound_steps", "traj_restarts", "traj_iterations")
+    ints = (
+      "random_samples",
+      "model_iterations",
+      "model_batch",
+      "ensemble_size",
+      "policy_batch",
+      "policy_first_steps",
+      "iterations",
+      "stop_after_successes",
+      "eval_episodes",
+      "upper_bound_steps",
+      "traj_restarts",
+      "traj_iterations",
+    )
     for k in ints:
       v = getattr(c, k)
       if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
@@ -162,16 +328,32 @@ class PILCOConfig:
       v = getattr(c, k)
       if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
         raise ValueError(f"{k}={v!r}: expected an integer >= 0")
-    pos = ("random_x_m", "random_xdot", "random_th1dot", "random_th2dot", "model_lr", "cost_width_m",
-           "horizon_s", "policy_lr", "grad_clip", "lqr_r", "lqr_switch", "trial_seconds",
-           "max_interaction_s", "hold_seconds", "swing_max_action", "traj_seconds", "traj_lr", "traj_reopt_lr",
-           "traj_max_action")
+    pos = (
+      "random_x_m",
+      "random_xdot",
+      "random_th1dot",
+      "random_th2dot",
+      "model_lr",
+      "cost_width_m",
+      "horizon_s",
+      "policy_lr",
+      "grad_clip",
+      "lqr_r",
+      "lqr_switch",
+      "trial_seconds",
+      "max_interaction_s",
+      "hold_seconds",
+      "swing_max_action",
+      "traj_seconds",
+      "traj_lr",
+      "traj_reopt_lr",
+      "traj_max_action",
+    )
     for k in pos:
       v = getattr(c, k)
       if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
         raise ValueError(f"{k}={v!r}: expected a number > 0")
-    for k in ("cost_x", "cost_action", "cost_rail", "start_noise_rad", "traj_terminal_weight",
-              "track_temperature"):
+    for k in ("cost_x", "cost_action", "cost_rail", "start_noise_rad", "traj_terminal_weight", "track_temperature"):
       v = getattr(c, k)
       if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
         raise ValueError(f"{k}={v!r}: expected a number >= 0")
@@ -183,8 +365,7 @@ class PILCOConfig:
       raise ValueError(f"random_x_m={c.random_x_m}: expected < 1 m (the rail stop)")
     if c.cost not in COSTS:
       raise ValueError(f"cost={c.cost!r}: expected one of {sorted(COSTS)}")
-    if not (isinstance(c.track_window, int) and not isinstance(c.track_window, bool)
-            and c.track_window >= -1):
+    if not (isinstance(c.track_window, int) and not isinstance(c.track_window, bool) and c.track_window >= -1):
       raise ValueError(f"track_window={c.track_window!r}: expected an integer >= 0, or -1 (time-free)")
     if c.verify_starts not in ("box", "random"):
       raise ValueError(f"verify_starts={c.verify_starts!r}: expected 'box' or 'random'")
@@ -218,9 +399,14 @@ class PILCOConfig:
     return self
 
   def dynamics_config(self) -> dyn.DynamicsConfig:
-    return dyn.DynamicsConfig(hidden=tuple(self.model_hidden), learning_rate=self.model_lr,
-                              iterations=self.model_iterations, batch_size=self.model_batch,
-                              ensemble_size=self.ensemble_size, angle_dims=ANGLE_DIMS)
+    return dyn.DynamicsConfig(
+      hidden=tuple(self.model_hidden),
+      learning_rate=self.model_lr,
+      iterations=self.model_iterations,
+      batch_size=self.model_batch,
+      ensemble_size=self.ensemble_size,
+      angle_dims=ANGLE_DIMS,
+    )
 
 
 CONFIG_CLS = PILCOConfig
@@ -261,7 +447,7 @@ def state_from_obs(obs: jax.Array) -> jax.Array:
 
 # ---- the controller ------------------------------------------------------
 class PolicyMLP(nn.Module):
-  hidden: Tuple[int, ...]
+  hidden: tuple[int, ...]
 
   @nn.compact
   def __call__(self, f):
@@ -283,7 +469,7 @@ TRACK_KEYS = ("S", "U", "Kt", "K", "P")
 POLICY_KEYS = ("swing", "K", "P")
 
 
-def controller_params(params: Dict) -> Dict:
+def controller_params(params: dict) -> dict:
   """The controller's own arrays of a params/checkpoint dict (trajopt or policy).
 
   ``phase`` (each nominal row's step; checkpoints before the windowed lookup
@@ -292,12 +478,12 @@ def controller_params(params: Dict) -> Dict:
   return {k: params[k] for k in keys}
 
 
-def uses_time(cfg: PILCOConfig, params: Dict) -> bool:
+def uses_time(cfg: PILCOConfig, params: dict) -> bool:
   """The controller needs the control steps since the start (windowed tracking lookup)."""
   return "U" in params and "phase" in params and cfg.track_window >= 0
 
 
-def act(cfg: PILCOConfig, params: Dict, obs: jax.Array, t: Optional[jax.Array] = None) -> jax.Array:
+def act(cfg: PILCOConfig, params: dict, obs: jax.Array, t: jax.Array | None = None) -> jax.Array:
   """Action in [-1, 1], shape (1,): LQR inside its basin; outside it the
   swing-up MLP (``params`` with "swing") or TVLQR tracking of the nearest
   nominal step (``params`` with "S", "U", "Kt": :func:`models.trajopt.tracking_action`),
@@ -309,10 +495,22 @@ def act(cfg: PILCOConfig, params: Dict, obs: jax.Array, t: Optional[jax.Array] =
   if "U" in params:
     w = 1.0 / jnp.asarray(cfg.track_scale, jnp.float32) ** 2
     timed = t is not None and uses_time(cfg, params)
-    u_far = jnp.clip(to.tracking_action(
-        params["S"], params["U"], params["Kt"], e, w, ANGLE_DIMS, cfg.track_temperature,
-        phase=params.get("phase"), t=t if timed else None,
-        window=cfg.track_window if timed else -1), -1.0, 1.0)
+    u_far = jnp.clip(
+      to.tracking_action(
+        params["S"],
+        params["U"],
+        params["Kt"],
+        e,
+        w,
+        ANGLE_DIMS,
+        cfg.track_temperature,
+        phase=params.get("phase"),
+        t=t if timed else None,
+        window=cfg.track_window if timed else -1,
+      ),
+      -1.0,
+      1.0,
+    )
   else:
     u_far = swing_action(cfg, params["swing"], obs)
   return jnp.where(near, u_lqr, u_far)
@@ -337,6 +535,7 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
     return act(cfg, pol, obs), {}
 
   if uses_time(cfg, pol):
+
     def step(obs, key, t):
       del key
       return act(cfg, pol, obs, t), {}, t + 1
@@ -346,7 +545,7 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
   return policy
 
 
-def restore_params(raw: Any) -> Dict:
+def restore_params(raw: Any) -> dict:
   """Checkpoint pytree -> params with jnp arrays (orbax gives NumPy arrays)."""
   return jax.tree.map(jnp.asarray, dict(raw))
 
@@ -356,9 +555,10 @@ def init_swing(cfg: PILCOConfig, key: jax.Array):
 
 
 # ---- LQR -----------------------------------------------------------------
-def lqr(A: np.ndarray, B: np.ndarray, q, r: float) -> Tuple[np.ndarray, np.ndarray]:
+def lqr(A: np.ndarray, B: np.ndarray, q, r: float) -> tuple[np.ndarray, np.ndarray]:
   """Discrete-time LQR: (K (1, n), P (n, n)) with u = -K e."""
   import scipy.linalg  # pylint: disable=g-import-not-at-top
+
   Q = np.diag(np.asarray(q, np.float64))
   R = np.array([[float(r)]])
   A, B = np.asarray(A, np.float64), np.asarray(B, np.float64)
@@ -367,7 +567,7 @@ def lqr(A: np.ndarray, B: np.ndarray, q, r: float) -> Tuple[np.ndarray, np.ndarr
   return K.astype(np.float32), P.astype(np.float32)
 
 
-def linearise(step_fn: Callable, n_state: int = N_STATE) -> Tuple[np.ndarray, np.ndarray]:
+def linearise(step_fn: Callable, n_state: int = N_STATE) -> tuple[np.ndarray, np.ndarray]:
   """(A, B) = Jacobians of ``step_fn(s, a)`` at upright rest, s = 0, a = 0."""
   s0, a0 = jnp.zeros((n_state,), jnp.float32), jnp.zeros((1,), jnp.float32)
   A, B = jax.jacobian(step_fn, argnums=(0, 1))(s0, a0)
@@ -385,10 +585,9 @@ def mjx_step_fn(env) -> Callable:
   return f
 
 
-def random_states(cfg: PILCOConfig, key: jax.Array, n: int) -> Tuple[jax.Array, jax.Array]:
+def random_states(cfg: PILCOConfig, key: jax.Array, n: int) -> tuple[jax.Array, jax.Array]:
   """n random states (uniform box, angles over a full turn) and actions U(-1, 1)."""
-  hi = jnp.array([cfg.random_x_m, math.pi, math.pi, cfg.random_xdot, cfg.random_th1dot,
-                  cfg.random_th2dot], jnp.float32)
+  hi = jnp.array([cfg.random_x_m, math.pi, math.pi, cfg.random_xdot, cfg.random_th1dot, cfg.random_th2dot], jnp.float32)
   k1, k2 = jax.random.split(key)
   s = jax.random.uniform(k1, (n, N_STATE), jnp.float32, -1.0, 1.0) * hi
   a = jax.random.uniform(k2, (n, 1), jnp.float32, -1.0, 1.0)
@@ -402,7 +601,7 @@ def random_transitions(cfg: PILCOConfig, env, key: jax.Array, n: int):
   return s, a, s2
 
 
-def rollout_real(env, cfg: PILCOConfig, params: Dict, s0: jax.Array, n_steps: int):
+def rollout_real(env, cfg: PILCOConfig, params: dict, s0: jax.Array, n_steps: int):
   """Run the controller on the real env from states ``s0`` (B, 6) for n_steps.
 
   Returns states (B, n_steps + 1, 6) and actions (B, n_steps, 1).
@@ -420,12 +619,11 @@ def rollout_real(env, cfg: PILCOConfig, params: Dict, s0: jax.Array, n_steps: in
     _, (S, A) = jax.lax.scan(body, st, jnp.arange(n_steps, dtype=jnp.int32))
     return jnp.concatenate([s[None], S]), A
 
-  fn = _jit_cache(("real", id(env), cfg, n_steps),
-                  lambda: jax.jit(jax.vmap(one, in_axes=(None, 0))))
+  fn = _jit_cache(("real", id(env), cfg, n_steps), lambda: jax.jit(jax.vmap(one, in_axes=(None, 0))))
   return fn(controller_params(params), s0)
 
 
-_JITS: Dict[Any, Any] = {}
+_JITS: dict[Any, Any] = {}
 
 
 def _jit_cache(key, build):
@@ -470,8 +668,9 @@ def step_cost(cfg: PILCOConfig, geom: Geometry, s, a):
 
 
 # ---- policy search through a model ---------------------------------------
-def rollout_cost(cfg: PILCOConfig, geom: Geometry, step_fn: Callable, pol: Dict, s0: jax.Array,
-                 n_steps: int) -> jax.Array:
+def rollout_cost(
+  cfg: PILCOConfig, geom: Geometry, step_fn: Callable, pol: dict, s0: jax.Array, n_steps: int
+) -> jax.Array:
   """Mean cost per step of the controller on ``step_fn(s, a) -> s'`` from one start (6,)."""
 
   def body(s, _):
@@ -488,16 +687,16 @@ def state_limits(cfg: PILCOConfig) -> jax.Array:
   real joint limit), velocities within 1.5 × the random data's range (the
   model knows nothing beyond; without the box the policy search learns to
   exploit the model's extrapolation)."""
-  return jnp.array([1.0, jnp.inf, jnp.inf, 1.5 * cfg.random_xdot, 1.5 * cfg.random_th1dot,
-                    1.5 * cfg.random_th2dot], jnp.float32)
+  return jnp.array(
+    [1.0, jnp.inf, jnp.inf, 1.5 * cfg.random_xdot, 1.5 * cfg.random_th1dot, 1.5 * cfg.random_th2dot], jnp.float32
+  )
 
 
 def clip_state(s: jax.Array, lim: jax.Array) -> jax.Array:
   return jnp.clip(s, -lim, lim)
 
 
-def model_cost(cfg: PILCOConfig, geom: Geometry, model: Dict, pol: Dict, s0: jax.Array,
-               n_steps: int) -> jax.Array:
+def model_cost(cfg: PILCOConfig, geom: Geometry, model: dict, pol: dict, s0: jax.Array, n_steps: int) -> jax.Array:
   """Mean cost over starts ``s0`` (B, 6), start b rolled out on member b mod E (PETS TS-∞)."""
   dcfg = cfg.dynamics_config()
   E = cfg.ensemble_size
@@ -534,15 +733,14 @@ def make_policy_search(cfg: PILCOConfig, geom: Geometry, cost_fn: Callable, n_gr
       upd, opt = tx.update(g, opt, sw)
       return (optax.apply_updates(sw, upd), opt), l
 
-    (swing, _), losses = jax.lax.scan(body, (swing, tx.init(swing)),
-                                      jax.random.split(key, n_grad_steps))
+    (swing, _), losses = jax.lax.scan(body, (swing, tx.init(swing)), jax.random.split(key, n_grad_steps))
     return swing, losses
 
   return jax.jit(search)
 
 
 # ---- trajectory optimisation through a model (controller='trajopt') ------
-def traj_costs(cfg: PILCOConfig, T: int, P: jax.Array) -> Tuple[Callable, Callable]:
+def traj_costs(cfg: PILCOConfig, T: int, P: jax.Array) -> tuple[Callable, Callable]:
   """(stage(t, s, a), final(s)) of the swing-up trajectory optimisation.
 
   Stage: ``((t+1)/T)² [(1 - cos θ1) + (1 - cos(θ1+θ2))]`` (the tip's height
@@ -562,8 +760,7 @@ def traj_costs(cfg: PILCOConfig, T: int, P: jax.Array) -> Tuple[Callable, Callab
     w = ((t + 1.0) / T) ** 2
     over = jnp.maximum(jnp.abs(s[0]) - cfg.rail_soft_m, 0.0)
     fast = jnp.sum(jnp.maximum(jnp.abs(s[3:]) / v_max - 1.0, 0.0) ** 2)
-    return (w * up(s) + cfg.cost_x * s[0] ** 2 + 100.0 * over**2 + cfg.cost_action * jnp.sum(a**2)
-            + 10.0 * fast)
+    return w * up(s) + cfg.cost_x * s[0] ** 2 + 100.0 * over**2 + cfg.cost_action * jnp.sum(a**2) + 10.0 * fast
 
   def final(s):
     e = to.state_error(s, jnp.zeros_like(s), ANGLE_DIMS)
@@ -582,7 +779,7 @@ def sine_warm_starts(key: jax.Array, n: int, T: int, u_max: float, dt: float) ->
   return (amp * jnp.sin(om * t + ph))[..., None]
 
 
-def model_step(cfg: PILCOConfig, model: Dict, clip: bool = True) -> Callable:
+def model_step(cfg: PILCOConfig, model: dict, clip: bool = True) -> Callable:
   """s, a -> s' of the learned model (ensemble mean), boxed to :func:`state_limits`."""
   dcfg = cfg.dynamics_config()
   lim = state_limits(cfg)
@@ -597,9 +794,11 @@ def make_traj_search(cfg: PILCOConfig, step_of: Callable, T: int, iterations: in
   def search(model, s0, U0, P, bias):
     f = step_of(model)
     stage, final = traj_costs(cfg, T, P)
-    U, _ = jax.vmap(lambda u: to.optimise_actions(
-        f, stage, final, s0, u, iterations, lr, cfg.traj_max_action,
-        lr_final_fraction=0.05, bias=bias))(U0)
+    U, _ = jax.vmap(
+      lambda u: to.optimise_actions(
+        f, stage, final, s0, u, iterations, lr, cfg.traj_max_action, lr_final_fraction=0.05, bias=bias
+      )
+    )(U0)
     c = jax.vmap(lambda u: to.trajectory_cost(f, stage, final, s0, u, bias))(U)
     S = jax.vmap(lambda u: to.rollout(f, s0, u, bias))(U)
     return U, S, c
@@ -607,23 +806,27 @@ def make_traj_search(cfg: PILCOConfig, step_of: Callable, T: int, iterations: in
   return jax.jit(search)
 
 
-def tracking_params(cfg: PILCOConfig, step_fn: Callable, S: jax.Array, U: jax.Array, K: jax.Array,
-                    P: jax.Array) -> Dict:
+def tracking_params(
+  cfg: PILCOConfig, step_fn: Callable, S: jax.Array, U: jax.Array, K: jax.Array, P: jax.Array
+) -> dict:
   """The tracking controller's params: TVLQR along the nominal (``step_fn``'s
   Jacobians, terminal cost P) plus ``track_tail_steps`` of upright rest with the LQR gain."""
   A, B = jax.jit(lambda S, U: to.linearise_along(step_fn, S, U))(S, U)
-  Kt, _ = to.tvlqr(A, B, jnp.diag(jnp.asarray(cfg.lqr_q, jnp.float32)),
-                   cfg.lqr_r * jnp.eye(1, dtype=jnp.float32), P)
+  Kt, _ = to.tvlqr(A, B, jnp.diag(jnp.asarray(cfg.lqr_q, jnp.float32)), cfg.lqr_r * jnp.eye(1, dtype=jnp.float32), P)
   return with_upright_tail(S, U, Kt, K, P, cfg.track_tail_steps)
 
 
-def with_upright_tail(S, U, Kt, K, P, n: int) -> Dict:
+def with_upright_tail(S, U, Kt, K, P, n: int) -> dict:
   """Tracking params: the nominal plus ``n`` upright-rest rows (u = 0, LQR gain K), and each
   row's step (``phase``) for the windowed lookup."""
-  return {"S": jnp.concatenate([S, jnp.zeros((n, N_STATE), S.dtype)]),
-          "U": jnp.concatenate([U, jnp.zeros((n, 1), U.dtype)]),
-          "Kt": jnp.concatenate([Kt, jnp.broadcast_to(K, (n,) + K.shape)]), "K": K, "P": P,
-          "phase": jnp.arange(U.shape[0] + n, dtype=jnp.int32)}
+  return {
+    "S": jnp.concatenate([S, jnp.zeros((n, N_STATE), S.dtype)]),
+    "U": jnp.concatenate([U, jnp.zeros((n, 1), U.dtype)]),
+    "Kt": jnp.concatenate([Kt, jnp.broadcast_to(K, (n,) + K.shape)]),
+    "K": K,
+    "P": P,
+    "phase": jnp.arange(U.shape[0] + n, dtype=jnp.int32),
+  }
 
 
 def library_starts(noise_rad: float) -> jax.Array:
@@ -634,8 +837,7 @@ def library_starts(noise_rad: float) -> jax.Array:
   return jnp.stack([z, -math.pi + o[:, 0], o[:, 1], z, z, z], axis=1)
 
 
-def library_params(main: Dict, others: Sequence[Tuple[jax.Array, jax.Array, jax.Array]],
-                   tail: int) -> Dict:
+def library_params(main: dict, others: Sequence[tuple[jax.Array, jax.Array, jax.Array]], tail: int) -> dict:
   """Tracking params over several nominals: the main one (``main`` from
   :func:`tracking_params`, with its tail) and ``others`` [(S (T+1, 6), U (T, 1), Kt (T, 1, 6))].
 
@@ -647,8 +849,13 @@ def library_params(main: Dict, others: Sequence[Tuple[jax.Array, jax.Array, jax.
   U = [o[1] for o in others] + [main["U"]]
   K = [o[2] for o in others] + [main["Kt"]]
   ph = [jnp.arange(o[1].shape[0], dtype=jnp.int32) for o in others] + [main["phase"]]
-  return {**main, "S": jnp.concatenate(S), "U": jnp.concatenate(U), "Kt": jnp.concatenate(K),
-          "phase": jnp.concatenate(ph)}
+  return {
+    **main,
+    "S": jnp.concatenate(S),
+    "U": jnp.concatenate(U),
+    "Kt": jnp.concatenate(K),
+    "phase": jnp.concatenate(ph),
+  }
 
 
 def verification_starts(noise_rad: float) -> jax.Array:
@@ -703,14 +910,13 @@ class Loop:
       if true_dynamics:
         lim = state_limits(self.cfg)
         f = lambda s, a: clip_state(self.true_step(s, a), lim)
-        cost = lambda m, pol, s0: jax.vmap(
-            lambda s: rollout_cost(self.cfg, self.geom, f, pol, s, self.H))(s0).mean()
+        cost = lambda m, pol, s0: jax.vmap(lambda s: rollout_cost(self.cfg, self.geom, f, pol, s, self.H))(s0).mean()
       else:
         cost = self.model_cost
       self._search[(n_steps, true_dynamics)] = make_policy_search(self._cfg_b, self.geom, cost, n_steps)
     return self._search[(n_steps, true_dynamics)](swing, self.lqr_K, self.lqr_P, model, key)
 
-  def set_lqr(self, model: Optional[Dict], source: str) -> None:
+  def set_lqr(self, model: dict | None, source: str) -> None:
     if source == "mjx":
       fn = self.true_step
     else:
@@ -719,15 +925,25 @@ class Loop:
     K, P = lqr(A, B, self.cfg.lqr_q, self.cfg.lqr_r)
     self.lqr_K, self.lqr_P = jnp.asarray(K), jnp.asarray(P)
 
-  def params(self, swing) -> Dict:
+  def params(self, swing) -> dict:
     return {"swing": swing, "K": self.lqr_K, "P": self.lqr_P}
 
   @property
   def traj_steps(self) -> int:
     return max(1, int(round(self.cfg.traj_seconds / self.env.dt)))
 
-  def traj_search(self, model, key, n_iter: int, U_prev=None, true_dynamics: bool = False,
-                  s0=None, bias=None, warm=None, lr: Optional[float] = None):
+  def traj_search(
+    self,
+    model,
+    key,
+    n_iter: int,
+    U_prev=None,
+    true_dynamics: bool = False,
+    s0=None,
+    bias=None,
+    warm=None,
+    lr: float | None = None,
+  ):
     """Trajectory optimisation through the model (or MJX), vmapped restarts.
 
     From ``s0`` (default hanging rest), on the model plus ``bias`` (T, 6)
@@ -744,7 +960,7 @@ class Loop:
     if ck not in self._search:
       if true_dynamics:
         lim = state_limits(cfg)
-        step_of = lambda m: (lambda s, a: clip_state(self.true_step(s, a), lim))
+        step_of = lambda m: lambda s, a: clip_state(self.true_step(s, a), lim)
       else:
         step_of = lambda m: model_step(cfg, m)
       self._search[ck] = make_traj_search(cfg, step_of, T, n_iter, lr)
@@ -781,7 +997,7 @@ class Loop:
     bias = jnp.zeros((T, N_STATE), jnp.float32) if bias is None else jnp.asarray(bias, jnp.float32)
     return float(self._search[ck](model, jnp.asarray(U, jnp.float32), self.lqr_P, s0, bias))
 
-  def trial_bias(self, model, S: np.ndarray, A: np.ndarray, U_prev) -> Tuple[jax.Array, jax.Array]:
+  def trial_bias(self, model, S: np.ndarray, A: np.ndarray, U_prev) -> tuple[jax.Array, jax.Array]:
     """(bias (T, 6), actions (T, 1)) of a real trial for the bias-corrected re-optimisation.
 
     A trial shorter than the nominal is padded: zero bias, the last nominal's actions.
@@ -793,7 +1009,7 @@ class Loop:
     b = to.bias_along(model_step(self.cfg, model, clip=False), jnp.asarray(S[: n + 1]), acts[:n])
     return jnp.zeros((T, N_STATE), jnp.float32).at[:n].set(b), acts
 
-  def tracking(self, model, S, U, key=None, true_dynamics: bool = False) -> Dict:
+  def tracking(self, model, S, U, key=None, true_dynamics: bool = False) -> dict:
     """TVLQR tracking params along (S, U), linearised on the model (``true_dynamics``: on MJX).
 
     With ``track_library`` (and a ``key``), nominals from :func:`library_starts`
@@ -809,7 +1025,7 @@ class Loop:
       Rm = cfg.lqr_r * jnp.eye(1, dtype=jnp.float32)
       if true_dynamics:
         lin_of = lambda m: self.true_step
-        step_of = lambda m: (lambda s, a: clip_state(self.true_step(s, a), lim))
+        step_of = lambda m: lambda s, a: clip_state(self.true_step(s, a), lim)
       else:
         lin_of = lambda m: model_step(cfg, m, clip=False)
         step_of = lambda m: model_step(cfg, m)
@@ -827,8 +1043,12 @@ class Loop:
       def lib(model, starts, U, P):
         f = step_of(model)
         stage, final = traj_costs(cfg, T, P)
-        Us = over(lambda s0: to.optimise_actions(
-            f, stage, final, s0, U, n_it, lr, cfg.traj_max_action, lr_final_fraction=0.05)[0], starts)
+        Us = over(
+          lambda s0: to.optimise_actions(f, stage, final, s0, U, n_it, lr, cfg.traj_max_action, lr_final_fraction=0.05)[
+            0
+          ],
+          starts,
+        )
         Ss = jax.vmap(lambda s0, u: to.rollout(f, s0, u))(starts, Us)
         Ks = jax.vmap(lambda S, U: gains(model, S, U, P))(Ss, Us)
         return Us, Ss, Ks
@@ -843,7 +1063,7 @@ class Loop:
     Us, Ss, Ks = lib_fn(model, library_starts(cfg.start_noise_rad), U, self.lqr_P)
     return library_params(main, [(Ss[i], Us[i], Ks[i]) for i in range(Us.shape[0])], n)
 
-  def trial_of(self, params: Dict, key, start: Optional[jax.Array] = None):
+  def trial_of(self, params: dict, key, start: jax.Array | None = None):
     """One real trial of any controller from a hanging start (random, or ``start`` (6,)):
     (S (T+1, 6), A (T, 1))."""
     s0 = hanging_starts(key, 1, self.cfg.start_noise_rad) if start is None else start[None]
@@ -877,12 +1097,21 @@ def _dataset(rand, trials, trial_weight: float):
   tS2 = np.concatenate([t[0][1:] for t in trials])
   n1 = tS.shape[0]
   w = np.concatenate([np.full(n0, (1 - trial_weight) / n0), np.full(n1, trial_weight / n1)])
-  return (jnp.concatenate([S, jnp.asarray(tS)]), jnp.concatenate([A, jnp.asarray(tA)]),
-          jnp.concatenate([S2, jnp.asarray(tS2)]), jnp.asarray(w, jnp.float32))
+  return (
+    jnp.concatenate([S, jnp.asarray(tS)]),
+    jnp.concatenate([A, jnp.asarray(tA)]),
+    jnp.concatenate([S2, jnp.asarray(tS2)]),
+    jnp.asarray(w, jnp.float32),
+  )
 
 
-def run_loop(cfg: PILCOConfig, env, key: jax.Array, log: Callable[[str], None] = lambda s: None,
-             on_iteration: Optional[Callable[[Dict], None]] = None) -> Dict[str, Any]:
+def run_loop(
+  cfg: PILCOConfig,
+  env,
+  key: jax.Array,
+  log: Callable[[str], None] = lambda s: None,
+  on_iteration: Callable[[dict], None] | None = None,
+) -> dict[str, Any]:
   """The whole model-based loop. Returns a dict with the final model, controller and history.
 
   History rows: iteration, interaction_s (real seconds beyond the random set,
@@ -926,12 +1155,14 @@ def run_loop(cfg: PILCOConfig, env, key: jax.Array, log: Callable[[str], None] =
         S_tr, A_tr = trials[-1]
         bias, warm = lp.trial_bias(model, S_tr, A_tr, U_nom)
         before = lp.traj_cost(model, warm, S_tr[0], bias)
-        U_nom, S_nom, after, _ = lp.traj_search(model, k_s, cfg.traj_reopt_iterations, s0=S_tr[0],
-                                                bias=bias, warm=warm, lr=cfg.traj_reopt_lr)
+        U_nom, S_nom, after, _ = lp.traj_search(
+          model, k_s, cfg.traj_reopt_iterations, s0=S_tr[0], bias=bias, warm=warm, lr=cfg.traj_reopt_lr
+        )
       else:
         before = lp.traj_cost(model, U_nom)
-        U_nom, S_nom, after, _ = lp.traj_search(model, k_s, cfg.traj_reopt_iterations, U_prev=U_nom,
-                                                lr=cfg.traj_reopt_lr)
+        U_nom, S_nom, after, _ = lp.traj_search(
+          model, k_s, cfg.traj_reopt_iterations, U_prev=U_nom, lr=cfg.traj_reopt_lr
+        )
       ctrl = lp.tracking(model, S_nom, U_nom, key=k_e)
     else:
       before = lp.eval_model_cost(swing, model, k_e)
@@ -955,54 +1186,80 @@ def run_loop(cfg: PILCOConfig, env, key: jax.Array, log: Callable[[str], None] =
     if streak and streak >= best[0]:
       best = (streak, ctrl)
     ret = float(jax.vmap(lambda s: _env_reward(env, s))(jnp.asarray(S[1:])).sum())
-    row = dict(iteration=it, interaction_s=interaction_s, model_cost_before=before,
-               model_cost_after=after, trial_cost=lp.real_cost(S, A), trial_return=ret,
-               trial_upright_at_end=up, wall_s=time.perf_counter() - t0, search_s=search_s,
-               max_tip_m=float(np.max(lp.geom.l1 * np.cos(S[:, 1]) + lp.geom.l2 * np.cos(S[:, 1] + S[:, 2]))))
+    row = dict(
+      iteration=it,
+      interaction_s=interaction_s,
+      model_cost_before=before,
+      model_cost_after=after,
+      trial_cost=lp.real_cost(S, A),
+      trial_return=ret,
+      trial_upright_at_end=up,
+      wall_s=time.perf_counter() - t0,
+      search_s=search_s,
+      max_tip_m=float(np.max(lp.geom.l1 * np.cos(S[:, 1]) + lp.geom.l2 * np.cos(S[:, 1] + S[:, 2]))),
+    )
     history.append(row)
     what = "same controller" if frozen else f"model cost {before:.3f} -> {after:.3f}"
-    log(f"iteration {it}: {what}, trial cost {row['trial_cost']:.3f}, "
-        f"max tip {row['max_tip_m']:.2f} m, upright at end: {up}, interaction {interaction_s:.1f} s, "
-        f"wall {row['wall_s']:.0f} s")
+    log(
+      f"iteration {it}: {what}, trial cost {row['trial_cost']:.3f}, "
+      f"max tip {row['max_tip_m']:.2f} m, upright at end: {up}, interaction {interaction_s:.1f} s, "
+      f"wall {row['wall_s']:.0f} s"
+    )
     if on_iteration is not None:
       on_iteration(row)
     if streak >= cfg.stop_after_successes:
-      log(f"stopping: {streak} consecutive trials ended upright"
-          + (" (one controller)" if cfg.freeze_on_success else ""))
+      log(
+        f"stopping: {streak} consecutive trials ended upright" + (" (one controller)" if cfg.freeze_on_success else "")
+      )
       break
     if it < cfg.iterations - 1 and cfg.model_refit_iterations:
       S_all, A_all, S2_all, w = _dataset(train_set, trials, cfg.trial_weight)
-      model, _ = dyn.fit(lp.dcfg, k_f, S_all, A_all, S2_all, params=model, weights=w,
-                         iterations=cfg.model_refit_iterations)
+      model, _ = dyn.fit(
+        lp.dcfg, k_f, S_all, A_all, S2_all, params=model, weights=w, iterations=cfg.model_refit_iterations
+      )
       if cfg.lqr_model == "learned":
         lp.set_lqr(model, "learned")
   if streak < cfg.stop_after_successes and best[1] is not None and best[1] is not ctrl:
     # no streak completed: hand over the controller with the longest streak of
     # upright trials, not the last one (it may just have failed, or be untried)
-    log(f"no {cfg.stop_after_successes} upright trials in a row; returning the controller "
-        f"of the longest streak ({best[0]})")
+    log(
+      f"no {cfg.stop_after_successes} upright trials in a row; returning the controller "
+      f"of the longest streak ({best[0]})"
+    )
     ctrl = best[1]
   if ctrl is None:
     ctrl = lp.params(swing)
-  return dict(model=model, params=ctrl, history=history, interaction_s=interaction_s,
-              trials=trials, held_out=held, loop=lp, fit_losses=np.asarray(fit_losses),
-              random_gen_s=gen_s, first_fit_s=fit_s, wall_s=time.perf_counter() - t0)
+  return dict(
+    model=model,
+    params=ctrl,
+    history=history,
+    interaction_s=interaction_s,
+    trials=trials,
+    held_out=held,
+    loop=lp,
+    fit_losses=np.asarray(fit_losses),
+    random_gen_s=gen_s,
+    first_fit_s=fit_s,
+    wall_s=time.perf_counter() - t0,
+  )
 
 
 def _env_reward(env, s):
   """The env's own reward (Table 2 row 6 by default) at state s."""
   ps = env.pole_state(s[:3], s[3:], jnp.zeros((1,)))
   from mjx_envs import rewards as rw  # pylint: disable=g-import-not-at-top
+
   return rw.combine(env.config.reward, env._reward_fn(ps))  # pylint: disable=protected-access
 
 
 # ---- evaluation and the run folder ----------------------------------------
-def hold_result(env, traj: Dict[str, np.ndarray], hold_s: float) -> Dict[str, Any]:
+def hold_result(env, traj: dict[str, np.ndarray], hold_s: float) -> dict[str, Any]:
   """The hold test: tip > 0.95 × max continuously for the final ``hold_s`` and never at the rail.
 
   ``traj`` as :func:`train.evaluate.rollout` returns it (qpos (B, T, 3)).
   """
   from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+
   q = traj["qpos"]
   B, T = q.shape[:2]
   tip = env._l1 * np.cos(q[..., 1]) + env._l2 * np.cos(q[..., 1] + q[..., 2])  # pylint: disable=protected-access
@@ -1012,29 +1269,38 @@ def hold_result(env, traj: Dict[str, np.ndarray], hold_s: float) -> Dict[str, An
   held_s = (T - 1 - last_bad) * env.dt
   rail = np.any(np.abs(q[..., 0]) >= env.mj_model.jnt_range[0, 1] - ev.RAIL_MARGIN_M, axis=1)
   ok = (held_s >= hold_s - 1e-9) & ~rail
-  return {"hold_seconds": hold_s, "episodes": int(B), "seconds": float(T * env.dt),
-          "success_rate": float(ok.mean()), "rail_rate": float(rail.mean()),
-          "median_held_s": float(np.median(held_s)),
-          "median_time_to_upright_s": float(np.median((last_bad[ok] + 1) * env.dt)) if ok.any() else None}
+  return {
+    "hold_seconds": hold_s,
+    "episodes": int(B),
+    "seconds": float(T * env.dt),
+    "success_rate": float(ok.mean()),
+    "rail_rate": float(rail.mean()),
+    "median_held_s": float(np.median(held_s)),
+    "median_time_to_upright_s": float(np.median((last_bad[ok] + 1) * env.dt)) if ok.any() else None,
+  }
 
 
-def evaluate_controller(cfg: PILCOConfig, env, policy, seed: int) -> Dict[str, Any]:
+def evaluate_controller(cfg: PILCOConfig, env, policy, seed: int) -> dict[str, Any]:
   """train.evaluate's protocol (same fields and success rule) plus the hold test."""
   from train import common  # pylint: disable=g-import-not-at-top
   from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+
   d_init, d_secs = common.EVAL_DEFAULTS[cfg.env]
   init = cfg.eval_init or d_init
   over = {k: v for k, v in (("reward", cfg.reward),) if v is not None}
-  res = ev.evaluate_policy(cfg.env, over, policy, episodes=cfg.eval_episodes, init=init,
-                           seconds=cfg.eval_seconds or d_secs, seed=seed)
+  res = ev.evaluate_policy(
+    cfg.env, over, policy, episodes=cfg.eval_episodes, init=init, seconds=cfg.eval_seconds or d_secs, seed=seed
+  )
   # hold test: long enough to swing up (10 s at most) and then hold hold_seconds
-  hold = ev.evaluate_policy(cfg.env, over, policy, episodes=cfg.eval_episodes, init=init,
-                            seconds=cfg.hold_seconds + 10.0, seed=seed)
+  hold = ev.evaluate_policy(
+    cfg.env, over, policy, episodes=cfg.eval_episodes, init=init, seconds=cfg.hold_seconds + 10.0, seed=seed
+  )
   return {"res": res, "hold": hold_result(hold["_env"], hold["_traj"], cfg.hold_seconds)}
 
 
-def model_quality(cfg: PILCOConfig, loop: Loop, model: Dict, held_out, params: Dict,
-                  key: jax.Array, n: int = 64) -> Dict[str, Any]:
+def model_quality(
+  cfg: PILCOConfig, loop: Loop, model: dict, held_out, params: dict, key: jax.Array, n: int = 64
+) -> dict[str, Any]:
   """One-step RMSE per state dim on held-out random data; open-loop error growth.
 
   Open loop: the model is given only the start and the action sequence of a
@@ -1046,9 +1312,13 @@ def model_quality(cfg: PILCOConfig, loop: Loop, model: Dict, held_out, params: D
   names = ["x", "theta1", "theta2", "x_dot", "theta1_dot", "theta2_dot"]
   rmse = dyn.one_step_rmse(dcfg, model, *held_out)
   delta_std = np.asarray(held_out[2] - held_out[0]).std(0)
-  out = {"state_names": names, "one_step_rmse": dict(zip(names, rmse.tolist())),
-         "one_step_rmse_over_delta_std": dict(zip(names, (rmse / delta_std).tolist())),
-         "held_out_samples": int(held_out[0].shape[0]), "open_loop": {}}
+  out = {
+    "state_names": names,
+    "one_step_rmse": dict(zip(names, rmse.tolist())),
+    "one_step_rmse_over_delta_std": dict(zip(names, (rmse / delta_std).tolist())),
+    "held_out_samples": int(held_out[0].shape[0]),
+    "open_loop": {},
+  }
   k1, k2, k3 = jax.random.split(key, 3)
   s0 = hanging_starts(k1, n, cfg.start_noise_rad)
   S, A = rollout_real(loop.env, cfg, params, s0, 100)
@@ -1059,6 +1329,7 @@ def model_quality(cfg: PILCOConfig, loop: Loop, model: Dict, held_out, params: D
     def body(s, a):
       s2 = step(s, a)
       return s2, s2
+
     return jnp.swapaxes(jax.lax.scan(body, s0, jnp.swapaxes(acts, 0, 1))[1], 0, 1)
 
   S_rand = real_open_loop(s0, A_rand)
@@ -1072,8 +1343,10 @@ def model_quality(cfg: PILCOConfig, loop: Loop, model: Dict, held_out, params: D
 
 def _plot_learning(history, path: str, title: str) -> None:
   import matplotlib  # pylint: disable=g-import-not-at-top
+
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+
   x = [r["interaction_s"] for r in history]
   fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
   ax[0].plot(x, [r["trial_cost"] for r in history], "o-", label="real trial")
@@ -1097,8 +1370,10 @@ def _plot_learning(history, path: str, title: str) -> None:
 
 def _plot_model(curves, dt: float, path: str) -> None:
   import matplotlib  # pylint: disable=g-import-not-at-top
+
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+
   names = ["x [m]", "θ1 [rad]", "θ2 [rad]", "ẋ [m/s]", "θ̇1 [rad/s]", "θ̇2 [rad/s]"]
   fig, ax = plt.subplots(1, len(curves), figsize=(5 * len(curves), 3.6), squeeze=False)
   for a, (tag, err) in zip(ax[0], curves.items()):
@@ -1117,28 +1392,36 @@ def _plot_model(curves, dt: float, path: str) -> None:
   os.replace(tmp, path)
 
 
-def _ckpt_tree(params: Dict, model: Dict) -> Dict:
-  return {**controller_params(params),
-          "model": {"net": model["net"], "norm": dict(model["norm"]._asdict())}}
+def _ckpt_tree(params: dict, model: dict) -> dict:
+  return {**controller_params(params), "model": {"net": model["net"], "norm": dict(model["norm"]._asdict())}}
 
 
 def train_pilco(cfg: PILCOConfig, quiet: bool = False):
   """Run the loop per ``cfg`` and write the run folder; returns common.TrainResult."""
-  from train import common  # pylint: disable=g-import-not-at-top
+  from train import (
+    common,  # pylint: disable=g-import-not-at-top
+    video,  # pylint: disable=g-import-not-at-top
+  )
   from train import evaluate as ev  # pylint: disable=g-import-not-at-top
-  from train import video  # pylint: disable=g-import-not-at-top
 
   run = common.Run.start("pilco", cfg, quiet=quiet)
-  env = mjx_envs.make(cfg.env, **{k: v for k, v in (("init", cfg.init or "swingup_noise"),
-                                                    ("reward", cfg.reward)) if v is not None})
+  env = mjx_envs.make(
+    cfg.env, **{k: v for k, v in (("init", cfg.init or "swingup_noise"), ("reward", cfg.reward)) if v is not None}
+  )
   log = (lambda s: None) if quiet else (lambda s: print(s, flush=True))
   t0 = time.perf_counter()
   steps_per_s = 1.0 / env.dt
 
   def on_iteration(row):
-    run_io.append_jsonl(run.metrics_path, {
-        **row, "step": int(round(row["interaction_s"] * steps_per_s)),
-        "eval_reward": row["trial_return"], "eval_reward_std": 0.0})
+    run_io.append_jsonl(
+      run.metrics_path,
+      {
+        **row,
+        "step": int(round(row["interaction_s"] * steps_per_s)),
+        "eval_reward": row["trial_return"],
+        "eval_reward_std": 0.0,
+      },
+    )
 
   out = run_loop(cfg, env, jax.random.PRNGKey(cfg.seed), log=log, on_iteration=on_iteration)
   loop_wall = time.perf_counter() - t0
@@ -1146,10 +1429,10 @@ def train_pilco(cfg: PILCOConfig, quiet: bool = False):
   step = int(round(out["interaction_s"] * steps_per_s))
   run_io.save_checkpoint(run.run_dir, step, _ckpt_tree(params, model))
   if history:
-    _plot_learning(history, os.path.join(run.run_dir, "learning_curve.png"),
-                   f"{cfg.env} — PILCO-style, MLP model")
-  quality, curves = model_quality(cfg, out["loop"], model, out["held_out"], params,
-                                  jax.random.PRNGKey(cfg.seed + 30_000))
+    _plot_learning(history, os.path.join(run.run_dir, "learning_curve.png"), f"{cfg.env} — PILCO-style, MLP model")
+  quality, curves = model_quality(
+    cfg, out["loop"], model, out["held_out"], params, jax.random.PRNGKey(cfg.seed + 30_000)
+  )
   _plot_model(curves, env.dt, os.path.join(run.run_dir, "model_quality.png"))
 
   policy = make_policy(cfg, 11, 1, params)
@@ -1157,15 +1440,27 @@ def train_pilco(cfg: PILCOConfig, quiet: bool = False):
   e = evaluate_controller(cfg, env, policy, seed=cfg.seed + 10_000)
   eval_s = time.perf_counter() - t_eval
   result = ev._public(e["res"])  # pylint: disable=protected-access
-  result.update(env=cfg.env, algo="pilco", checkpoint_step=step, checkpoint="last", last_step=step,
-                train_wall_s=loop_wall, compile_s=None, eval_wall_total_s=eval_s,
-                hold_test=e["hold"], interaction_s=out["interaction_s"],
-                interaction_trials=len(out["trials"]), random_samples=cfg.random_samples,
-                random_set_s=cfg.random_samples * env.dt, random_gen_s=out["random_gen_s"],
-                first_model_fit_s=out["first_fit_s"], model_quality=quality,
-                lqr={"source": cfg.lqr_model, "K": np.asarray(params["K"]).tolist(),
-                     "switch": cfg.lqr_switch},
-                history=history, cpu_count=os.cpu_count())
+  result.update(
+    env=cfg.env,
+    algo="pilco",
+    checkpoint_step=step,
+    checkpoint="last",
+    last_step=step,
+    train_wall_s=loop_wall,
+    compile_s=None,
+    eval_wall_total_s=eval_s,
+    hold_test=e["hold"],
+    interaction_s=out["interaction_s"],
+    interaction_trials=len(out["trials"]),
+    random_samples=cfg.random_samples,
+    random_set_s=cfg.random_samples * env.dt,
+    random_gen_s=out["random_gen_s"],
+    first_model_fit_s=out["first_fit_s"],
+    model_quality=quality,
+    lqr={"source": cfg.lqr_model, "K": np.asarray(params["K"]).tolist(), "switch": cfg.lqr_switch},
+    history=history,
+    cpu_count=os.cpu_count(),
+  )
   if cfg.upper_bound:
     # The same controller (same policy class, cost, LQR hand-over, search
     # settings) optimised through the true MJX step: what a perfect model gives.
@@ -1173,54 +1468,76 @@ def train_pilco(cfg: PILCOConfig, quiet: bool = False):
     lp = out["loop"]
     lp.set_lqr(None, "mjx")
     if cfg.controller == "trajopt":
-      U_ub, S_ub, c_ub, _ = lp.traj_search(None, jax.random.PRNGKey(cfg.seed + 40_000),
-                                           cfg.traj_iterations, true_dynamics=True)
-      ub_params = lp.tracking(None, S_ub, U_ub, key=jax.random.PRNGKey(cfg.seed + 50_000),
-                              true_dynamics=True)
+      U_ub, S_ub, c_ub, _ = lp.traj_search(
+        None, jax.random.PRNGKey(cfg.seed + 40_000), cfg.traj_iterations, true_dynamics=True
+      )
+      ub_params = lp.tracking(None, S_ub, U_ub, key=jax.random.PRNGKey(cfg.seed + 50_000), true_dynamics=True)
     else:
       sw0 = init_swing(cfg, jax.random.split(jax.random.PRNGKey(cfg.seed), 4)[2])
-      sw_ub, _ = lp.search(sw0, None, jax.random.PRNGKey(cfg.seed + 40_000), cfg.upper_bound_steps,
-                           true_dynamics=True)
+      sw_ub, _ = lp.search(sw0, None, jax.random.PRNGKey(cfg.seed + 40_000), cfg.upper_bound_steps, true_dynamics=True)
       ub_params = lp.params(sw_ub)
     ub_search_s = time.perf_counter() - t_ub
     eu = evaluate_controller(cfg, env, make_policy(cfg, 11, 1, ub_params), seed=cfg.seed + 10_000)
     result["upper_bound_true_dynamics"] = {
-        **{k: v for k, v in ev._public(eu["res"]).items() if k in (  # pylint: disable=protected-access
-            "success_rate", "episodes", "seconds", "mean_return", "median_time_to_upright_s",
-            "rail_rate")},
-        "hold_test": eu["hold"], "search_wall_s": ub_search_s,
-        **({"traj_iterations": cfg.traj_iterations, "traj_restarts": cfg.traj_restarts,
-            "nominal_cost": c_ub} if cfg.controller == "trajopt" else
-           {"policy_steps": cfg.upper_bound_steps})}
-    run_io.save_checkpoint(os.path.join(run.run_dir, "upper_bound"),
-                           cfg.traj_iterations if cfg.controller == "trajopt" else cfg.upper_bound_steps,
-                           _ckpt_tree(ub_params, model))
+      **{
+        k: v
+        for k, v in ev._public(eu["res"]).items()
+        if k
+        in (  # pylint: disable=protected-access
+          "success_rate",
+          "episodes",
+          "seconds",
+          "mean_return",
+          "median_time_to_upright_s",
+          "rail_rate",
+        )
+      },
+      "hold_test": eu["hold"],
+      "search_wall_s": ub_search_s,
+      **(
+        {"traj_iterations": cfg.traj_iterations, "traj_restarts": cfg.traj_restarts, "nominal_cost": c_ub}
+        if cfg.controller == "trajopt"
+        else {"policy_steps": cfg.upper_bound_steps}
+      ),
+    }
+    run_io.save_checkpoint(
+      os.path.join(run.run_dir, "upper_bound"),
+      cfg.traj_iterations if cfg.controller == "trajopt" else cfg.upper_bound_steps,
+      _ckpt_tree(ub_params, model),
+    )
   if cfg.video:
     result["videos"] = ev.write_videos(e["res"], run.run_dir)
     if video.render_available() is None:
       tr = e["res"]["_traj"]
       q = np.concatenate([tr["qpos0"][0][None], tr["qpos"][0]], axis=0)
-      result["videos"]["rollout"] = os.path.basename(video.render_qpos(
-          env.mj_model, q, env.dt, os.path.join(run.run_dir, "rollout.mp4")))
+      result["videos"]["rollout"] = os.path.basename(
+        video.render_qpos(env.mj_model, q, env.dt, os.path.join(run.run_dir, "rollout.mp4"))
+      )
   result["wall_s_total"] = time.perf_counter() - t0
   run_io.write_json(os.path.join(run.run_dir, "eval.json"), result)
   if not quiet:
     print(ev.format_result(result))
     h = result["hold_test"]
-    print(f"hold test: {100 * h['success_rate']:.1f} % of {h['episodes']} held >= {h['hold_seconds']:.0f} s; "
-          f"interaction {out['interaction_s']:.1f} s beyond the random set; loop wall {loop_wall:.0f} s")
+    print(
+      f"hold test: {100 * h['success_rate']:.1f} % of {h['episodes']} held >= {h['hold_seconds']:.0f} s; "
+      f"interaction {out['interaction_s']:.1f} s beyond the random set; loop wall {loop_wall:.0f} s"
+    )
     if "upper_bound_true_dynamics" in result:
       u = result["upper_bound_true_dynamics"]
-      print(f"upper bound (true MJX dynamics): success {100 * u['success_rate']:.1f} %, "
-            f"hold test {100 * u['hold_test']['success_rate']:.1f} %")
+      print(
+        f"upper bound (true MJX dynamics): success {100 * u['success_rate']:.1f} %, "
+        f"hold test {100 * u['hold_test']['success_rate']:.1f} %"
+      )
     print(f"run folder: {run.run_dir}")
   return common.TrainResult(run.run_dir, result, params)
 
 
 def main(argv=None) -> int:
   from train import common  # pylint: disable=g-import-not-at-top
-  cfg = common.parse_cli(PILCOConfig, defaults_for, argv, prog="python -m train.pilco",
-                         description=__doc__.split("\n\n")[0])
+
+  cfg = common.parse_cli(
+    PILCOConfig, defaults_for, argv, prog="python -m train.pilco", description=__doc__.split("\n\n")[0]
+  )
   train_pilco(cfg)
   return 0
 

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import os
-from typing import Dict, List
 
 
-def reward_curve(rows: List[Dict], path: str, title: str) -> None:
+def reward_curve(rows: list[dict], path: str, title: str) -> None:
   import matplotlib  # pylint: disable=g-import-not-at-top
+
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
 

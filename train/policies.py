@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any, Callable, Tuple
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from brax.training import types as brax_types
@@ -20,7 +21,7 @@ def as_normalizer(d: Any):
   return running_statistics.RunningStatisticsState(**d)
 
 
-def restore_params(raw: Any) -> Tuple:
+def restore_params(raw: Any) -> tuple:
   """(normalizer, policy[, value/q]) from what :func:`train.io.load_checkpoint` gives."""
   raw = list(raw) if isinstance(raw, (list, tuple)) else [raw[k] for k in sorted(raw, key=int)]
   raw[0] = as_normalizer(raw[0])
@@ -33,16 +34,25 @@ def _preprocess(normalize: bool):
 
 def ppo_networks(cfg, obs_size: int, act_size: int):
   from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
+
   return ppo_nets.make_ppo_networks(
-      obs_size, act_size, preprocess_observations_fn=_preprocess(cfg.normalize_observations),
-      policy_hidden_layer_sizes=tuple(cfg.policy_hidden), value_hidden_layer_sizes=tuple(cfg.value_hidden))
+    obs_size,
+    act_size,
+    preprocess_observations_fn=_preprocess(cfg.normalize_observations),
+    policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
+    value_hidden_layer_sizes=tuple(cfg.value_hidden),
+  )
 
 
 def sac_networks(cfg, obs_size: int, act_size: int):
   from brax.training.agents.sac import networks as sac_nets  # pylint: disable=g-import-not-at-top
+
   return sac_nets.make_sac_networks(
-      obs_size, act_size, preprocess_observations_fn=_preprocess(cfg.normalize_observations),
-      hidden_layer_sizes=tuple(cfg.hidden))
+    obs_size,
+    act_size,
+    preprocess_observations_fn=_preprocess(cfg.normalize_observations),
+    hidden_layer_sizes=tuple(cfg.hidden),
+  )
 
 
 def algo_module(algo: Any, where: str = "config.json"):
@@ -54,6 +64,7 @@ def algo_module(algo: Any, where: str = "config.json"):
   ``train.evaluate`` works on any run folder without knowing every algorithm.
   """
   import importlib  # pylint: disable=g-import-not-at-top
+
   if not isinstance(algo, str) or not algo.isidentifier():
     raise ValueError(f"{where}: algo={algo!r}, expected the name of a train.<algo> module")
   try:
@@ -65,7 +76,7 @@ def algo_module(algo: Any, where: str = "config.json"):
   return mod
 
 
-def restore_for(algo: str, raw: Any) -> Tuple:
+def restore_for(algo: str, raw: Any) -> tuple:
   """Params of a run of ``algo`` from a restored checkpoint (module hook or the Brax layout)."""
   if algo in ("ppo", "sac"):
     return restore_params(raw)
@@ -100,8 +111,7 @@ def with_action_repeat(policy: Callable, repeat: int, act_size: int) -> Callable
   return call
 
 
-def make_policy(algo: str, cfg, obs_size: int, act_size: int, params: Tuple,
-                deterministic: bool = True) -> Callable:
+def make_policy(algo: str, cfg, obs_size: int, act_size: int, params: tuple, deterministic: bool = True) -> Callable:
   """``policy(obs, key) -> (action, extras)`` for a run of ``algo``.
 
   A config with ``action_repeat`` > 1 gives the policy with state that holds
@@ -110,11 +120,13 @@ def make_policy(algo: str, cfg, obs_size: int, act_size: int, params: Tuple,
   repeat = int(getattr(cfg, "action_repeat", 1))
   if algo == "ppo":
     from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
+
     nets = ppo_networks(cfg, obs_size, act_size)
     pol = ppo_nets.make_inference_fn(nets)(tuple(params[:2]), deterministic=deterministic)
     return with_action_repeat(pol, repeat, act_size)
   if algo == "sac":
     from brax.training.agents.sac import networks as sac_nets  # pylint: disable=g-import-not-at-top
+
     nets = sac_networks(cfg, obs_size, act_size)
     pol = sac_nets.make_inference_fn(nets)(tuple(params[:2]), deterministic=deterministic)
     return with_action_repeat(pol, repeat, act_size)

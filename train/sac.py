@@ -17,7 +17,6 @@ import dataclasses
 import os
 import shutil
 import sys
-from typing import Optional, Tuple
 
 import train  # noqa: F401  (GL backend before mujoco)
 from train import common
@@ -33,31 +32,69 @@ class SACConfig:
   num_timesteps: int = dataclasses.field(default=200_000, metadata={"help": "total env (control) steps to train for"})
   seed: int = dataclasses.field(default=0, metadata={"help": "PRNG seed (same seed, same run on CPU)"})
   num_envs: int = dataclasses.field(default=64, metadata={"help": "parallel envs feeding the replay buffer"})
-  num_evals: int = dataclasses.field(default=11, metadata={"help": "evaluations (and checkpoints) over the run, including the one at step 0"})
-  out: str = dataclasses.field(default="runs", metadata={"help": "folder under which runs/<env>-sac-<timestamp>/ is created"})
-  resume: Optional[str] = dataclasses.field(default=None, metadata={"help": "run folder to continue from its last checkpoint"})
-  init: Optional[str] = dataclasses.field(default=None, metadata={"help": "env initial-state name for training (None: the env's default)"})
-  reward: Optional[str] = dataclasses.field(default=None, metadata={"help": "env reward name (None: the env's default)"})
-  episode_seconds: Optional[float] = dataclasses.field(default=None, metadata={"help": "training episode length, seconds (None: the env's default)"})
+  num_evals: int = dataclasses.field(
+    default=11, metadata={"help": "evaluations (and checkpoints) over the run, including the one at step 0"}
+  )
+  out: str = dataclasses.field(
+    default="runs", metadata={"help": "folder under which runs/<env>-sac-<timestamp>/ is created"}
+  )
+  resume: str | None = dataclasses.field(
+    default=None, metadata={"help": "run folder to continue from its last checkpoint"}
+  )
+  init: str | None = dataclasses.field(
+    default=None, metadata={"help": "env initial-state name for training (None: the env's default)"}
+  )
+  reward: str | None = dataclasses.field(
+    default=None, metadata={"help": "env reward name (None: the env's default)"}
+  )
+  episode_seconds: float | None = dataclasses.field(
+    default=None, metadata={"help": "training episode length, seconds (None: the env's default)"}
+  )
   batch_size: int = dataclasses.field(default=256, metadata={"help": "transitions per gradient step"})
-  grad_updates_per_step: int = dataclasses.field(default=8, metadata={"help": "gradient steps per batch of num_envs env steps"})
-  learning_rate: float = dataclasses.field(default=1e-3, metadata={"help": "Adam learning rate (actor, critic, temperature)"})
-  discounting: float = dataclasses.field(default=0.99, metadata={"help": "discount factor per decision, i.e. per action_repeat control steps (0, 1]"})
-  action_repeat: int = dataclasses.field(default=1, metadata={"help": "control steps each action is held for (the policy decides every action_repeat steps; rewards in between are summed; env steps count every control step)"})
+  grad_updates_per_step: int = dataclasses.field(
+    default=8, metadata={"help": "gradient steps per batch of num_envs env steps"}
+  )
+  learning_rate: float = dataclasses.field(
+    default=1e-3, metadata={"help": "Adam learning rate (actor, critic, temperature)"}
+  )
+  discounting: float = dataclasses.field(
+    default=0.99, metadata={"help": "discount factor per decision, i.e. per action_repeat control steps (0, 1]"}
+  )
+  action_repeat: int = dataclasses.field(
+    default=1,
+    metadata={
+      "help": "control steps each action is held for (the policy decides every action_repeat steps; rewards in between are summed; env steps count every control step)"
+    },
+  )
   reward_scaling: float = dataclasses.field(default=1.0, metadata={"help": "multiplier on rewards before learning"})
   tau: float = dataclasses.field(default=0.005, metadata={"help": "target-network Polyak rate (0, 1]"})
-  min_replay_size: int = dataclasses.field(default=8192, metadata={"help": "transitions collected before learning starts"})
-  max_replay_size: Optional[int] = dataclasses.field(default=None, metadata={"help": "replay capacity, transitions (None: num_timesteps)"})
-  normalize_observations: bool = dataclasses.field(default=True, metadata={"help": "running mean/std observation normaliser"})
-  hidden: Tuple[int, ...] = dataclasses.field(default=(128, 128), metadata={"help": "actor and critic MLP hidden sizes"})
+  min_replay_size: int = dataclasses.field(
+    default=8192, metadata={"help": "transitions collected before learning starts"}
+  )
+  max_replay_size: int | None = dataclasses.field(
+    default=None, metadata={"help": "replay capacity, transitions (None: num_timesteps)"}
+  )
+  normalize_observations: bool = dataclasses.field(
+    default=True, metadata={"help": "running mean/std observation normaliser"}
+  )
+  hidden: tuple[int, ...] = dataclasses.field(
+    default=(128, 128), metadata={"help": "actor and critic MLP hidden sizes"}
+  )
   num_eval_envs: int = dataclasses.field(default=128, metadata={"help": "episodes per periodic evaluation"})
   eval_episodes: int = dataclasses.field(default=200, metadata={"help": "episodes of the final evaluation"})
-  eval_init: Optional[str] = dataclasses.field(default=None, metadata={"help": "initial state of the final evaluation (None: per-task)"})
-  eval_seconds: Optional[float] = dataclasses.field(default=None, metadata={"help": "episode length of the final evaluation, s (None: per-task)"})
+  eval_init: str | None = dataclasses.field(
+    default=None, metadata={"help": "initial state of the final evaluation (None: per-task)"}
+  )
+  eval_seconds: float | None = dataclasses.field(
+    default=None, metadata={"help": "episode length of the final evaluation, s (None: per-task)"}
+  )
   video: bool = dataclasses.field(default=True, metadata={"help": "render rollout.mp4 and the eval videos"})
-  final_checkpoint: str = dataclasses.field(default="best", metadata={"help": "checkpoint the final evaluation scores: 'best' (highest periodic eval reward) or 'last'"})
+  final_checkpoint: str = dataclasses.field(
+    default="best",
+    metadata={"help": "checkpoint the final evaluation scores: 'best' (highest periodic eval reward) or 'last'"},
+  )
 
-  def validate(self) -> "SACConfig":
+  def validate(self) -> SACConfig:
     common.validate_common(self)
     c = self
     for k in ("batch_size", "grad_updates_per_step", "action_repeat"):
@@ -89,9 +126,12 @@ def train_sac(cfg: SACConfig, quiet: bool = False):
   staging = os.path.join(run.run_dir, ".staging")
 
   def network_factory(observation_size, action_size, preprocess_observations_fn):
-    return sac_nets.make_sac_networks(observation_size, action_size,
-                                      preprocess_observations_fn=preprocess_observations_fn,
-                                      hidden_layer_sizes=tuple(cfg.hidden))
+    return sac_nets.make_sac_networks(
+      observation_size,
+      action_size,
+      preprocess_observations_fn=preprocess_observations_fn,
+      hidden_layer_sizes=tuple(cfg.hidden),
+    )
 
   def progress(step, metrics):
     # Brax saved its checkpoint for `step` just before this call: move it.
@@ -113,35 +153,36 @@ def train_sac(cfg: SACConfig, quiet: bool = False):
     restore_path = run_io.latest_checkpoint(run.run_dir)[1]
   steps_left, num_evals = run.remaining()
   _, params, _ = sac.train(
-      environment=env,
-      num_timesteps=steps_left,
-      episode_length=env.episode_length,
-      num_envs=cfg.num_envs,
-      num_eval_envs=cfg.num_eval_envs,
-      learning_rate=cfg.learning_rate,
-      discounting=cfg.discounting,
-      seed=run.train_seed(),
-      batch_size=cfg.batch_size,
-      num_evals=num_evals,
-      normalize_observations=cfg.normalize_observations,
-      reward_scaling=cfg.reward_scaling,
-      tau=cfg.tau,
-      min_replay_size=min(cfg.min_replay_size, max(0, steps_left - 1)),
-      max_replay_size=cfg.max_replay_size,
-      grad_updates_per_step=cfg.grad_updates_per_step,
-      action_repeat=cfg.action_repeat,
-      network_factory=network_factory,
-      progress_fn=progress,
-      checkpoint_logdir=staging,
-      restore_checkpoint_path=restore_path,
+    environment=env,
+    num_timesteps=steps_left,
+    episode_length=env.episode_length,
+    num_envs=cfg.num_envs,
+    num_eval_envs=cfg.num_eval_envs,
+    learning_rate=cfg.learning_rate,
+    discounting=cfg.discounting,
+    seed=run.train_seed(),
+    batch_size=cfg.batch_size,
+    num_evals=num_evals,
+    normalize_observations=cfg.normalize_observations,
+    reward_scaling=cfg.reward_scaling,
+    tau=cfg.tau,
+    min_replay_size=min(cfg.min_replay_size, max(0, steps_left - 1)),
+    max_replay_size=cfg.max_replay_size,
+    grad_updates_per_step=cfg.grad_updates_per_step,
+    action_repeat=cfg.action_repeat,
+    network_factory=network_factory,
+    progress_fn=progress,
+    checkpoint_logdir=staging,
+    restore_checkpoint_path=restore_path,
   )
   shutil.rmtree(staging, ignore_errors=True)
   return run.finish(params)
 
 
 def main(argv=None) -> int:
-  cfg = common.parse_cli(SACConfig, defaults_for, argv, prog="python -m train.sac",
-                         description=__doc__.split("\n\n")[0])
+  cfg = common.parse_cli(
+    SACConfig, defaults_for, argv, prog="python -m train.sac", description=__doc__.split("\n\n")[0]
+  )
   train_sac(cfg)
   return 0
 

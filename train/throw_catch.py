@@ -54,68 +54,153 @@ from __future__ import annotations
 import dataclasses
 import os
 import sys
-from typing import Optional, Tuple
 
 import train  # noqa: F401  (GL backend before mujoco)
 from train import common
 from train import defaults as per_env
 
-CATCHER_ENV = {"cartpole_swingup": "cartpole_balance",
-               "double_cartpole_swingup": "double_cartpole_balance"}
+CATCHER_ENV = {"cartpole_swingup": "cartpole_balance", "double_cartpole_swingup": "double_cartpole_balance"}
 
 
 @dataclasses.dataclass(frozen=True)
 class ThrowCatchConfig:
   """Throw-catch run. Every field is a CLI flag (``--handover-theta-rad`` ...)."""
 
-  env: str = dataclasses.field(default="cartpole_swingup", metadata={"help": "swing-up task: cartpole_swingup or double_cartpole_swingup"})
-  num_timesteps: int = dataclasses.field(default=2_000_000, metadata={"help": "thrower env steps (with the catcher in the loop)"})
-  catcher_curriculum: str = dataclasses.field(default="balance_1,balance_2,balance_3", metadata={"help": "catcher's initial-state names in training order, comma-separated (Table 3 levels)"})
-  train_rail_limit_m: Optional[float] = dataclasses.field(default=None, metadata={"help": "thrower's training env only: end the episode when |x| exceeds this, m (the rail as an end rule, as the balance tasks have it); None: the task's own rail. Evaluation always uses the task's own"})
-  train_hold_after_s: Optional[float] = dataclasses.field(default=None, metadata={"help": "double thrower's training env only: from this episode time on, s, the episode ends when the tip drops below train_min_tip_m (be up by then and stay up: the balance task's end rule, delayed for the swing-up); None: off. Evaluation always uses the task's own rules"})
-  train_min_tip_m: float = dataclasses.field(default=1.02, metadata={"help": "tip height for train_hold_after_s, m above the hinge (1.02 = the double balance task's rule, Table 2; max 1.2)"})
-  catcher_run: Optional[str] = dataclasses.field(default=None, metadata={"help": "PPO balance run folder whose best checkpoint is the catcher (skips the curriculum); hidden sizes must match policy_hidden/value_hidden"})
-  thrower_init_run: Optional[str] = dataclasses.field(default=None, metadata={"help": "PPO or throw_catch run folder whose best checkpoint's (normaliser, policy, value) starts the thrower (e.g. a balance run: the thrower starts as a balancer; a throw_catch run: its thrower); its hidden sizes must match policy_hidden/value_hidden. None: fresh networks"})
-  catcher_steps_per_level: int = dataclasses.field(default=300_000, metadata={"help": "catcher env steps per curriculum level"})
-  handover_theta_rad: float = dataclasses.field(default=0.3, metadata={"help": "hand-over region: |θ_i| below this for every link, rad"})
-  handover_omega_rad_s: float = dataclasses.field(default=1.8, metadata={"help": "hand-over region: |θ̇_i| below this for every link, rad/s"})
-  handover_theta2_rad: Optional[float] = dataclasses.field(default=None, metadata={"help": "double only: link 2's |θ2| limit, rad (None: handover_theta_rad for both links)"})
-  handover_omega2_rad_s: Optional[float] = dataclasses.field(default=None, metadata={"help": "double only: link 2's |θ̇2| limit, rad/s (None: handover_omega_rad_s for both links)"})
-  handover_min_tip_m: Optional[float] = dataclasses.field(default=None, metadata={"help": "double only: the region also needs the tip at least this high above the hinge, m (max 1.2; with a wide θ/θ̇ box this alone is the rule); None: off"})
+  env: str = dataclasses.field(
+    default="cartpole_swingup", metadata={"help": "swing-up task: cartpole_swingup or double_cartpole_swingup"}
+  )
+  num_timesteps: int = dataclasses.field(
+    default=2_000_000, metadata={"help": "thrower env steps (with the catcher in the loop)"}
+  )
+  catcher_curriculum: str = dataclasses.field(
+    default="balance_1,balance_2,balance_3",
+    metadata={"help": "catcher's initial-state names in training order, comma-separated (Table 3 levels)"},
+  )
+  train_rail_limit_m: float | None = dataclasses.field(
+    default=None,
+    metadata={
+      "help": "thrower's training env only: end the episode when |x| exceeds this, m (the rail as an end rule, as the balance tasks have it); None: the task's own rail. Evaluation always uses the task's own"
+    },
+  )
+  train_hold_after_s: float | None = dataclasses.field(
+    default=None,
+    metadata={
+      "help": "double thrower's training env only: from this episode time on, s, the episode ends when the tip drops below train_min_tip_m (be up by then and stay up: the balance task's end rule, delayed for the swing-up); None: off. Evaluation always uses the task's own rules"
+    },
+  )
+  train_min_tip_m: float = dataclasses.field(
+    default=1.02,
+    metadata={
+      "help": "tip height for train_hold_after_s, m above the hinge (1.02 = the double balance task's rule, Table 2; max 1.2)"
+    },
+  )
+  catcher_run: str | None = dataclasses.field(
+    default=None,
+    metadata={
+      "help": "PPO balance run folder whose best checkpoint is the catcher (skips the curriculum); hidden sizes must match policy_hidden/value_hidden"
+    },
+  )
+  thrower_init_run: str | None = dataclasses.field(
+    default=None,
+    metadata={
+      "help": "PPO or throw_catch run folder whose best checkpoint's (normaliser, policy, value) starts the thrower (e.g. a balance run: the thrower starts as a balancer; a throw_catch run: its thrower); its hidden sizes must match policy_hidden/value_hidden. None: fresh networks"
+    },
+  )
+  catcher_steps_per_level: int = dataclasses.field(
+    default=300_000, metadata={"help": "catcher env steps per curriculum level"}
+  )
+  handover_theta_rad: float = dataclasses.field(
+    default=0.3, metadata={"help": "hand-over region: |θ_i| below this for every link, rad"}
+  )
+  handover_omega_rad_s: float = dataclasses.field(
+    default=1.8, metadata={"help": "hand-over region: |θ̇_i| below this for every link, rad/s"}
+  )
+  handover_theta2_rad: float | None = dataclasses.field(
+    default=None, metadata={"help": "double only: link 2's |θ2| limit, rad (None: handover_theta_rad for both links)"}
+  )
+  handover_omega2_rad_s: float | None = dataclasses.field(
+    default=None,
+    metadata={"help": "double only: link 2's |θ̇2| limit, rad/s (None: handover_omega_rad_s for both links)"},
+  )
+  handover_min_tip_m: float | None = dataclasses.field(
+    default=None,
+    metadata={
+      "help": "double only: the region also needs the tip at least this high above the hinge, m (max 1.2; with a wide θ/θ̇ box this alone is the rule); None: off"
+    },
+  )
   seed: int = dataclasses.field(default=0, metadata={"help": "PRNG seed (same seed, same run on CPU)"})
   num_envs: int = dataclasses.field(default=256, metadata={"help": "parallel envs in the training batch (both phases)"})
-  num_evals: int = dataclasses.field(default=11, metadata={"help": "evaluations (and checkpoints) of the thrower phase, including the one at its step 0"})
-  out: str = dataclasses.field(default="runs", metadata={"help": "folder under which runs/<env>-throw_catch-<timestamp>/ is created"})
-  resume: Optional[str] = dataclasses.field(default=None, metadata={"help": "run folder to continue the thrower phase from its last checkpoint"})
-  init: Optional[str] = dataclasses.field(default=None, metadata={"help": "thrower's initial-state name (None: the swing-up env's default)"})
-  reward: Optional[str] = dataclasses.field(default=None, metadata={"help": "thrower's reward name (None: the swing-up env's default)"})
-  episode_seconds: Optional[float] = dataclasses.field(default=None, metadata={"help": "thrower's training episode length, s (None: the env's default)"})
-  unroll_length: int = dataclasses.field(default=20, metadata={"help": "PPO: control steps per env per rollout segment"})
+  num_evals: int = dataclasses.field(
+    default=11, metadata={"help": "evaluations (and checkpoints) of the thrower phase, including the one at its step 0"}
+  )
+  out: str = dataclasses.field(
+    default="runs", metadata={"help": "folder under which runs/<env>-throw_catch-<timestamp>/ is created"}
+  )
+  resume: str | None = dataclasses.field(
+    default=None, metadata={"help": "run folder to continue the thrower phase from its last checkpoint"}
+  )
+  init: str | None = dataclasses.field(
+    default=None, metadata={"help": "thrower's initial-state name (None: the swing-up env's default)"}
+  )
+  reward: str | None = dataclasses.field(
+    default=None, metadata={"help": "thrower's reward name (None: the swing-up env's default)"}
+  )
+  episode_seconds: float | None = dataclasses.field(
+    default=None, metadata={"help": "thrower's training episode length, s (None: the env's default)"}
+  )
+  unroll_length: int = dataclasses.field(
+    default=20, metadata={"help": "PPO: control steps per env per rollout segment"}
+  )
   batch_size: int = dataclasses.field(default=256, metadata={"help": "PPO: segments per SGD minibatch"})
   num_minibatches: int = dataclasses.field(default=8, metadata={"help": "PPO: minibatches per rollout batch"})
   num_updates_per_batch: int = dataclasses.field(default=8, metadata={"help": "PPO: passes over each rollout batch"})
-  discounting: float = dataclasses.field(default=0.97, metadata={"help": "PPO: discount factor per control step (0, 1] (both phases)"})
+  discounting: float = dataclasses.field(
+    default=0.97, metadata={"help": "PPO: discount factor per control step (0, 1] (both phases)"}
+  )
   gae_lambda: float = dataclasses.field(default=0.95, metadata={"help": "PPO: GAE lambda [0, 1]"})
   learning_rate: float = dataclasses.field(default=1e-3, metadata={"help": "PPO: Adam learning rate"})
   entropy_cost: float = dataclasses.field(default=1e-3, metadata={"help": "PPO: entropy bonus coefficient"})
   clipping_epsilon: float = dataclasses.field(default=0.3, metadata={"help": "PPO: ratio clip"})
-  reward_scaling: float = dataclasses.field(default=0.1, metadata={"help": "PPO: multiplier on rewards before learning"})
-  max_grad_norm: Optional[float] = dataclasses.field(default=None, metadata={"help": "PPO: global gradient-norm clip (None: off) (both phases)"})
-  normalize_observations: bool = dataclasses.field(default=True, metadata={"help": "running mean/std observation normaliser (each agent its own)"})
-  policy_hidden: Tuple[int, ...] = dataclasses.field(default=(64, 64), metadata={"help": "policy MLP hidden sizes (both agents)"})
-  value_hidden: Tuple[int, ...] = dataclasses.field(default=(64, 64), metadata={"help": "value MLP hidden sizes (both agents)"})
+  reward_scaling: float = dataclasses.field(
+    default=0.1, metadata={"help": "PPO: multiplier on rewards before learning"}
+  )
+  max_grad_norm: float | None = dataclasses.field(
+    default=None, metadata={"help": "PPO: global gradient-norm clip (None: off) (both phases)"}
+  )
+  normalize_observations: bool = dataclasses.field(
+    default=True, metadata={"help": "running mean/std observation normaliser (each agent its own)"}
+  )
+  policy_hidden: tuple[int, ...] = dataclasses.field(
+    default=(64, 64), metadata={"help": "policy MLP hidden sizes (both agents)"}
+  )
+  value_hidden: tuple[int, ...] = dataclasses.field(
+    default=(64, 64), metadata={"help": "value MLP hidden sizes (both agents)"}
+  )
   num_eval_envs: int = dataclasses.field(default=128, metadata={"help": "episodes per periodic evaluation"})
-  eval_episodes: int = dataclasses.field(default=200, metadata={"help": "episodes of the final evaluation (train.evaluate protocol)"})
-  eval_init: Optional[str] = dataclasses.field(default=None, metadata={"help": "initial state of the final evaluation (None: per-task, see train.common)"})
-  eval_seconds: Optional[float] = dataclasses.field(default=None, metadata={"help": "episode length of the final evaluation, s (None: per-task)"})
+  eval_episodes: int = dataclasses.field(
+    default=200, metadata={"help": "episodes of the final evaluation (train.evaluate protocol)"}
+  )
+  eval_init: str | None = dataclasses.field(
+    default=None, metadata={"help": "initial state of the final evaluation (None: per-task, see train.common)"}
+  )
+  eval_seconds: float | None = dataclasses.field(
+    default=None, metadata={"help": "episode length of the final evaluation, s (None: per-task)"}
+  )
   hold_episodes: int = dataclasses.field(default=100, metadata={"help": "hold test: hanging starts (0: skip the test)"})
-  hold_init: str = dataclasses.field(default="swingup_noise", metadata={"help": "hold test: initial-state name of the hanging starts"})
+  hold_init: str = dataclasses.field(
+    default="swingup_noise", metadata={"help": "hold test: initial-state name of the hanging starts"}
+  )
   hold_seconds: float = dataclasses.field(default=30.0, metadata={"help": "hold test: episode length, s"})
-  hold_min_s: float = dataclasses.field(default=20.0, metadata={"help": "hold test: upright for at least this long at the end of the episode, s"})
+  hold_min_s: float = dataclasses.field(
+    default=20.0, metadata={"help": "hold test: upright for at least this long at the end of the episode, s"}
+  )
   video: bool = dataclasses.field(default=True, metadata={"help": "render rollout.mp4 and the eval videos"})
-  final_checkpoint: str = dataclasses.field(default="best", metadata={"help": "checkpoint the final evaluation scores: 'best' (highest periodic eval reward) or 'last'"})
+  final_checkpoint: str = dataclasses.field(
+    default="best",
+    metadata={"help": "checkpoint the final evaluation scores: 'best' (highest periodic eval reward) or 'last'"},
+  )
 
-  def levels(self) -> Tuple[str, ...]:
+  def levels(self) -> tuple[str, ...]:
     if not self.has_catcher():
       return ()
     return tuple(s.strip() for s in self.catcher_curriculum.split(",") if s.strip())
@@ -125,14 +210,17 @@ class ThrowCatchConfig:
     single-policy swing-up with this entry point's training-env options and hold test)."""
     return self.catcher_curriculum.strip().lower() != "none"
 
-  def validate(self) -> "ThrowCatchConfig":
+  def validate(self) -> ThrowCatchConfig:
     import mjx_envs  # pylint: disable=g-import-not-at-top
+
     c = self
     if c.env not in CATCHER_ENV:
       raise ValueError(f"env={c.env!r}: expected a swing-up task, one of {', '.join(CATCHER_ENV)}")
     common.validate_common(c)
     if c.has_catcher() and not c.levels():
-      raise ValueError(f"catcher_curriculum={c.catcher_curriculum!r}: expected one or more initial-state names, or 'none'")
+      raise ValueError(
+        f"catcher_curriculum={c.catcher_curriculum!r}: expected one or more initial-state names, or 'none'"
+      )
     for field in ("thrower_init_run", "catcher_run"):
       _check_ppo_run(c, field)
     if c.catcher_run is not None and not c.has_catcher():
@@ -143,7 +231,9 @@ class ThrowCatchConfig:
       except ValueError as e:
         raise ValueError(f"train_hold_after_s / train_min_tip_m: {e}") from None
     if c.train_rail_limit_m is not None and not 0 < c.train_rail_limit_m <= 1.0:
-      raise ValueError(f"train_rail_limit_m={c.train_rail_limit_m}: expected in (0, 1] m (inside the ±1 m rail) or None")
+      raise ValueError(
+        f"train_rail_limit_m={c.train_rail_limit_m}: expected in (0, 1] m (inside the ±1 m rail) or None"
+      )
     for lvl in c.levels():
       try:
         dataclasses.replace(mjx_envs.default_config(CATCHER_ENV[c.env]), init=lvl).validate()
@@ -165,8 +255,10 @@ class ThrowCatchConfig:
     if c.unroll_length < 1 or c.batch_size < 1 or c.num_minibatches < 1 or c.num_updates_per_batch < 1:
       raise ValueError("unroll_length, batch_size, num_minibatches, num_updates_per_batch: expected >= 1")
     if (c.batch_size * c.num_minibatches) % c.num_envs:
-      raise ValueError(f"batch_size*num_minibatches = {c.batch_size * c.num_minibatches} must be a "
-                       f"multiple of num_envs = {c.num_envs} (Brax PPO's rollout layout)")
+      raise ValueError(
+        f"batch_size*num_minibatches = {c.batch_size * c.num_minibatches} must be a "
+        f"multiple of num_envs = {c.num_envs} (Brax PPO's rollout layout)"
+      )
     if not 0 <= c.gae_lambda <= 1:
       raise ValueError(f"gae_lambda={c.gae_lambda}: expected in [0, 1]")
     if not c.clipping_epsilon > 0:
@@ -190,6 +282,7 @@ CONFIG_CLS = ThrowCatchConfig
 def _check_ppo_run(c, field: str) -> None:
   """``getattr(c, field)``, if set, must be a PPO run folder with c's network sizes."""
   import json  # pylint: disable=g-import-not-at-top
+
   run_dir = getattr(c, field)
   if run_dir is None:
     return
@@ -203,7 +296,9 @@ def _check_ppo_run(c, field: str) -> None:
     raise ValueError(f"{field}={run_dir!r}: a {saved.get('algo')} run; expected a {' or '.join(ok)} run")
   for k in ("policy_hidden", "value_hidden", "normalize_observations"):
     theirs, ours = saved["config"].get(k), getattr(c, k)
-    if (list(theirs) if isinstance(theirs, (list, tuple)) else theirs) != (list(ours) if isinstance(ours, tuple) else ours):
+    if (list(theirs) if isinstance(theirs, (list, tuple)) else theirs) != (
+      list(ours) if isinstance(ours, tuple) else ours
+    ):
       raise ValueError(f"{field}={run_dir!r}: its {k}={theirs} differs from {k}={ours}")
 
 
@@ -221,7 +316,7 @@ def _check_min_tip(env: str, min_tip_m) -> None:
     raise ValueError(f"handover_min_tip_m={min_tip_m!r}: expected a height in (0, 1.2) m")
 
 
-def in_catch_region(obs, theta_rad, omega_rad_s, min_tip_m: Optional[float] = None):
+def in_catch_region(obs, theta_rad, omega_rad_s, min_tip_m: float | None = None):
   """Hand-over rule on observations ``(..., O)`` -> bool ``(...)``.
 
   Observation layout (``mjx_envs.cartpole``): ``[x, ẋ, θ1, θ̇1, (θ2, θ̇2,) ...]``
@@ -230,6 +325,7 @@ def in_catch_region(obs, theta_rad, omega_rad_s, min_tip_m: Optional[float] = No
   ``theta_rad``/``omega_rad_s``: one limit for every link, or a pair (link 1, link 2).
   """
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+
   n_links = 2 if obs.shape[-1] == 11 else 1
   per = lambda v: tuple(v) if isinstance(v, (tuple, list)) else (v,) * n_links
   th, om = per(theta_rad), per(omega_rad_s)
@@ -250,17 +346,24 @@ def handover_limits(cfg):
   t2, w2 = getattr(cfg, "handover_theta2_rad", None), getattr(cfg, "handover_omega2_rad_s", None)
   if t2 is None and w2 is None:
     return cfg.handover_theta_rad, cfg.handover_omega_rad_s
-  return ((cfg.handover_theta_rad, cfg.handover_theta_rad if t2 is None else t2),
-          (cfg.handover_omega_rad_s, cfg.handover_omega_rad_s if w2 is None else w2))
+  return (
+    (cfg.handover_theta_rad, cfg.handover_theta_rad if t2 is None else t2),
+    (cfg.handover_omega_rad_s, cfg.handover_omega_rad_s if w2 is None else w2),
+  )
 
 
 def _ppo_policy(cfg, obs_size, act_size, norm, pol, deterministic):
   from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
+
   from train import policies  # pylint: disable=g-import-not-at-top
+
   nets = ppo_nets.make_ppo_networks(
-      obs_size, act_size,
-      preprocess_observations_fn=policies._preprocess(cfg.normalize_observations),  # pylint: disable=protected-access
-      policy_hidden_layer_sizes=tuple(cfg.policy_hidden), value_hidden_layer_sizes=tuple(cfg.value_hidden))
+    obs_size,
+    act_size,
+    preprocess_observations_fn=policies._preprocess(cfg.normalize_observations),  # pylint: disable=protected-access
+    policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
+    value_hidden_layer_sizes=tuple(cfg.value_hidden),
+  )
   return ppo_nets.make_inference_fn(nets)((norm, pol), deterministic=deterministic)
 
 
@@ -271,11 +374,14 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
   normaliser, catcher policy)``. The catcher always plays its mode.
   """
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+
   thrower = _ppo_policy(cfg, obs_size, act_size, params[0], params[1], deterministic)
   if not cfg.has_catcher():
+
     def alone(obs, key):
       a, _ = thrower(obs, key)
       return a, {"catcher": jnp.zeros(obs.shape[:-1], bool)}
+
     return alone
   catcher = _ppo_policy(cfg, obs_size, act_size, params[3], params[4], True)
 
@@ -291,6 +397,7 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
 def restore_params(raw):
   """The 5-tuple from a checkpoint, both normalisers as running-statistics states."""
   from train import policies  # pylint: disable=g-import-not-at-top
+
   raw = list(raw) if isinstance(raw, (list, tuple)) else [raw[k] for k in sorted(raw, key=int)]
   raw[0] = policies.as_normalizer(raw[0])
   raw[3] = policies.as_normalizer(raw[3])
@@ -298,9 +405,9 @@ def restore_params(raw):
 
 
 def _make_handover_env(env, catcher_policy, cfg):
-  from brax.envs import base as brax_base  # pylint: disable=g-import-not-at-top
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  from brax.envs import base as brax_base  # pylint: disable=g-import-not-at-top
 
   class HandOver(brax_base.Wrapper):
     """The swing-up env with the frozen catcher acting inside its region."""
@@ -336,6 +443,7 @@ def training_env(cfg: ThrowCatchConfig):
   hold; falling cost only the difference of two bounded rewards.
   """
   import mjx_envs  # pylint: disable=g-import-not-at-top
+
   return mjx_envs.make(cfg.env, **_training_overrides(cfg))
 
 
@@ -351,33 +459,50 @@ def _training_overrides(cfg):
 def training_env_config(cfg):
   """The thrower's training env's config (no model build): see :func:`training_env`."""
   import mjx_envs  # pylint: disable=g-import-not-at-top
+
   return dataclasses.replace(mjx_envs.default_config(cfg.env), **_training_overrides(cfg))
 
 
 def _ppo_kwargs(cfg):
   return dict(
-      num_envs=cfg.num_envs, unroll_length=cfg.unroll_length, batch_size=cfg.batch_size,
-      num_minibatches=cfg.num_minibatches, num_updates_per_batch=cfg.num_updates_per_batch,
-      discounting=cfg.discounting, gae_lambda=cfg.gae_lambda, learning_rate=cfg.learning_rate,
-      entropy_cost=cfg.entropy_cost, clipping_epsilon=cfg.clipping_epsilon,
-      reward_scaling=cfg.reward_scaling, normalize_observations=cfg.normalize_observations,
-      num_eval_envs=cfg.num_eval_envs, max_grad_norm=cfg.max_grad_norm)
+    num_envs=cfg.num_envs,
+    unroll_length=cfg.unroll_length,
+    batch_size=cfg.batch_size,
+    num_minibatches=cfg.num_minibatches,
+    num_updates_per_batch=cfg.num_updates_per_batch,
+    discounting=cfg.discounting,
+    gae_lambda=cfg.gae_lambda,
+    learning_rate=cfg.learning_rate,
+    entropy_cost=cfg.entropy_cost,
+    clipping_epsilon=cfg.clipping_epsilon,
+    reward_scaling=cfg.reward_scaling,
+    normalize_observations=cfg.normalize_observations,
+    num_eval_envs=cfg.num_eval_envs,
+    max_grad_norm=cfg.max_grad_norm,
+  )
 
 
 def _network_factory(cfg):
   def factory(observation_size, action_size, preprocess_observations_fn):
     from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
+
     return ppo_nets.make_ppo_networks(
-        observation_size, action_size, preprocess_observations_fn=preprocess_observations_fn,
-        policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
-        value_hidden_layer_sizes=tuple(cfg.value_hidden))
+      observation_size,
+      action_size,
+      preprocess_observations_fn=preprocess_observations_fn,
+      policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
+      value_hidden_layer_sizes=tuple(cfg.value_hidden),
+    )
+
   return factory
 
 
 def train_catcher(cfg: ThrowCatchConfig, run_dir: str, quiet: bool = True):
   """The curriculum (levels in order, each warm-started); returns (normaliser, policy, value)."""
   import time  # pylint: disable=g-import-not-at-top
+
   from brax.training.agents.ppo import train as ppo  # pylint: disable=g-import-not-at-top
+
   import mjx_envs  # pylint: disable=g-import-not-at-top
   from train import io as run_io  # pylint: disable=g-import-not-at-top
 
@@ -389,17 +514,27 @@ def train_catcher(cfg: ThrowCatchConfig, run_dir: str, quiet: bool = True):
 
     def progress(step, metrics, lvl=lvl, base=done_steps):
       last["step"] = max(last["step"], int(step))
-      row = {"level": lvl, "step": base + int(step), "wall_s": time.perf_counter() - t0,
-             "eval_reward": float(metrics.get("eval/episode_reward", float("nan")))}
+      row = {
+        "level": lvl,
+        "step": base + int(step),
+        "wall_s": time.perf_counter() - t0,
+        "eval_reward": float(metrics.get("eval/episode_reward", float("nan"))),
+      }
       run_io.append_jsonl(log, row)
       if not quiet:
         print(f"catcher level {lvl}: step {row['step']:,} eval reward {row['eval_reward']:.1f}")
 
     _, params, _ = ppo.train(
-        environment=env, num_timesteps=cfg.catcher_steps_per_level, num_evals=3,
-        episode_length=env.episode_length, network_factory=_network_factory(cfg),
-        seed=cfg.seed + 1000 * (li + 1), restore_params=params, progress_fn=progress,
-        **_ppo_kwargs(cfg))
+      environment=env,
+      num_timesteps=cfg.catcher_steps_per_level,
+      num_evals=3,
+      episode_length=env.episode_length,
+      network_factory=_network_factory(cfg),
+      seed=cfg.seed + 1000 * (li + 1),
+      restore_params=params,
+      progress_fn=progress,
+      **_ppo_kwargs(cfg),
+    )
     done_steps += max(last["step"], cfg.catcher_steps_per_level)
     last["step"] = 0
   return params, done_steps, time.perf_counter() - t0
@@ -411,7 +546,9 @@ def score_hold(env, traj, hold_min_s: float):
   last ``hold_min_s`` of the episode, never within 1 cm of the rail (or past
   the rail end rule) and never terminated. Returns (ok, held, rail) bool arrays."""
   import numpy as np  # pylint: disable=g-import-not-at-top
+
   from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+
   q, alive = traj["qpos"], traj["alive"] > 0
   if env.family == "double":
     tip = env._l1 * np.cos(q[..., 1]) + env._l2 * np.cos(q[..., 1] + q[..., 2])  # pylint: disable=protected-access
@@ -423,39 +560,69 @@ def score_hold(env, traj, hold_min_s: float):
   hold = int(round(hold_min_s / env.dt))
   if not 1 <= hold <= T:
     raise ValueError(f"hold_min_s={hold_min_s}: expected in (0, episode length {T * env.dt:.1f} s]")
-  held = up[:, T - hold:].all(axis=1)
+  held = up[:, T - hold :].all(axis=1)
   rail_lim = env.mj_model.jnt_range[0, 1] if not env.config.end_at_rail else env.config.rail_limit_m
   rail = np.any(np.abs(q[..., 0]) >= rail_lim - ev.RAIL_MARGIN_M, axis=1)
   ok = held & ~rail & (traj["done"].max(axis=1) == 0)
   return ok, held, rail
 
 
-def hold_test_policy(env_name: str, overrides, policy, *, episodes: int, init: str, seconds: float,
-                     hold_min_s: float, seed: int):
+def hold_test_policy(
+  env_name: str, overrides, policy, *, episodes: int, init: str, seconds: float, hold_min_s: float, seed: int
+):
   """``episodes`` starts from ``init`` over ``seconds``, scored by :func:`score_hold`."""
   from train import evaluate as ev  # pylint: disable=g-import-not-at-top
-  res = ev.evaluate_policy(env_name, overrides, policy, episodes=episodes, init=init,
-                           seconds=seconds, seed=seed)
+
+  res = ev.evaluate_policy(env_name, overrides, policy, episodes=episodes, init=init, seconds=seconds, seed=seed)
   ok, held, rail = score_hold(res["_env"], res["_traj"], hold_min_s)
-  return {"env": env_name, "env_overrides": dict(overrides), "episodes": int(episodes),
-          "init": init, "seconds": float(seconds), "hold_min_s": float(hold_min_s),
-          "success_rate": float(ok.mean()), "upright_held_rate": float(held.mean()),
-          "rail_rate": float(rail.mean()), "action_jitter": res["action_jitter"], "seed": seed,
-          "eval_wall_s": res["eval_wall_s"]}
+  return {
+    "env": env_name,
+    "env_overrides": dict(overrides),
+    "episodes": int(episodes),
+    "init": init,
+    "seconds": float(seconds),
+    "hold_min_s": float(hold_min_s),
+    "success_rate": float(ok.mean()),
+    "upright_held_rate": float(held.mean()),
+    "rail_rate": float(rail.mean()),
+    "action_jitter": res["action_jitter"],
+    "seed": seed,
+    "eval_wall_s": res["eval_wall_s"],
+  }
 
 
 def hold_test(cfg: ThrowCatchConfig, policy, seed: int):
   """Hanging starts over ``hold_seconds``: upright for the last ``hold_min_s`` and never at the rail."""
-  r = hold_test_policy(cfg.env, common.env_overrides(cfg), policy, episodes=cfg.hold_episodes,
-                       init=cfg.hold_init, seconds=cfg.hold_seconds, hold_min_s=cfg.hold_min_s,
-                       seed=seed)
-  return {k: r[k] for k in ("episodes", "init", "seconds", "hold_min_s", "success_rate",
-                            "upright_held_rate", "rail_rate", "action_jitter", "seed")}
+  r = hold_test_policy(
+    cfg.env,
+    common.env_overrides(cfg),
+    policy,
+    episodes=cfg.hold_episodes,
+    init=cfg.hold_init,
+    seconds=cfg.hold_seconds,
+    hold_min_s=cfg.hold_min_s,
+    seed=seed,
+  )
+  return {
+    k: r[k]
+    for k in (
+      "episodes",
+      "init",
+      "seconds",
+      "hold_min_s",
+      "success_rate",
+      "upright_held_rate",
+      "rail_rate",
+      "action_jitter",
+      "seed",
+    )
+  }
 
 
 def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
   """Catcher curriculum, then the thrower with the catcher in the loop; returns a TrainResult."""
   from brax.training.agents.ppo import train as ppo  # pylint: disable=g-import-not-at-top
+
   from train import evaluate as ev  # pylint: disable=g-import-not-at-top
   from train import io as run_io  # pylint: disable=g-import-not-at-top
 
@@ -481,12 +648,20 @@ def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
     lvl = cfg.levels()[-1]
     c_env = CATCHER_ENV[cfg.env]
     r = ev.evaluate_policy(c_env, {}, c_pol, episodes=cfg.eval_episodes, init=lvl, seed=cfg.seed + 30_000)
-    catcher_info = {**ev._public(r), "env": c_env, "level": lvl, "env_steps": c_steps,  # pylint: disable=protected-access
-                    "train_wall_s": c_wall, "curriculum": list(cfg.levels())}
+    catcher_info = {
+      **ev._public(r),
+      "env": c_env,
+      "level": lvl,
+      "env_steps": c_steps,  # pylint: disable=protected-access
+      "train_wall_s": c_wall,
+      "curriculum": list(cfg.levels()),
+    }
     run_io.write_json(os.path.join(run.run_dir, "catcher_eval.json"), catcher_info)
     if not quiet:
-      print(f"catcher ({c_env}, {' -> '.join(cfg.levels())}, {c_steps:,} steps, {c_wall:.0f} s): "
-            f"success {100 * r['success_rate']:.1f} % of {r['episodes']} {lvl} starts")
+      print(
+        f"catcher ({c_env}, {' -> '.join(cfg.levels())}, {c_steps:,} steps, {c_wall:.0f} s): "
+        f"success {100 * r['success_rate']:.1f} % of {r['episodes']} {lvl} starts"
+      )
   if run.restore is None and cfg.thrower_init_run is not None:
     _, _, _, _, init_params, init_step = ev.load_run(cfg.thrower_init_run, "best")
     thrower_restore = tuple(init_params[:3])
@@ -507,10 +682,17 @@ def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
 
   steps_left, num_evals = run.remaining()
   _, t_params, _ = ppo.train(
-      environment=train_env, num_timesteps=steps_left, num_evals=num_evals,
-      episode_length=env.episode_length, network_factory=_network_factory(cfg),
-      seed=run.train_seed(), restore_params=thrower_restore, progress_fn=run.progress,
-      policy_params_fn=checkpoint, **_ppo_kwargs(cfg))
+    environment=train_env,
+    num_timesteps=steps_left,
+    num_evals=num_evals,
+    episode_length=env.episode_length,
+    network_factory=_network_factory(cfg),
+    seed=run.train_seed(),
+    restore_params=thrower_restore,
+    progress_fn=run.progress,
+    policy_params_fn=checkpoint,
+    **_ppo_kwargs(cfg),
+  )
   result = run.finish(both(t_params))
   if cfg.hold_episodes:
     pol = make_policy(cfg, obs_size, act_size, result.params)
@@ -519,25 +701,31 @@ def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
     run_io.write_json(os.path.join(run.run_dir, "eval.json"), result.eval)
     if not quiet:
       h = result.eval["hold_test"]
-      print(f"hold test: {100 * h['success_rate']:.1f} % of {h['episodes']} {h['init']} starts upright "
-            f"for the last {h['hold_min_s']:.0f} of {h['seconds']:.0f} s")
+      print(
+        f"hold test: {100 * h['success_rate']:.1f} % of {h['episodes']} {h['init']} starts upright "
+        f"for the last {h['hold_min_s']:.0f} of {h['seconds']:.0f} s"
+      )
   return result
 
 
 def hold_test_main(argv) -> int:
   """``python -m train.throw_catch hold-test RUN_DIR``: the hold test on any run folder."""
   import argparse  # pylint: disable=g-import-not-at-top
+
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+
   import mjx_envs  # pylint: disable=g-import-not-at-top
   from train import evaluate as ev  # pylint: disable=g-import-not-at-top
   from train import io as run_io  # pylint: disable=g-import-not-at-top
   from train import policies  # pylint: disable=g-import-not-at-top
+
   p = argparse.ArgumentParser(
-      prog="python -m train.throw_catch hold-test",
-      description="Hold test of a trained run on the task as registered (no training-time "
-                  "overrides): N starts, success = upright for the last --hold-min-s of "
-                  "--seconds, never at the rail. --catcher RUN_DIR composes the run (thrower) "
-                  "with a balance run (catcher) through the hand-over rule.")
+    prog="python -m train.throw_catch hold-test",
+    description="Hold test of a trained run on the task as registered (no training-time "
+    "overrides): N starts, success = upright for the last --hold-min-s of "
+    "--seconds, never at the rail. --catcher RUN_DIR composes the run (thrower) "
+    "with a balance run (catcher) through the hand-over rule.",
+  )
   p.add_argument("run_dir")
   p.add_argument("--env", default=None, help="task to test on (default: the run's env)")
   p.add_argument("--episodes", type=int, default=100)
@@ -550,10 +738,18 @@ def hold_test_main(argv) -> int:
   p.add_argument("--catcher-checkpoint", default="best")
   p.add_argument("--handover-theta-rad", type=float, default=0.2)
   p.add_argument("--handover-omega-rad-s", type=float, default=1.5)
-  p.add_argument("--handover-theta2-rad", type=float, default=None, help="double: link 2's |θ2| limit (default: as link 1)")
-  p.add_argument("--handover-omega2-rad-s", type=float, default=None, help="double: link 2's |θ̇2| limit (default: as link 1)")
-  p.add_argument("--handover-min-tip-m", type=float, default=None,
-                 help="double: the region also needs the tip this high, m (default: off)")
+  p.add_argument(
+    "--handover-theta2-rad", type=float, default=None, help="double: link 2's |θ2| limit (default: as link 1)"
+  )
+  p.add_argument(
+    "--handover-omega2-rad-s", type=float, default=None, help="double: link 2's |θ̇2| limit (default: as link 1)"
+  )
+  p.add_argument(
+    "--handover-min-tip-m",
+    type=float,
+    default=None,
+    help="double: the region also needs the tip this high, m (default: off)",
+  )
   p.add_argument("--out", default=None, help="JSON file for the result (default: RUN_DIR/hold_test.json)")
   a = p.parse_args(argv)
   if a.episodes < 1:
@@ -583,18 +779,26 @@ def hold_test_main(argv) -> int:
       use = in_catch_region(obs, *handover_limits(a), a.handover_min_tip_m)
       return jnp.where(use[..., None], a_c, a_t), {}
 
-    info.update(catcher=a.catcher, catcher_checkpoint_step=c_step,
-                handover_theta_rad=a.handover_theta_rad, handover_omega_rad_s=a.handover_omega_rad_s,
-                handover_theta2_rad=a.handover_theta2_rad, handover_omega2_rad_s=a.handover_omega2_rad_s,
-                handover_min_tip_m=a.handover_min_tip_m)
-  r = hold_test_policy(env_name, {}, policy, episodes=a.episodes, init=a.init, seconds=a.seconds,
-                       hold_min_s=a.hold_min_s, seed=a.seed)
+    info.update(
+      catcher=a.catcher,
+      catcher_checkpoint_step=c_step,
+      handover_theta_rad=a.handover_theta_rad,
+      handover_omega_rad_s=a.handover_omega_rad_s,
+      handover_theta2_rad=a.handover_theta2_rad,
+      handover_omega2_rad_s=a.handover_omega2_rad_s,
+      handover_min_tip_m=a.handover_min_tip_m,
+    )
+  r = hold_test_policy(
+    env_name, {}, policy, episodes=a.episodes, init=a.init, seconds=a.seconds, hold_min_s=a.hold_min_s, seed=a.seed
+  )
   r.update(info)
   run_io.write_json(a.out or os.path.join(a.run_dir, "hold_test.json"), r)
-  print(f"hold test ({env_name}, checkpoint {step:,}{', with catcher' if a.catcher else ''}): "
-        f"{100 * r['success_rate']:.1f} % of {r['episodes']} {a.init} starts upright for the last "
-        f"{a.hold_min_s:.0f} of {a.seconds:.0f} s (upright held {100 * r['upright_held_rate']:.1f} %, "
-        f"rail {100 * r['rail_rate']:.1f} %)")
+  print(
+    f"hold test ({env_name}, checkpoint {step:,}{', with catcher' if a.catcher else ''}): "
+    f"{100 * r['success_rate']:.1f} % of {r['episodes']} {a.init} starts upright for the last "
+    f"{a.hold_min_s:.0f} of {a.seconds:.0f} s (upright held {100 * r['upright_held_rate']:.1f} %, "
+    f"rail {100 * r['rail_rate']:.1f} %)"
+  )
   return 0
 
 
@@ -604,6 +808,7 @@ def rollout_states(env, policy, x0, n_steps: int, key):
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
   import numpy as np  # pylint: disable=g-import-not-at-top
+
   n = env.n_joints
 
   def one(x, k):
@@ -627,6 +832,7 @@ def arrival_states(qpos, qvel, alive, l1: float, l2: float, min_tip_m: float, ma
   """States ``(K, 6)`` (x, θ1, θ2 wrapped, ẋ, θ̇1, θ̇2) at each step where the tip rises
   through ``min_tip_m`` (below at t-1, at or above at t), the cart within ``max_abs_x_m``."""
   import numpy as np  # pylint: disable=g-import-not-at-top
+
   tip = l1 * np.cos(qpos[..., 1]) + l2 * np.cos(qpos[..., 1] + qpos[..., 2])
   up = (tip[:, 1:] >= min_tip_m) & (tip[:, :-1] < min_tip_m) & (alive[:, 1:] > 0)
   up &= np.abs(qpos[:, 1:, 0]) <= max_abs_x_m
@@ -639,17 +845,21 @@ def arrival_states(qpos, qvel, alive, l1: float, l2: float, min_tip_m: float, ma
 def arrivals_main(argv) -> int:
   """``python -m train.throw_catch arrivals RUN_DIR --out FILE.npy``: what a thrower delivers at the top."""
   import argparse  # pylint: disable=g-import-not-at-top
+
   import jax  # pylint: disable=g-import-not-at-top
+
   import mjx_envs  # pylint: disable=g-import-not-at-top
   from train import evaluate as ev  # pylint: disable=g-import-not-at-top
   from train import io as run_io  # pylint: disable=g-import-not-at-top
   from train import policies  # pylint: disable=g-import-not-at-top
+
   p = argparse.ArgumentParser(
-      prog="python -m train.throw_catch arrivals",
-      description="Record the states in which a double swing-up run's policy brings the tip up "
-                  "through --min-tip-m (each pass of each episode, task as registered) into a .npy "
-                  "bank; train a catcher on them with `python -m train.ppo --env "
-                  "double_cartpole_balance --init file:FILE.npy`.")
+    prog="python -m train.throw_catch arrivals",
+    description="Record the states in which a double swing-up run's policy brings the tip up "
+    "through --min-tip-m (each pass of each episode, task as registered) into a .npy "
+    "bank; train a catcher on them with `python -m train.ppo --env "
+    "double_cartpole_balance --init file:FILE.npy`.",
+  )
   p.add_argument("run_dir")
   p.add_argument("--out", required=True, help=".npy file to write (atomically)")
   p.add_argument("--episodes", type=int, default=512)
@@ -682,8 +892,10 @@ def arrivals_main(argv) -> int:
     print(f"no pass through {a.min_tip_m} m in {a.episodes} episodes: nothing written", file=sys.stderr)
     return 1
   run_io.write_npy(a.out, s)
-  print(f"{len(s)} arrivals (tip up through {a.min_tip_m} m, |x| <= {a.max_abs_x_m} m) from "
-        f"{a.episodes} {a.init} episodes of {a.seconds:.0f} s, checkpoint {step:,}: {a.out}")
+  print(
+    f"{len(s)} arrivals (tip up through {a.min_tip_m} m, |x| <= {a.max_abs_x_m} m) from "
+    f"{a.episodes} {a.init} episodes of {a.seconds:.0f} s, checkpoint {step:,}: {a.out}"
+  )
   return 0
 
 
@@ -693,8 +905,9 @@ def main(argv=None) -> int:
     return hold_test_main(argv[1:])
   if argv[:1] == ["arrivals"]:
     return arrivals_main(argv[1:])
-  cfg = common.parse_cli(ThrowCatchConfig, defaults_for, argv, prog="python -m train.throw_catch",
-                         description=__doc__.split("\n\n")[0])
+  cfg = common.parse_cli(
+    ThrowCatchConfig, defaults_for, argv, prog="python -m train.throw_catch", description=__doc__.split("\n\n")[0]
+  )
   train_throw_catch(cfg)
   return 0
 

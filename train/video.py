@@ -3,21 +3,23 @@
 from __future__ import annotations
 
 import os
-from typing import Optional
 
 import numpy as np
 
-HOW_TO_ENABLE = ("videos need an offscreen OpenGL: install OSMesa "
-                 "(`apt-get install libosmesa6`) and run with MUJOCO_GL=osmesa "
-                 "(or MUJOCO_GL=egl on a GPU machine)")
+HOW_TO_ENABLE = (
+  "videos need an offscreen OpenGL: install OSMesa "
+  "(`apt-get install libosmesa6`) and run with MUJOCO_GL=osmesa "
+  "(or MUJOCO_GL=egl on a GPU machine)"
+)
 
 
-def render_available() -> Optional[str]:
+def render_available() -> str | None:
   """None if rendering works here, else the reason and how to enable it."""
   if not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY"):
     return "no MUJOCO_GL backend found; " + HOW_TO_ENABLE
   try:
     import mujoco  # pylint: disable=g-import-not-at-top
+
     m = mujoco.MjModel.from_xml_string("<mujoco><worldbody/></mujoco>")
     r = mujoco.Renderer(m, 16, 16)
     r.close()
@@ -26,9 +28,16 @@ def render_available() -> Optional[str]:
   return None
 
 
-def render_qpos(mj_model, qpos: np.ndarray, dt_s: float, path: str,
-                width: int = 320, height: int = 240, fps: int = 25,
-                camera: str = "side") -> str:
+def render_qpos(
+  mj_model,
+  qpos: np.ndarray,
+  dt_s: float,
+  path: str,
+  width: int = 320,
+  height: int = 240,
+  fps: int = 25,
+  camera: str = "side",
+) -> str:
   """Render a (T, nq) qpos trajectory to ``path`` (.mp4, or .gif as fallback).
 
   Frames are taken every ``round(1/(fps*dt))`` control steps. Written to a
@@ -51,6 +60,7 @@ def render_qpos(mj_model, qpos: np.ndarray, dt_s: float, path: str,
   base, ext = os.path.splitext(path)
   try:
     import imageio_ffmpeg  # noqa: F401  pylint: disable=g-import-not-at-top,unused-import
+
     ext = ".mp4"
   except ImportError:
     ext = ".gif"

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Dict, Tuple
 
 import flax.struct
 import jax
@@ -41,9 +40,9 @@ from mjx_envs.biped import model as bm
 
 # --- leg geometry (from assets/biped.xml; the joint layout is fixed) ---------
 ABAD_POS_BODY_M = ((0.0014, 0.095, -0.0778), (0.0014, -0.095, -0.0778))  # abduction axis origin
-HIP_X_ABAD_M = -0.071            # hip pitch axis from the abduction axis, along x (y offset cancels)
-THIGH_XZ_M = (-0.15, -0.2598)    # hip -> knee at zero angles (its ±0.019 y cancels the hip's)
-SHANK_XZ_M = (0.15, -0.26)       # knee -> foot centre at zero angles
+HIP_X_ABAD_M = -0.071  # hip pitch axis from the abduction axis, along x (y offset cancels)
+THIGH_XZ_M = (-0.15, -0.2598)  # hip -> knee at zero angles (its ±0.019 y cancels the hip's)
+SHANK_XZ_M = (0.15, -0.26)  # knee -> foot centre at zero angles
 L1_M = math.hypot(*THIGH_XZ_M)
 L2_M = math.hypot(*SHANK_XZ_M)
 # Angle from the thigh to the shank at zero knee: the knee is straight at q_knee = KNEE_STRAIGHT.
@@ -56,59 +55,92 @@ GRAVITY = 9.81
 @dataclasses.dataclass(frozen=True)
 class WalkerConfig:
   """Gait and gains. Units in the field names or comments; torques in N·m."""
-  step_period_s: float = 0.26          # nominal duration of one step (one stance phase)
-  stand_s: float = 0.06                # double support at the start (both legs as stance legs),
-                                       # so both feet are loaded before the first lift-off
-  first_step_s: float = 0.15           # the first step from rest is short: it lets the COM
-                                       # fall toward the swing side just enough to join the gait
-  min_touchdown_phase: float = 0.5     # swing-foot contact counts as touchdown after this phase
-  max_phase: float = 1.3               # forced leg swap after this many step periods
-  base_height_m: float = 0.60          # desired base (IMU) height above the floor
-  swing_height_m: float = 0.07         # apex of the swing foot above the floor
-  swing_push_m: float = 0.02           # swing target ends this far below the floor (finds it)
-  stance_width_m: float = 0.10         # lateral COM-to-foot distance at impact of the P2 orbit
-  com_height_m: float = 0.485          # LIP height of the COM above the floor (sets ω = √(g/h))
-  com_offset_body_m: Tuple[float, float, float] = (-0.067, 0.0, -0.115)  # COM in the body frame
-  k_vx: float = 0.7                    # eq. C1: sagittal velocity feedback, fraction of deadbeat
-  k_vy: float = 0.7                    # eq. C1: lateral velocity feedback, fraction of deadbeat
-  k_int_per_s: float = 0.15            # eq. C4: placement offset integral gain, m per (m/s)·s
-  max_int_offset_m: float = 0.12       # clip of the integral placement offset
-  max_step_x_m: float = 0.30           # clip of the foot target from the COM, forward/back
-  max_step_y_m: float = 0.25           # clip of the lateral target offset beyond the nominal width
-  pitch_kp: float = 150.0              # eq. C2: N·m/rad
-  pitch_kd: float = 8.0                # eq. C2: N·m·s/rad
-  roll_kp: float = 150.0               # eq. C2: N·m/rad
-  roll_kd: float = 8.0                 # eq. C2: N·m·s/rad
-  pitch_des_rad: float = 0.0           # torso pitch set-point (+ = nose down)
-  height_kp: float = 4000.0            # eq. C3: N/m
-  height_kd: float = 250.0             # eq. C3: N·s/m
-  mass_kg: float = bm.MASS_KG          # gravity feed-forward of eq. C3
-  swing_kp: Tuple[float, float, float] = (150.0, 150.0, 80.0)  # abad, hip, knee, N·m/rad
-  swing_kd: Tuple[float, float, float] = (6.0, 6.0, 2.5)       # N·m·s/rad
-  vel_filter_tau_s: float = 0.02       # first-order filter of the body velocity input
-  cmd_accel_mps2: float = 1.0          # rate limit of the commanded velocity (vx, vy)
-  cmd_yaw_accel_radps2: float = 2.0    # rate limit of the commanded yaw rate
-  k_yaw_m_per_rad: float = 0.0         # eq. C5: differential step length per rad of heading error
-  k_yaw_m_per_radps: float = 0.0       # eq. C5: ... per rad/s of yaw-rate error
+
+  step_period_s: float = 0.26  # nominal duration of one step (one stance phase)
+  stand_s: float = 0.06  # double support at the start (both legs as stance legs),
+  # so both feet are loaded before the first lift-off
+  first_step_s: float = 0.15  # the first step from rest is short: it lets the COM
+  # fall toward the swing side just enough to join the gait
+  min_touchdown_phase: float = 0.5  # swing-foot contact counts as touchdown after this phase
+  max_phase: float = 1.3  # forced leg swap after this many step periods
+  base_height_m: float = 0.60  # desired base (IMU) height above the floor
+  swing_height_m: float = 0.07  # apex of the swing foot above the floor
+  swing_push_m: float = 0.02  # swing target ends this far below the floor (finds it)
+  stance_width_m: float = 0.10  # lateral COM-to-foot distance at impact of the P2 orbit
+  com_height_m: float = 0.485  # LIP height of the COM above the floor (sets ω = √(g/h))
+  com_offset_body_m: tuple[float, float, float] = (-0.067, 0.0, -0.115)  # COM in the body frame
+  k_vx: float = 0.7  # eq. C1: sagittal velocity feedback, fraction of deadbeat
+  k_vy: float = 0.7  # eq. C1: lateral velocity feedback, fraction of deadbeat
+  k_int_per_s: float = 0.15  # eq. C4: placement offset integral gain, m per (m/s)·s
+  max_int_offset_m: float = 0.12  # clip of the integral placement offset
+  max_step_x_m: float = 0.30  # clip of the foot target from the COM, forward/back
+  max_step_y_m: float = 0.25  # clip of the lateral target offset beyond the nominal width
+  pitch_kp: float = 150.0  # eq. C2: N·m/rad
+  pitch_kd: float = 8.0  # eq. C2: N·m·s/rad
+  roll_kp: float = 150.0  # eq. C2: N·m/rad
+  roll_kd: float = 8.0  # eq. C2: N·m·s/rad
+  pitch_des_rad: float = 0.0  # torso pitch set-point (+ = nose down)
+  height_kp: float = 4000.0  # eq. C3: N/m
+  height_kd: float = 250.0  # eq. C3: N·s/m
+  mass_kg: float = bm.MASS_KG  # gravity feed-forward of eq. C3
+  swing_kp: tuple[float, float, float] = (150.0, 150.0, 80.0)  # abad, hip, knee, N·m/rad
+  swing_kd: tuple[float, float, float] = (6.0, 6.0, 2.5)  # N·m·s/rad
+  vel_filter_tau_s: float = 0.02  # first-order filter of the body velocity input
+  cmd_accel_mps2: float = 1.0  # rate limit of the commanded velocity (vx, vy)
+  cmd_yaw_accel_radps2: float = 2.0  # rate limit of the commanded yaw rate
+  k_yaw_m_per_rad: float = 0.0  # eq. C5: differential step length per rad of heading error
+  k_yaw_m_per_radps: float = 0.0  # eq. C5: ... per rad/s of yaw-rate error
   yaw_rate_filter_tau_s: float = 0.35  # first-order filter of heading and yaw rate (eqs. C5, C6)
-  max_yaw_step_m: float = 0.05         # clip of the differential step length
-  yaw_kp: float = 0.0                  # eq. C6: stance-hip yaw torque, N·m/rad of heading error
-  yaw_kd: float = 0.0                  # eq. C6: ... N·m·s/rad of yaw-rate error
-  roll_ff_nm: float = 13.9             # eq. C2: stance abduction feed-forward, the weight moment of
-                                       # the torso and swing leg about the stance abduction axis
+  max_yaw_step_m: float = 0.05  # clip of the differential step length
+  yaw_kp: float = 0.0  # eq. C6: stance-hip yaw torque, N·m/rad of heading error
+  yaw_kd: float = 0.0  # eq. C6: ... N·m·s/rad of yaw-rate error
+  roll_ff_nm: float = 13.9  # eq. C2: stance abduction feed-forward, the weight moment of
+  # the torso and swing leg about the stance abduction axis
   control_dt_s: float = bm.PHYSICS_DT_S  # control period; torques are held in between
   torque_limit_nm: float = bm.TORQUE_LIMIT_NM
 
-  def validate(self) -> "WalkerConfig":
+  def validate(self) -> WalkerConfig:
     """Raise ValueError naming the first bad field."""
+
     def bad(name, want):
       raise ValueError(f"WalkerConfig.{name}={getattr(self, name)!r}: expected {want}")
 
-    positive = ("step_period_s", "first_step_s", "base_height_m", "com_height_m", "mass_kg", "control_dt_s", "torque_limit_nm",
-                "max_phase", "vel_filter_tau_s", "yaw_rate_filter_tau_s", "cmd_accel_mps2", "cmd_yaw_accel_radps2")
-    nonneg = ("swing_height_m", "swing_push_m", "stance_width_m", "k_vx", "k_vy",
-              "max_step_x_m", "max_step_y_m", "pitch_kp", "pitch_kd", "roll_kp", "roll_kd",
-              "height_kp", "height_kd", "stand_s", "max_yaw_step_m", "yaw_kp", "yaw_kd", "roll_ff_nm", "k_int_per_s", "max_int_offset_m")
+    positive = (
+      "step_period_s",
+      "first_step_s",
+      "base_height_m",
+      "com_height_m",
+      "mass_kg",
+      "control_dt_s",
+      "torque_limit_nm",
+      "max_phase",
+      "vel_filter_tau_s",
+      "yaw_rate_filter_tau_s",
+      "cmd_accel_mps2",
+      "cmd_yaw_accel_radps2",
+    )
+    nonneg = (
+      "swing_height_m",
+      "swing_push_m",
+      "stance_width_m",
+      "k_vx",
+      "k_vy",
+      "max_step_x_m",
+      "max_step_y_m",
+      "pitch_kp",
+      "pitch_kd",
+      "roll_kp",
+      "roll_kd",
+      "height_kp",
+      "height_kd",
+      "stand_s",
+      "max_yaw_step_m",
+      "yaw_kp",
+      "yaw_kd",
+      "roll_ff_nm",
+      "k_int_per_s",
+      "max_int_offset_m",
+    )
     for f in dataclasses.fields(self):
       v = getattr(self, f.name)
       vals = v if isinstance(v, tuple) else (v,)
@@ -139,19 +171,20 @@ class WalkerConfig:
 
 class ControllerState(flax.struct.PyTreeNode):
   """Carried between calls (all arrays; float32 or int32)."""
-  stance: jax.Array          # () int32: 0 = left foot is the stance foot, 1 = right
-  t_touchdown_s: jax.Array   # () time of the last leg swap
-  swing_start_h: jax.Array   # (3,) swing foot at lift-off, heading frame, from the base origin
-  cmd_filt: jax.Array        # (3,) rate-limited command (vx, vy, yaw_rate)
-  vel_filt_h: jax.Array      # (3,) filtered body velocity, heading frame
-  tau_hold: jax.Array        # (6,) torques held between control updates
+
+  stance: jax.Array  # () int32: 0 = left foot is the stance foot, 1 = right
+  t_touchdown_s: jax.Array  # () time of the last leg swap
+  swing_start_h: jax.Array  # (3,) swing foot at lift-off, heading frame, from the base origin
+  cmd_filt: jax.Array  # (3,) rate-limited command (vx, vy, yaw_rate)
+  vel_filt_h: jax.Array  # (3,) filtered body velocity, heading frame
+  tau_hold: jax.Array  # (6,) torques held between control updates
   t_next_control_s: jax.Array  # () time of the next control update
-  t_last_s: jax.Array        # () time of the last call (for filters; -1 before the first)
-  steps: jax.Array           # () int32: leg swaps so far
-  place_offset: jax.Array    # (2,) integral foot-placement offset (eq. C4), heading frame, m
-  yaw_des_rad: jax.Array     # () heading set-point, integrated from the yaw-rate command
-  yaw_rate_filt: jax.Array   # () filtered yaw rate, rad/s
-  yaw_filt_rad: jax.Array    # () filtered heading, rad
+  t_last_s: jax.Array  # () time of the last call (for filters; -1 before the first)
+  steps: jax.Array  # () int32: leg swaps so far
+  place_offset: jax.Array  # (2,) integral foot-placement offset (eq. C4), heading frame, m
+  yaw_des_rad: jax.Array  # () heading set-point, integrated from the yaw-rate command
+  yaw_rate_filt: jax.Array  # () filtered yaw rate, rad/s
+  yaw_filt_rad: jax.Array  # () filtered heading, rad
 
 
 def init_state(cfg: WalkerConfig) -> ControllerState:
@@ -159,14 +192,24 @@ def init_state(cfg: WalkerConfig) -> ControllerState:
   del cfg
   nominal = jp.asarray(foot_pos_body(jp.zeros(3), 1))
   return ControllerState(
-      stance=jp.zeros((), jp.int32), t_touchdown_s=jp.zeros(()), swing_start_h=nominal,
-      cmd_filt=jp.zeros(3), vel_filt_h=jp.zeros(3), tau_hold=jp.zeros(6),
-      t_next_control_s=jp.zeros(()), t_last_s=-jp.ones(()), steps=jp.zeros((), jp.int32),
-      place_offset=jp.zeros(2), yaw_des_rad=jp.zeros(()), yaw_rate_filt=jp.zeros(()),
-      yaw_filt_rad=jp.zeros(()))
+    stance=jp.zeros((), jp.int32),
+    t_touchdown_s=jp.zeros(()),
+    swing_start_h=nominal,
+    cmd_filt=jp.zeros(3),
+    vel_filt_h=jp.zeros(3),
+    tau_hold=jp.zeros(6),
+    t_next_control_s=jp.zeros(()),
+    t_last_s=-jp.ones(()),
+    steps=jp.zeros((), jp.int32),
+    place_offset=jp.zeros(2),
+    yaw_des_rad=jp.zeros(()),
+    yaw_rate_filt=jp.zeros(()),
+    yaw_filt_rad=jp.zeros(()),
+  )
 
 
 # --- kinematics ----------------------------------------------------------------
+
 
 def _ry(v_xz, ang):
   """Rotate an (x, z) vector about y by ``ang`` (MuJoCo's sign: +ang moves +z toward +x)."""
@@ -199,10 +242,10 @@ def leg_ik(p_body: jax.Array, leg: int) -> jax.Array:
   d = p_body - jp.asarray(ABAD_POS_BODY_M)[leg]
   r = jp.sqrt(d[1] ** 2 + d[2] ** 2)
   qa = jp.arctan2(d[1], -d[2])
-  fx, fz = d[0] - HIP_X_ABAD_M, -r            # foot from the hip in the abad frame
-  L = jp.sqrt(fx ** 2 + fz ** 2)
+  fx, fz = d[0] - HIP_X_ABAD_M, -r  # foot from the hip in the abad frame
+  L = jp.sqrt(fx**2 + fz**2)
   L = jp.clip(L, abs(L1_M - L2_M) + 0.05, L1_M + L2_M - 1e-3)
-  c = jp.clip((L ** 2 - L1_M ** 2 - L2_M ** 2) / (2 * L1_M * L2_M), -1.0, 1.0)
+  c = jp.clip((L**2 - L1_M**2 - L2_M**2) / (2 * L1_M * L2_M), -1.0, 1.0)
   qk = KNEE_STRAIGHT_RAD - jp.arccos(c)
   g = jp.asarray(THIGH_XZ_M) + _ry(jp.asarray(SHANK_XZ_M), qk)
   qh = jp.arctan2(g[1], g[0]) - jp.arctan2(fz, fx)
@@ -214,10 +257,13 @@ def quat_to_mat(q: jax.Array) -> jax.Array:
   """World<-body rotation matrix of a unit quaternion (w, x, y, z)."""
   q = q / jp.linalg.norm(q)
   w, x, y, z = q[0], q[1], q[2], q[3]
-  return jp.array([
+  return jp.array(
+    [
       [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
       [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ]
+  )
 
 
 def _rz(yaw):
@@ -232,15 +278,18 @@ def _smooth(s):
 
 # --- the controller --------------------------------------------------------------
 
-def control(cfg: WalkerConfig, cs: ControllerState, meas: Dict[str, jax.Array],
-            base_vel_world: jax.Array, command: jax.Array) -> Tuple[jax.Array, ControllerState]:
+
+def control(
+  cfg: WalkerConfig, cs: ControllerState, meas: dict[str, jax.Array], base_vel_world: jax.Array, command: jax.Array
+) -> tuple[jax.Array, ControllerState]:
   """One control call: (torques (6,), new state); see :func:`control_with_info`."""
   tau, new, _ = control_with_info(cfg, cs, meas, base_vel_world, command)
   return tau, new
 
 
-def control_with_info(cfg: WalkerConfig, cs: ControllerState, meas: Dict[str, jax.Array],
-                      base_vel_world: jax.Array, command: jax.Array):
+def control_with_info(
+  cfg: WalkerConfig, cs: ControllerState, meas: dict[str, jax.Array], base_vel_world: jax.Array, command: jax.Array
+):
   """One control call: (torques (6,) in JOINTS order, clipped; new state).
 
   ``meas``: ``quat`` (4, wxyz world<-body), ``gyro`` (3, rad/s body), ``q``,
@@ -274,7 +323,7 @@ def control_with_info(cfg: WalkerConfig, cs: ControllerState, meas: Dict[str, ja
   standing = (cs.steps == 0) & (t < cfg.stand_s)
   lim = jp.array([cfg.cmd_accel_mps2, cfg.cmd_accel_mps2, cfg.cmd_yaw_accel_radps2]) * dt
   cmd = cs.cmd_filt + jp.clip(command - cs.cmd_filt, -lim, lim)
-  cmd = jp.where(standing, cs.cmd_filt, cmd)      # the command ramp starts with the first step
+  cmd = jp.where(standing, cs.cmd_filt, cmd)  # the command ramp starts with the first step
 
   # Phase and leg swap.
   stance = cs.stance
@@ -313,14 +362,14 @@ def control_with_info(cfg: WalkerConfig, cs: ControllerState, meas: Dict[str, ja
   th_half = math.tanh(w * T / 2)
   # COM from the stance foot now, and its LIP prediction at the end of the step.
   p_c = com_h[:2] - p_st_h[:2]
-  v_c = (vel_h + jp.cross(omega_h, com_h))[:2]   # COM velocity (legs' motion neglected)
+  v_c = (vel_h + jp.cross(omega_h, com_h))[:2]  # COM velocity (legs' motion neglected)
   t_rem = jp.maximum(T_now - phase * T_now, 0.0)
   c_r, s_r = jp.cosh(w * t_rem), jp.sinh(w * t_rem)
   p_pre = p_c * c_r + v_c / w * s_r
   v_pre = p_c * w * s_r + v_c * c_r
   # Orbit: pre-impact velocity of the period-1 (sagittal) / period-2 (lateral) LIP gait.
-  side_new = jp.where(sw_right, 1.0, -1.0)      # +1: the foot being placed is the right one
-  b = cfg.stance_width_m * w * th_half          # lateral velocity at impact of the P2 orbit
+  side_new = jp.where(sw_right, 1.0, -1.0)  # +1: the foot being placed is the right one
+  b = cfg.stance_width_m * w * th_half  # lateral velocity at impact of the P2 orbit
   v_orbit = w * T / (2 * th_half) * cmd[:2]
   v_star_now = v_orbit + jp.stack([0.0, -side_new * b])
   v_star_next = v_orbit + jp.stack([0.0, side_new * b])
@@ -331,10 +380,12 @@ def control_with_info(cfg: WalkerConfig, cs: ControllerState, meas: Dict[str, ja
   ramp_done = (jp.max(jp.abs(command[:2] - cmd[:2])) < 1e-3) & ~standing
   off = cs.place_offset - jp.where(ramp_done, cfg.k_int_per_s * dt, 0.0) * (cmd[:2] - vel_h[:2])
   off = jp.clip(off, -cfg.max_int_offset_m, cfg.max_int_offset_m)
-  u = u_orbit + k_fb * (v_pre - v_star_now) + off   # foot from the COM at impact
-  u = jp.clip(u - jp.stack([0.0, -side_new * cfg.stance_width_m]),
-              -jp.array([cfg.max_step_x_m, cfg.max_step_y_m]),
-              jp.array([cfg.max_step_x_m, cfg.max_step_y_m])) + jp.stack([0.0, -side_new * cfg.stance_width_m])
+  u = u_orbit + k_fb * (v_pre - v_star_now) + off  # foot from the COM at impact
+  u = jp.clip(
+    u - jp.stack([0.0, -side_new * cfg.stance_width_m]),
+    -jp.array([cfg.max_step_x_m, cfg.max_step_y_m]),
+    jp.array([cfg.max_step_x_m, cfg.max_step_y_m]),
+  ) + jp.stack([0.0, -side_new * cfg.stance_width_m])
   # eq. C5: heading. Without hip yaw joints and with point feet, yaw moves only through the
   # horizontal floor force's moment about the COM: braking during a left stance (foot at +y)
   # turns the robot left. So a heading error lengthens the placement on one side, shortens
@@ -348,14 +399,14 @@ def control_with_info(cfg: WalkerConfig, cs: ControllerState, meas: Dict[str, ja
   yaw_rate = cs.yaw_rate_filt + a_y * (omega_h[2] - cs.yaw_rate_filt)
   yaw_des = jp.where(first, yaw, cs.yaw_des_rad + cmd[2] * dt)
   e_yaw = jp.mod(yaw_des - yaw_f + jp.pi, 2 * jp.pi) - jp.pi
-  yaw_des = yaw_f + e_yaw                        # keep the set-point within pi of the heading
+  yaw_des = yaw_f + e_yaw  # keep the set-point within pi of the heading
   yaw_f = jp.mod(yaw_f + jp.pi, 2 * jp.pi) - jp.pi
   dx_yaw = -side_new * (cfg.k_yaw_m_per_rad * e_yaw + cfg.k_yaw_m_per_radps * (cmd[2] - yaw_rate))
   u = u + jp.stack([jp.clip(dx_yaw, -cfg.max_yaw_step_m, cfg.max_yaw_step_m), 0.0])
-  target_xy = com_h[:2] + (p_pre - p_c) + u    # from the base origin now
+  target_xy = com_h[:2] + (p_pre - p_c) + u  # from the base origin now
 
   s = jp.clip(phase, 0.0, 1.0)
-  z_floor = -(height - bm.FOOT_RADIUS_M)      # floor level of a foot centre, from the base
+  z_floor = -(height - bm.FOOT_RADIUS_M)  # floor level of a foot centre, from the base
   xy = swing_start[:2] + (target_xy - swing_start[:2]) * _smooth(s)
   z_start = swing_start[2]
   z = z_start + (z_floor - cfg.swing_push_m - z_start) * _smooth(s) + cfg.swing_height_m * jp.sin(jp.pi * s)
@@ -369,7 +420,7 @@ def control_with_info(cfg: WalkerConfig, cs: ControllerState, meas: Dict[str, ja
   # eq. C3: vertical force of the floor on the robot, through the stance leg (knee only).
   f_z = cfg.mass_kg * GRAVITY + cfg.height_kp * (cfg.base_height_m - height) - cfg.height_kd * v_world[2]
   f_z = jp.maximum(f_z, 0.0)
-  f_foot_b = R_hb.T @ jp.array([0.0, 0.0, -1.0]) * f_z   # force of the foot on the floor, body frame
+  f_foot_b = R_hb.T @ jp.array([0.0, 0.0, -1.0]) * f_z  # force of the foot on the floor, body frame
   tau_st = J_st.T @ f_foot_b
   tau_st = tau_st * jp.array([0.0, 0.0, 1.0])
   # eq. C2: torso attitude through the stance hip and abduction, net of the swing leg's reaction.
@@ -377,7 +428,7 @@ def control_with_info(cfg: WalkerConfig, cs: ControllerState, meas: Dict[str, ja
   tau_roll = cfg.roll_kp * roll + cfg.roll_kd * omega_h[0] + jp.where(sw_right, 1.0, -1.0) * cfg.roll_ff_nm
   # eq. C6: a stance-hip torque pushes the foot along x; at the foot's lateral offset from the
   # COM that is a yaw moment (braking on the left foot turns left).
-  side_st = jp.where(sw_right, 1.0, -1.0)        # +1: the stance foot is the left one
+  side_st = jp.where(sw_right, 1.0, -1.0)  # +1: the stance foot is the left one
   tau_yaw = -side_st * (cfg.yaw_kp * e_yaw + cfg.yaw_kd * (cmd[2] - yaw_rate))
   tau_st = tau_st.at[1].add(tau_pitch - tau_sw[1] + tau_yaw)
   tau_st = tau_st.at[0].add(tau_roll - tau_sw[0])
@@ -389,8 +440,10 @@ def control_with_info(cfg: WalkerConfig, cs: ControllerState, meas: Dict[str, ja
   J_sw = foot_jacobian_body(q_sw, sw)
   tau_pitch_ds = 0.5 * (cfg.pitch_kp * (pitch - cfg.pitch_des_rad) + cfg.pitch_kd * omega_h[1])
   tau_roll_ds = 0.5 * (cfg.roll_kp * roll + cfg.roll_kd * omega_h[0])
+
   def ds_leg(J):
     return (J.T @ (0.5 * f_foot_b)) * jp.array([0.0, 0.0, 1.0]) + jp.stack([tau_roll_ds, tau_pitch_ds, 0.0])
+
   tau_ds = jp.zeros((2, 3), f32).at[stance].set(ds_leg(J_st)).at[sw].set(ds_leg(J_sw)).reshape(6)
   tau = jp.where(standing, tau_ds, tau)
   tau = jp.clip(tau, -cfg.torque_limit_nm, cfg.torque_limit_nm)
@@ -398,14 +451,37 @@ def control_with_info(cfg: WalkerConfig, cs: ControllerState, meas: Dict[str, ja
   update = t >= cs.t_next_control_s - 1e-6
   tau = jp.where(update, tau, cs.tau_hold)
   new = ControllerState(
-      stance=stance.astype(jp.int32), t_touchdown_s=t_td, swing_start_h=swing_start,
-      cmd_filt=cmd, vel_filt_h=vel_h, tau_hold=tau,
-      t_next_control_s=jp.where(update, t + cfg.control_dt_s, cs.t_next_control_s),
-      t_last_s=t, steps=cs.steps + swap.astype(jp.int32), place_offset=off,
-      yaw_des_rad=yaw_des, yaw_rate_filt=yaw_rate, yaw_filt_rad=yaw_f)
+    stance=stance.astype(jp.int32),
+    t_touchdown_s=t_td,
+    swing_start_h=swing_start,
+    cmd_filt=cmd,
+    vel_filt_h=vel_h,
+    tau_hold=tau,
+    t_next_control_s=jp.where(update, t + cfg.control_dt_s, cs.t_next_control_s),
+    t_last_s=t,
+    steps=cs.steps + swap.astype(jp.int32),
+    place_offset=off,
+    yaw_des_rad=yaw_des,
+    yaw_rate_filt=yaw_rate,
+    yaw_filt_rad=yaw_f,
+  )
   # Between control updates nothing changes but the torque hold (zero-order hold).
   new = jax.tree.map(lambda n, o: jp.where(update, n, o), new, cs)
-  info = dict(phase=phase, stance=stance, height_m=height, pitch_rad=pitch, roll_rad=roll,
-              yaw_rad=yaw, vel_h=vel_h, cmd_filt=cmd, foot_target_h=p_sw_des_h,
-              swing_foot_h=p_sw_h, stance_foot_h=p_st_h, u=u, v_pre=v_pre, q_swing_des=q_sw_des, place_offset=off)
+  info = dict(
+    phase=phase,
+    stance=stance,
+    height_m=height,
+    pitch_rad=pitch,
+    roll_rad=roll,
+    yaw_rad=yaw,
+    vel_h=vel_h,
+    cmd_filt=cmd,
+    foot_target_h=p_sw_des_h,
+    swing_foot_h=p_sw_h,
+    stance_foot_h=p_st_h,
+    u=u,
+    v_pre=v_pre,
+    q_swing_des=q_sw_des,
+    place_offset=off,
+  )
   return tau, new, info

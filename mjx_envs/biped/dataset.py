@@ -26,7 +26,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from typing import Any, Dict, NamedTuple, Optional, Tuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -36,28 +36,29 @@ SCHEMA_VERSION = 1
 
 class Channel(NamedTuple):
   path: str
-  shape: Tuple[int, ...]   # per-sample shape
-  stream: str              # "imu" (with /time) or "joint" (with /joints/time)
+  shape: tuple[int, ...]  # per-sample shape
+  stream: str  # "imu" (with /time) or "joint" (with /joints/time)
   unit: str
   frame: str
   doc: str
 
 
-CHANNELS: Tuple[Channel, ...] = (
-    Channel("time", (), "imu", "s", "-", "sample time of the IMU and ground-truth streams"),
-    Channel("imu/quat", (4,), "imu", "1", "world<-body", "IMU orientation (w, x, y, z), unit norm"),
-    Channel("imu/gyro", (3,), "imu", "rad/s", "body", "angular velocity"),
-    Channel("imu/acc", (3,), "imu", "m/s^2", "body",
-            "specific force (acceleration minus gravity; +9.81 on z standing still)"),
-    Channel("joints/time", (), "joint", "s", "-", "sample time of the joint and contact streams"),
-    Channel("joints/q", (6,), "joint", "rad", "joint", "joint positions, order of /attrs joint_names"),
-    Channel("joints/qd", (6,), "joint", "rad/s", "joint", "joint velocities"),
-    Channel("contact/flag", (2,), "joint", "1", "-", "foot contact (left, right), 0 or 1"),
-    Channel("contact/force", (2,), "joint", "N", "-", "foot normal force (left, right)"),
-    Channel("truth/base_pos", (3,), "imu", "m", "world", "base (IMU) origin position"),
-    Channel("truth/base_vel", (3,), "imu", "m/s", "world", "base (IMU) origin linear velocity"),
-    Channel("truth/base_quat", (4,), "imu", "1", "world<-body", "base orientation (w, x, y, z)"),
-    Channel("truth/foot_pos", (2, 3), "imu", "m", "world", "foot sphere centres (left, right)"),
+CHANNELS: tuple[Channel, ...] = (
+  Channel("time", (), "imu", "s", "-", "sample time of the IMU and ground-truth streams"),
+  Channel("imu/quat", (4,), "imu", "1", "world<-body", "IMU orientation (w, x, y, z), unit norm"),
+  Channel("imu/gyro", (3,), "imu", "rad/s", "body", "angular velocity"),
+  Channel(
+    "imu/acc", (3,), "imu", "m/s^2", "body", "specific force (acceleration minus gravity; +9.81 on z standing still)"
+  ),
+  Channel("joints/time", (), "joint", "s", "-", "sample time of the joint and contact streams"),
+  Channel("joints/q", (6,), "joint", "rad", "joint", "joint positions, order of /attrs joint_names"),
+  Channel("joints/qd", (6,), "joint", "rad/s", "joint", "joint velocities"),
+  Channel("contact/flag", (2,), "joint", "1", "-", "foot contact (left, right), 0 or 1"),
+  Channel("contact/force", (2,), "joint", "N", "-", "foot normal force (left, right)"),
+  Channel("truth/base_pos", (3,), "imu", "m", "world", "base (IMU) origin position"),
+  Channel("truth/base_vel", (3,), "imu", "m/s", "world", "base (IMU) origin linear velocity"),
+  Channel("truth/base_quat", (4,), "imu", "1", "world<-body", "base orientation (w, x, y, z)"),
+  Channel("truth/foot_pos", (2, 3), "imu", "m", "world", "foot sphere centres (left, right)"),
 )
 CHANNEL_BY_PATH = {c.path: c for c in CHANNELS}
 TRUTH_CHANNELS = tuple(c.path for c in CHANNELS if c.path.startswith("truth/"))
@@ -66,14 +67,16 @@ TRUTH_CHANNELS = tuple(c.path for c in CHANNELS if c.path.startswith("truth/"))
 def project_version() -> str:
   try:
     from importlib import metadata  # pylint: disable=g-import-not-at-top
+
     return metadata.version("mjx-pendulum-biped")
   except Exception:  # pylint: disable=broad-except
     return "unknown"
 
 
 def _jsonable_attr(v: Any):
-  if isinstance(v, (dict, list, tuple)) and not (isinstance(v, (list, tuple)) and v and
-                                                 all(isinstance(x, (int, float)) for x in v)):
+  if isinstance(v, (dict, list, tuple)) and not (
+    isinstance(v, (list, tuple)) and v and all(isinstance(x, (int, float)) for x in v)
+  ):
     return json.dumps(v, sort_keys=True)
   if v is None:
     return "null"
@@ -88,9 +91,9 @@ class Writer:
   ...   w.append("traj_0000", {"time": t, "imu/quat": ..., ...})
   """
 
-  def __init__(self, path: str, attrs: Dict[str, Any], compression: Optional[str] = "gzip",
-               chunk_rows: int = 1000):
+  def __init__(self, path: str, attrs: dict[str, Any], compression: str | None = "gzip", chunk_rows: int = 1000):
     import h5py  # pylint: disable=g-import-not-at-top
+
     self.path = os.path.abspath(path)
     d = os.path.dirname(self.path)
     os.makedirs(d, exist_ok=True)
@@ -98,24 +101,28 @@ class Writer:
     os.close(fd)
     self.f = h5py.File(self.tmp, "w")
     self.compression, self.chunk_rows = compression, chunk_rows
-    base = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION,
-            "project_version": project_version()}
+    base = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "project_version": project_version()}
     for k, v in {**base, **attrs}.items():
       self.f.attrs[k] = _jsonable_attr(v)
     self.root = self.f.create_group("trajectories")
     self._closed = False
 
-  def create(self, name: str, attrs: Optional[Dict[str, Any]] = None) -> None:
+  def create(self, name: str, attrs: dict[str, Any] | None = None) -> None:
     g = self.root.create_group(name)
     for k, v in (attrs or {}).items():
       g.attrs[k] = _jsonable_attr(v)
     for c in CHANNELS:
-      g.create_dataset(c.path, shape=(0,) + c.shape, maxshape=(None,) + c.shape,
-                       dtype="f8" if c.path.endswith("time") else "f4",
-                       chunks=(self.chunk_rows,) + c.shape, compression=self.compression,
-                       shuffle=self.compression is not None)
+      g.create_dataset(
+        c.path,
+        shape=(0,) + c.shape,
+        maxshape=(None,) + c.shape,
+        dtype="f8" if c.path.endswith("time") else "f4",
+        chunks=(self.chunk_rows,) + c.shape,
+        compression=self.compression,
+        shuffle=self.compression is not None,
+      )
 
-  def append(self, name: str, rows: Dict[str, np.ndarray]) -> None:
+  def append(self, name: str, rows: dict[str, np.ndarray]) -> None:
     g = self.root[name]
     for path, a in rows.items():
       ds = g[path]
@@ -129,7 +136,7 @@ class Writer:
     for c in CHANNELS:
       g[c.path].resize(n_imu if c.stream == "imu" else n_joint, axis=0)
 
-  def set_attrs(self, name: Optional[str], attrs: Dict[str, Any]) -> None:
+  def set_attrs(self, name: str | None, attrs: dict[str, Any]) -> None:
     obj = self.f if name is None else self.root[name]
     for k, v in attrs.items():
       obj.attrs[k] = _jsonable_attr(v)
@@ -138,6 +145,7 @@ class Writer:
     if not self._closed:
       self.f.close()
       from train.io import default_mode  # pylint: disable=g-import-not-at-top
+
       os.chmod(self.tmp, default_mode())
       os.replace(self.tmp, self.path)
       self._closed = True

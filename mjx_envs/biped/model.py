@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-from typing import Optional
 
 import mujoco
 import numpy as np
@@ -36,7 +35,7 @@ MASS_KG = 14.96
 REPORT_FOOT_HEIGHT_M = 0.037062
 
 
-def load_model(friction: Optional[float] = None, xml_path: str = ASSET) -> mujoco.MjModel:
+def load_model(friction: float | None = None, xml_path: str = ASSET) -> mujoco.MjModel:
   """The MjModel; ``friction`` (sliding coefficient) overrides the floor's and feet's."""
   m = mujoco.MjModel.from_xml_path(xml_path)
   if friction is not None:
@@ -62,10 +61,10 @@ def stand_qpos(height: float = STAND_HEIGHT_M) -> np.ndarray:
 def ids(m: mujoco.MjModel):
   """Site, geom and sensor ids/addresses by name (a small dict of ints)."""
   out = {
-      "imu": mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "imu"),
-      "foot_site": [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f) for f in FEET],
-      "foot_geom": [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f) for f in FEET],
-      "floor": mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor"),
+    "imu": mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "imu"),
+    "foot_site": [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f) for f in FEET],
+    "foot_geom": [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f) for f in FEET],
+    "floor": mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor"),
   }
   for s in ("imu_quat", "imu_gyro", "imu_acc", "touch_L", "touch_R"):
     i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, s)

@@ -24,16 +24,16 @@ import dataclasses
 import math
 import sys
 import time
-from typing import Any, Dict, Optional, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jp
 import numpy as np
 
 from mjx_envs._mjx import mjx
-from mjx_envs.biped import dataset
+from mjx_envs.biped import dataset, sensors
 from mjx_envs.biped import model as bm
-from mjx_envs.biped import sensors
 
 FALL_HEIGHT_M = 0.35
 FALL_TILT_RAD = math.radians(45.0)
@@ -65,10 +65,11 @@ class RecordConfig:
   chunk_seconds: float = _f(5.0, "simulated seconds per jitted chunk (bounds host memory: ~0.9 MB per episode-second)")
   compression: str = _f("gzip", "HDF5 compression: 'gzip' or 'none'")
 
-  def validate(self) -> "RecordConfig":
+  def validate(self) -> RecordConfig:
     def need(cond, name, what):
       if not cond:
         raise ValueError(f"{name}={getattr(self, name)!r}: expected {what}")
+
     need(isinstance(self.episodes, int) and self.episodes >= 1, "episodes", "an integer >= 1")
     need(self.seconds > 0, "seconds", "> 0")
     need(0 <= self.vx_min <= self.vx_max, "vx_min", "0 <= vx_min <= vx_max")
@@ -81,8 +82,11 @@ class RecordConfig:
     need(self.noise_scale >= 0, "noise_scale", ">= 0")
     need(self.controller_sensors in ("noisy", "clean"), "controller_sensors", "'noisy' or 'clean'")
     k = 1.0 / (bm.PHYSICS_DT_S * self.joint_rate_hz) if self.joint_rate_hz > 0 else 0.0
-    need(self.joint_rate_hz > 0 and abs(k - round(k)) < 1e-9 and round(k) >= 1, "joint_rate_hz",
-         "a rate that divides 1000 Hz (1000, 500, 250, 200, 100, ...)")
+    need(
+      self.joint_rate_hz > 0 and abs(k - round(k)) < 1e-9 and round(k) >= 1,
+      "joint_rate_hz",
+      "a rate that divides 1000 Hz (1000, 500, 250, 200, 100, ...)",
+    )
     need(self.chunk_seconds > 0, "chunk_seconds", "> 0")
     need(self.compression in ("gzip", "none"), "compression", "'gzip' or 'none'")
     return self
@@ -92,7 +96,7 @@ class RecordConfig:
     return int(round(1.0 / (bm.PHYSICS_DT_S * self.joint_rate_hz)))
 
 
-def sample_episodes(cfg: RecordConfig, key: jax.Array) -> Dict[str, jax.Array]:
+def sample_episodes(cfg: RecordConfig, key: jax.Array) -> dict[str, jax.Array]:
   """Per-episode randomisation (all arrays with a leading episode axis)."""
   n = cfg.episodes
   ks = jax.random.split(key, 10)
@@ -100,16 +104,21 @@ def sample_episodes(cfg: RecordConfig, key: jax.Array) -> Dict[str, jax.Array]:
   ang = u(ks[5], -math.pi, math.pi)
   mag = u(ks[6], cfg.push_min_n, cfg.push_max_n)
   return {
-      "command": jp.stack([u(ks[0], cfg.vx_min, cfg.vx_max),
-                           u(ks[1], -cfg.vy_max, cfg.vy_max),
-                           u(ks[2], -cfg.yaw_rate_max, cfg.yaw_rate_max)], axis=-1),
-      "friction": u(ks[3], cfg.friction_min, cfg.friction_max),
-      # one push in the episode's middle 80 %, and not in the first second (gait start-up)
-      "push_time_s": u(ks[4], min(max(1.0, 0.1 * cfg.seconds), 0.9 * cfg.seconds), 0.9 * cfg.seconds),
-      "push_force_n": jp.stack([mag * jp.cos(ang), mag * jp.sin(ang), jp.zeros(n)], axis=-1),
-      "qpos_noise": cfg.init_noise * jax.random.normal(ks[7], (n, 6)),
-      "qvel_noise": cfg.init_noise * jax.random.normal(ks[8], (n, 6)),
-      "noise_key": jax.random.split(ks[9], n),
+    "command": jp.stack(
+      [
+        u(ks[0], cfg.vx_min, cfg.vx_max),
+        u(ks[1], -cfg.vy_max, cfg.vy_max),
+        u(ks[2], -cfg.yaw_rate_max, cfg.yaw_rate_max),
+      ],
+      axis=-1,
+    ),
+    "friction": u(ks[3], cfg.friction_min, cfg.friction_max),
+    # one push in the episode's middle 80 %, and not in the first second (gait start-up)
+    "push_time_s": u(ks[4], min(max(1.0, 0.1 * cfg.seconds), 0.9 * cfg.seconds), 0.9 * cfg.seconds),
+    "push_force_n": jp.stack([mag * jp.cos(ang), mag * jp.sin(ang), jp.zeros(n)], axis=-1),
+    "qpos_noise": cfg.init_noise * jax.random.normal(ks[7], (n, 6)),
+    "qvel_noise": cfg.init_noise * jax.random.normal(ks[8], (n, 6)),
+    "noise_key": jax.random.split(ks[9], n),
   }
 
 
@@ -126,6 +135,7 @@ class Recorder:
     self.cfg = cfg.validate()
     if controller is None:
       from mjx_envs.biped import controller as controller_mod  # pylint: disable=g-import-not-at-top
+
       controller = controller_mod
     self.ctl = controller
     self.wcfg = walker_cfg if walker_cfg is not None else controller.WalkerConfig()
@@ -139,8 +149,14 @@ class Recorder:
 
   # -- pure pieces ----------------------------------------------------------------
   def _meas(self, row):
-    return {"quat": row["quat"], "gyro": row["gyro"], "q": row["q"], "qd": row["qd"],
-            "contact": row["contact"], "time": row["time"]}
+    return {
+      "quat": row["quat"],
+      "gyro": row["gyro"],
+      "q": row["q"],
+      "qd": row["qd"],
+      "contact": row["contact"],
+      "time": row["time"],
+    }
 
   def _initial_data(self, ep_np):
     """Batched MJX data of the perturbed starts, built with native MuJoCo.
@@ -151,6 +167,7 @@ class Recorder:
     first readout uses are per episode; ``mjx.step`` recomputes the rest.
     """
     import mujoco  # pylint: disable=g-import-not-at-top
+
     m = bm.load_model()
     n = self.cfg.episodes
     qpos, qvel = np.zeros((n, m.nq)), np.zeros((n, m.nv))
@@ -167,8 +184,12 @@ class Recorder:
     d0 = mjx.put_data(m, d)
     batched = jax.tree_util.tree_map(lambda x: jp.broadcast_to(x, (n,) + x.shape), d0)
     f32 = d0.qpos.dtype
-    return batched.replace(qpos=jp.asarray(qpos, f32), qvel=jp.asarray(qvel, f32),
-                           sensordata=jp.asarray(sens, f32), site_xpos=jp.asarray(sites, f32))
+    return batched.replace(
+      qpos=jp.asarray(qpos, f32),
+      qvel=jp.asarray(qvel, f32),
+      sensordata=jp.asarray(sens, f32),
+      site_xpos=jp.asarray(sites, f32),
+    )
 
   def _make_init(self):
     mx, ctl, wcfg, noise = self.mx, self.ctl, self.wcfg, self.noise
@@ -177,13 +198,23 @@ class Recorder:
       clean = sensors.readout(mx, d)
       ns = sensors.init_noise(noise, jax.random.fold_in(nkey, 0))
       row, ns = sensors.corrupt(noise, ns, clean, jax.random.fold_in(nkey, 1))
-      row = {**row, "time": jp.zeros(()), "clean_contact":
-             (clean["force"] > noise.contact_threshold_n).astype(jp.float32)}
-      return {"d": d, "cs": ctl.init_state(wcfg), "ns": ns, "row": row,
-              "alive": jp.ones((), bool), "n": jp.zeros((), jp.int32)}
+      row = {
+        **row,
+        "time": jp.zeros(()),
+        "clean_contact": (clean["force"] > noise.contact_threshold_n).astype(jp.float32),
+      }
+      return {
+        "d": d,
+        "cs": ctl.init_state(wcfg),
+        "ns": ns,
+        "row": row,
+        "alive": jp.ones((), bool),
+        "n": jp.zeros((), jp.int32),
+      }
 
     def init(d, ep):
       return jax.vmap(init_one)(d, ep["noise_key"])
+
     return init
 
   def _make_chunk(self):
@@ -204,52 +235,78 @@ class Recorder:
       d2 = mjx.step(m, d.replace(ctrl=tau, xfrc_applied=xfrc))
       # row k: state of d (time t) and the sensors MuJoCo computed from it (in d2)
       clean = sensors.readout(m, d2)
-      clean = {**clean, "q": d.qpos[7:13], "qd": d.qvel[6:12], "base_pos": d.qpos[0:3],
-               "base_vel": d.qvel[0:3], "base_quat": d.qpos[3:7]}
+      clean = {
+        **clean,
+        "q": d.qpos[7:13],
+        "qd": d.qvel[6:12],
+        "base_pos": d.qpos[0:3],
+        "base_vel": d.qvel[0:3],
+        "base_quat": d.qpos[3:7],
+      }
       row, ns = sensors.corrupt(noise, ns, clean, jax.random.fold_in(nkey, k + 2))
       if clean_ctl:
         row_ctl = {**row, **{key: clean[key] for key in ("quat", "gyro", "q", "qd")}}
       else:
         row_ctl = row
-      row_ctl = {**row_ctl, "time": t + dt, "clean_contact":
-                 (clean["force"] > noise.contact_threshold_n).astype(jp.float32)}
+      row_ctl = {
+        **row_ctl,
+        "time": t + dt,
+        "clean_contact": (clean["force"] > noise.contact_threshold_n).astype(jp.float32),
+      }
       alive = carry["alive"] & ~fallen(d.qpos)
       n = carry["n"] + alive.astype(jp.int32)
-      out = {"time": t, "imu/quat": row["quat"], "imu/gyro": row["gyro"], "imu/acc": row["acc"],
-             "joints/q": row["q"], "joints/qd": row["qd"], "contact/flag": row["contact"],
-             "contact/force": row["force"], "truth/base_pos": clean["base_pos"],
-             "truth/base_vel": clean["base_vel"], "truth/base_quat": clean["base_quat"],
-             "truth/foot_pos": clean["foot_pos"]}
+      out = {
+        "time": t,
+        "imu/quat": row["quat"],
+        "imu/gyro": row["gyro"],
+        "imu/acc": row["acc"],
+        "joints/q": row["q"],
+        "joints/qd": row["qd"],
+        "contact/flag": row["contact"],
+        "contact/force": row["force"],
+        "truth/base_pos": clean["base_pos"],
+        "truth/base_vel": clean["base_vel"],
+        "truth/base_quat": clean["base_quat"],
+        "truth/foot_pos": clean["foot_pos"],
+      }
       new = {"d": d2, "cs": cs, "ns": ns, "row": row_ctl, "alive": alive, "n": n}
       return new, out
 
     def chunk(carry, k0, ep):
       def body(c, k):
         return jax.vmap(step_one, in_axes=(0, None, 0, 0, 0, 0, 0))(
-            c, k, ep["friction"], ep["command"], ep["push_time_s"], ep["push_force_n"],
-            ep["noise_key"])
+          c, k, ep["friction"], ep["command"], ep["push_time_s"], ep["push_force_n"], ep["noise_key"]
+        )
+
       ks = k0 + jp.arange(self.chunk, dtype=jp.int32)
       carry, out = jax.lax.scan(body, carry, ks)
       return carry, jax.tree_util.tree_map(lambda a: jp.swapaxes(a, 0, 1), out)
+
     return chunk
 
   # -- impure driver --------------------------------------------------------------
-  def run(self, progress: bool = True) -> Dict[str, Any]:
+  def run(self, progress: bool = True) -> dict[str, Any]:
     import json  # pylint: disable=g-import-not-at-top
+
     cfg = self.cfg
     ep = sample_episodes(cfg, jax.random.PRNGKey(cfg.seed))
     ep_np = jax.tree_util.tree_map(np.asarray, ep)
     attrs = {
-        "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
-        "model_hash": bm.model_hash(), "model_xml": open(bm.ASSET).read(),
-        "dt_s": bm.PHYSICS_DT_S, "imu_rate_hz": 1.0 / bm.PHYSICS_DT_S,
-        "joint_rate_hz": cfg.joint_rate_hz, "joint_names": list(bm.JOINTS),
-        "foot_names": ["left", "right"], "foot_radius_m": bm.FOOT_RADIUS_M,
-        "controller": getattr(self.ctl, "__name__", str(self.ctl)),
-        "controller_config": json.dumps(dataclasses.asdict(self.wcfg), sort_keys=True, default=str),
-        "noise": json.dumps(dataclasses.asdict(self.noise), sort_keys=True),
-        "record_config": json.dumps(dataclasses.asdict(cfg), sort_keys=True),
-        "seed": cfg.seed, "source": "simulation",
+      "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+      "model_hash": bm.model_hash(),
+      "model_xml": open(bm.ASSET).read(),
+      "dt_s": bm.PHYSICS_DT_S,
+      "imu_rate_hz": 1.0 / bm.PHYSICS_DT_S,
+      "joint_rate_hz": cfg.joint_rate_hz,
+      "joint_names": list(bm.JOINTS),
+      "foot_names": ["left", "right"],
+      "foot_radius_m": bm.FOOT_RADIUS_M,
+      "controller": getattr(self.ctl, "__name__", str(self.ctl)),
+      "controller_config": json.dumps(dataclasses.asdict(self.wcfg), sort_keys=True, default=str),
+      "noise": json.dumps(dataclasses.asdict(self.noise), sort_keys=True),
+      "record_config": json.dumps(dataclasses.asdict(cfg), sort_keys=True),
+      "seed": cfg.seed,
+      "source": "simulation",
     }
     names = [f"traj_{i:04d}" for i in range(cfg.episodes)]
     t0 = time.perf_counter()
@@ -257,19 +314,30 @@ class Recorder:
     bar = None
     if progress:
       from tqdm.auto import tqdm  # pylint: disable=g-import-not-at-top
-      bar = tqdm(total=self.n_steps * cfg.episodes, unit="step", unit_scale=True,
-                 desc=f"recording {cfg.episodes} × {cfg.seconds:g} s", dynamic_ncols=True)
+
+      bar = tqdm(
+        total=self.n_steps * cfg.episodes,
+        unit="step",
+        unit_scale=True,
+        desc=f"recording {cfg.episodes} × {cfg.seconds:g} s",
+        dynamic_ncols=True,
+      )
     comp = None if cfg.compression == "none" else cfg.compression
     je = cfg.joint_every
     compile_s = None
     with dataset.Writer(cfg.out, attrs, compression=comp) as w:
       for i, name in enumerate(names):
-        w.create(name, {
-            "episode": i, "command": ep_np["command"][i].tolist(),
+        w.create(
+          name,
+          {
+            "episode": i,
+            "command": ep_np["command"][i].tolist(),
             "friction": float(ep_np["friction"][i]),
             "push_time_s": float(ep_np["push_time_s"][i]),
             "push_force_n": ep_np["push_force_n"][i].tolist(),
-            "push_seconds": cfg.push_seconds})
+            "push_seconds": cfg.push_seconds,
+          },
+        )
       k0 = 0
       while k0 < self.n_steps:
         tc = time.perf_counter()
@@ -295,31 +363,41 @@ class Recorder:
         n = max(1, min(int(n_alive[i]), self.n_steps))
         nj = int(math.ceil(n / je))
         w.truncate(name, n, nj)
-        w.set_attrs(name, {"fell": bool(not alive[i]),
-                           "fall_time_s": None if alive[i] else n * bm.PHYSICS_DT_S,
-                           "n_steps": n})
+        w.set_attrs(
+          name, {"fell": bool(not alive[i]), "fall_time_s": None if alive[i] else n * bm.PHYSICS_DT_S, "n_steps": n}
+        )
       wall = time.perf_counter() - t0
       w.set_attrs(None, {"wall_s": wall})
     if bar is not None:
       bar.close()
     sim_steps = self.n_steps * cfg.episodes
-    return {"path": cfg.out, "episodes": cfg.episodes, "fell": int((~alive).sum()),
-            "wall_s": wall, "first_chunk_s": compile_s, "sim_steps": sim_steps,
-            "sim_steps_per_s": sim_steps / wall}
+    return {
+      "path": cfg.out,
+      "episodes": cfg.episodes,
+      "fell": int((~alive).sum()),
+      "wall_s": wall,
+      "first_chunk_s": compile_s,
+      "sim_steps": sim_steps,
+      "sim_steps_per_s": sim_steps / wall,
+    }
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
   from train import cli  # pylint: disable=g-import-not-at-top
+
   try:
-    cfg = cli.parse(RecordConfig, RecordConfig(), argv, prog="python -m mjx_envs.biped.record",
-                    description=__doc__.split("\n\n")[0]).validate()
+    cfg = cli.parse(
+      RecordConfig, RecordConfig(), argv, prog="python -m mjx_envs.biped.record", description=__doc__.split("\n\n")[0]
+    ).validate()
   except ValueError as e:
     print(f"python -m mjx_envs.biped.record: error: {e}", file=sys.stderr)
     return 2
   res = Recorder(cfg).run()
-  print(f"wrote {res['path']}: {res['episodes']} trajectories, {res['fell']} fell; "
-        f"{res['sim_steps']:,} sim steps in {res['wall_s']:.1f} s "
-        f"({res['sim_steps_per_s']:,.0f} steps/s incl. compile ≈{res['first_chunk_s']:.0f} s)")
+  print(
+    f"wrote {res['path']}: {res['episodes']} trajectories, {res['fell']} fell; "
+    f"{res['sim_steps']:,} sim steps in {res['wall_s']:.1f} s "
+    f"({res['sim_steps_per_s']:,.0f} steps/s incl. compile ≈{res['first_chunk_s']:.0f} s)"
+  )
   return 0
 
 

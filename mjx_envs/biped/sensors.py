@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Dict
 
 import flax.struct
 import jax
@@ -43,21 +42,22 @@ from mjx_envs.biped import model as bm
 @dataclasses.dataclass(frozen=True)
 class NoiseConfig:
   """Per-channel sensor noise; units in the field names' comments."""
-  gyro_noise_density: float = 2.4e-4      # rad/s/√Hz
-  gyro_bias_init: float = 0.005           # rad/s, σ of the bias at t=0
-  gyro_bias_walk: float = 4e-5            # rad/s/√s
-  acc_noise_density: float = 1.5e-3       # m/s²/√Hz
-  acc_bias_init: float = 0.03             # m/s²
-  acc_bias_walk: float = 3e-4             # m/s²/√s
-  quat_noise_rad: float = 0.005           # rad, per axis, white
-  yaw_drift_walk: float = 2e-4            # rad/√s
-  joint_pos_noise_rad: float = 1e-4       # rad, white
-  joint_pos_bits: int = 14                # encoder resolution (0 = no quantisation)
-  joint_vel_noise: float = 0.02           # rad/s, white
-  contact_force_noise_n: float = 2.0      # N, white
-  contact_threshold_n: float = 15.0       # N, flag = measured force > threshold
 
-  def validate(self) -> "NoiseConfig":
+  gyro_noise_density: float = 2.4e-4  # rad/s/√Hz
+  gyro_bias_init: float = 0.005  # rad/s, σ of the bias at t=0
+  gyro_bias_walk: float = 4e-5  # rad/s/√s
+  acc_noise_density: float = 1.5e-3  # m/s²/√Hz
+  acc_bias_init: float = 0.03  # m/s²
+  acc_bias_walk: float = 3e-4  # m/s²/√s
+  quat_noise_rad: float = 0.005  # rad, per axis, white
+  yaw_drift_walk: float = 2e-4  # rad/√s
+  joint_pos_noise_rad: float = 1e-4  # rad, white
+  joint_pos_bits: int = 14  # encoder resolution (0 = no quantisation)
+  joint_vel_noise: float = 0.02  # rad/s, white
+  contact_force_noise_n: float = 2.0  # N, white
+  contact_threshold_n: float = 15.0  # N, flag = measured force > threshold
+
+  def validate(self) -> NoiseConfig:
     for f in dataclasses.fields(self):
       v = getattr(self, f.name)
       if f.name == "joint_pos_bits":
@@ -68,13 +68,16 @@ class NoiseConfig:
     return self
 
   @classmethod
-  def clean(cls) -> "NoiseConfig":
+  def clean(cls) -> NoiseConfig:
     """No noise, no bias, no quantisation (the contact threshold stays)."""
-    zero = {f.name: 0 if f.name == "joint_pos_bits" else 0.0 for f in dataclasses.fields(cls)
-            if f.name != "contact_threshold_n"}
+    zero = {
+      f.name: 0 if f.name == "joint_pos_bits" else 0.0
+      for f in dataclasses.fields(cls)
+      if f.name != "contact_threshold_n"
+    }
     return cls(**zero)
 
-  def scaled(self, k: float) -> "NoiseConfig":
+  def scaled(self, k: float) -> NoiseConfig:
     """Every noise and bias figure times ``k`` (for noise-level sweeps)."""
     out = {}
     for f in dataclasses.fields(self):
@@ -84,12 +87,12 @@ class NoiseConfig:
 
 
 class NoiseState(flax.struct.PyTreeNode):
-  gyro_bias: jax.Array   # (3,)
-  acc_bias: jax.Array    # (3,)
-  yaw_drift: jax.Array   # ()
+  gyro_bias: jax.Array  # (3,)
+  acc_bias: jax.Array  # (3,)
+  yaw_drift: jax.Array  # ()
 
 
-def readout(m, d) -> Dict[str, jax.Array]:
+def readout(m, d) -> dict[str, jax.Array]:
   """Clean sensor values and ground truth of one MJX ``Data`` (after ``mjx.step``).
 
   Keys: ``quat, gyro, acc, q, qd, force`` (sensors) and ``base_pos, base_vel,
@@ -99,17 +102,16 @@ def readout(m, d) -> Dict[str, jax.Array]:
   sd = d.sensordata
   adr = _ADR
   return {
-      "quat": sd[adr["imu_quat"][0]:adr["imu_quat"][1]],
-      "gyro": sd[adr["imu_gyro"][0]:adr["imu_gyro"][1]],
-      "acc": sd[adr["imu_acc"][0]:adr["imu_acc"][1]],
-      "q": d.qpos[7:13],
-      "qd": d.qvel[6:12],
-      "force": jp.concatenate([sd[adr["touch_L"][0]:adr["touch_L"][1]],
-                               sd[adr["touch_R"][0]:adr["touch_R"][1]]]),
-      "base_pos": d.qpos[0:3],
-      "base_vel": d.qvel[0:3],
-      "base_quat": d.qpos[3:7],
-      "foot_pos": d.site_xpos[jp.asarray(_ADR["foot_site"])],
+    "quat": sd[adr["imu_quat"][0] : adr["imu_quat"][1]],
+    "gyro": sd[adr["imu_gyro"][0] : adr["imu_gyro"][1]],
+    "acc": sd[adr["imu_acc"][0] : adr["imu_acc"][1]],
+    "q": d.qpos[7:13],
+    "qd": d.qvel[6:12],
+    "force": jp.concatenate([sd[adr["touch_L"][0] : adr["touch_L"][1]], sd[adr["touch_R"][0] : adr["touch_R"][1]]]),
+    "base_pos": d.qpos[0:3],
+    "base_vel": d.qvel[0:3],
+    "base_quat": d.qpos[3:7],
+    "foot_pos": d.site_xpos[jp.asarray(_ADR["foot_site"])],
   }
 
 
@@ -118,18 +120,24 @@ _ADR = bm.ids(bm.load_model())
 
 def init_noise(cfg: NoiseConfig, key: jax.Array) -> NoiseState:
   k1, k2 = jax.random.split(key)
-  return NoiseState(gyro_bias=cfg.gyro_bias_init * jax.random.normal(k1, (3,)),
-                    acc_bias=cfg.acc_bias_init * jax.random.normal(k2, (3,)),
-                    yaw_drift=jp.zeros(()))
+  return NoiseState(
+    gyro_bias=cfg.gyro_bias_init * jax.random.normal(k1, (3,)),
+    acc_bias=cfg.acc_bias_init * jax.random.normal(k2, (3,)),
+    yaw_drift=jp.zeros(()),
+  )
 
 
 def _quat_mul(a, b):
   aw, ax, ay, az = a[0], a[1], a[2], a[3]
   bw, bx, by, bz = b[0], b[1], b[2], b[3]
-  return jp.stack([aw * bw - ax * bx - ay * by - az * bz,
-                   aw * bx + ax * bw + ay * bz - az * by,
-                   aw * by - ax * bz + ay * bw + az * bx,
-                   aw * bz + ax * by - ay * bx + az * bw])
+  return jp.stack(
+    [
+      aw * bw - ax * bx - ay * by - az * bz,
+      aw * bx + ax * bw + ay * bz - az * by,
+      aw * by - ax * bz + ay * bw + az * bx,
+      aw * bz + ax * by - ay * bx + az * bw,
+    ]
+  )
 
 
 def _small_rot(v):
@@ -140,8 +148,7 @@ def _small_rot(v):
   return jp.concatenate([jp.cos(half)[None], s * v])
 
 
-def corrupt(cfg: NoiseConfig, ns: NoiseState, clean: Dict[str, jax.Array], key: jax.Array,
-            dt: float = bm.PHYSICS_DT_S):
+def corrupt(cfg: NoiseConfig, ns: NoiseState, clean: dict[str, jax.Array], key: jax.Array, dt: float = bm.PHYSICS_DT_S):
   """(noisy sensor dict, new NoiseState) for one step; truth keys pass through unchanged."""
   ks = jax.random.split(key, 8)
   sq = math.sqrt(dt)
@@ -159,7 +166,7 @@ def corrupt(cfg: NoiseConfig, ns: NoiseState, clean: Dict[str, jax.Array], key: 
   out["quat"] = qn * jp.where(qn[0] < 0, -1.0, 1.0)  # keep w >= 0 (same rotation)
   q = clean["q"] + cfg.joint_pos_noise_rad * jax.random.normal(ks[6], (6,))
   if cfg.joint_pos_bits:
-    lsb = 2 * math.pi / (2 ** cfg.joint_pos_bits)
+    lsb = 2 * math.pi / (2**cfg.joint_pos_bits)
     q = jp.round(q / lsb) * lsb
   out["q"] = q
   k7, k8 = jax.random.split(ks[7])

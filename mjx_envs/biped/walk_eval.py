@@ -22,7 +22,8 @@ import math
 import os
 import sys
 import time
-from typing import Any, Callable, Dict, Optional, Sequence, Tuple
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jp
@@ -67,17 +68,17 @@ class EvalConfig:
   video_fps: int = _f(50, "video frame rate")
   progress: bool = _f(True, "progress bar")
 
-  def validate(self) -> "EvalConfig":
+  def validate(self) -> EvalConfig:
     def need(cond, name, what):
       if not cond:
         raise ValueError(f"EvalConfig.{name}={getattr(self, name)!r}: expected {what}")
+
     need(isinstance(self.episodes, int) and self.episodes >= 1, "episodes", "an integer >= 1")
     need(self.seconds > 0, "seconds", "> 0")
     need(0 <= self.vx_min <= self.vx_max, "vx_min", "0 <= vx_min <= vx_max")
     need(self.vy_max >= 0, "vy_max", ">= 0")
     need(self.yaw_rate_max >= 0, "yaw_rate_max", ">= 0")
-    need(0 < self.friction_min <= self.friction_max <= 5, "friction_min",
-         "0 < friction_min <= friction_max <= 5")
+    need(0 < self.friction_min <= self.friction_max <= 5, "friction_min", "0 < friction_min <= friction_max <= 5")
     need(0 <= self.push_min_n <= self.push_max_n, "push_min_n", "0 <= push_min_n <= push_max_n")
     need(self.push_seconds >= 0, "push_seconds", ">= 0")
     need(self.push_earliest_s >= 0, "push_earliest_s", ">= 0")
@@ -91,10 +92,11 @@ class EvalConfig:
 
 # --- pure pieces -------------------------------------------------------------------
 
+
 def fallen(qpos: jax.Array) -> jax.Array:
   """Base below 0.35 m or tilted over 45° (``qpos`` (..., 13))."""
   x, y = qpos[..., 4], qpos[..., 5]
-  up_z = 1.0 - 2.0 * (x * x + y * y)   # world z of the body z axis
+  up_z = 1.0 - 2.0 * (x * x + y * y)  # world z of the body z axis
   return (qpos[..., 2] < FALL_HEIGHT_M) | (up_z < math.cos(FALL_TILT_RAD))
 
 
@@ -107,15 +109,19 @@ def heading_velocity(qpos: jax.Array, qvel: jax.Array) -> jax.Array:
   return jp.stack([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]])
 
 
-def measure(m, d, contact_threshold_n: float = 15.0) -> Dict[str, jax.Array]:
+def measure(m, d, contact_threshold_n: float = 15.0) -> dict[str, jax.Array]:
   """The controller's clean inputs from one MJX ``Data`` (sensors computed at ``d``'s state)."""
   ids = _IDS
   sd = d.sensordata
   force = jp.stack([sd[ids["touch_L"][0]], sd[ids["touch_R"][0]]])
-  return {"quat": sd[ids["imu_quat"][0]:ids["imu_quat"][1]],
-          "gyro": sd[ids["imu_gyro"][0]:ids["imu_gyro"][1]],
-          "q": d.qpos[7:13], "qd": d.qvel[6:12],
-          "contact": (force > contact_threshold_n).astype(jp.float32), "time": d.time}
+  return {
+    "quat": sd[ids["imu_quat"][0] : ids["imu_quat"][1]],
+    "gyro": sd[ids["imu_gyro"][0] : ids["imu_gyro"][1]],
+    "q": d.qpos[7:13],
+    "qd": d.qvel[6:12],
+    "contact": (force > contact_threshold_n).astype(jp.float32),
+    "time": d.time,
+  }
 
 
 _IDS = bm.ids(bm.load_model())
@@ -127,11 +133,10 @@ def truth_velocity(vel_state, meas, d, key):
   return d.qvel[0:3], vel_state
 
 
-VelocitySource = Callable[[Any, Dict[str, jax.Array], Any, jax.Array], Tuple[jax.Array, Any]]
+VelocitySource = Callable[[Any, dict[str, jax.Array], Any, jax.Array], tuple[jax.Array, Any]]
 
 
-def _step_one(mx, wcfg, velocity_source, push_seconds, settle_s, contact_threshold_n,
-              c, k, fr, cmd, pt, pf, ekey):
+def _step_one(mx, wcfg, velocity_source, push_seconds, settle_s, contact_threshold_n, c, k, fr, cmd, pt, pf, ekey):
   """One physics step of one episode with the controller in the loop (vmapped below)."""
   dt = bm.PHYSICS_DT_S
   m = mx.replace(geom_friction=mx.geom_friction.at[:, 0].set(fr))
@@ -149,43 +154,69 @@ def _step_one(mx, wcfg, velocity_source, push_seconds, settle_s, contact_thresho
   cs = jax.tree.map(lambda a, b: jp.where(alive, a, b), cs, c["cs"])
   v_h = heading_velocity(d2.qpos, d2.qvel)
   w = (alive & (t >= settle_s)).astype(jp.float32)
-  new = {"d": d2, "cs": cs, "vs": vs, "alive": alive,
-         "t_fall": jp.where(c["alive"] & ~alive, t + dt, c["t_fall"]),
-         "n": c["n"] + w,
-         "err": c["err"] + w * jp.abs(v_h[:2] - cmd[:2]),
-         "vsum": c["vsum"] + w * v_h[:2]}
+  new = {
+    "d": d2,
+    "cs": cs,
+    "vs": vs,
+    "alive": alive,
+    "t_fall": jp.where(c["alive"] & ~alive, t + dt, c["t_fall"]),
+    "n": c["n"] + w,
+    "err": c["err"] + w * jp.abs(v_h[:2] - cmd[:2]),
+    "vsum": c["vsum"] + w * v_h[:2],
+  }
   out = {"qpos": d2.qpos, "vel_heading": v_h, "vel_used": v_used}
   return new, out
 
 
-@functools.partial(jax.jit, static_argnames=("wcfg", "velocity_source", "push_seconds", "settle_s",
-                                             "contact_threshold_n", "chunk_steps", "record_every"))
-def _chunk(mx, carry, k0, ep, *, wcfg, velocity_source, push_seconds, settle_s,
-           contact_threshold_n, chunk_steps, record_every):
+@functools.partial(
+  jax.jit,
+  static_argnames=(
+    "wcfg",
+    "velocity_source",
+    "push_seconds",
+    "settle_s",
+    "contact_threshold_n",
+    "chunk_steps",
+    "record_every",
+  ),
+)
+def _chunk(
+  mx, carry, k0, ep, *, wcfg, velocity_source, push_seconds, settle_s, contact_threshold_n, chunk_steps, record_every
+):
   """``chunk_steps`` steps of the batch; keeps every ``record_every``-th step's outputs."""
-  step = functools.partial(_step_one, mx, wcfg, velocity_source, push_seconds, settle_s,
-                           contact_threshold_n)
+  step = functools.partial(_step_one, mx, wcfg, velocity_source, push_seconds, settle_s, contact_threshold_n)
   vstep = jax.vmap(step, in_axes=(0, None, 0, 0, 0, 0, 0))
 
   def body(c, k):
-    return vstep(c, k, ep["friction"], ep["command"], ep["push_time_s"], ep["push_force_n"],
-                 ep["key"])
+    return vstep(c, k, ep["friction"], ep["command"], ep["push_time_s"], ep["push_force_n"], ep["key"])
 
   def rec(c, k1):
     c, outs = jax.lax.scan(body, c, k1 + jp.arange(record_every))
     return c, jax.tree.map(lambda a: a[-1], outs)
+
   return jax.lax.scan(rec, carry, k0 + jp.arange(0, chunk_steps, record_every))
 
 
-def simulate(mx, d0, commands: jax.Array, n_steps: int, *,
-             wcfg: ctl.WalkerConfig = ctl.WalkerConfig(),
-             friction: Optional[jax.Array] = None,
-             push_time_s: Optional[jax.Array] = None, push_force_n: Optional[jax.Array] = None,
-             push_seconds: float = 0.1,
-             velocity_source: "VelocitySource" = None, vel_state0: Any = None,
-             key: Optional[jax.Array] = None, settle_s: float = 3.0,
-             chunk_steps: int = 1000, record_every: int = 20, progress: bool = False,
-             contact_threshold_n: float = 15.0) -> Dict[str, Any]:
+def simulate(
+  mx,
+  d0,
+  commands: jax.Array,
+  n_steps: int,
+  *,
+  wcfg: ctl.WalkerConfig = ctl.WalkerConfig(),
+  friction: jax.Array | None = None,
+  push_time_s: jax.Array | None = None,
+  push_force_n: jax.Array | None = None,
+  push_seconds: float = 0.1,
+  velocity_source: VelocitySource = None,
+  vel_state0: Any = None,
+  key: jax.Array | None = None,
+  settle_s: float = 3.0,
+  chunk_steps: int = 1000,
+  record_every: int = 20,
+  progress: bool = False,
+  contact_threshold_n: float = 15.0,
+) -> dict[str, Any]:
   """Roll a batch of B episodes for ``n_steps`` physics steps with the controller in the loop.
 
   Args:
@@ -219,26 +250,38 @@ def simulate(mx, d0, commands: jax.Array, n_steps: int, *,
   dt = bm.PHYSICS_DT_S
   velocity_source = truth_velocity if velocity_source is None else velocity_source
   key = jax.random.PRNGKey(0) if key is None else key
-  ep = {"command": jp.asarray(commands, jp.float32),
-        "friction": (jp.full((B,), mx.geom_friction[0, 0]) if friction is None
-                     else jp.asarray(friction, jp.float32)),
-        "push_time_s": (jp.full((B,), jp.inf) if push_time_s is None
-                        else jp.asarray(push_time_s, jp.float32)),
-        "push_force_n": (jp.zeros((B, 3)) if push_force_n is None
-                         else jp.asarray(push_force_n, jp.float32)),
-        "key": jax.random.split(key, B)}
+  ep = {
+    "command": jp.asarray(commands, jp.float32),
+    "friction": (jp.full((B,), mx.geom_friction[0, 0]) if friction is None else jp.asarray(friction, jp.float32)),
+    "push_time_s": (jp.full((B,), jp.inf) if push_time_s is None else jp.asarray(push_time_s, jp.float32)),
+    "push_force_n": (jp.zeros((B, 3)) if push_force_n is None else jp.asarray(push_force_n, jp.float32)),
+    "key": jax.random.split(key, B),
+  }
   chunk_steps = max(record_every, (chunk_steps // record_every) * record_every)
-  static = dict(wcfg=wcfg, velocity_source=velocity_source, push_seconds=float(push_seconds),
-                settle_s=float(settle_s), contact_threshold_n=float(contact_threshold_n),
-                chunk_steps=chunk_steps, record_every=record_every)
-  carry = {"d": d0, "cs": jax.vmap(lambda _: ctl.init_state(wcfg))(jp.arange(B)),
-           "vs": vel_state0, "alive": jp.ones((B,), bool),
-           "t_fall": jp.full((B,), n_steps * dt, jp.float32), "n": jp.zeros((B,)),
-           "err": jp.zeros((B, 2)), "vsum": jp.zeros((B, 2))}
+  static = dict(
+    wcfg=wcfg,
+    velocity_source=velocity_source,
+    push_seconds=float(push_seconds),
+    settle_s=float(settle_s),
+    contact_threshold_n=float(contact_threshold_n),
+    chunk_steps=chunk_steps,
+    record_every=record_every,
+  )
+  carry = {
+    "d": d0,
+    "cs": jax.vmap(lambda _: ctl.init_state(wcfg))(jp.arange(B)),
+    "vs": vel_state0,
+    "alive": jp.ones((B,), bool),
+    "t_fall": jp.full((B,), n_steps * dt, jp.float32),
+    "n": jp.zeros((B,)),
+    "err": jp.zeros((B, 2)),
+    "vsum": jp.zeros((B, 2)),
+  }
   n_chunks = -(-n_steps // chunk_steps)
   bar = None
   if progress:
     from tqdm.auto import tqdm  # pylint: disable=g-import-not-at-top
+
     bar = tqdm(total=round(n_chunks * chunk_steps * dt, 6), unit="sim s", desc="walk", leave=False)
   traces = []
   for i in range(n_chunks):
@@ -254,17 +297,23 @@ def simulate(mx, d0, commands: jax.Array, n_steps: int, *,
   err = np.asarray(carry["err"]) / n[:, None]
   vmean = np.asarray(carry["vsum"]) / n[:, None]
   valid = np.asarray(carry["n"]) > 0
-  tr.update(time=(np.arange(tr["qpos"].shape[0]) + 1) * record_every * dt,
-            alive=np.asarray(carry["alive"]), t_fall_s=np.asarray(carry["t_fall"]),
-            err_vx=np.where(valid, err[:, 0], np.nan), err_vy=np.where(valid, err[:, 1], np.nan),
-            mean_vx=np.where(valid, vmean[:, 0], np.nan), mean_vy=np.where(valid, vmean[:, 1], np.nan),
-            final=carry)
+  tr.update(
+    time=(np.arange(tr["qpos"].shape[0]) + 1) * record_every * dt,
+    alive=np.asarray(carry["alive"]),
+    t_fall_s=np.asarray(carry["t_fall"]),
+    err_vx=np.where(valid, err[:, 0], np.nan),
+    err_vy=np.where(valid, err[:, 1], np.nan),
+    mean_vx=np.where(valid, vmean[:, 0], np.nan),
+    mean_vy=np.where(valid, vmean[:, 1], np.nan),
+    final=carry,
+  )
   return tr
 
 
 # --- episode sampling and the initial batch ------------------------------------------
 
-def sample_episodes(cfg: EvalConfig) -> Dict[str, np.ndarray]:
+
+def sample_episodes(cfg: EvalConfig) -> dict[str, np.ndarray]:
   """Per-episode randomisation from ``cfg.seed`` (numpy; leading axis = episode)."""
   rng = np.random.default_rng(cfg.seed)
   n = cfg.episodes
@@ -272,19 +321,24 @@ def sample_episodes(cfg: EvalConfig) -> Dict[str, np.ndarray]:
   mag = rng.uniform(cfg.push_min_n, cfg.push_max_n, n)
   latest = max(cfg.push_earliest_s, cfg.seconds - 1.0)
   return {
-      "command": np.stack([rng.uniform(cfg.vx_min, cfg.vx_max, n),
-                           rng.uniform(-cfg.vy_max, cfg.vy_max, n),
-                           rng.uniform(-cfg.yaw_rate_max, cfg.yaw_rate_max, n)], -1),
-      "friction": rng.uniform(cfg.friction_min, cfg.friction_max, n),
-      "push_time_s": rng.uniform(cfg.push_earliest_s, latest, n),
-      "push_force_n": np.stack([mag * np.cos(ang), mag * np.sin(ang), np.zeros(n)], -1),
-      "joint_noise": cfg.init_joint_rad * rng.standard_normal((n, 6)),
-      "vel_noise": cfg.init_vel * rng.standard_normal((n, 9)),
-      "tilt_noise": cfg.init_tilt_rad * rng.standard_normal((n, 2)),
+    "command": np.stack(
+      [
+        rng.uniform(cfg.vx_min, cfg.vx_max, n),
+        rng.uniform(-cfg.vy_max, cfg.vy_max, n),
+        rng.uniform(-cfg.yaw_rate_max, cfg.yaw_rate_max, n),
+      ],
+      -1,
+    ),
+    "friction": rng.uniform(cfg.friction_min, cfg.friction_max, n),
+    "push_time_s": rng.uniform(cfg.push_earliest_s, latest, n),
+    "push_force_n": np.stack([mag * np.cos(ang), mag * np.sin(ang), np.zeros(n)], -1),
+    "joint_noise": cfg.init_joint_rad * rng.standard_normal((n, 6)),
+    "vel_noise": cfg.init_vel * rng.standard_normal((n, 9)),
+    "tilt_noise": cfg.init_tilt_rad * rng.standard_normal((n, 2)),
   }
 
 
-def initial_data(mj_model, ep: Dict[str, np.ndarray]):
+def initial_data(mj_model, ep: dict[str, np.ndarray]):
   """Batched MJX data of the perturbed starts (native ``mj_forward`` per episode).
 
   The joints and the base roll/pitch are perturbed, the base is lowered or
@@ -292,6 +346,7 @@ def initial_data(mj_model, ep: Dict[str, np.ndarray]):
   get small random velocities.
   """
   import mujoco  # pylint: disable=g-import-not-at-top
+
   n = ep["joint_noise"].shape[0]
   m = mj_model
   d = mujoco.MjData(m)
@@ -316,11 +371,13 @@ def initial_data(mj_model, ep: Dict[str, np.ndarray]):
   mx = mjx.put_model(m)
   d0 = mjx.make_data(mx)
   batched = jax.tree.map(lambda x: jp.broadcast_to(x, (n,) + x.shape), d0)
-  return mx, batched.replace(qpos=jp.asarray(qpos, jp.float32), qvel=jp.asarray(qvel, jp.float32),
-                             sensordata=jp.asarray(sens, jp.float32))
+  return mx, batched.replace(
+    qpos=jp.asarray(qpos, jp.float32), qvel=jp.asarray(qvel, jp.float32), sensordata=jp.asarray(sens, jp.float32)
+  )
 
 
 # --- impure shell ------------------------------------------------------------------
+
 
 def biased_velocity(vel_state, meas, d, key):
   """A velocity source: truth plus a per-episode bias ``vel_state`` (3,) in the heading frame.
@@ -336,7 +393,7 @@ def biased_velocity(vel_state, meas, d, key):
   return d.qvel[0:3] + b, vel_state
 
 
-def evaluate(cfg: EvalConfig, wcfg: ctl.WalkerConfig = ctl.WalkerConfig()) -> Dict[str, Any]:
+def evaluate(cfg: EvalConfig, wcfg: ctl.WalkerConfig = ctl.WalkerConfig()) -> dict[str, Any]:
   """Run the batch; returns results (JSON-able) and the traces (under ``_traces``)."""
   cfg = cfg.validate()
   wcfg = wcfg.validate()
@@ -348,59 +405,79 @@ def evaluate(cfg: EvalConfig, wcfg: ctl.WalkerConfig = ctl.WalkerConfig()) -> Di
   bias[:, 0] = cfg.vel_bias
   n_steps = int(round(cfg.seconds / bm.PHYSICS_DT_S))
   record_every = max(1, int(round(1.0 / (cfg.video_fps * bm.PHYSICS_DT_S))))
-  tr = simulate(mx, d0, jp.asarray(ep["command"], jp.float32), n_steps, wcfg=wcfg,
-                friction=jp.asarray(ep["friction"], jp.float32),
-                push_time_s=jp.asarray(ep["push_time_s"], jp.float32),
-                push_force_n=jp.asarray(ep["push_force_n"], jp.float32),
-                push_seconds=cfg.push_seconds, velocity_source=biased_velocity,
-                vel_state0=jp.asarray(bias), settle_s=cfg.settle_s,
-                chunk_steps=int(round(cfg.chunk_seconds / bm.PHYSICS_DT_S)),
-                record_every=record_every, progress=cfg.progress)
+  tr = simulate(
+    mx,
+    d0,
+    jp.asarray(ep["command"], jp.float32),
+    n_steps,
+    wcfg=wcfg,
+    friction=jp.asarray(ep["friction"], jp.float32),
+    push_time_s=jp.asarray(ep["push_time_s"], jp.float32),
+    push_force_n=jp.asarray(ep["push_force_n"], jp.float32),
+    push_seconds=cfg.push_seconds,
+    velocity_source=biased_velocity,
+    vel_state0=jp.asarray(bias),
+    settle_s=cfg.settle_s,
+    chunk_steps=int(round(cfg.chunk_seconds / bm.PHYSICS_DT_S)),
+    record_every=record_every,
+    progress=cfg.progress,
+  )
   wall = time.perf_counter() - t0
   alive = tr["alive"]
   fell = ~alive
-  yaw_end = np.array([float(np.arctan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2)))
-                      for q in tr["qpos"][-1, :, 3:7]])
+  yaw_end = np.array(
+    [
+      float(np.arctan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2)))
+      for q in tr["qpos"][-1, :, 3:7]
+    ]
+  )
   res = {
-      "episodes": cfg.episodes, "seconds": cfg.seconds, "seed": cfg.seed,
-      "fell": int(fell.sum()), "fall_rate": float(fell.mean()),
-      "fallen_episodes": [int(i) for i in np.nonzero(fell)[0]],
-      "t_fall_s": {str(int(i)): float(tr["t_fall_s"][i]) for i in np.nonzero(fell)[0]},
-      # per-step |v − v_cmd| (includes the within-step sway: ±0.25 m/s laterally) and the
-      # error of each episode's mean velocity over the window
-      "mean_abs_vx_err_mps": float(np.nanmean(tr["err_vx"])),
-      "max_abs_vx_err_mps": float(np.nanmax(tr["err_vx"])),
-      "mean_abs_vy_err_mps": float(np.nanmean(tr["err_vy"])),
-      "mean_abs_stepavg_vx_err_mps": float(np.nanmean(np.abs(tr["mean_vx"] - ep["command"][:, 0]))),
-      "mean_abs_stepavg_vy_err_mps": float(np.nanmean(np.abs(tr["mean_vy"] - ep["command"][:, 1]))),
-      "fallen_commands": {str(int(i)): ep["command"][i].tolist() for i in np.nonzero(fell)[0]},
-      "fallen_friction": {str(int(i)): float(ep["friction"][i]) for i in np.nonzero(fell)[0]},
-      "mean_abs_heading_change_deg": float(np.degrees(np.abs(yaw_end[alive])).mean()) if alive.any() else None,
-      "error_window": f"t >= {cfg.settle_s} s while upright; heading frame; truth velocity",
-      "wall_s": wall, "sim_steps": n_steps * cfg.episodes,
-      "config": dataclasses.asdict(cfg), "walker_config": dataclasses.asdict(wcfg),
-      "command": " ".join(["python -m mjx_envs.biped.walk_eval"] + sys.argv[1:]),
+    "episodes": cfg.episodes,
+    "seconds": cfg.seconds,
+    "seed": cfg.seed,
+    "fell": int(fell.sum()),
+    "fall_rate": float(fell.mean()),
+    "fallen_episodes": [int(i) for i in np.nonzero(fell)[0]],
+    "t_fall_s": {str(int(i)): float(tr["t_fall_s"][i]) for i in np.nonzero(fell)[0]},
+    # per-step |v − v_cmd| (includes the within-step sway: ±0.25 m/s laterally) and the
+    # error of each episode's mean velocity over the window
+    "mean_abs_vx_err_mps": float(np.nanmean(tr["err_vx"])),
+    "max_abs_vx_err_mps": float(np.nanmax(tr["err_vx"])),
+    "mean_abs_vy_err_mps": float(np.nanmean(tr["err_vy"])),
+    "mean_abs_stepavg_vx_err_mps": float(np.nanmean(np.abs(tr["mean_vx"] - ep["command"][:, 0]))),
+    "mean_abs_stepavg_vy_err_mps": float(np.nanmean(np.abs(tr["mean_vy"] - ep["command"][:, 1]))),
+    "fallen_commands": {str(int(i)): ep["command"][i].tolist() for i in np.nonzero(fell)[0]},
+    "fallen_friction": {str(int(i)): float(ep["friction"][i]) for i in np.nonzero(fell)[0]},
+    "mean_abs_heading_change_deg": float(np.degrees(np.abs(yaw_end[alive])).mean()) if alive.any() else None,
+    "error_window": f"t >= {cfg.settle_s} s while upright; heading frame; truth velocity",
+    "wall_s": wall,
+    "sim_steps": n_steps * cfg.episodes,
+    "config": dataclasses.asdict(cfg),
+    "walker_config": dataclasses.asdict(wcfg),
+    "command": " ".join(["python -m mjx_envs.biped.walk_eval"] + sys.argv[1:]),
   }
   res["_traces"] = tr
   res["_episodes"] = ep
   return res
 
 
-def plot_velocity(res: Dict[str, Any], path: str, n_show: int = 6) -> str:
+def plot_velocity(res: dict[str, Any], path: str, n_show: int = 6) -> str:
   import matplotlib  # pylint: disable=g-import-not-at-top
+
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+
   tr, ep = res["_traces"], res["_episodes"]
   t, vh = tr["time"], tr["vel_heading"]
   fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [2, 1]})
   order = np.argsort(ep["command"][:, 0])
   show = order[np.linspace(0, len(order) - 1, min(n_show, len(order))).astype(int)]
-  k = max(1, int(round(0.5 / (t[1] - t[0])))) if len(t) > 1 else 1   # 0.5 s trailing mean
+  k = max(1, int(round(0.5 / (t[1] - t[0])))) if len(t) > 1 else 1  # 0.5 s trailing mean
   for i, b in enumerate(show):
     col = f"C{i}"
     a1.plot(t, vh[:, b, 0], color=col, alpha=0.25, lw=0.6)
     cs = np.cumsum(np.concatenate([[0.0], vh[:, b, 0]]))
-    sm = (cs[k:] - cs[:-k]) / k                    # trailing 0.5 s mean
+    sm = (cs[k:] - cs[:-k]) / k  # trailing 0.5 s mean
     sm = np.concatenate([np.full(k - 1, np.nan), sm])
     a1.plot(t, sm, color=col, lw=1.5, label=f"ep {b}: cmd {ep['command'][b, 0]:.2f} m/s")
     a1.axhline(ep["command"][b, 0], color=col, ls="--", lw=1)
@@ -426,12 +503,16 @@ def plot_velocity(res: Dict[str, Any], path: str, n_show: int = 6) -> str:
   return path
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
-  from train import cli  # pylint: disable=g-import-not-at-top
-  from train import io  # pylint: disable=g-import-not-at-top
+def main(argv: Sequence[str] | None = None) -> int:
+  from train import (
+    cli,  # pylint: disable=g-import-not-at-top
+    io,  # pylint: disable=g-import-not-at-top
+  )
+
   try:
-    cfg = cli.parse(EvalConfig, EvalConfig(), argv, prog="python -m mjx_envs.biped.walk_eval",
-                    description=__doc__.split("\n\n")[0]).validate()
+    cfg = cli.parse(
+      EvalConfig, EvalConfig(), argv, prog="python -m mjx_envs.biped.walk_eval", description=__doc__.split("\n\n")[0]
+    ).validate()
   except ValueError as e:
     print(f"python -m mjx_envs.biped.walk_eval: error: {e}", file=sys.stderr)
     return 2
@@ -441,26 +522,32 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
   out["plot"] = plot_velocity(res, os.path.join(cfg.out, "velocity.png"))
   if cfg.video:
     from train import video  # pylint: disable=g-import-not-at-top
+
     why = video.render_available()
     if why is None:
       b = cfg.video_episode
       qpos = res["_traces"]["qpos"][:, b]
       dt_rec = float(res["_traces"]["time"][1] - res["_traces"]["time"][0])
-      out["video"] = video.render_qpos(bm.load_model(), qpos, dt_rec, os.path.join(cfg.out, "walk.mp4"),
-                                       fps=cfg.video_fps, camera="track")
-      out["video_episode"] = {"episode": b, "command": res["_episodes"]["command"][b].tolist(),
-                              "friction": float(res["_episodes"]["friction"][b]),
-                              "fell": b in out["fallen_episodes"]}
+      out["video"] = video.render_qpos(
+        bm.load_model(), qpos, dt_rec, os.path.join(cfg.out, "walk.mp4"), fps=cfg.video_fps, camera="track"
+      )
+      out["video_episode"] = {
+        "episode": b,
+        "command": res["_episodes"]["command"][b].tolist(),
+        "friction": float(res["_episodes"]["friction"][b]),
+        "fell": b in out["fallen_episodes"],
+      }
     else:
       out["video"] = None
       print(f"no video: {why}", file=sys.stderr)
   io.write_json(os.path.join(cfg.out, "walk_eval.json"), out)
-  print(f"{cfg.episodes} episodes × {cfg.seconds:g} s: fell {out['fell']} "
-        f"(fall rate {100 * out['fall_rate']:.1f} %); mean |vx − vx_cmd| {out['mean_abs_vx_err_mps']:.3f} m/s "
-        f"(episode mean {out['mean_abs_stepavg_vx_err_mps']:.3f}), mean |vy − vy_cmd| "
-        f"{out['mean_abs_vy_err_mps']:.3f} m/s (episode mean {out['mean_abs_stepavg_vy_err_mps']:.3f}) after {cfg.settle_s:g} s; wall {out['wall_s']:.0f} s "
-        f"incl. compile; wrote {cfg.out}/walk_eval.json, {out['plot']}"
-        + (f", {out['video']}" if out.get("video") else ""))
+  print(
+    f"{cfg.episodes} episodes × {cfg.seconds:g} s: fell {out['fell']} "
+    f"(fall rate {100 * out['fall_rate']:.1f} %); mean |vx − vx_cmd| {out['mean_abs_vx_err_mps']:.3f} m/s "
+    f"(episode mean {out['mean_abs_stepavg_vx_err_mps']:.3f}), mean |vy − vy_cmd| "
+    f"{out['mean_abs_vy_err_mps']:.3f} m/s (episode mean {out['mean_abs_stepavg_vy_err_mps']:.3f}) after {cfg.settle_s:g} s; wall {out['wall_s']:.0f} s "
+    f"incl. compile; wrote {cfg.out}/walk_eval.json, {out['plot']}" + (f", {out['video']}" if out.get("video") else "")
+  )
   return 0
 
 

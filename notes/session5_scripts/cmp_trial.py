@@ -1,6 +1,12 @@
-import sys, numpy as np, jax, jax.numpy as jnp
+import sys
+
+import jax
+import numpy as np
+
 import mjx_envs
-from train import evaluate as ev, pilco
+from train import evaluate as ev
+from train import pilco
+
 run = sys.argv[1]
 algo, cfg, env_name, over, params, step = ev.load_run(run)
 pol = pilco.controller_params(pilco.restore_params(params))
@@ -11,7 +17,15 @@ S, A = pilco.rollout_real(env, cfg, pol, x0, 100)
 S = np.asarray(S)
 up = pilco.upright_at_end(pilco.Geometry(env), S, env.dt)
 print("rollout_real 5 s upright_at_end:", up.mean())
-out = ev.evaluate_policy(env_name, {}, pilco.make_policy(cfg, 11, 1, params), episodes=100, init="swingup_noise", seconds=5.0, seed=cfg.seed + 10_000)
+out = ev.evaluate_policy(
+  env_name,
+  {},
+  pilco.make_policy(cfg, 11, 1, params),
+  episodes=100,
+  init="swingup_noise",
+  seconds=5.0,
+  seed=cfg.seed + 10_000,
+)
 q = out["_traj"]["qpos"]
 print("evaluate 5 s: start equal", np.allclose(out["_traj"]["qpos"][:, 0], S[:, 1, :3], atol=1e-4))
 up2 = pilco.upright_at_end(pilco.Geometry(env), np.concatenate([q, np.zeros_like(q)], -1), env.dt)

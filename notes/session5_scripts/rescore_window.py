@@ -1,13 +1,22 @@
 """Time-indexed / windowed TVLQR tracking vs the nearest-step lookup, on saved pilco runs."""
-import sys, dataclasses, numpy as np, jax, jax.numpy as jnp
+
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
 import mjx_envs
-from train import evaluate as ev, pilco
 from models import trajopt as to
+from train import evaluate as ev
+from train import pilco
+
 
 def make_rollout(env, cfg, pol, mode, w, n_steps):
   geom = pilco.Geometry(env)
   wts = 1.0 / jnp.asarray(cfg.track_scale, jnp.float32) ** 2
   T = pol["U"].shape[0]
+
   def index(e, t, kp):
     u_lqr = jnp.clip(-pol["K"] @ e, -1.0, 1.0)
     near = e @ pol["P"] @ e < cfg.lqr_switch
@@ -29,6 +38,7 @@ def make_rollout(env, cfg, pol, mode, w, n_steps):
           ok = ok | (t >= T)
       k = jnp.argmin(jnp.where(ok, d, jnp.inf))
       return k
+
   def act(obs, t, kp):
     e = pilco.state_from_obs(obs)
     u_lqr = jnp.clip(-pol["K"] @ e, -1.0, 1.0)
@@ -37,17 +47,22 @@ def make_rollout(env, cfg, pol, mode, w, n_steps):
     ee = to.state_error(e, pol["S"][k], pilco.ANGLE_DIMS)
     u_far = jnp.clip(pol["U"][k] - pol["Kt"][k] @ ee, -1.0, 1.0)
     return jnp.where(near, u_lqr, u_far), k
+
   def one(q0, v0):
     s = env.reset_to(q0, v0)
+
     def body(c, _):
       s, alive, t, kp = c
       a, kp = act(s.obs, t, kp)
       s2 = env.step(s, a)
       s2 = jax.tree.map(lambda n, o: jnp.where(alive, n, o), s2, s)
       return (s2, alive * (1.0 - s2.done), t + 1, kp), dict(qpos=s2.data.qpos, action=a, alive=alive)
+
     _, out = jax.lax.scan(body, (s, jnp.float32(1.0), jnp.int32(0), jnp.int32(0)), None, length=n_steps)
     return out
+
   return jax.jit(jax.vmap(one))
+
 
 for run in sys.argv[2:]:
   algo, cfg, env_name, over, params, step = ev.load_run(run)
@@ -62,5 +77,5 @@ for run in sys.argv[2:]:
     fn = make_rollout(env, cfg, pol, mode, int(w or 0), n)
     out = jax.tree.map(np.asarray, fn(x0[:, :3], x0[:, 3:]))
     h = pilco.hold_result(env, out, 20.0)
-    res.append(f"{m}: {100*h['success_rate']:.0f}% rail {100*h['rail_rate']:.0f}%")
-  print(run.split('/')[3], cfg.seed, " | ".join(res), flush=True)
+    res.append(f"{m}: {100 * h['success_rate']:.0f}% rail {100 * h['rail_rate']:.0f}%")
+  print(run.split("/")[3], cfg.seed, " | ".join(res), flush=True)

@@ -1,5 +1,10 @@
-import jax, numpy as np, math
+import math
+
+import jax
+import numpy as np
+
 from train import pilco
+
 for seed in (3, 1):
   key = jax.random.PRNGKey(seed)
   k_data, k_fit, k_pol, k_loop = jax.random.split(key, 4)

@@ -7,6 +7,7 @@ takes every state where the tip first rises through --tip (each pass), prints
 their speed percentiles beside the 'arrival' bank's, then starts the catcher
 from those states on double_cartpole_balance (30 s) and prints the share held.
 """
+
 import sys
 
 import jax
@@ -16,8 +17,7 @@ import numpy as np
 import mjx_envs
 from mjx_envs import initial_states as inits
 from train import evaluate as ev
-from train import policies
-from train import throw_catch
+from train import policies, throw_catch
 
 
 def roll(env, pol, x0, n_steps, key):
@@ -41,9 +41,13 @@ bank = inits.DOUBLE["arrival"].bank()
 tipb = 0.6 * np.cos(bank[:, 1]) + 0.6 * np.cos(bank[:, 1] + bank[:, 2])
 near = bank[np.abs(tipb - h) < 0.02]
 for name, s in (("thrower", states), ("bank near h", near)):
-  print(f"  {name:12s} " + "  ".join(
+  print(
+    f"  {name:12s} "
+    + "  ".join(
       f"|{k}| p50/p90 {np.percentile(abs(s[:, i]), 50):.2f}/{np.percentile(abs(s[:, i]), 90):.2f}"
-      for i, k in ((0, "x"), (1, "th1"), (2, "th2"), (3, "xd"), (4, "w1"), (5, "w2"))))
+      for i, k in ((0, "x"), (1, "th1"), (2, "th2"), (3, "xd"), (4, "w1"), (5, "w2"))
+    )
+  )
 c_algo, c_cfg, _, _, c_params, _ = ev.load_run(cat, "best")
 benv = mjx_envs.make("double_cartpole_balance", episode_seconds=30.0)
 cpol = policies.make_policy(c_algo, c_cfg, benv.observation_size, benv.action_size, c_params)

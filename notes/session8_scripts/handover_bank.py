@@ -3,6 +3,7 @@
 
     python notes/session8_scripts/handover_bank.py RUN OUT.npy [INIT ...]
 """
+
 import sys
 
 import jax
@@ -28,9 +29,15 @@ for i, init in enumerate(names):
   q, v, alive = tc.rollout_states(env, pol, x0, int(round(5.0 / env.dt)), k1)
   th = np.arctan2(np.sin(q[..., 1:3]), np.cos(q[..., 1:3]))
   tip = 0.6 * np.cos(q[..., 1]) + 0.6 * np.cos(q[..., 1] + q[..., 2])
-  box = ((np.abs(th[..., 0]) < t1) & (np.abs(th[..., 1]) < t2) & (np.abs(v[..., 1]) < w1)
-         & (np.abs(v[..., 2]) < w2) & (tip >= cfg.handover_min_tip_m) & (alive > 0)
-         & (np.abs(q[..., 0]) < 0.8))
+  box = (
+    (np.abs(th[..., 0]) < t1)
+    & (np.abs(th[..., 1]) < t2)
+    & (np.abs(v[..., 1]) < w1)
+    & (np.abs(v[..., 2]) < w2)
+    & (tip >= cfg.handover_min_tip_m)
+    & (alive > 0)
+    & (np.abs(q[..., 0]) < 0.8)
+  )
   e = np.nonzero(box.any(1))[0]
   f = box[e].argmax(1)
   rows.append(np.concatenate([q[e, f, :1], th[e, f], v[e, f]], 1).astype(np.float32))

@@ -8,6 +8,7 @@ of --init for 15 s on the task as registered and splits the episodes into: held 
 handed over but dropped; for the dropped ones it prints the state at the first hand-over
 beside the held ones'.
 """
+
 import sys
 
 import jax
@@ -30,12 +31,19 @@ q, v, alive = tc.rollout_states(env, pol, x0, T, k1)
 th = np.arctan2(np.sin(q[..., 1:3]), np.cos(q[..., 1:3]))
 tip = 0.6 * np.cos(q[..., 1]) + 0.6 * np.cos(q[..., 1] + q[..., 2])
 (t1, t2), (w1, w2) = tc.handover_limits(cfg)
-box = ((np.abs(th[..., 0]) < t1) & (np.abs(th[..., 1]) < t2) & (np.abs(v[..., 1]) < w1)
-       & (np.abs(v[..., 2]) < w2) & (tip >= (cfg.handover_min_tip_m or -9)))
+box = (
+  (np.abs(th[..., 0]) < t1)
+  & (np.abs(th[..., 1]) < t2)
+  & (np.abs(v[..., 1]) < w1)
+  & (np.abs(v[..., 2]) < w2)
+  & (tip >= (cfg.handover_min_tip_m or -9))
+)
 held = (tip[:, -100:] > 0.95 * 1.2).all(1) & (alive[:, -1] > 0)
 entered = box.any(1)
-print(f"{run} ckpt {step:,}, {init}: held {held.mean():.1%}, never handed over "
-      f"{(~entered).mean():.1%}, handed over and dropped {(entered & ~held).mean():.1%}")
+print(
+  f"{run} ckpt {step:,}, {init}: held {held.mean():.1%}, never handed over "
+  f"{(~entered).mean():.1%}, handed over and dropped {(entered & ~held).mean():.1%}"
+)
 first = box.argmax(1)
 idx = np.arange(len(first))
 st = np.concatenate([q[idx, first, :1], th[idx, first], v[idx, first]], 1)
@@ -43,5 +51,8 @@ names = ["x", "th1", "th2", "xd", "w1", "w2"]
 for lab, m in (("held", held & entered), ("dropped", entered & ~held)):
   if m.any():
     med = np.median(np.abs(st[m]), 0)
-    print(f"  {lab:8s} |state| median at first hand-over: " + ", ".join(f"{n} {x:.2f}" for n, x in zip(names, med))
-          + f"; hand-over at t = {np.median(first[m]) * env.dt:.2f} s; share of time in the region {box[m].mean():.2f}")
+    print(
+      f"  {lab:8s} |state| median at first hand-over: "
+      + ", ".join(f"{n} {x:.2f}" for n, x in zip(names, med))
+      + f"; hand-over at t = {np.median(first[m]) * env.dt:.2f} s; share of time in the region {box[m].mean():.2f}"
+    )

@@ -7,6 +7,7 @@ against the stateless rule (catcher only while inside the region).
 THROWER_RUN: a throw_catch run (its region is used); CATCHER_RUN: a PPO balance run.
 256 starts, 15 s, task as registered; held = tip above 0.95 x 1.2 m for the last 5 s.
 """
+
 import sys
 
 import jax
@@ -41,8 +42,9 @@ def episode(x, key, latched):
     s2 = jax.tree.map(lambda n, o: jnp.where(alive > 0, n, o), s2, s)
     return (s2, alive * (1.0 - s2.done), latch), (s2.obs[10], alive)
 
-  _, (tip, alive) = jax.lax.scan(body, (s, jnp.float32(1.0), jnp.bool_(False)),
-                                 jax.random.split(key, int(round(15.0 / env.dt))))
+  _, (tip, alive) = jax.lax.scan(
+    body, (s, jnp.float32(1.0), jnp.bool_(False)), jax.random.split(key, int(round(15.0 / env.dt)))
+  )
   return jnp.all(tip[-100:] > 0.95 * 1.2) & (alive[-1] > 0)
 
 
@@ -51,5 +53,7 @@ x0 = jax.vmap(env._init.sample)(jax.random.split(k0, 256))
 keys = jax.random.split(k1, 256)
 for latched in (False, True):
   held = jax.jit(jax.vmap(lambda x, k: episode(x, k, latched)))(x0, keys)
-  print(f"{init}, {'latched (release below %.2f m)' % release if latched else 'stateless'}: "
-        f"held {float(np.mean(np.asarray(held))):.1%} of 256")
+  print(
+    f"{init}, {'latched (release below %.2f m)' % release if latched else 'stateless'}: "
+    f"held {float(np.mean(np.asarray(held))):.1%} of 256"
+  )

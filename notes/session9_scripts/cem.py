@@ -1,8 +1,17 @@
 """Model-free episodic search: CEM over an open-loop swing-up, catcher (PPO) in the loop."""
-import argparse, json, os, time
-import jax, jax.numpy as jnp, numpy as np
+
+import argparse
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
 import mjx_envs
-from train import evaluate as ev, policies
+from train import evaluate as ev
+from train import policies
 from train.throw_catch import in_catch_region
 
 p = argparse.ArgumentParser()
@@ -30,13 +39,16 @@ catcher = policies.make_policy(c_algo, c_cfg, 11, 1, c_params)
 T = int(round(a.seconds / env.dt))
 l = env._l1 + env._l2
 
+
 def ff_actions(knots):
   tk = jnp.linspace(0, a.ff_steps - 1, a.knots)
   return jnp.interp(jnp.arange(a.ff_steps), tk, knots)
 
+
 def rollout(knots, q0):
   u = ff_actions(knots)
   s = env.reset_to(q0, jnp.zeros(3))
+
   def body(c, t):
     s, alive = c
     a_c, _ = catcher(s.obs, jax.random.PRNGKey(0))
@@ -48,9 +60,11 @@ def rollout(knots, q0):
     top = s2.metrics.get("reward/top", 0.0)
     y = (s2.obs[10] + l) * alive2
     return (s2, alive2), (up, y)
+
   _, (up, y) = jax.lax.scan(body, (s, jnp.float32(1.0)), jnp.arange(T))
   # score: upright steps, plus a small tip-height term to guide the search early
   return up.sum() + 0.01 * y.sum() + 5.0 * y.max() / (2 * l), up
+
 
 score_pop = jax.jit(jax.vmap(jax.vmap(rollout, in_axes=(None, 0)), in_axes=(0, None)))
 rng = np.random.default_rng(a.seed)
@@ -61,19 +75,32 @@ t0 = time.time()
 log = open(os.path.join(a.out, "log.jsonl"), "w")
 for it in range(a.iters):
   if not (a.fixed_starts and it > 0):
-    q0 = np.zeros((a.starts, 3)); q0[:, 1] = -np.pi
+    q0 = np.zeros((a.starts, 3))
+    q0[:, 1] = -np.pi
     q0[:, 1:] += rng.uniform(-a.noise, a.noise, (a.starts, 2))
-  if a.noise == 0: q0 = q0[:1]
+  if a.noise == 0:
+    q0 = q0[:1]
   pop = np.clip(mean + std * rng.standard_normal((a.pop, a.knots)), -1, 1)
   pop[0] = best
   sc, up = score_pop(jnp.asarray(pop, jnp.float32), jnp.asarray(q0, jnp.float32))
-  sc = np.asarray(sc).mean(1); upf = np.asarray(up).sum(-1).mean(1)
-  el = np.argsort(-sc)[:a.elite]
+  sc = np.asarray(sc).mean(1)
+  upf = np.asarray(up).sum(-1).mean(1)
+  el = np.argsort(-sc)[: a.elite]
   mean = 0.8 * pop[el].mean(0) + 0.2 * mean
   std = np.maximum(0.8 * pop[el].std(0) + 0.2 * std, a.std_floor)
-  if not a.fixed_starts: best_s = -1e9  # new starts each iteration: re-score the carried best
-  if sc[el[0]] > best_s: best_s, best = sc[el[0]], pop[el[0]].copy()
-  r = {"it": it, "t": round(time.time() - t0, 1), "best": float(best_s), "elite_mean": float(sc[el].mean()),
-       "best_up_steps": float(upf[el[0]]), "of": T, "std": float(std.mean())}
-  print(json.dumps(r), flush=True); log.write(json.dumps(r) + "\n")
+  if not a.fixed_starts:
+    best_s = -1e9  # new starts each iteration: re-score the carried best
+  if sc[el[0]] > best_s:
+    best_s, best = sc[el[0]], pop[el[0]].copy()
+  r = {
+    "it": it,
+    "t": round(time.time() - t0, 1),
+    "best": float(best_s),
+    "elite_mean": float(sc[el].mean()),
+    "best_up_steps": float(upf[el[0]]),
+    "of": T,
+    "std": float(std.mean()),
+  }
+  print(json.dumps(r), flush=True)
+  log.write(json.dumps(r) + "\n")
 np.save(os.path.join(a.out, "knots.npy"), best)

@@ -1,6 +1,12 @@
-import dataclasses, numpy as np, jax, jax.numpy as jnp
-from train import cem_swingup as cs, evaluate as ev
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+from train import cem_swingup as cs
+from train import evaluate as ev
 from train.throw_catch import _ppo_policy
+
 CAT = "/tmp/s7/cat/double_cartpole_balance-ppo-20261217-110414"
 cfg = cs._with_catcher_fields(dataclasses.replace(cs.defaults_for("double_cartpole_swingup"), catcher_run=CAT))
 _, _, _, _, cp, _ = ev.load_run(CAT, "best")
@@ -15,4 +21,13 @@ rng = np.random.default_rng(0)
 q0s = jnp.asarray(cs.hanging(rng.uniform(-0.1, 0.1, (16, 2))))
 th = np.stack([np.load("/tmp/s9/k3_it31.npy"), np.zeros(60)])
 sc, held = sr.feedback_scores(U, S, jnp.asarray(th, jnp.float32), q0s)
-print("k3 gains: score", np.asarray(sc[0]).mean(), "held", np.asarray(held[0]).mean(), "| zero gains: score", np.asarray(sc[1]).mean(), "held", np.asarray(held[1]).mean())
+print(
+  "k3 gains: score",
+  np.asarray(sc[0]).mean(),
+  "held",
+  np.asarray(held[0]).mean(),
+  "| zero gains: score",
+  np.asarray(sc[1]).mean(),
+  "held",
+  np.asarray(held[1]).mean(),
+)
