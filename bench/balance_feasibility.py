@@ -67,7 +67,7 @@ def draw_starts(env, seed: int, episodes: int) -> np.ndarray:
   """(episodes, 4) starts (x, θ, ẋ, θ̇), exactly as train.evaluate.rollout draws them."""
   key = jax.random.PRNGKey(seed)
   k_start, _ = jax.random.split(key)
-  x0 = jax.vmap(env._init.sample)(jax.random.split(k_start, episodes))  # pylint: disable=protected-access
+  x0 = jax.vmap(env._init.sample)(jax.random.split(k_start, episodes))
   return np.asarray(x0)
 
 

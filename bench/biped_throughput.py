@@ -137,9 +137,9 @@ def main(argv=None):
       flush=True,
     )
   if a.record:
-    import tempfile  # pylint: disable=g-import-not-at-top
+    import tempfile
 
-    from mjx_envs.biped import record  # pylint: disable=g-import-not-at-top
+    from mjx_envs.biped import record
 
     with tempfile.TemporaryDirectory() as d:
       cfg = record.RecordConfig(episodes=a.record_episodes, seconds=a.record_seconds, out=os.path.join(d, "x.h5"))

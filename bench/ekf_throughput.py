@@ -32,10 +32,10 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def _data(path, B, T):
-  from estimator import numpy_ref as nr  # pylint: disable=g-import-not-at-top
+  from estimator import numpy_ref as nr
 
   if path and os.path.exists(path):
-    from estimator import data as D  # pylint: disable=g-import-not-at-top
+    from estimator import data as D
 
     b = D.load(path)
     src = path
@@ -66,9 +66,9 @@ def _best(f, reps=3):
 
 def _resident(batch):
   """The batch with its sensor arrays in device memory, sharded as run_filter shards them."""
-  import jax  # pylint: disable=g-import-not-at-top
+  import jax
 
-  from estimator import filter as F  # pylint: disable=g-import-not-at-top
+  from estimator import filter as F
 
   arrays = F.sensor_arrays(batch)
   devices = jax.devices()
@@ -83,9 +83,9 @@ def _resident(batch):
 def _jax_batch(batch, resident=True):
   """(compile s, best run s) of run_filter on ``batch``; ``resident``: arrays put on the device
   once, outside the timing (else NumPy arrays, copied host -> device on every call)."""
-  import jax  # pylint: disable=g-import-not-at-top
+  import jax
 
-  from estimator import filter as F  # pylint: disable=g-import-not-at-top
+  from estimator import filter as F
 
   p = F.cheetah_defaults(roll_radius_m=0.03)
   if resident:
@@ -98,8 +98,8 @@ def _jax_batch(batch, resident=True):
 
 
 def _numpy_ref(traj, n):
-  from estimator import filter as F  # pylint: disable=g-import-not-at-top
-  from estimator import numpy_ref as nr  # pylint: disable=g-import-not-at-top
+  from estimator import filter as F
+  from estimator import numpy_ref as nr
 
   t = {k: v[:n] for k, v in traj.items()}
   p = F.cheetah_defaults(roll_radius_m=0.03)
@@ -109,10 +109,10 @@ def _numpy_ref(traj, n):
 def _filterpy(traj, n):
   """filterpy.kalman.KalmanFilter with the report's A, B, H (eqs. (9), (20)) and diagonal Q, R;
   measurements prepared once (as the JAX filter's are), the loop is predict/update."""
-  from filterpy.kalman import KalmanFilter  # pylint: disable=g-import-not-at-top
+  from filterpy.kalman import KalmanFilter
 
-  from estimator import filter as F  # pylint: disable=g-import-not-at-top
-  from estimator import numpy_ref as nr  # pylint: disable=g-import-not-at-top
+  from estimator import filter as F
+  from estimator import numpy_ref as nr
 
   p = F.cheetah_defaults(roll_radius_m=0.03)
   t = {k: v[:n] for k, v in traj.items()}
@@ -189,7 +189,7 @@ def main(argv=None):
   ap.add_argument("--numpy-steps", type=int, default=1000)
   ap.add_argument("--json", default=None)
   a = ap.parse_args(argv)
-  import jax  # pylint: disable=g-import-not-at-top
+  import jax
 
   T = int(round(a.seconds * 1000))
   batch, small, src = _data(a.data, a.batch, T)
@@ -208,7 +208,7 @@ def main(argv=None):
   _, run1 = _jax_batch(one)
   lat_us = run1 / T * 1e6
   print(f"single trajectory: {lat_us:.2f} us/step")
-  from estimator import numpy_ref as nr  # pylint: disable=g-import-not-at-top
+  from estimator import numpy_ref as nr
 
   traj = nr.traj_dict(small, 0)
   np_step = _numpy_ref(traj, a.numpy_steps)

@@ -82,13 +82,13 @@ class _Reached(Exception):
 def peer_curve(target_reward: float, budget_s: float):
   """Wall time at which Playground's CartpoleSwingup first reaches ``target_reward``."""
   try:
-    from mujoco_playground import registry, wrapper  # pylint: disable=g-import-not-at-top
+    from mujoco_playground import registry, wrapper
   except ImportError:
     return None, "mujoco_playground not installed (pip install playground)"
-  import functools  # pylint: disable=g-import-not-at-top
+  import functools
 
-  from brax.training.agents.ppo import networks as ppo_networks  # pylint: disable=g-import-not-at-top
-  from brax.training.agents.ppo import train as ppo  # pylint: disable=g-import-not-at-top
+  from brax.training.agents.ppo import networks as ppo_networks
+  from brax.training.agents.ppo import train as ppo
 
   env = registry.load("CartpoleSwingup", config_overrides={"impl": "jax"})
   t0 = time.perf_counter()

@@ -44,7 +44,7 @@ class ClosedLoopConfig:
 
 
 def _param_sets(spec: str):
-  from estimator import filter as F  # pylint: disable=g-import-not-at-top
+  from estimator import filter as F
 
   out = {}
   for item in spec.split(","):
@@ -64,11 +64,11 @@ def make_velocity_source():
 
   vel_state: dict(params=FilterParams leaves, noise=scalar, x=(3,4), P=(3,4,4), init=bool).
   """
-  import jax  # pylint: disable=g-import-not-at-top
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import jax
+  import jax.numpy as jnp
 
-  from estimator import filter as F  # pylint: disable=g-import-not-at-top
-  from mjx_envs.biped import model as bm  # pylint: disable=g-import-not-at-top
+  from estimator import filter as F
+  from mjx_envs.biped import model as bm
 
   ids = bm.ids(bm.load_model())
   a0, a1 = ids["imu_acc"]
@@ -117,7 +117,7 @@ def make_velocity_source():
       ),
     )
     row = (inp.dt_s,) + row[1:]
-    (x, P), _ = F._step(p, (x, P), row)  # pylint: disable=protected-access
+    (x, P), _ = F._step(p, (x, P), row)
     v = x[:, 1]
     return v, {**vs, "x": x, "P": P, "init": jnp.ones((), bool)}
 
@@ -125,11 +125,11 @@ def make_velocity_source():
 
 
 def run(cfg: ClosedLoopConfig) -> dict:
-  import jax  # pylint: disable=g-import-not-at-top
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import jax
+  import jax.numpy as jnp
 
-  from mjx_envs.biped import model as bm  # pylint: disable=g-import-not-at-top
-  from mjx_envs.biped import walk_eval as W  # pylint: disable=g-import-not-at-top
+  from mjx_envs.biped import model as bm
+  from mjx_envs.biped import walk_eval as W
 
   sets = _param_sets(cfg.presets)
   scales = [float(s) for s in cfg.noise_scales.split(",")]
@@ -229,10 +229,10 @@ def run(cfg: ClosedLoopConfig) -> dict:
       f"{r['setting']:<16}{r['noise_scale']:>8g}{r['vel_rmse_mps']:>14.4f}{r['distance_m']:>12.2f}"
       f"{r['falls']:>4}/{r['episodes']}"
     )
-  import matplotlib  # pylint: disable=g-import-not-at-top
+  import matplotlib
 
   matplotlib.use("Agg")
-  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  import matplotlib.pyplot as plt
 
   fig, ax = plt.subplots(figsize=(6.5, 4.2))
   for name in sets:

@@ -98,7 +98,7 @@ def _attr(v):
 
 
 def _open(path: str):
-  import h5py  # pylint: disable=g-import-not-at-top
+  import h5py
 
   if not os.path.exists(path):
     raise FileNotFoundError(f"{path}: no such dataset file")
@@ -256,7 +256,7 @@ def iter_chunks(path: str, chunk_trajectories: int = 64, **kw) -> Iterator[Batch
 
 # ---- CSV import ----------------------------------------------------------------------
 def _csv_columns() -> list[str]:
-  from mjx_envs.biped import model as bm  # pylint: disable=g-import-not-at-top
+  from mjx_envs.biped import model as bm
 
   cols = ["t", "qw", "qx", "qy", "qz", "gyro_x", "gyro_y", "gyro_z", "acc_x", "acc_y", "acc_z"]
   cols += [f"q_{j}" for j in bm.JOINTS] + [f"qd_{j}" for j in bm.JOINTS]
@@ -305,7 +305,7 @@ def read_csv(path: str) -> dict[str, np.ndarray]:
     raise DatasetError(f"{path}: rows have {data.shape[1]} values but the header names {len(header)}")
   col = {h: data[:, i] for i, h in enumerate(header)}
   st = lambda names: np.stack([col[n] for n in names], axis=-1)
-  from mjx_envs.biped import model as bm  # pylint: disable=g-import-not-at-top
+  from mjx_envs.biped import model as bm
 
   out = {
     "time": col["t"],
@@ -328,7 +328,7 @@ def read_csv(path: str) -> dict[str, np.ndarray]:
 
 def import_csv(paths: Sequence[str], out: str, attrs: dict[str, Any] | None = None) -> str:
   """Convert CSV trajectories to one HDF5 file in the schema; validates it after writing."""
-  import h5py  # pylint: disable=g-import-not-at-top
+  import h5py
 
   if not paths:
     raise DatasetError("import_csv: no CSV files given")
@@ -352,7 +352,7 @@ def import_csv(paths: Sequence[str], out: str, attrs: dict[str, Any] | None = No
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-  import argparse  # pylint: disable=g-import-not-at-top
+  import argparse
 
   p = argparse.ArgumentParser(prog="python -m estimator.data", description=__doc__.split("\n\n")[0])
   sub = p.add_subparsers(dest="cmd", required=True)

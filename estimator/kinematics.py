@@ -313,7 +313,7 @@ def materialize(xp, comps):
   elementwise chain into every stacked output and evaluates it once per output component."""
   if xp is np:
     return comps
-  import jax  # pylint: disable=g-import-not-at-top
+  import jax
 
   return jax.lax.optimization_barrier(comps)
 
@@ -336,7 +336,7 @@ def foot_pos_vel_body(q, qd, chain: LegChain | None = None, xp=None):
 def _namespace(x):
   if isinstance(x, np.ndarray):
     return np
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp
 
   return jnp
 

@@ -532,7 +532,7 @@ def synthetic_batch(
 ):
   """A padded :class:`estimator.data.Batch` of ``n`` synthetic walks (``lengths`` in steps,
   default all full); padding holds the last sample, like :func:`estimator.data.load`."""
-  from estimator.data import Batch  # pylint: disable=g-import-not-at-top
+  from estimator.data import Batch
 
   T = int(round(seconds / dt))
   lengths = np.full(n, T) if lengths is None else np.asarray(lengths)

@@ -78,7 +78,7 @@ def _pad_batch(batch, B: int, T: int):
 
 
 def _load_params(cfg: ReplayConfig):
-  from estimator import filter as F  # pylint: disable=g-import-not-at-top
+  from estimator import filter as F
 
   if cfg.params:
     with open(cfg.params) as fh:
@@ -109,10 +109,10 @@ def _table(rows, overall, title):
 
 
 def _fig1(path, t, true_v, est_v, smooth_v, title):
-  import matplotlib  # pylint: disable=g-import-not-at-top
+  import matplotlib
 
   matplotlib.use("Agg")
-  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  import matplotlib.pyplot as plt
 
   fig, ax = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
   for i, name in enumerate("xyz"):
@@ -140,8 +140,8 @@ def _fig1(path, t, true_v, est_v, smooth_v, title):
 def noise_sweep(params, batch, r_scales=SWEEP_R, q_scales=SWEEP_Q, dtype="float32"):
   """The report's noise-level experiment: velocity RMSE (m/s) with R (all rows) and Q (the IMU
   velocity and foot blocks) scaled. Params are traced leaves: one compile for the whole grid."""
-  from estimator import filter as F  # pylint: disable=g-import-not-at-top
-  from estimator import metrics as M  # pylint: disable=g-import-not-at-top
+  from estimator import filter as F
+  from estimator import metrics as M
 
   grid = []
   for qs in q_scales:
@@ -161,10 +161,10 @@ def noise_sweep(params, batch, r_scales=SWEEP_R, q_scales=SWEEP_Q, dtype="float3
 
 
 def _sweep_plot(path, grid, title):
-  import matplotlib  # pylint: disable=g-import-not-at-top
+  import matplotlib
 
   matplotlib.use("Agg")
-  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  import matplotlib.pyplot as plt
 
   fig, ax = plt.subplots(figsize=(6.5, 4.2))
   for qs in sorted({g["q_scale"] for g in grid}):
@@ -182,13 +182,13 @@ def _sweep_plot(path, grid, title):
 
 
 def replay(cfg: ReplayConfig) -> dict:
-  import jax  # pylint: disable=g-import-not-at-top
-  from tqdm import tqdm  # pylint: disable=g-import-not-at-top
+  import jax
+  from tqdm import tqdm
 
-  from estimator import data as D  # pylint: disable=g-import-not-at-top
-  from estimator import filter as F  # pylint: disable=g-import-not-at-top
-  from estimator import metrics as M  # pylint: disable=g-import-not-at-top
-  from estimator import smoother as S  # pylint: disable=g-import-not-at-top
+  from estimator import data as D
+  from estimator import filter as F
+  from estimator import metrics as M
+  from estimator import smoother as S
 
   if cfg.dtype not in ("float32", "float64"):
     raise ValueError(f"--dtype {cfg.dtype!r}: expected float32 or float64")
@@ -298,7 +298,7 @@ def replay(cfg: ReplayConfig) -> dict:
 
 def main(argv: Sequence[str] | None = None) -> int:
   cfg = _parse(argv)
-  from estimator import data as D  # pylint: disable=g-import-not-at-top
+  from estimator import data as D
 
   try:
     replay(cfg)

@@ -72,10 +72,10 @@ def _sub(batch, idx, max_steps=None):
 
 def make_loss(base, batch, remat=True):
   """loss(log_theta) = mean |v_est - v_true|^2 over the valid steps; pure and jittable."""
-  import jax  # pylint: disable=g-import-not-at-top
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import jax
+  import jax.numpy as jnp
 
-  from estimator import filter as F  # pylint: disable=g-import-not-at-top
+  from estimator import filter as F
 
   arrays = F.sensor_arrays(batch)
   true_v = jnp.asarray(batch.true_vel, jnp.float32)
@@ -107,12 +107,12 @@ def make_loss(base, batch, remat=True):
 
 
 def tune(cfg: TuneConfig) -> dict:
-  import jax  # pylint: disable=g-import-not-at-top
-  import optax  # pylint: disable=g-import-not-at-top
+  import jax
+  import optax
 
-  from estimator import data as D  # pylint: disable=g-import-not-at-top
-  from estimator import filter as F  # pylint: disable=g-import-not-at-top
-  from estimator import metrics as M  # pylint: disable=g-import-not-at-top
+  from estimator import data as D
+  from estimator import filter as F
+  from estimator import metrics as M
 
   batch = D.load(cfg.data)
   if not batch.has_truth:
@@ -194,7 +194,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     }.get(f.name, str)
     p.add_argument("--" + f.name.replace("_", "-"), type=typ, default=f.default)
   cfg = TuneConfig(**vars(p.parse_args(argv)))
-  from estimator import data as D  # pylint: disable=g-import-not-at-top
+  from estimator import data as D
 
   try:
     tune(cfg)

@@ -7,17 +7,9 @@ noise; we swallow stdout for the duration of the import only.
 """
 
 import contextlib
-import ctypes.util
 import io
-import os
 
-# Offscreen rendering: MuJoCo reads MUJOCO_GL when it is first imported, so
-# pick OSMesa here (this module is imported before anything else imports
-# mujoco) where its library is installed and no backend or display was asked for.
-if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
-  if ctypes.util.find_library("OSMesa"):
-    os.environ["MUJOCO_GL"] = "osmesa"
-    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+import toolkit  # noqa: F401  (chooses the offscreen GL backend before mujoco is imported)
 
 with contextlib.redirect_stdout(io.StringIO()):
   from mujoco import mjx

@@ -264,7 +264,7 @@ class ReversedFallSpec(InitSpec):
 def _link_energy_np(q, v):
   """The links' energy (J, :func:`mjx_envs.rewards.link_energy` in NumPy) from positions
   ``q = (x, θ1, θ2)`` and velocities ``v``, one state or columns of many (``q[i]`` arrays)."""
-  from mjx_envs import rewards as rw  # pylint: disable=g-import-not-at-top
+  from mjx_envs import rewards as rw
 
   return rw.link_energy(q[1], q[2], v[1], v[1] + v[2], np)
 
@@ -279,11 +279,11 @@ def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed, drain_gai
   reversed record is a swing-*up* path from near hanging to upright, every state of it on
   the way up. Measured (gain 0.02): 60-65 s from upright to within 0.5 J of hanging still,
   the cart within ±0.4 m."""
-  import mujoco  # pylint: disable=g-import-not-at-top
+  import mujoco
 
-  from mjx_envs import registry  # pylint: disable=g-import-not-at-top
-  from mjx_envs import rewards as rw  # pylint: disable=g-import-not-at-top
-  from mjx_envs.cartpole import load_mj_model  # pylint: disable=g-import-not-at-top
+  from mjx_envs import registry
+  from mjx_envs import rewards as rw
+  from mjx_envs.cartpole import load_mj_model
 
   cfg = registry.default_config("double_cartpole_swingup")
   m = load_mj_model(cfg)
@@ -293,7 +293,7 @@ def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed, drain_gai
   l1 = float(m.body("pole2").pos[2])
   l2 = float(m.site("tip").pos[2])
   n_steps = int(round(seconds / m.opt.timestep))
-  mass, lc = rw._LINK_M, rw._LINK_C  # pylint: disable=protected-access
+  mass, lc = rw._LINK_M, rw._LINK_C
   rows, tips = [], []
   for _ in range(n_falls):
     mujoco.mj_resetData(m, d)

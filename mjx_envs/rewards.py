@@ -343,9 +343,9 @@ def manifold_bank(n: int = MANIFOLD_BANK_SIZE, seed: int = 0):
   """``n`` rows of the ``reversed_fall`` start bank (numpy, float32, drawn without
   replacement, seeded): the states from which the unforced poles coast up to near
   upright. Built once per process."""
-  import numpy as np  # pylint: disable=g-import-not-at-top
+  import numpy as np
 
-  from mjx_envs import initial_states as inits  # pylint: disable=g-import-not-at-top
+  from mjx_envs import initial_states as inits
 
   if (n, seed) not in _MANIFOLD_BANK:
     rows = inits.DOUBLE["reversed_fall"].bank()

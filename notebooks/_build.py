@@ -73,7 +73,7 @@ print("final eval: mean return %.1f, success %.0f %%" % (res.eval["mean_return"]
   """\
 %matplotlib inline
 # (train.ppo saved reward_curve.png with matplotlib's Agg backend; switch back to inline)
-from train import io as run_io
+from toolkit import io as run_io
 rows = run_io.read_jsonl(os.path.join(res.run_dir, "metrics.jsonl"))
 steps = [r["step"] for r in rows]
 rew = np.array([r["eval_reward"] for r in rows])
@@ -85,7 +85,8 @@ plt.xlabel("env steps"); plt.ylabel("eval reward"); plt.title("PPO on cartpole_b
 plt.grid(alpha=0.3); plt.show()""",
   "md:## A rollout, as a video if rendering is available",
   """\
-from train import evaluate, policies, video
+from toolkit import video
+from train import evaluate, policies
 algo, cfg2, env_name, over, params, step = evaluate.load_run(res.run_dir, "best")
 policy = policies.make_policy(algo, cfg2, env.observation_size, env.action_size, params)
 r = evaluate.evaluate_policy(env_name, over, policy, episodes=4, seconds=5.0, seed=0)
@@ -233,7 +234,7 @@ plt.xlabel("t (s)"); plt.ylabel("tip height (m)"); plt.title("controller on the 
 plt.legend(fontsize=7); plt.grid(alpha=0.3); plt.show()
 S = S[0]""",
   """\
-from train import video
+from toolkit import video
 why = video.render_available()
 if why is None:
     from IPython.display import Video, display

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 import mjx_envs
+from toolkit import io as run_io
 from train import cem_swingup as cs
 from train import evaluate, policies, ppo
-from train import io as run_io
 
 
 def _obs(x=0.0, th1=0.0, th2=0.0, xd=0.0, w1=0.0, w2=0.0, tip=1.2):
@@ -69,7 +69,7 @@ def _catcher_run(tmp_path):
   norm = running_statistics.init_state(specs.Array((11,), jnp.float32))
   run = tmp_path / "catcher"
   run.mkdir()
-  from train import cli
+  from toolkit import cli
 
   run_io.write_json(
     str(run / "config.json"),
@@ -169,7 +169,7 @@ def test_tiny_run_folder_evaluates_like_any_run(tmp_path):
 
 def res_cfg(res):
   with open(os.path.join(res.run_dir, "config.json")) as f:
-    from train import cli
+    from toolkit import cli
 
     return cli.from_dict(cs.CEMSwingupConfig, json.load(f)["config"])
 

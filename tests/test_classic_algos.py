@@ -11,11 +11,10 @@ import numpy as np
 import pytest
 
 import mjx_envs
+from toolkit import io as run_io
 from train import _offpolicy as op
 from train import a2c, ddpg, dqn, evaluate, policies
-from train import io as run_io
 
-# Level-(1) balance starts: a random policy keeps the pole up ≈ 0.1 s (eval
 # reward ≈ 4), the 15 s maximum is ≈ 375.
 TINY_OFF = dict(
   env="cartpole_balance",

@@ -208,7 +208,7 @@ def test_reversed_fall_bank_is_a_fall_played_backwards():
     np.testing.assert_allclose(-d.qvel, bank[k + 1, 3:], atol=2e-3, rtol=1e-4)
   # the env draws starts from it (and from hanging in the mix)
   env = mjx_envs.make("double_cartpole_swingup", init="swingup_reverse_mix")
-  x0 = np.asarray(jax.vmap(env._init.sample)(jax.random.split(jax.random.PRNGKey(0), 2000)))  # pylint: disable=protected-access
+  x0 = np.asarray(jax.vmap(env._init.sample)(jax.random.split(jax.random.PRNGKey(0), 2000)))
   hanging = np.abs(np.abs(x0[:, 1]) - math.pi) < 0.11 + 1e-6
   from_bank = (x0[:, None, :] == bank[None, :200, :]).all(-1).any(-1)
   assert 0.3 < hanging.mean() < 0.6 and from_bank.sum() > 0
@@ -235,7 +235,7 @@ def test_arrival_bank_is_the_filtered_reversed_fall_bank():
     dataclasses.replace(spec, min_tip_m=1.5).bank()
   # the catcher's mix draws from both parts
   env = mjx_envs.make("double_cartpole_balance", init="catch_mix")
-  x0 = np.asarray(jax.vmap(env._init.sample)(jax.random.split(jax.random.PRNGKey(0), 1000)))  # pylint: disable=protected-access
+  x0 = np.asarray(jax.vmap(env._init.sample)(jax.random.split(jax.random.PRNGKey(0), 1000)))
   small = np.all(np.abs(x0) <= 0.1 + 1e-6, axis=1)
   assert 0.2 < small.mean() < 0.45
 
@@ -283,7 +283,7 @@ def test_file_bank_init_draws_the_rows_and_bad_files_name_init(tmp_path):
   path = str(tmp_path / "bank.npy")
   np.save(path, rows)
   env = mjx_envs.make("double_cartpole_balance", init=f"file:{path}")
-  x0 = np.asarray(jax.vmap(env._init.sample)(jax.random.split(jax.random.PRNGKey(0), 64)))  # pylint: disable=protected-access
+  x0 = np.asarray(jax.vmap(env._init.sample)(jax.random.split(jax.random.PRNGKey(0), 64)))
   hit = (x0[:, None, :] == rows[None]).all(-1)
   assert hit.any(1).all() and hit.any(0).all()  # every draw is a row; both rows drawn
   s = env.reset_to(jnp.asarray(rows[0, :3]), jnp.asarray(rows[0, 3:]))

@@ -42,5 +42,5 @@ def test_tuning_lowers_the_training_loss_and_writes_loadable_params(tmp_path):
   assert h[-1] < h[0]
   p = json.load(open(tmp_path / "tuned_params.json"))
   cfg = replay.ReplayConfig(data=DATA, params=str(tmp_path / "tuned_params.json"))
-  params = replay._load_params(cfg)  # pylint: disable=protected-access
+  params = replay._load_params(cfg)
   assert abs(float(params.r_vel) - p["r_vel"]) < 1e-6 * max(1.0, p["r_vel"])

@@ -27,12 +27,12 @@ def test_committed_notebook_has_no_outputs(name):
 
 def test_notebooks_are_what_the_builder_writes(tmp_path):
   """notebooks/_build.py is the source: the committed files equal what it writes."""
-  import importlib.util  # pylint: disable=g-import-not-at-top
+  import importlib.util
 
   spec = importlib.util.spec_from_file_location("_nb_build", os.path.join(NB_DIR, "_build.py"))
   mod = importlib.util.module_from_spec(spec)
   spec.loader.exec_module(mod)
-  import nbformat  # pylint: disable=g-import-not-at-top
+  import nbformat
 
   for name, cells in (
     ("01_cartpole_rl.ipynb", mod.CARTPOLE),
@@ -48,7 +48,7 @@ def test_notebooks_are_what_the_builder_writes(tmp_path):
 
 def _kernel_name() -> str:
   """A kernelspec whose python is this interpreter (installed into sys.prefix if missing)."""
-  from jupyter_client.kernelspec import KernelSpecManager  # pylint: disable=g-import-not-at-top
+  from jupyter_client.kernelspec import KernelSpecManager
 
   ksm = KernelSpecManager()
   for name, spec in ksm.get_all_specs().items():
@@ -85,7 +85,7 @@ def test_notebook_runs_headless(name, tmp_path, monkeypatch):
   client = nbclient.NotebookClient(
     nb, timeout=TIMEOUT_S, kernel_name=_kernel_name(), resources={"metadata": {"path": NB_DIR}}
   )
-  import time  # pylint: disable=g-import-not-at-top
+  import time
 
   t0 = time.perf_counter()
   client.execute()  # raises CellExecutionError on the first failing cell

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import mjx_envs
+from toolkit import io as run_io
 from train import evaluate, policies, throw_catch
-from train import io as run_io
 
 
 def test_handover_rule_single_and_double_by_hand():

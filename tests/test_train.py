@@ -12,8 +12,9 @@ import jax
 import numpy as np
 import pytest
 
-from train import cli, evaluate, policies, ppo, sac
-from train import io as run_io
+from toolkit import cli
+from toolkit import io as run_io
+from train import evaluate, policies, ppo, sac
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -1,20 +1,12 @@
 """Training entry points: ``python -m train.ppo``, ``train.sac``, ``train.evaluate``.
 
 Importing this package picks an offscreen GL backend for MuJoCo's renderer
-before anything imports ``mujoco``: OSMesa where its library is installed and
-no other backend was asked for. Without it, runs skip videos and say how to
-enable them (see :func:`train.video.render_available`).
+before anything imports ``mujoco`` (:mod:`toolkit.gl`).
 """
 
-import ctypes.util
-import os
-
-if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
-  if ctypes.util.find_library("OSMesa"):
-    os.environ["MUJOCO_GL"] = "osmesa"
-    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-
 import warnings
+
+import toolkit  # noqa: F401  (chooses the offscreen GL backend before mujoco is imported)
 
 # imageio-ffmpeg starts ffmpeg with a fork/exec; JAX's warning about forking
 # a multithreaded process does not apply to an exec'd child.

@@ -58,9 +58,7 @@ class OffPolicyConfig:
   init: str | None = dataclasses.field(
     default=None, metadata={"help": "env initial-state name for training (None: the env's default)"}
   )
-  reward: str | None = dataclasses.field(
-    default=None, metadata={"help": "env reward name (None: the env's default)"}
-  )
+  reward: str | None = dataclasses.field(default=None, metadata={"help": "env reward name (None: the env's default)"})
   episode_seconds: float | None = dataclasses.field(
     default=None, metadata={"help": "training episode length, seconds (None: the env's default)"}
   )
@@ -143,7 +141,7 @@ class Agent(NamedTuple):
 
 
 def normalize_fn(cfg):
-  from brax.training.acme import running_statistics  # pylint: disable=g-import-not-at-top
+  from brax.training.acme import running_statistics
 
   if cfg.normalize_observations:
     return running_statistics.normalize
@@ -151,14 +149,14 @@ def normalize_fn(cfg):
 
 
 def mlp(hidden, out: int):
-  from brax.training import networks  # pylint: disable=g-import-not-at-top
-  from flax import linen  # pylint: disable=g-import-not-at-top
+  from brax.training import networks
+  from flax import linen
 
   return networks.MLP(layer_sizes=list(hidden) + [out], activation=linen.relu)
 
 
 def polyak(target, online, tau: float):
-  import jax  # pylint: disable=g-import-not-at-top
+  import jax
 
   return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
 
@@ -178,12 +176,12 @@ def iteration_plan(steps_left: int, num_evals: int, num_envs: int, prefill: int)
 
 def train(algo: str, cfg, agent: Agent, quiet: bool = False):
   """Run ``agent`` per ``cfg`` in a :class:`common.Run` folder; returns its TrainResult."""
-  import jax  # pylint: disable=g-import-not-at-top
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
-  from brax.training import acting, replay_buffers, types  # pylint: disable=g-import-not-at-top
-  from brax.training.acme import running_statistics, specs  # pylint: disable=g-import-not-at-top
+  import jax
+  import jax.numpy as jnp
+  from brax.training import acting, replay_buffers, types
+  from brax.training.acme import running_statistics, specs
 
-  import mjx_envs  # pylint: disable=g-import-not-at-top
+  import mjx_envs
 
   run = common.Run.start(algo, cfg, quiet=quiet)
   env = run.env

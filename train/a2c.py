@@ -55,9 +55,7 @@ class A2CConfig:
   init: str | None = dataclasses.field(
     default=None, metadata={"help": "env initial-state name for training (None: the env's default)"}
   )
-  reward: str | None = dataclasses.field(
-    default=None, metadata={"help": "env reward name (None: the env's default)"}
-  )
+  reward: str | None = dataclasses.field(default=None, metadata={"help": "env reward name (None: the env's default)"})
   episode_seconds: float | None = dataclasses.field(
     default=None, metadata={"help": "training episode length, seconds (None: the env's default)"}
   )
@@ -127,14 +125,14 @@ def defaults_for(env: str) -> A2CConfig:
 
 
 def networks(cfg, obs_size: int, act_size: int):
-  from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
+  from brax.training.agents.ppo import networks as ppo_nets
 
-  from train import policies  # pylint: disable=g-import-not-at-top
+  from train import policies
 
   return ppo_nets.make_ppo_networks(
     obs_size,
     act_size,
-    preprocess_observations_fn=policies._preprocess(cfg.normalize_observations),  # pylint: disable=protected-access
+    preprocess_observations_fn=policies._preprocess(cfg.normalize_observations),
     policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
     value_hidden_layer_sizes=tuple(cfg.value_hidden),
   )
@@ -142,7 +140,7 @@ def networks(cfg, obs_size: int, act_size: int):
 
 def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool = True):
   """``policy(obs, key) -> (action, extras)``: the tanh-Gaussian's mode when deterministic."""
-  from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
+  from brax.training.agents.ppo import networks as ppo_nets
 
   nets = networks(cfg, obs_size, act_size)
   return ppo_nets.make_inference_fn(nets)(tuple(params[:2]), deterministic=deterministic)
@@ -150,13 +148,13 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
 
 def train_a2c(cfg: A2CConfig, quiet: bool = False):
   """Run A2C per ``cfg``; returns a TrainResult (run_dir, eval, params)."""
-  from brax.training.agents.ppo import train as ppo  # pylint: disable=g-import-not-at-top
+  from brax.training.agents.ppo import train as ppo
 
   run = common.Run.start("a2c", cfg, quiet=quiet)
   env = run.env
 
   def network_factory(observation_size, action_size, preprocess_observations_fn):
-    from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
+    from brax.training.agents.ppo import networks as ppo_nets
 
     return ppo_nets.make_ppo_networks(
       observation_size,

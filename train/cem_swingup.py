@@ -61,7 +61,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import mjx_envs
-from train import io as run_io
+from toolkit import io as run_io
 
 STATE_IDX = (0, 2, 4, 1, 3, 5)
 """(x, θ1, θ2, ẋ, θ̇1, θ̇2) from the double cart-pole's observation."""
@@ -330,7 +330,7 @@ def _catcher_cfg(cfg):
 
 
 def _handover(cfg):
-  from train import throw_catch  # pylint: disable=g-import-not-at-top
+  from train import throw_catch
 
   lims = throw_catch.handover_limits(cfg)
   return lambda obs: throw_catch.in_catch_region(obs, *lims, cfg.handover_min_tip_m)
@@ -350,10 +350,10 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
   Called plainly (no carry) it acts as after the manoeuvre (catcher or 0).
   """
   del deterministic  # the controller is deterministic; the catcher plays its mode
-  from train import throw_catch  # pylint: disable=g-import-not-at-top
+  from train import throw_catch
 
   U, K, S = (jnp.asarray(p, jnp.float32) for p in params[:3])
-  catcher = throw_catch._ppo_policy(_catcher_cfg(cfg), obs_size, act_size, params[3], params[4], True)  # pylint: disable=protected-access
+  catcher = throw_catch._ppo_policy(_catcher_cfg(cfg), obs_size, act_size, params[3], params[4], True)
   n = U.shape[0]
 
   def call(obs, key):
@@ -369,7 +369,7 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
 
 def restore_params(raw):
   """The 5-tuple from a checkpoint, the catcher's normaliser as a running-statistics state."""
-  from train import policies  # pylint: disable=g-import-not-at-top
+  from train import policies
 
   raw = list(raw) if isinstance(raw, (list, tuple)) else [raw[k] for k in sorted(raw, key=int)]
   raw[3] = policies.as_normalizer(raw[3])
@@ -385,7 +385,7 @@ class Search:
     self.env = mjx_envs.make(cfg.env, end_at_rail=True, rail_limit_m=float(cfg.train_rail_limit_m))
     self.catcher = catcher
     self.n = int(round(cfg.ff_seconds / self.env.dt))
-    self.L = self.env._l1 + self.env._l2  # pylint: disable=protected-access
+    self.L = self.env._l1 + self.env._l2
     self._fns = {}
 
   def episode(self, U, K, S, q0, n_steps: int):
@@ -542,7 +542,7 @@ def search(cfg: CEMSwingupConfig, catcher, log=lambda row: None) -> dict[str, An
 
 # ---- the impure shell -----------------------------------------------------------
 def _with_catcher_fields(cfg: CEMSwingupConfig) -> CEMSwingupConfig:
-  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+  from train import evaluate as ev
 
   if not cfg.catcher_run:
     raise ValueError("catcher_run: required (a PPO double_cartpole_balance run folder)")
@@ -565,11 +565,11 @@ def _with_catcher_fields(cfg: CEMSwingupConfig) -> CEMSwingupConfig:
 def train_cem_swingup(cfg: CEMSwingupConfig, quiet: bool = False):
   """Both searches, the run folder, train.evaluate's protocol and the hold test."""
   from train import (
-    common,  # pylint: disable=g-import-not-at-top
-    pilco,  # pylint: disable=g-import-not-at-top
-    throw_catch,  # pylint: disable=g-import-not-at-top
+    common,
+    pilco,
+    throw_catch,
   )
-  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+  from train import evaluate as ev
 
   cfg = _with_catcher_fields(cfg.validate())
   _, _, _, _, c_params, c_step = ev.load_run(cfg.catcher_run, "best")
@@ -578,7 +578,7 @@ def train_cem_swingup(cfg: CEMSwingupConfig, quiet: bool = False):
   catcher = throw_catch._ppo_policy(
     _catcher_cfg(cfg),
     env.observation_size,
-    env.action_size,  # pylint: disable=protected-access
+    env.action_size,
     c_params[0],
     c_params[1],
     True,
@@ -603,7 +603,7 @@ def train_cem_swingup(cfg: CEMSwingupConfig, quiet: bool = False):
   policy = make_policy(cfg, env.observation_size, env.action_size, params)
   t_eval = time.perf_counter()
   e = pilco.evaluate_controller(cfg, env, policy, seed=cfg.seed + 10_000)
-  result = ev._public(e["res"])  # pylint: disable=protected-access
+  result = ev._public(e["res"])
   result.update(
     env=cfg.env,
     algo="cem_swingup",
@@ -639,7 +639,7 @@ def train_cem_swingup(cfg: CEMSwingupConfig, quiet: bool = False):
 
 
 def main(argv=None) -> int:
-  from train import common  # pylint: disable=g-import-not-at-top
+  from train import common
 
   cfg = common.parse_cli(
     CEMSwingupConfig, defaults_for, argv, prog="python -m train.cem_swingup", description=__doc__.split("\n\n")[0]

@@ -19,10 +19,9 @@ from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 import mjx_envs
-from train import cli
-from train import io as run_io
+from toolkit import cli
+from toolkit import io as run_io
 
-# Final evaluation per task: (init, seconds); None = the env's own.
 EVAL_DEFAULTS: dict[str, tuple[str | None, float | None]] = {
   "cartpole_balance": ("balance_3", 15.0),
   "cartpole_swingup": ("swingup_noise", 10.0),
@@ -73,11 +72,9 @@ def validate_common(cfg) -> None:
     raise ValueError(f"env overrides: {e}") from None
 
 
-def parse_cli(
-  cls: type, defaults_for: Callable[[str], Any], argv: Sequence[str] | None, prog: str, description: str
-):
+def parse_cli(cls: type, defaults_for: Callable[[str], Any], argv: Sequence[str] | None, prog: str, description: str):
   """Parse ``--env`` first so that ``--help`` and defaults are the env's tuned ones."""
-  import argparse  # pylint: disable=g-import-not-at-top
+  import argparse
 
   argv = list(sys.argv[1:] if argv is None else argv)
   pre = argparse.ArgumentParser(add_help=False)
@@ -127,9 +124,9 @@ class Run:
 
   @classmethod
   def _resume(cls, algo: str, cfg, quiet: bool) -> Run:
-    import json  # pylint: disable=g-import-not-at-top
+    import json
 
-    from train import policies  # pylint: disable=g-import-not-at-top
+    from train import policies
 
     run_dir = cfg.resume
     with open(os.path.join(run_dir, "config.json")) as f:
@@ -156,9 +153,9 @@ class Run:
     return run
 
   def _write_config(self) -> None:
-    import brax  # pylint: disable=g-import-not-at-top
-    import jax  # pylint: disable=g-import-not-at-top
-    import mujoco  # pylint: disable=g-import-not-at-top
+    import brax
+    import jax
+    import mujoco
 
     cfg = dataclasses.replace(self.cfg, resume=None)
     run_io.write_json(
@@ -210,7 +207,7 @@ class Run:
     if self.quiet:
       return
     if self._bar is None:
-      from tqdm.auto import tqdm  # pylint: disable=g-import-not-at-top
+      from tqdm.auto import tqdm
 
       self._bar = tqdm(
         total=self.cfg.num_timesteps,
@@ -236,10 +233,10 @@ class Run:
 
   # ---- the end -------------------------------------------------------
   def finish(self, params) -> TrainResult:
-    from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+    from train import evaluate as ev
     from train import (
-      plots,  # pylint: disable=g-import-not-at-top
-      policies,  # pylint: disable=g-import-not-at-top
+      plots,
+      policies,
     )
 
     if self._bar is not None:
@@ -263,7 +260,7 @@ class Run:
     res = ev.evaluate_policy(
       cfg.env, over, policy, episodes=cfg.eval_episodes, init=init, seconds=secs, seed=cfg.seed + 10_000
     )
-    result = ev._public(res)  # pylint: disable=protected-access
+    result = ev._public(res)
     result.update(
       env=cfg.env,
       algo=self.algo,
@@ -280,13 +277,13 @@ class Run:
         protocol[tag] = ev.evaluate_policy(
           cfg.env, over, policy, episodes=cfg.eval_episodes, init=ini, seconds=s, seed=cfg.seed + 20_000
         )
-        result.setdefault("report_protocol", {})[tag] = {**ev._public(protocol[tag]), "report_success_rate": rep}  # pylint: disable=protected-access
+        result.setdefault("report_protocol", {})[tag] = {**ev._public(protocol[tag]), "report_success_rate": rep}
     if cfg.video:
       result["videos"] = ev.write_videos(res, self.run_dir)
-      from train import video  # pylint: disable=g-import-not-at-top
+      from toolkit import video
 
       if video.render_available() is None:
-        import numpy as np  # pylint: disable=g-import-not-at-top
+        import numpy as np
 
         # rollout.mp4: from the still start where the task has one.
         one = protocol.get("still_10s", res)

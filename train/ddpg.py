@@ -72,7 +72,7 @@ def _nets(cfg, act_size: int):
 def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool = True):
   """``policy(obs, key) -> (μ(obs), {})``; DDPG's policy is deterministic either way."""
   del obs_size, deterministic
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp
 
   actor, _ = _nets(cfg, act_size)
   norm_fn = op.normalize_fn(cfg)
@@ -86,9 +86,9 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
 
 
 def make_agent(cfg) -> op.Agent:
-  import jax  # pylint: disable=g-import-not-at-top
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
-  import optax  # pylint: disable=g-import-not-at-top
+  import jax
+  import jax.numpy as jnp
+  import optax
 
   norm_fn = op.normalize_fn(cfg)
   state = {}

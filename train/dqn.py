@@ -83,7 +83,7 @@ def defaults_for(env: str) -> DQNConfig:
 
 def bins(num_bins: int):
   """The discrete actions, shape ``(num_bins,)``, evenly spaced over [-1, 1]."""
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp
 
   return jnp.linspace(-1.0, 1.0, num_bins)
 
@@ -91,7 +91,7 @@ def bins(num_bins: int):
 def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool = True):
   """Greedy ``policy(obs, key) -> (force bin of max Q, {})`` (deterministic either way)."""
   del obs_size, deterministic
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp
 
   if act_size != 1:
     raise ValueError(f"DQN discretises one force; the env has action_size={act_size}")
@@ -110,16 +110,16 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
 
 def epsilon(cfg, env_step):
   """ε-greedy rate at ``env_step`` (linear decay, then flat)."""
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp
 
   frac = jnp.clip(env_step / (cfg.epsilon_decay_fraction * cfg.num_timesteps), 0.0, 1.0)
   return cfg.epsilon_start + frac * (cfg.epsilon_end - cfg.epsilon_start)
 
 
 def make_agent(cfg) -> op.Agent:
-  import jax  # pylint: disable=g-import-not-at-top
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
-  import optax  # pylint: disable=g-import-not-at-top
+  import jax
+  import jax.numpy as jnp
+  import optax
 
   norm_fn = op.normalize_fn(cfg)
   net = op.mlp(cfg.hidden, cfg.num_bins)

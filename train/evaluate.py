@@ -30,7 +30,7 @@ import numpy as np
 
 import mjx_envs
 import train  # noqa: F401  (picks the GL backend before mujoco is imported)
-from train import io as run_io
+from toolkit import io as run_io
 from train import policies
 
 UPRIGHT_RAD = 0.2
@@ -82,7 +82,7 @@ def load_run(run_dir: str, which="last"):
     saved = json.load(f)
   algo = saved.get("algo")
   mod = policies.algo_module(algo, where=path)
-  from train import cli  # pylint: disable=g-import-not-at-top
+  from toolkit import cli
 
   cfg = cli.from_dict(mod.CONFIG_CLS, saved["config"])
   step, ck_path = pick_checkpoint(run_dir, which)
@@ -164,7 +164,7 @@ def rollout(
   env0, fn, _ = _CACHE[ck]
   env = mjx_envs.make(env_name, **({**base, "init": init_name} if init_name else base))
   k_start, k_act = jax.random.split(key)
-  x0 = jax.vmap(env._init.sample)(jax.random.split(k_start, episodes))  # pylint: disable=protected-access
+  x0 = jax.vmap(env._init.sample)(jax.random.split(k_start, episodes))
   n = env.n_joints
   out = fn(x0[:, :n], x0[:, n:], jax.random.split(k_act, episodes))
   return env, jax.tree.map(np.asarray, out)
@@ -261,7 +261,7 @@ def _public(res: dict[str, Any]) -> dict[str, Any]:
 
 
 def write_videos(res: dict[str, Any], run_dir: str, prefix: str = "episode") -> dict[str, str]:
-  from train import video  # pylint: disable=g-import-not-at-top
+  from toolkit import video
 
   why = video.render_available()
   if why:

@@ -72,7 +72,7 @@ def brax_export(algo: str, cfg, params) -> dict[str, Any]:
 def export_params(algo: str, cfg, params) -> dict[str, Any]:
   if algo in ("ppo", "sac"):
     return brax_export(algo, cfg, params)
-  from train import policies  # pylint: disable=g-import-not-at-top
+  from train import policies
 
   mod = policies.algo_module(algo)
   if not hasattr(mod, "export_numpy"):
@@ -82,7 +82,7 @@ def export_params(algo: str, cfg, params) -> dict[str, Any]:
 
 def _write_atomic(path: str, suffix: str, write) -> str:
   """``write(binary file)`` into a temp file beside ``path``, then rename: never a half file."""
-  from train.io import write_atomic  # pylint: disable=g-import-not-at-top
+  from toolkit.io import write_atomic
 
   return write_atomic(path, suffix, write)
 
@@ -127,8 +127,8 @@ def numpy_policy(exported: dict[str, Any]):
 def to_onnx(exported: dict[str, Any]):
   """An ONNX model (input ``obs`` (N, obs_size) float32, output ``action``) computing
   :func:`numpy_policy` of ``exported``, built with ``onnx.helper``."""
-  import onnx  # pylint: disable=g-import-not-at-top
-  from onnx import TensorProto, helper, numpy_helper  # pylint: disable=g-import-not-at-top
+  import onnx
+  from onnx import TensorProto, helper, numpy_helper
 
   n = sum(1 for k in exported if k.startswith("W"))
   act, rule, k = str(exported["activation"]), str(exported["output"]), int(exported["action_size"])
@@ -195,10 +195,8 @@ def save_onnx(path: str, exported: dict[str, Any]) -> str:
   return _write_atomic(path, ".onnx", lambda f: f.write(data))
 
 
-def export_run(
-  run_dir: str, out: str | None = None, checkpoint: str = "best", onnx_out: str | None = None
-) -> str:
-  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+def export_run(run_dir: str, out: str | None = None, checkpoint: str = "best", onnx_out: str | None = None) -> str:
+  from train import evaluate as ev
 
   algo, cfg, env_name, _, params, step = ev.load_run(run_dir, checkpoint)
   arrays = export_params(algo, cfg, params)
@@ -227,7 +225,7 @@ def main(argv: Sequence[str] | None = None) -> int:
   if a.onnx is not None:
     onnx_out = a.onnx or os.path.splitext(a.out or os.path.join(a.run_dir, "policy.npz"))[0] + ".onnx"
     try:
-      import onnx  # noqa: F401  pylint: disable=g-import-not-at-top,unused-import
+      import onnx  # noqa: F401
     except ImportError:
       print("python -m train.export: error: --onnx needs the onnx package: pip install -e '.[onnx]'", file=sys.stderr)
       return 2

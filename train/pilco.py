@@ -57,7 +57,7 @@ import mjx_envs
 import train  # noqa: F401  (GL backend before mujoco)
 from models import dynamics as dyn
 from models import trajopt as to
-from train import io as run_io
+from toolkit import io as run_io
 
 N_STATE = 6
 ANGLE_DIMS = (1, 2)
@@ -421,7 +421,7 @@ class Geometry:
   """Link lengths of the env (from its MJCF), for the tip and the cost."""
 
   def __init__(self, env):
-    self.l1, self.l2 = float(env._l1), float(env._l2)  # pylint: disable=protected-access
+    self.l1, self.l2 = float(env._l1), float(env._l2)
 
   @property
   def max_tip_m(self) -> float:
@@ -557,7 +557,7 @@ def init_swing(cfg: PILCOConfig, key: jax.Array):
 # ---- LQR -----------------------------------------------------------------
 def lqr(A: np.ndarray, B: np.ndarray, q, r: float) -> tuple[np.ndarray, np.ndarray]:
   """Discrete-time LQR: (K (1, n), P (n, n)) with u = -K e."""
-  import scipy.linalg  # pylint: disable=g-import-not-at-top
+  import scipy.linalg
 
   Q = np.diag(np.asarray(q, np.float64))
   R = np.array([[float(r)]])
@@ -1247,9 +1247,9 @@ def run_loop(
 def _env_reward(env, s):
   """The env's own reward (Table 2 row 6 by default) at state s."""
   ps = env.pole_state(s[:3], s[3:], jnp.zeros((1,)))
-  from mjx_envs import rewards as rw  # pylint: disable=g-import-not-at-top
+  from mjx_envs import rewards as rw
 
-  return rw.combine(env.config.reward, env._reward_fn(ps))  # pylint: disable=protected-access
+  return rw.combine(env.config.reward, env._reward_fn(ps))
 
 
 # ---- evaluation and the run folder ----------------------------------------
@@ -1258,12 +1258,12 @@ def hold_result(env, traj: dict[str, np.ndarray], hold_s: float) -> dict[str, An
 
   ``traj`` as :func:`train.evaluate.rollout` returns it (qpos (B, T, 3)).
   """
-  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+  from train import evaluate as ev
 
   q = traj["qpos"]
   B, T = q.shape[:2]
-  tip = env._l1 * np.cos(q[..., 1]) + env._l2 * np.cos(q[..., 1] + q[..., 2])  # pylint: disable=protected-access
-  up = (tip > ev.DOUBLE_TIP_FRACTION * (env._l1 + env._l2)) & (traj["alive"] > 0)  # pylint: disable=protected-access
+  tip = env._l1 * np.cos(q[..., 1]) + env._l2 * np.cos(q[..., 1] + q[..., 2])
+  up = (tip > ev.DOUBLE_TIP_FRACTION * (env._l1 + env._l2)) & (traj["alive"] > 0)
   not_up = ~up
   last_bad = np.where(not_up.any(axis=1), T - 1 - np.argmax(not_up[:, ::-1], axis=1), -1)
   held_s = (T - 1 - last_bad) * env.dt
@@ -1282,8 +1282,8 @@ def hold_result(env, traj: dict[str, np.ndarray], hold_s: float) -> dict[str, An
 
 def evaluate_controller(cfg: PILCOConfig, env, policy, seed: int) -> dict[str, Any]:
   """train.evaluate's protocol (same fields and success rule) plus the hold test."""
-  from train import common  # pylint: disable=g-import-not-at-top
-  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+  from train import common
+  from train import evaluate as ev
 
   d_init, d_secs = common.EVAL_DEFAULTS[cfg.env]
   init = cfg.eval_init or d_init
@@ -1342,10 +1342,10 @@ def model_quality(
 
 
 def _plot_learning(history, path: str, title: str) -> None:
-  import matplotlib  # pylint: disable=g-import-not-at-top
+  import matplotlib
 
   matplotlib.use("Agg")
-  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  import matplotlib.pyplot as plt
 
   x = [r["interaction_s"] for r in history]
   fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
@@ -1369,10 +1369,10 @@ def _plot_learning(history, path: str, title: str) -> None:
 
 
 def _plot_model(curves, dt: float, path: str) -> None:
-  import matplotlib  # pylint: disable=g-import-not-at-top
+  import matplotlib
 
   matplotlib.use("Agg")
-  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  import matplotlib.pyplot as plt
 
   names = ["x [m]", "θ1 [rad]", "θ2 [rad]", "ẋ [m/s]", "θ̇1 [rad/s]", "θ̇2 [rad/s]"]
   fig, ax = plt.subplots(1, len(curves), figsize=(5 * len(curves), 3.6), squeeze=False)
@@ -1398,11 +1398,9 @@ def _ckpt_tree(params: dict, model: dict) -> dict:
 
 def train_pilco(cfg: PILCOConfig, quiet: bool = False):
   """Run the loop per ``cfg`` and write the run folder; returns common.TrainResult."""
-  from train import (
-    common,  # pylint: disable=g-import-not-at-top
-    video,  # pylint: disable=g-import-not-at-top
-  )
-  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+  from toolkit import video
+  from train import common
+  from train import evaluate as ev
 
   run = common.Run.start("pilco", cfg, quiet=quiet)
   env = mjx_envs.make(
@@ -1439,7 +1437,7 @@ def train_pilco(cfg: PILCOConfig, quiet: bool = False):
   t_eval = time.perf_counter()
   e = evaluate_controller(cfg, env, policy, seed=cfg.seed + 10_000)
   eval_s = time.perf_counter() - t_eval
-  result = ev._public(e["res"])  # pylint: disable=protected-access
+  result = ev._public(e["res"])
   result.update(
     env=cfg.env,
     algo="pilco",
@@ -1483,7 +1481,7 @@ def train_pilco(cfg: PILCOConfig, quiet: bool = False):
         k: v
         for k, v in ev._public(eu["res"]).items()
         if k
-        in (  # pylint: disable=protected-access
+        in (
           "success_rate",
           "episodes",
           "seconds",
@@ -1533,7 +1531,7 @@ def train_pilco(cfg: PILCOConfig, quiet: bool = False):
 
 
 def main(argv=None) -> int:
-  from train import common  # pylint: disable=g-import-not-at-top
+  from train import common
 
   cfg = common.parse_cli(
     PILCOConfig, defaults_for, argv, prog="python -m train.pilco", description=__doc__.split("\n\n")[0]

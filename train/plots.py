@@ -6,10 +6,10 @@ import os
 
 
 def reward_curve(rows: list[dict], path: str, title: str) -> None:
-  import matplotlib  # pylint: disable=g-import-not-at-top
+  import matplotlib
 
   matplotlib.use("Agg")
-  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  import matplotlib.pyplot as plt
 
   steps = [r["step"] for r in rows]
   wall = [r["wall_s"] for r in rows]

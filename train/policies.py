@@ -22,7 +22,7 @@ def as_normalizer(d: Any):
 
 
 def restore_params(raw: Any) -> tuple:
-  """(normalizer, policy[, value/q]) from what :func:`train.io.load_checkpoint` gives."""
+  """(normalizer, policy[, value/q]) from what :func:`toolkit.io.load_checkpoint` gives."""
   raw = list(raw) if isinstance(raw, (list, tuple)) else [raw[k] for k in sorted(raw, key=int)]
   raw[0] = as_normalizer(raw[0])
   return tuple(raw)
@@ -33,7 +33,7 @@ def _preprocess(normalize: bool):
 
 
 def ppo_networks(cfg, obs_size: int, act_size: int):
-  from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
+  from brax.training.agents.ppo import networks as ppo_nets
 
   return ppo_nets.make_ppo_networks(
     obs_size,
@@ -45,7 +45,7 @@ def ppo_networks(cfg, obs_size: int, act_size: int):
 
 
 def sac_networks(cfg, obs_size: int, act_size: int):
-  from brax.training.agents.sac import networks as sac_nets  # pylint: disable=g-import-not-at-top
+  from brax.training.agents.sac import networks as sac_nets
 
   return sac_nets.make_sac_networks(
     obs_size,
@@ -63,7 +63,7 @@ def algo_module(algo: Any, where: str = "config.json"):
   deterministic)`` and may expose ``restore_params(raw)``. This is how
   ``train.evaluate`` works on any run folder without knowing every algorithm.
   """
-  import importlib  # pylint: disable=g-import-not-at-top
+  import importlib
 
   if not isinstance(algo, str) or not algo.isidentifier():
     raise ValueError(f"{where}: algo={algo!r}, expected the name of a train.<algo> module")
@@ -95,7 +95,7 @@ def with_action_repeat(policy: Callable, repeat: int, act_size: int) -> Callable
   """
   if repeat == 1:
     return policy
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp
 
   def call(obs, key):
     return policy(obs, key)
@@ -119,13 +119,13 @@ def make_policy(algo: str, cfg, obs_size: int, act_size: int, params: tuple, det
   """
   repeat = int(getattr(cfg, "action_repeat", 1))
   if algo == "ppo":
-    from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
+    from brax.training.agents.ppo import networks as ppo_nets
 
     nets = ppo_networks(cfg, obs_size, act_size)
     pol = ppo_nets.make_inference_fn(nets)(tuple(params[:2]), deterministic=deterministic)
     return with_action_repeat(pol, repeat, act_size)
   if algo == "sac":
-    from brax.training.agents.sac import networks as sac_nets  # pylint: disable=g-import-not-at-top
+    from brax.training.agents.sac import networks as sac_nets
 
     nets = sac_networks(cfg, obs_size, act_size)
     pol = sac_nets.make_inference_fn(nets)(tuple(params[:2]), deterministic=deterministic)

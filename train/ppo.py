@@ -43,9 +43,7 @@ class PPOConfig:
   init: str | None = dataclasses.field(
     default=None, metadata={"help": "env initial-state name for training (None: the env's default)"}
   )
-  reward: str | None = dataclasses.field(
-    default=None, metadata={"help": "env reward name (None: the env's default)"}
-  )
+  reward: str | None = dataclasses.field(default=None, metadata={"help": "env reward name (None: the env's default)"})
   episode_seconds: float | None = dataclasses.field(
     default=None, metadata={"help": "training episode length, seconds (None: the env's default)"}
   )
@@ -115,13 +113,13 @@ def defaults_for(env: str) -> PPOConfig:
 
 def train_ppo(cfg: PPOConfig, quiet: bool = False):
   """Run PPO per ``cfg``; returns a TrainResult (run_dir, eval, params)."""
-  from brax.training.agents.ppo import train as ppo  # pylint: disable=g-import-not-at-top
+  from brax.training.agents.ppo import train as ppo
 
   run = common.Run.start("ppo", cfg, quiet=quiet)
   env = run.env
 
   def network_factory(observation_size, action_size, preprocess_observations_fn):
-    from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
+    from brax.training.agents.ppo import networks as ppo_nets
 
     return ppo_nets.make_ppo_networks(
       observation_size,

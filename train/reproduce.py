@@ -163,10 +163,10 @@ FULL = dict(
 
 # ---- plotting helpers ------------------------------------------------------
 def _plt():
-  import matplotlib  # pylint: disable=g-import-not-at-top
+  import matplotlib
 
   matplotlib.use("Agg")
-  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  import matplotlib.pyplot as plt
 
   return plt
 
@@ -198,7 +198,7 @@ def _bars(path: str, labels, ours, report, ylabel: str, title: str) -> str:
 
 # ---- estimator experiments ---------------------------------------------------
 def _batch(ctx: Ctx):
-  from estimator import data as D  # pylint: disable=g-import-not-at-top
+  from estimator import data as D
 
   path = ctx.cfg.data if os.path.isabs(ctx.cfg.data) else os.path.join(REPO, ctx.cfg.data)
   return D.load(path, max_steps=ctx.s["ekf_max_steps"])
@@ -209,8 +209,8 @@ R_SETTINGS = (0.1, 1.0, 10.0)  # Fig. 1's three experiments: R increasing (value
 
 def exp_ekf_noise(ctx: Ctx) -> Result:
   """Report Fig. 1: the filter (report_defaults, eqs. (26)-(27)) with R x 0.1, x 1, x 10."""
-  from estimator import filter as F  # pylint: disable=g-import-not-at-top
-  from estimator import metrics as M  # pylint: disable=g-import-not-at-top
+  from estimator import filter as F
+  from estimator import metrics as M
 
   batch = _batch(ctx)
   base = F.report_defaults()
@@ -263,8 +263,8 @@ def exp_ekf_noise(ctx: Ctx) -> Result:
 
 def exp_decimation(ctx: Ctx) -> Result:
   """Report §1.3.2: measurement step inside ``if iter % decimation == 0`` (the bug) vs the fix."""
-  from estimator import filter as F  # pylint: disable=g-import-not-at-top
-  from estimator import metrics as M  # pylint: disable=g-import-not-at-top
+  from estimator import filter as F
+  from estimator import metrics as M
 
   batch = _batch(ctx)
   N = ctx.s["decimation"]
@@ -296,8 +296,8 @@ def exp_decimation(ctx: Ctx) -> Result:
 
 def exp_dh_tables(ctx: Ctx) -> Result:
   """Report App. B: the hand-derived DH tables vs the model's (MJCF) leg kinematics."""
-  from estimator import kinematics as K  # pylint: disable=g-import-not-at-top
-  from mjx_envs.biped import model as bm  # pylint: disable=g-import-not-at-top
+  from estimator import kinematics as K
+  from mjx_envs.biped import model as bm
 
   n = ctx.s["dh_n"]
   chk = K.dh_crosscheck(n=n, seed=ctx.cfg.seed)
@@ -349,7 +349,7 @@ def exp_dh_tables(ctx: Ctx) -> Result:
 
 def exp_closed_loop(ctx: Ctx) -> Result:
   """Report §1.3.1: distance walked before falling, against the velocity estimate's error."""
-  from estimator import closed_loop as CL  # pylint: disable=g-import-not-at-top
+  from estimator import closed_loop as CL
 
   kw = dict(ctx.s["closed_loop"], seed=ctx.cfg.seed, out=os.path.join(ctx.cfg.runs_dir, "closed_loop"))
   cfg = CL.ClosedLoopConfig(**kw)
@@ -399,7 +399,7 @@ def _train_or_reuse(ctx: Ctx, key: str, algo: str, env: str, over: dict[str, Any
   """A trained run folder: reused from --reuse, else trained now. Returns run_dir."""
   if key in ctx.reuse:
     return ctx.reuse[key]
-  import importlib  # pylint: disable=g-import-not-at-top
+  import importlib
 
   mod = importlib.import_module(f"train.{algo}")
   cfg = dataclasses.replace(
@@ -409,9 +409,9 @@ def _train_or_reuse(ctx: Ctx, key: str, algo: str, env: str, over: dict[str, Any
 
 
 def _load_policy(run_dir: str):
-  import mjx_envs  # pylint: disable=g-import-not-at-top
-  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
-  from train import policies  # pylint: disable=g-import-not-at-top
+  import mjx_envs
+  from train import evaluate as ev
+  from train import policies
 
   algo, cfg, env_name, over, params, step = ev.load_run(run_dir, "best")
   env = mjx_envs.make(env_name, **over)
@@ -420,7 +420,7 @@ def _load_policy(run_dir: str):
 
 def exp_swingup(ctx: Ctx) -> Result:
   """Report §2.5.1: single swing-up, 20 still starts (10 s), 20 Table 1 starts at 10 s and 30 s."""
-  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+  from train import evaluate as ev
 
   run_dir = _train_or_reuse(ctx, "swingup", "ppo", "cartpole_swingup", ctx.s["ppo_swingup"])
   algo, env_name, over, policy, step = _load_policy(run_dir)
@@ -452,9 +452,9 @@ def exp_swingup(ctx: Ctx) -> Result:
 
 def exp_double_balance(ctx: Ctx) -> Result:
   """Report §2.6: double pendulum stabilisation (report: A2C; reward curves Fig. 8 e-g)."""
-  from train import common  # pylint: disable=g-import-not-at-top
-  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
-  from train import io as run_io  # pylint: disable=g-import-not-at-top
+  from toolkit import io as run_io
+  from train import common
+  from train import evaluate as ev
 
   run_dir = _train_or_reuse(ctx, "double_balance", "ppo", "double_cartpole_balance", ctx.s["ppo_double_balance"])
   algo, env_name, over, policy, step = _load_policy(run_dir)
@@ -484,8 +484,8 @@ def exp_double_balance(ctx: Ctx) -> Result:
 
 def exp_double_swingup(ctx: Ctx) -> Result:
   """Report §2.6-2.7: double swing-up, model-free (DDPG, failed) and model-based (PILCO-style)."""
-  from train import common  # pylint: disable=g-import-not-at-top
-  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+  from train import common
+  from train import evaluate as ev
 
   n = ctx.s["episodes"]
   env_name = "double_cartpole_swingup"
@@ -504,12 +504,12 @@ def exp_double_swingup(ctx: Ctx) -> Result:
       f"model-free {algo.upper()} ({trained:,} steps trained, best checkpoint at "
       f"{step:,}): {100 * r['success_rate']:.0f} % of {n}"
     )
-  except Exception as e:  # pylint: disable=broad-except
+  except Exception as e:
     details["model_free"] = {"error": f"{type(e).__name__}: {e}"}
     parts.append(f"model-free: not run: {type(e).__name__}: {e}")
   # model-based: train.pilco (models.dynamics + policy search through the model)
   try:
-    from train import pilco  # pylint: disable=g-import-not-at-top
+    from train import pilco
 
     over_p = dict(ctx.s["pilco"])
     if "eval_episodes" in over_p and not ctx.cfg.quick:
@@ -529,7 +529,7 @@ def exp_double_swingup(ctx: Ctx) -> Result:
       f"≥ {h['hold_seconds']:g} s (median held {h['median_held_s']:.1f} s); "
       f"{100 * res['success_rate']:.0f} % by train.evaluate's rule"
     )
-  except Exception as e:  # pylint: disable=broad-except
+  except Exception as e:
     details["model_based"] = {"error": f"{type(e).__name__}: {e}"}
     parts.append(f"model-based: not run: {type(e).__name__}: {str(e)[:200]}")
   labels, ours, rep = [], [], []
@@ -565,8 +565,8 @@ def exp_double_swingup(ctx: Ctx) -> Result:
 
 def exp_dqn_jitter(ctx: Ctx) -> Result:
   """Report §2.5: DQN's actions jitter (frame-rate-bound discrete actions) vs continuous actions."""
-  from train import common  # pylint: disable=g-import-not-at-top
-  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+  from train import common
+  from train import evaluate as ev
 
   env = "cartpole_balance"
   n = ctx.s["episodes"]
@@ -621,7 +621,7 @@ def run_experiment(ctx: Ctx, name: str) -> dict[str, Any]:
   try:
     r = fn(ctx)
     row = {"name": name, "title": title, "status": "ok", **r._asdict()}
-  except Exception as e:  # pylint: disable=broad-except
+  except Exception as e:
     traceback.print_exc()
     row = {
       "name": name,
@@ -665,7 +665,7 @@ def write_markdown(cfg: ReproduceConfig, rows: list[dict[str, Any]], wall_s: flo
       "> `python -m train.reproduce` (no `--quick`) for real numbers.",
       "",
     ]
-  import jax  # pylint: disable=g-import-not-at-top
+  import jax
 
   lines += [
     f"Generated by `python -m train.reproduce{' --quick' if cfg.quick else ''}` "
@@ -732,7 +732,7 @@ def _merge_previous(cfg: ReproduceConfig, rows: list[dict[str, Any]], wall: floa
 
 
 def reproduce(cfg: ReproduceConfig) -> list[dict[str, Any]]:
-  from train import io as run_io  # pylint: disable=g-import-not-at-top
+  from toolkit import io as run_io
 
   names = [s for s in cfg.only.split(",") if s] or list(EXPERIMENTS)
   for s in names:

@@ -19,9 +19,9 @@ import shutil
 import sys
 
 import train  # noqa: F401  (GL backend before mujoco)
+from toolkit import io as run_io
 from train import common
 from train import defaults as per_env
-from train import io as run_io
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,9 +44,7 @@ class SACConfig:
   init: str | None = dataclasses.field(
     default=None, metadata={"help": "env initial-state name for training (None: the env's default)"}
   )
-  reward: str | None = dataclasses.field(
-    default=None, metadata={"help": "env reward name (None: the env's default)"}
-  )
+  reward: str | None = dataclasses.field(default=None, metadata={"help": "env reward name (None: the env's default)"})
   episode_seconds: float | None = dataclasses.field(
     default=None, metadata={"help": "training episode length, seconds (None: the env's default)"}
   )
@@ -118,8 +116,8 @@ def defaults_for(env: str) -> SACConfig:
 
 def train_sac(cfg: SACConfig, quiet: bool = False):
   """Run SAC per ``cfg``; returns a TrainResult (run_dir, eval, params)."""
-  from brax.training.agents.sac import networks as sac_nets  # pylint: disable=g-import-not-at-top
-  from brax.training.agents.sac import train as sac  # pylint: disable=g-import-not-at-top
+  from brax.training.agents.sac import networks as sac_nets
+  from brax.training.agents.sac import train as sac
 
   run = common.Run.start("sac", cfg, quiet=quiet)
   env = run.env

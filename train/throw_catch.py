@@ -211,7 +211,7 @@ class ThrowCatchConfig:
     return self.catcher_curriculum.strip().lower() != "none"
 
   def validate(self) -> ThrowCatchConfig:
-    import mjx_envs  # pylint: disable=g-import-not-at-top
+    import mjx_envs
 
     c = self
     if c.env not in CATCHER_ENV:
@@ -281,7 +281,7 @@ CONFIG_CLS = ThrowCatchConfig
 
 def _check_ppo_run(c, field: str) -> None:
   """``getattr(c, field)``, if set, must be a PPO run folder with c's network sizes."""
-  import json  # pylint: disable=g-import-not-at-top
+  import json
 
   run_dir = getattr(c, field)
   if run_dir is None:
@@ -324,7 +324,7 @@ def in_catch_region(obs, theta_rad, omega_rad_s, min_tip_m: float | None = None)
   last the tip height (``min_tip_m``: also require it at least this high).
   ``theta_rad``/``omega_rad_s``: one limit for every link, or a pair (link 1, link 2).
   """
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp
 
   n_links = 2 if obs.shape[-1] == 11 else 1
   per = lambda v: tuple(v) if isinstance(v, (tuple, list)) else (v,) * n_links
@@ -353,14 +353,14 @@ def handover_limits(cfg):
 
 
 def _ppo_policy(cfg, obs_size, act_size, norm, pol, deterministic):
-  from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
+  from brax.training.agents.ppo import networks as ppo_nets
 
-  from train import policies  # pylint: disable=g-import-not-at-top
+  from train import policies
 
   nets = ppo_nets.make_ppo_networks(
     obs_size,
     act_size,
-    preprocess_observations_fn=policies._preprocess(cfg.normalize_observations),  # pylint: disable=protected-access
+    preprocess_observations_fn=policies._preprocess(cfg.normalize_observations),
     policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
     value_hidden_layer_sizes=tuple(cfg.value_hidden),
   )
@@ -373,7 +373,7 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
   ``params = (thrower normaliser, thrower policy, thrower value, catcher
   normaliser, catcher policy)``. The catcher always plays its mode.
   """
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp
 
   thrower = _ppo_policy(cfg, obs_size, act_size, params[0], params[1], deterministic)
   if not cfg.has_catcher():
@@ -396,7 +396,7 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
 
 def restore_params(raw):
   """The 5-tuple from a checkpoint, both normalisers as running-statistics states."""
-  from train import policies  # pylint: disable=g-import-not-at-top
+  from train import policies
 
   raw = list(raw) if isinstance(raw, (list, tuple)) else [raw[k] for k in sorted(raw, key=int)]
   raw[0] = policies.as_normalizer(raw[0])
@@ -405,9 +405,9 @@ def restore_params(raw):
 
 
 def _make_handover_env(env, catcher_policy, cfg):
-  import jax  # pylint: disable=g-import-not-at-top
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
-  from brax.envs import base as brax_base  # pylint: disable=g-import-not-at-top
+  import jax
+  import jax.numpy as jnp
+  from brax.envs import base as brax_base
 
   class HandOver(brax_base.Wrapper):
     """The swing-up env with the frozen catcher acting inside its region."""
@@ -442,7 +442,7 @@ def training_env(cfg: ThrowCatchConfig):
   every 15, from every start family, also from near-upright ones) and never to
   hold; falling cost only the difference of two bounded rewards.
   """
-  import mjx_envs  # pylint: disable=g-import-not-at-top
+  import mjx_envs
 
   return mjx_envs.make(cfg.env, **_training_overrides(cfg))
 
@@ -458,7 +458,7 @@ def _training_overrides(cfg):
 
 def training_env_config(cfg):
   """The thrower's training env's config (no model build): see :func:`training_env`."""
-  import mjx_envs  # pylint: disable=g-import-not-at-top
+  import mjx_envs
 
   return dataclasses.replace(mjx_envs.default_config(cfg.env), **_training_overrides(cfg))
 
@@ -484,7 +484,7 @@ def _ppo_kwargs(cfg):
 
 def _network_factory(cfg):
   def factory(observation_size, action_size, preprocess_observations_fn):
-    from brax.training.agents.ppo import networks as ppo_nets  # pylint: disable=g-import-not-at-top
+    from brax.training.agents.ppo import networks as ppo_nets
 
     return ppo_nets.make_ppo_networks(
       observation_size,
@@ -499,12 +499,12 @@ def _network_factory(cfg):
 
 def train_catcher(cfg: ThrowCatchConfig, run_dir: str, quiet: bool = True):
   """The curriculum (levels in order, each warm-started); returns (normaliser, policy, value)."""
-  import time  # pylint: disable=g-import-not-at-top
+  import time
 
-  from brax.training.agents.ppo import train as ppo  # pylint: disable=g-import-not-at-top
+  from brax.training.agents.ppo import train as ppo
 
-  import mjx_envs  # pylint: disable=g-import-not-at-top
-  from train import io as run_io  # pylint: disable=g-import-not-at-top
+  import mjx_envs
+  from toolkit import io as run_io
 
   log = os.path.join(run_dir, "catcher_metrics.jsonl")
   params, done_steps, t0 = None, 0, time.perf_counter()
@@ -545,14 +545,14 @@ def score_hold(env, traj, hold_min_s: float):
   criterion: single |θ| < 0.2 rad, double tip height > 0.95 × max) for the
   last ``hold_min_s`` of the episode, never within 1 cm of the rail (or past
   the rail end rule) and never terminated. Returns (ok, held, rail) bool arrays."""
-  import numpy as np  # pylint: disable=g-import-not-at-top
+  import numpy as np
 
-  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+  from train import evaluate as ev
 
   q, alive = traj["qpos"], traj["alive"] > 0
   if env.family == "double":
-    tip = env._l1 * np.cos(q[..., 1]) + env._l2 * np.cos(q[..., 1] + q[..., 2])  # pylint: disable=protected-access
-    up = tip > ev.DOUBLE_TIP_FRACTION * (env._l1 + env._l2)  # pylint: disable=protected-access
+    tip = env._l1 * np.cos(q[..., 1]) + env._l2 * np.cos(q[..., 1] + q[..., 2])
+    up = tip > ev.DOUBLE_TIP_FRACTION * (env._l1 + env._l2)
   else:
     up = np.abs(np.arctan2(np.sin(q[..., 1]), np.cos(q[..., 1]))) < ev.UPRIGHT_RAD
   up = up & alive
@@ -571,7 +571,7 @@ def hold_test_policy(
   env_name: str, overrides, policy, *, episodes: int, init: str, seconds: float, hold_min_s: float, seed: int
 ):
   """``episodes`` starts from ``init`` over ``seconds``, scored by :func:`score_hold`."""
-  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
+  from train import evaluate as ev
 
   res = ev.evaluate_policy(env_name, overrides, policy, episodes=episodes, init=init, seconds=seconds, seed=seed)
   ok, held, rail = score_hold(res["_env"], res["_traj"], hold_min_s)
@@ -621,10 +621,10 @@ def hold_test(cfg: ThrowCatchConfig, policy, seed: int):
 
 def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
   """Catcher curriculum, then the thrower with the catcher in the loop; returns a TrainResult."""
-  from brax.training.agents.ppo import train as ppo  # pylint: disable=g-import-not-at-top
+  from brax.training.agents.ppo import train as ppo
 
-  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
-  from train import io as run_io  # pylint: disable=g-import-not-at-top
+  from toolkit import io as run_io
+  from train import evaluate as ev
 
   run = common.Run.start("throw_catch", cfg, quiet=quiet)
   cfg = run.cfg
@@ -652,7 +652,7 @@ def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
       **ev._public(r),
       "env": c_env,
       "level": lvl,
-      "env_steps": c_steps,  # pylint: disable=protected-access
+      "env_steps": c_steps,
       "train_wall_s": c_wall,
       "curriculum": list(cfg.levels()),
     }
@@ -710,14 +710,14 @@ def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
 
 def hold_test_main(argv) -> int:
   """``python -m train.throw_catch hold-test RUN_DIR``: the hold test on any run folder."""
-  import argparse  # pylint: disable=g-import-not-at-top
+  import argparse
 
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp
 
-  import mjx_envs  # pylint: disable=g-import-not-at-top
-  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
-  from train import io as run_io  # pylint: disable=g-import-not-at-top
-  from train import policies  # pylint: disable=g-import-not-at-top
+  import mjx_envs
+  from toolkit import io as run_io
+  from train import evaluate as ev
+  from train import policies
 
   p = argparse.ArgumentParser(
     prog="python -m train.throw_catch hold-test",
@@ -773,7 +773,7 @@ def hold_test_main(argv) -> int:
     catcher = policies.make_policy(c_algo, c_cfg, env.observation_size, env.action_size, c_params)
     thrower = policy
 
-    def policy(obs, key):  # pylint: disable=function-redefined
+    def policy(obs, key):
       a_t, _ = thrower(obs, key)
       a_c, _ = catcher(obs, key)
       use = in_catch_region(obs, *handover_limits(a), a.handover_min_tip_m)
@@ -805,9 +805,9 @@ def hold_test_main(argv) -> int:
 def rollout_states(env, policy, x0, n_steps: int, key):
   """Closed-loop episodes from starts ``x0 (B, 2n)``: ``(qpos, qvel, alive)``, each ``(B, T, ...)``
   (after each control step; frozen after an episode ends)."""
-  import jax  # pylint: disable=g-import-not-at-top
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
-  import numpy as np  # pylint: disable=g-import-not-at-top
+  import jax
+  import jax.numpy as jnp
+  import numpy as np
 
   n = env.n_joints
 
@@ -831,7 +831,7 @@ def rollout_states(env, policy, x0, n_steps: int, key):
 def arrival_states(qpos, qvel, alive, l1: float, l2: float, min_tip_m: float, max_abs_x_m: float):
   """States ``(K, 6)`` (x, θ1, θ2 wrapped, ẋ, θ̇1, θ̇2) at each step where the tip rises
   through ``min_tip_m`` (below at t-1, at or above at t), the cart within ``max_abs_x_m``."""
-  import numpy as np  # pylint: disable=g-import-not-at-top
+  import numpy as np
 
   tip = l1 * np.cos(qpos[..., 1]) + l2 * np.cos(qpos[..., 1] + qpos[..., 2])
   up = (tip[:, 1:] >= min_tip_m) & (tip[:, :-1] < min_tip_m) & (alive[:, 1:] > 0)
@@ -844,14 +844,14 @@ def arrival_states(qpos, qvel, alive, l1: float, l2: float, min_tip_m: float, ma
 
 def arrivals_main(argv) -> int:
   """``python -m train.throw_catch arrivals RUN_DIR --out FILE.npy``: what a thrower delivers at the top."""
-  import argparse  # pylint: disable=g-import-not-at-top
+  import argparse
 
-  import jax  # pylint: disable=g-import-not-at-top
+  import jax
 
-  import mjx_envs  # pylint: disable=g-import-not-at-top
-  from train import evaluate as ev  # pylint: disable=g-import-not-at-top
-  from train import io as run_io  # pylint: disable=g-import-not-at-top
-  from train import policies  # pylint: disable=g-import-not-at-top
+  import mjx_envs
+  from toolkit import io as run_io
+  from train import evaluate as ev
+  from train import policies
 
   p = argparse.ArgumentParser(
     prog="python -m train.throw_catch arrivals",
@@ -885,9 +885,9 @@ def arrivals_main(argv) -> int:
     p.error(f"--init: {e}")
   policy = policies.make_policy(algo, cfg, env.observation_size, env.action_size, params)
   k0, k1 = jax.random.split(jax.random.PRNGKey(a.seed))
-  x0 = jax.vmap(env._init.sample)(jax.random.split(k0, a.episodes))  # pylint: disable=protected-access
+  x0 = jax.vmap(env._init.sample)(jax.random.split(k0, a.episodes))
   q, v, alive = rollout_states(env, policy, x0, int(round(a.seconds / env.dt)), k1)
-  s = arrival_states(q, v, alive, env._l1, env._l2, a.min_tip_m, a.max_abs_x_m)  # pylint: disable=protected-access
+  s = arrival_states(q, v, alive, env._l1, env._l2, a.min_tip_m, a.max_abs_x_m)
   if not len(s):
     print(f"no pass through {a.min_tip_m} m in {a.episodes} episodes: nothing written", file=sys.stderr)
     return 1

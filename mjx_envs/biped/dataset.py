@@ -66,10 +66,10 @@ TRUTH_CHANNELS = tuple(c.path for c in CHANNELS if c.path.startswith("truth/"))
 
 def project_version() -> str:
   try:
-    from importlib import metadata  # pylint: disable=g-import-not-at-top
+    from importlib import metadata
 
     return metadata.version("mjx-pendulum-biped")
-  except Exception:  # pylint: disable=broad-except
+  except Exception:
     return "unknown"
 
 
@@ -92,7 +92,7 @@ class Writer:
   """
 
   def __init__(self, path: str, attrs: dict[str, Any], compression: str | None = "gzip", chunk_rows: int = 1000):
-    import h5py  # pylint: disable=g-import-not-at-top
+    import h5py
 
     self.path = os.path.abspath(path)
     d = os.path.dirname(self.path)
@@ -144,7 +144,7 @@ class Writer:
   def close(self) -> str:
     if not self._closed:
       self.f.close()
-      from train.io import default_mode  # pylint: disable=g-import-not-at-top
+      from toolkit.io import default_mode
 
       os.chmod(self.tmp, default_mode())
       os.replace(self.tmp, self.path)

@@ -134,7 +134,7 @@ class Recorder:
   def __init__(self, cfg: RecordConfig, controller=None, walker_cfg=None):
     self.cfg = cfg.validate()
     if controller is None:
-      from mjx_envs.biped import controller as controller_mod  # pylint: disable=g-import-not-at-top
+      from mjx_envs.biped import controller as controller_mod
 
       controller = controller_mod
     self.ctl = controller
@@ -166,7 +166,7 @@ class Recorder:
     ``mjx.put_data`` per episode ~80 ms. Only the state and the quantities the
     first readout uses are per episode; ``mjx.step`` recomputes the rest.
     """
-    import mujoco  # pylint: disable=g-import-not-at-top
+    import mujoco
 
     m = bm.load_model()
     n = self.cfg.episodes
@@ -286,7 +286,7 @@ class Recorder:
 
   # -- impure driver --------------------------------------------------------------
   def run(self, progress: bool = True) -> dict[str, Any]:
-    import json  # pylint: disable=g-import-not-at-top
+    import json
 
     cfg = self.cfg
     ep = sample_episodes(cfg, jax.random.PRNGKey(cfg.seed))
@@ -313,7 +313,7 @@ class Recorder:
     carry = self._init_fn(self._initial_data(ep_np), ep)
     bar = None
     if progress:
-      from tqdm.auto import tqdm  # pylint: disable=g-import-not-at-top
+      from tqdm.auto import tqdm
 
       bar = tqdm(
         total=self.n_steps * cfg.episodes,
@@ -383,7 +383,7 @@ class Recorder:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-  from train import cli  # pylint: disable=g-import-not-at-top
+  from toolkit import cli
 
   try:
     cfg = cli.parse(

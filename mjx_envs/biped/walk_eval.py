@@ -280,7 +280,7 @@ def simulate(
   n_chunks = -(-n_steps // chunk_steps)
   bar = None
   if progress:
-    from tqdm.auto import tqdm  # pylint: disable=g-import-not-at-top
+    from tqdm.auto import tqdm
 
     bar = tqdm(total=round(n_chunks * chunk_steps * dt, 6), unit="sim s", desc="walk", leave=False)
   traces = []
@@ -345,7 +345,7 @@ def initial_data(mj_model, ep: dict[str, np.ndarray]):
   raised until the lower foot rests on the floor, and the base and joints
   get small random velocities.
   """
-  import mujoco  # pylint: disable=g-import-not-at-top
+  import mujoco
 
   n = ep["joint_noise"].shape[0]
   m = mj_model
@@ -462,10 +462,10 @@ def evaluate(cfg: EvalConfig, wcfg: ctl.WalkerConfig = ctl.WalkerConfig()) -> di
 
 
 def plot_velocity(res: dict[str, Any], path: str, n_show: int = 6) -> str:
-  import matplotlib  # pylint: disable=g-import-not-at-top
+  import matplotlib
 
   matplotlib.use("Agg")
-  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  import matplotlib.pyplot as plt
 
   tr, ep = res["_traces"], res["_episodes"]
   t, vh = tr["time"], tr["vel_heading"]
@@ -504,10 +504,7 @@ def plot_velocity(res: dict[str, Any], path: str, n_show: int = 6) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-  from train import (
-    cli,  # pylint: disable=g-import-not-at-top
-    io,  # pylint: disable=g-import-not-at-top
-  )
+  from toolkit import cli, io
 
   try:
     cfg = cli.parse(
@@ -521,7 +518,7 @@ def main(argv: Sequence[str] | None = None) -> int:
   out = {k: v for k, v in res.items() if not k.startswith("_")}
   out["plot"] = plot_velocity(res, os.path.join(cfg.out, "velocity.png"))
   if cfg.video:
-    from train import video  # pylint: disable=g-import-not-at-top
+    from toolkit import video
 
     why = video.render_available()
     if why is None:

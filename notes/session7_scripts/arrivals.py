@@ -29,7 +29,7 @@ h = float(sys.argv[sys.argv.index("--tip") + 1]) if "--tip" in sys.argv else 1.0
 algo, cfg, env_name, _, params, _ = ev.load_run(thr, "best")
 env = mjx_envs.make(env_name, init="swingup_noise")
 pol = policies.make_policy(algo, cfg, env.observation_size, env.action_size, params)
-x0 = jax.vmap(env._init.sample)(jax.random.split(jax.random.PRNGKey(7), 128))  # pylint: disable=protected-access
+x0 = jax.vmap(env._init.sample)(jax.random.split(jax.random.PRNGKey(7), 128))
 q, v, _ = roll(env, pol, x0, 300, jax.random.PRNGKey(8))
 tip = 0.6 * np.cos(q[..., 1]) + 0.6 * np.cos(q[..., 1] + q[..., 2])
 cross = (tip[:, 1:] >= h) & (tip[:, :-1] < h)

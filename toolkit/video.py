@@ -18,12 +18,12 @@ def render_available() -> str | None:
   if not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY"):
     return "no MUJOCO_GL backend found; " + HOW_TO_ENABLE
   try:
-    import mujoco  # pylint: disable=g-import-not-at-top
+    import mujoco
 
     m = mujoco.MjModel.from_xml_string("<mujoco><worldbody/></mujoco>")
     r = mujoco.Renderer(m, 16, 16)
     r.close()
-  except Exception as e:  # pylint: disable=broad-except
+  except Exception as e:
     return f"MuJoCo renderer unavailable ({type(e).__name__}: {e}); " + HOW_TO_ENABLE
   return None
 
@@ -44,8 +44,8 @@ def render_qpos(
   temp name and renamed, so a half video never appears. Returns the path
   written (the extension may change to .gif when no ffmpeg is available).
   """
-  import imageio.v2 as imageio  # pylint: disable=g-import-not-at-top
-  import mujoco  # pylint: disable=g-import-not-at-top
+  import imageio.v2 as imageio
+  import mujoco
 
   stride = max(1, int(round(1.0 / (fps * dt_s))))
   fps_out = max(1, int(round(1.0 / (stride * dt_s))))
@@ -59,7 +59,7 @@ def render_qpos(
       frames.append(r.render().copy())
   base, ext = os.path.splitext(path)
   try:
-    import imageio_ffmpeg  # noqa: F401  pylint: disable=g-import-not-at-top,unused-import
+    import imageio_ffmpeg  # noqa: F401
 
     ext = ".mp4"
   except ImportError:

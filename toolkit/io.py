@@ -99,7 +99,7 @@ def save_checkpoint(run_dir: str, step: int, params: Any) -> str:
   into place, so a run killed at any instant leaves either the previous set of
   checkpoints or the new one, never a half-written one.
   """
-  import orbax.checkpoint as ocp  # pylint: disable=g-import-not-at-top
+  import orbax.checkpoint as ocp
 
   root = os.path.join(os.path.abspath(run_dir), CKPT_DIR)
   os.makedirs(root, exist_ok=True)
@@ -131,7 +131,7 @@ def latest_checkpoint(run_dir: str) -> tuple[int, str] | None:
 
 def load_checkpoint(path: str) -> Any:
   """Restore a params pytree saved by :func:`save_checkpoint` (as NumPy arrays)."""
-  import orbax.checkpoint as ocp  # pylint: disable=g-import-not-at-top
+  import orbax.checkpoint as ocp
 
   path = os.path.abspath(path)  # orbax refuses relative paths
   ckptr = ocp.PyTreeCheckpointer()
