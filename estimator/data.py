@@ -1,21 +1,27 @@
-"""Load biped datasets into a padded batch with a validity mask, validating as it goes.
+"""Load legged-robot datasets into a padded batch with a validity mask, validating as it goes.
 
-    batch = estimator.data.load("data/biped_walk.h5")
+    batch = estimator.data.load("data/robot.h5")
     batch.acc.shape        # (B, T, 3); batch.mask (B, T) marks the valid steps
+    batch.q.shape          # (B, T, J) joints; batch.contact (B, T, N) feet
+    batch.meta["foot_names"], batch.meta["base_frame"], batch.meta["model_xml"]
 
-The schema is :data:`mjx_envs.biped.dataset.CHANNELS` (written out in
-DATASET.md). Every check raises :class:`DatasetError` naming the file, the
-trajectory and the field, and what was expected: missing channel, wrong
-shape, NaN/Inf, time not increasing, streams of different lengths,
-quaternion not unit, truncated/unreadable file, unknown schema version.
+The schema is :data:`toolkit.dataset.CHANNELS` (written out in DATASET.md). Every check raises
+:class:`DatasetError` naming the file, the trajectory and the field, and what was expected:
+missing channel, wrong shape, NaN/Inf, time not increasing, streams of different lengths,
+quaternion not unit, truncated/unreadable file, unknown schema version, robot attributes missing.
 
-A joint/contact stream slower than the IMU is put on the IMU's time grid by
-zero-order hold (the last sample at or before each IMU time);
-``joint_fresh`` marks the steps at which a new joint sample arrived.
+Version-1 files (``mjx-biped-walk``: our biped, no ``base_frame`` attribute) are read as the
+biped: base frame ``imu``, contact frames ``foot_L``/``foot_R`` (the file's ``left``/``right``
+labels are kept as ``meta["foot_labels"]``).
 
-Real robot logs: :func:`import_csv` converts one CSV file per trajectory
-(columns in :data:`CSV_COLUMNS`) into the same HDF5 schema, so they load
-and validate exactly like simulated data::
+A joint/contact stream slower than the IMU is put on the IMU's time grid by zero-order hold (the
+last sample at or before each IMU time); ``joint_fresh`` marks the steps at which a new joint
+sample arrived. A file without an orientation stream gives ``imu_quat`` NaN and
+``meta["has_orientation"]`` False; absent truth channels are NaN.
+
+Real robot logs: :mod:`estimator.importers` converts CSV logs through a column map and ROS 2
+bags into this schema. The biped's fixed CSV layout (columns in :data:`CSV_COLUMNS`) is read by
+:func:`import_csv`::
 
     python -m estimator.data import-csv logs/*.csv --out data/robot.h5
     python -m estimator.data check data/robot.h5
@@ -23,17 +29,22 @@ and validate exactly like simulated data::
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import sys
+import time
 from collections.abc import Iterator, Sequence
 from typing import Any, NamedTuple
 
+import h5py
 import numpy as np
 
-from mjx_envs.biped import dataset as schema
+from mjx_envs.biped import model as bm
+from toolkit import dataset as schema
 
 QUAT_TOL = 1e-3  # |‖q‖ − 1| allowed (float32 storage plus a logger's rounding)
+BIPED_BASE_FRAME = "imu"  # the biped MJCF's IMU site (= base origin)
 
 
 class DatasetError(ValueError):
@@ -41,7 +52,15 @@ class DatasetError(ValueError):
 
 
 class Batch(NamedTuple):
-  """Padded arrays ``(B, T, ...)``; steps with ``mask`` False are padding."""
+  """Padded arrays ``(B, T, ...)``; steps with ``mask`` False are padding.
+
+  ``q``/``qd`` (B, T, J) rad, rad/s; ``contact``/``contact_force`` (B, T, N) 0/1, N;
+  ``true_foot_pos`` (B, T, N, 3) m world; ``imu_quat``/``true_quat`` (B, T, 4) wxyz world<-body;
+  ``gyro`` rad/s and ``acc`` m/s² (specific force) body frame; ``t`` (B, T) s.
+  ``meta`` holds the file attributes plus ``foot_names`` (contact frames in the robot file),
+  ``joint_names``, ``base_frame``, ``model_xml``, ``model_format`` ("mjcf" | "urdf"),
+  ``has_truth``, ``has_orientation``, ``truth_channels``.
+  """
 
   t: np.ndarray
   mask: np.ndarray
@@ -65,6 +84,10 @@ class Batch(NamedTuple):
   @property
   def has_truth(self) -> bool:
     return bool(self.meta.get("has_truth", True))
+
+  @property
+  def n_feet(self) -> int:
+    return int(self.contact.shape[-1])
 
 
 _FIELD = {  # Batch field <- schema channel
@@ -98,8 +121,6 @@ def _attr(v):
 
 
 def _open(path: str):
-  import h5py
-
   if not os.path.exists(path):
     raise FileNotFoundError(f"{path}: no such dataset file")
   try:
@@ -110,39 +131,76 @@ def _open(path: str):
 
 def _check_header(path: str, f) -> dict[str, Any]:
   meta = {k: _attr(v) for k, v in f.attrs.items()}
-  if meta.get("schema") != schema.SCHEMA:
-    raise DatasetError(f"{path}: attribute schema={meta.get('schema')!r}, expected {schema.SCHEMA!r}")
-  ver = meta.get("schema_version")
-  if ver != schema.SCHEMA_VERSION:
-    raise DatasetError(f"{path}: schema_version={ver!r} is unknown; this reader knows version {schema.SCHEMA_VERSION}")
+  name, ver = meta.get("schema"), meta.get("schema_version")
+  known = {schema.SCHEMA} | {s for s, _ in schema.LEGACY_SCHEMAS}
+  if name not in known:
+    raise DatasetError(f"{path}: attribute schema={name!r}, expected {schema.SCHEMA!r}")
+  if not (name == schema.SCHEMA and ver == schema.SCHEMA_VERSION) and (name, ver) not in schema.LEGACY_SCHEMAS:
+    raise DatasetError(
+      f"{path}: schema_version={ver!r} is unknown; this reader knows version {schema.SCHEMA_VERSION}"
+      f" (and {', '.join(f'{s} v{v}' for s, v in sorted(schema.LEGACY_SCHEMAS))})"
+    )
   if "trajectories" not in f:
     raise DatasetError(f"{path}: no /trajectories group")
+  return _robot_meta(path, meta)
+
+
+def _robot_meta(path: str, meta: dict[str, Any]) -> dict[str, Any]:
+  """Normalise the robot attributes: the biped's defaults for files that predate them."""
+  legacy = (meta.get("schema"), meta.get("schema_version")) in schema.LEGACY_SCHEMAS
+  if "base_frame" not in meta:
+    if not (legacy or meta.get("model_hash") == bm.model_hash()):
+      raise DatasetError(
+        f"{path}: attribute 'base_frame' missing (the robot file's frame of the IMU/base, e.g. 'trunk')"
+      )
+    meta = {
+      **meta,
+      "base_frame": BIPED_BASE_FRAME,
+      "foot_labels": meta.get("foot_names", ["left", "right"]),
+      "foot_names": list(bm.FEET),
+      "joint_names": meta.get("joint_names", list(bm.JOINTS)),
+      "model_format": "mjcf",
+    }
+    if "model_xml" not in meta:
+      with open(bm.ASSET) as fh:
+        meta["model_xml"] = fh.read()
+  for k in ("joint_names", "foot_names", "model_xml"):
+    if k not in meta:
+      raise DatasetError(f"{path}: attribute {k!r} missing (schema v{schema.SCHEMA_VERSION} embeds the robot)")
+  if "model_format" not in meta:
+    meta["model_format"] = schema.model_format(meta["model_xml"])
   return meta
 
 
-def _read_traj(path: str, name: str, g) -> dict[str, np.ndarray]:
+def _sizes(meta) -> tuple[int, int]:
+  return len(meta["joint_names"]), len(meta["foot_names"])
+
+
+def _shape_text(s: tuple[int, ...]) -> str:
+  return "(T," + "".join(f" {d}," for d in s)[:-1] + ")" if s else "(T,)"
+
+
+def _read_traj(path: str, name: str, g, meta: dict[str, Any]) -> dict[str, np.ndarray]:
   """Read and validate one trajectory group; returns arrays by channel path."""
   where = f"{path}: trajectory {name!r}"
+  legacy = (meta.get("schema"), meta.get("schema_version")) in schema.LEGACY_SCHEMAS
+  nj, nf = _sizes(meta)
   has_truth = "truth" in g
   out = {}
   for c in schema.CHANNELS:
     if c.path.startswith("truth/") and not has_truth:
       continue
+    s = schema.shape(c, nj, nf)
     if c.path not in g:
-      raise DatasetError(
-        f"{where}: missing channel {c.path!r} ({c.doc}, shape (T, {', '.join(map(str, c.shape))}) in {c.unit})".replace(
-          "(T, )", "(T,)"
-        )
-      )
+      if c.required or (legacy and not c.path.startswith("truth/")):
+        raise DatasetError(f"{where}: missing channel {c.path!r} ({c.doc}, shape {_shape_text(s)} in {c.unit})")
+      continue
     try:
       a = np.asarray(g[c.path][()], dtype=np.float64)
     except OSError as e:
       raise DatasetError(f"{where}: channel {c.path!r} unreadable (truncated file?): {e}") from None
-    if a.ndim != 1 + len(c.shape) or a.shape[1:] != c.shape:
-      raise DatasetError(
-        f"{where}: channel {c.path!r} has shape {a.shape}, expected "
-        f"(T,{''.join(f' {s},' for s in c.shape)[:-1] if c.shape else ''})"
-      )
+    if a.ndim != 1 + len(s) or a.shape[1:] != s:
+      raise DatasetError(f"{where}: channel {c.path!r} has shape {a.shape}, expected {_shape_text(s)}")
     if not np.all(np.isfinite(a)):
       bad = np.argwhere(~np.isfinite(a.reshape(a.shape[0], -1)))[0][0]
       raise DatasetError(f"{where}: channel {c.path!r} has NaN/Inf (first at sample {bad})")
@@ -207,21 +265,26 @@ def load(path: str, names: Sequence[str] | None = None, dtype=np.float32, max_st
         g = root[n]
       except (KeyError, OSError) as e:
         raise DatasetError(f"{path}: trajectory {n!r} unreadable (truncated file?): {e}") from None
-      trajs.append(_read_traj(path, n, g))
+      trajs.append(_read_traj(path, n, g, meta))
       attrs.append({k: _attr(v) for k, v in g.attrs.items()})
-  has_truth = all("truth/base_pos" in tr for tr in trajs)
-  meta = {**meta, "has_truth": has_truth, "path": path}
+  truth = [c for c in schema.TRUTH_CHANNELS if all(c in tr for tr in trajs)]
+  meta = {
+    **meta,
+    "has_truth": "truth/base_pos" in truth,
+    "truth_channels": truth,
+    "has_orientation": all("imu/quat" in tr for tr in trajs),
+    "path": path,
+  }
   return _pad(trajs, list(names), meta, attrs, dtype, max_steps)
 
 
 def _pad(trajs, names, meta, attrs, dtype, max_steps) -> Batch:
+  nj, nf = _sizes(meta)
   lengths = np.array([tr["time"].shape[0] for tr in trajs])
   if max_steps is not None:
     lengths = np.minimum(lengths, max_steps)
   B, T = len(trajs), int(lengths.max())
-  arr = {k: np.zeros((B, T) + schema.CHANNEL_BY_PATH[p].shape, dtype) for k, p in _FIELD.items()}
-  arr["imu_quat"][..., 0] = 1.0
-  arr["true_quat"][..., 0] = 1.0
+  arr = {k: np.zeros((B, T, *schema.shape(schema.CHANNEL_BY_PATH[p], nj, nf)), dtype) for k, p in _FIELD.items()}
   t = np.zeros((B, T), np.float64)
   mask = np.zeros((B, T), bool)
   fresh = np.zeros((B, T), bool)
@@ -237,8 +300,8 @@ def _pad(trajs, names, meta, attrs, dtype, max_steps) -> Batch:
     idx = np.clip(idx, 0, tr["joints/time"].shape[0] - 1)
     fresh[b, :n] = np.concatenate([[True], idx[1:] != idx[:-1]])
     for k, p in _FIELD.items():
-      if p not in tr:
-        arr[k][b] = np.nan if p.startswith("truth/") else 0
+      if p not in tr:  # optional channel absent: NaN, so that any use of it shows
+        arr[k][b] = np.nan
         continue
       src = tr[p][idx] if schema.CHANNEL_BY_PATH[p].stream == "joint" else tr[p][:n]
       arr[k][b, :n] = src
@@ -254,42 +317,39 @@ def iter_chunks(path: str, chunk_trajectories: int = 64, **kw) -> Iterator[Batch
     yield load(path, names[i : i + chunk_trajectories], **kw)
 
 
-# ---- CSV import ----------------------------------------------------------------------
-def _csv_columns() -> list[str]:
-  from mjx_envs.biped import model as bm
+def biped_attrs() -> dict[str, Any]:
+  """File attributes that describe our biped (robot file embedded)."""
+  with open(bm.ASSET) as fh:
+    xml = fh.read()
+  return {
+    "model_xml": xml,
+    "model_format": "mjcf",
+    "model_hash": bm.model_hash(),
+    "base_frame": BIPED_BASE_FRAME,
+    "joint_names": list(bm.JOINTS),
+    "foot_names": list(bm.FEET),
+  }
 
-  cols = ["t", "qw", "qx", "qy", "qz", "gyro_x", "gyro_y", "gyro_z", "acc_x", "acc_y", "acc_z"]
-  cols += [f"q_{j}" for j in bm.JOINTS] + [f"qd_{j}" for j in bm.JOINTS]
-  cols += ["contact_L", "contact_R", "force_L", "force_R"]
-  return cols
 
-
-CSV_COLUMNS = _csv_columns()
+# ---- the biped's fixed CSV layout --------------------------------------------------------
+CSV_COLUMNS = [
+  *("t", "qw", "qx", "qy", "qz", "gyro_x", "gyro_y", "gyro_z", "acc_x", "acc_y", "acc_z"),
+  *(f"q_{j}" for j in bm.JOINTS),
+  *(f"qd_{j}" for j in bm.JOINTS),
+  *("contact_L", "contact_R", "force_L", "force_R"),
+]
 CSV_TRUTH_COLUMNS = [
-  "px",
-  "py",
-  "pz",
-  "vx",
-  "vy",
-  "vz",
-  "true_qw",
-  "true_qx",
-  "true_qy",
-  "true_qz",
-  "foot_L_x",
-  "foot_L_y",
-  "foot_L_z",
-  "foot_R_x",
-  "foot_R_y",
-  "foot_R_z",
+  *("px", "py", "pz", "vx", "vy", "vz", "true_qw", "true_qx", "true_qy", "true_qz"),
+  *("foot_L_x", "foot_L_y", "foot_L_z", "foot_R_x", "foot_R_y", "foot_R_z"),
 ]
 
 
 def read_csv(path: str) -> dict[str, np.ndarray]:
-  """One trajectory from a CSV file with a header row naming :data:`CSV_COLUMNS`.
+  """One biped trajectory from a CSV file with a header row naming :data:`CSV_COLUMNS`.
 
   Optional ground-truth columns (:data:`CSV_TRUTH_COLUMNS`) are used when all
   are present. Units: s, rad/s, m/s² (specific force, body frame), rad, N, m.
+  Other robots' logs go through a column map (:mod:`estimator.importers`).
   """
   with open(path) as fh:
     header = fh.readline().strip().split(",")
@@ -305,8 +365,6 @@ def read_csv(path: str) -> dict[str, np.ndarray]:
     raise DatasetError(f"{path}: rows have {data.shape[1]} values but the header names {len(header)}")
   col = {h: data[:, i] for i, h in enumerate(header)}
   st = lambda names: np.stack([col[n] for n in names], axis=-1)
-  from mjx_envs.biped import model as bm
-
   out = {
     "time": col["t"],
     "imu/quat": st(["qw", "qx", "qy", "qz"]),
@@ -327,40 +385,46 @@ def read_csv(path: str) -> dict[str, np.ndarray]:
 
 
 def import_csv(paths: Sequence[str], out: str, attrs: dict[str, Any] | None = None) -> str:
-  """Convert CSV trajectories to one HDF5 file in the schema; validates it after writing."""
-  import h5py
-
+  """Convert biped CSV trajectories to one HDF5 file in the schema; validates it after writing."""
   if not paths:
     raise DatasetError("import_csv: no CSV files given")
-  trajs = [(os.path.splitext(os.path.basename(p))[0], read_csv(p)) for p in paths]
+  trajs = {os.path.splitext(os.path.basename(p))[0]: read_csv(p) for p in paths}
+  first = next(iter(trajs.values()))["time"]
   base = {
+    **biped_attrs(),
     "source": "csv",
-    "created": __import__("time").strftime("%Y-%m-%dT%H:%M:%S"),
-    "dt_s": float(np.median(np.diff(trajs[0][1]["time"]))) if len(trajs[0][1]["time"]) > 1 else 0.0,
+    "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    "dt_s": float(np.median(np.diff(first))) if len(first) > 1 else 0.0,
     **(attrs or {}),
   }
-  with schema.Writer(out, base) as w:
-    for name, tr in trajs:
-      w.create(name, {"source_file": name})
-      if "truth/base_pos" not in tr:
-        del w.root[name]["truth"]
-      w.append(name, tr)
-  with h5py.File(out, "r"):
-    pass
-  load(out)  # validate what was written (raises DatasetError naming the CSV's trajectory)
+  schema.write(out, base, trajs, {n: {"source_file": n} for n in trajs})
+  try:
+    load(out)  # validate what was written (raises DatasetError naming the CSV's trajectory)
+  except DatasetError:
+    os.remove(out)
+    raise
   return out
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-  import argparse
+def summary(path: str, b: Batch) -> str:
+  dur = (b.lengths - 1) * float(b.meta.get("dt_s", np.nan))
+  return (
+    f"{path}: {len(b.names)} trajectories, {int(b.lengths.sum()):,} steps, "
+    f"{dur.min():.2f}–{dur.max():.2f} s each, {len(b.meta['joint_names'])} joints, {b.n_feet} feet "
+    f"({', '.join(b.meta['foot_names'])}), base frame {b.meta['base_frame']!r}, {b.meta['model_format']} "
+    f"robot file, truth: {'yes' if b.has_truth else 'no'}, orientation stream: "
+    f"{'yes' if b.meta['has_orientation'] else 'no'}, schema {b.meta['schema']} v{b.meta['schema_version']}"
+  )
 
+
+def main(argv: Sequence[str] | None = None) -> int:
   p = argparse.ArgumentParser(prog="python -m estimator.data", description=__doc__.split("\n\n")[0])
   sub = p.add_subparsers(dest="cmd", required=True)
   c = sub.add_parser("check", help="validate a dataset and print a summary")
-  c.add_argument("path")
-  i = sub.add_parser("import-csv", help="convert CSV trajectories (one per file) to HDF5")
-  i.add_argument("csv", nargs="+")
-  i.add_argument("--out", required=True)
+  c.add_argument("path", help="HDF5 dataset")
+  i = sub.add_parser("import-csv", help="convert biped CSV trajectories (one per file) to HDF5")
+  i.add_argument("csv", nargs="+", help="CSV files with the columns of estimator.data.CSV_COLUMNS")
+  i.add_argument("--out", required=True, help="HDF5 file to write (atomically)")
   a = p.parse_args(argv)
   try:
     if a.cmd == "import-csv":
@@ -372,12 +436,7 @@ def main(argv: Sequence[str] | None = None) -> int:
   except (DatasetError, FileNotFoundError) as e:
     print(f"python -m estimator.data: error: {e}", file=sys.stderr)
     return 2
-  dur = (b.lengths - 1) * float(b.meta.get("dt_s", np.nan))
-  print(
-    f"{path}: {len(b.names)} trajectories, {int(b.lengths.sum()):,} steps, "
-    f"{dur.min():.2f}–{dur.max():.2f} s each, truth: {'yes' if b.has_truth else 'no'}, "
-    f"schema v{b.meta['schema_version']}"
-  )
+  print(summary(path, b))
   return 0
 
 

@@ -1,4 +1,4 @@
-"""Biped dataset: writer/loader round trip, every bad-input case, CSV import, recorder timing."""
+"""Dataset schema: writer/loader round trip (biped and N feet), version 1, every bad-input case, biped CSV import."""
 
 import os
 
@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from estimator import data
-from mjx_envs.biped import dataset as schema
+from mjx_envs.biped import model as bm
+from toolkit import dataset as schema
 
 
 def _traj(T=50, joint_every=1, seed=0):
@@ -35,7 +36,7 @@ def _traj(T=50, joint_every=1, seed=0):
 
 
 def _write(path, trajs):
-  with schema.Writer(str(path), {"dt_s": 1e-3}) as w:
+  with schema.Writer(str(path), {"dt_s": 1e-3, **data.biped_attrs()}) as w:
     for name, tr in trajs.items():
       w.create(name, {"command": [0.5, 0.0, 0.0]})
       w.append(name, tr)
@@ -52,7 +53,44 @@ def test_round_trip_pads_with_a_mask(tmp_path):
   np.testing.assert_allclose(batch.true_foot_pos[0], a["truth/foot_pos"], rtol=1e-6)
   assert np.all(np.diff(batch.t[1]) > 0)  # padding keeps time increasing
   assert batch.traj_attrs[0]["command"] == [0.5, 0.0, 0.0]
-  assert batch.meta["schema_version"] == schema.SCHEMA_VERSION
+  assert batch.meta["schema_version"] == schema.SCHEMA_VERSION == 2
+  assert batch.meta["foot_names"] == ["foot_L", "foot_R"] and batch.meta["base_frame"] == "imu"
+  assert batch.meta["model_format"] == "mjcf" and "<mujoco" in batch.meta["model_xml"]
+
+
+def test_four_feet_without_orientation_stream_or_full_truth(tmp_path):
+  r = np.random.default_rng(3)
+  T, J, N = 30, 12, 4
+  t = np.arange(T) * 2.5e-3
+  tr = {
+    "time": t,
+    "imu/gyro": r.normal(size=(T, 3)),
+    "imu/acc": r.normal(size=(T, 3)),
+    "joints/time": t,
+    "joints/q": r.normal(size=(T, J)),
+    "joints/qd": r.normal(size=(T, J)),
+    "contact/flag": (r.random((T, N)) > 0.5) * 1.0,
+    "contact/force": r.random((T, N)),
+    "truth/base_pos": r.normal(size=(T, 3)),
+  }
+  attrs = {
+    "joint_names": [f"j{i}" for i in range(J)],
+    "foot_names": ["FR_foot", "FL_foot", "RR_foot", "RL_foot"],
+    "base_frame": "trunk",
+    "model_xml": '<robot name="x"></robot>',
+    "dt_s": 2.5e-3,
+  }
+  p = schema.write(str(tmp_path / "q.h5"), attrs, {"a": tr})
+  b = data.load(p)
+  assert b.q.shape == (1, T, J) and b.contact.shape == (1, T, N) and b.true_foot_pos.shape == (1, T, N, 3)
+  assert b.meta["model_format"] == "urdf" and b.meta["base_frame"] == "trunk" and b.n_feet == 4
+  assert not b.meta["has_orientation"] and np.all(np.isnan(b.imu_quat))
+  assert b.has_truth and b.meta["truth_channels"] == ["truth/base_pos"] and np.all(np.isnan(b.true_vel))
+  np.testing.assert_allclose(b.q[0], tr["joints/q"], rtol=1e-6)
+  with h5py.File(p, "r+") as f:
+    del f.attrs["base_frame"]
+  with pytest.raises(data.DatasetError, match="base_frame"):
+    data.load(p)
 
 
 def test_slow_joint_stream_is_held_and_flagged(tmp_path):
@@ -99,6 +137,8 @@ def _replace(g, path, value):
       ["schema_version=99", "unknown"],
     ),
     ("wrong schema", lambda f, g: f.attrs.__setitem__("schema", "other"), ["schema='other'"]),
+    ("joint count", lambda f, g: _replace(g, "joints/q", np.zeros((20, 5))), ["'t7'", "joints/q", "(T, 6)"]),
+    ("robot file missing", lambda f, g: f.attrs.__delitem__("model_xml"), ["model_xml", "missing"]),
   ],
 )
 def test_bad_input_is_named(tmp_path, case, fn, words):
@@ -122,7 +162,7 @@ def test_truncated_file_is_a_clear_error(tmp_path):
 def test_writer_leaves_no_half_file(tmp_path):
   out = tmp_path / "x.h5"
   with pytest.raises(RuntimeError):
-    with schema.Writer(str(out), {}) as w:
+    with schema.Writer(str(out), data.biped_attrs()) as w:
       w.create("a")
       w.append("a", _traj(10))
       raise RuntimeError("interrupted")
@@ -141,8 +181,6 @@ def test_csv_import_round_trips_and_names_missing_columns(tmp_path):
   for i, ax in enumerate("xyz"):
     cols[f"gyro_{ax}"] = tr["imu/gyro"][:, i]
     cols[f"acc_{ax}"] = tr["imu/acc"][:, i]
-  from mjx_envs.biped import model as bm
-
   for j, n in enumerate(bm.JOINTS):
     cols[f"q_{n}"] = tr["joints/q"][:, j]
     cols[f"qd_{n}"] = tr["joints/qd"][:, j]
@@ -176,3 +214,7 @@ def test_example_dataset_loads():
   p = os.path.join(os.path.dirname(__file__), "..", "examples", "biped_small.h5")
   b = data.load(p)
   assert b.has_truth and len(b.names) >= 2 and os.path.getsize(p) <= 5 * 2**20
+  # a version-1 file (schema mjx-biped-walk) reads as the biped
+  assert (b.meta["schema"], b.meta["schema_version"]) == ("mjx-biped-walk", 1)
+  assert b.meta["foot_names"] == list(bm.FEET) and b.meta["foot_labels"] == ["left", "right"]
+  assert b.meta["base_frame"] == "imu" and b.q.shape[-1] == 6 and b.contact.shape[-1] == 2

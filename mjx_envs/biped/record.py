@@ -32,8 +32,9 @@ import jax.numpy as jp
 import numpy as np
 
 from mjx_envs._mjx import mjx
-from mjx_envs.biped import dataset, sensors
 from mjx_envs.biped import model as bm
+from mjx_envs.biped import sensors
+from toolkit import dataset
 
 FALL_HEIGHT_M = 0.35
 FALL_TILT_RAD = math.radians(45.0)
