@@ -26,6 +26,7 @@ import functools
 import mujoco
 import numpy as np
 
+from estimator import robot
 from mjx_envs.biped import model as biped_model
 
 N_LEGS = 2
@@ -121,107 +122,11 @@ def default_chain() -> LegChain:
   return chain_from_model(biped_model.load_model())
 
 
-# The chain is evaluated on lists of components (each a Python float or an array (...)), so
-# that every operation is elementwise over the batch and the constant zeros and ones of the
-# MJCF's axes and frames drop out symbolically. XLA runs such code as a few fused loops; the
-# same chain written with (..., 3, 3) matrix products was ~10x slower on CPU.
-
-
-def _is(a, v):
-  return isinstance(a, float) and a == v
-
-
-def _mul(a, b):
-  if _is(a, 0.0) or _is(b, 0.0):
-    return 0.0
-  if _is(a, 1.0):
-    return b
-  if _is(b, 1.0):
-    return a
-  return a * b
-
-
-def _add(*terms):
-  out = 0.0
-  for t in terms:
-    if _is(t, 0.0):
-      continue
-    out = t if _is(out, 0.0) else out + t
-  return out
-
-
-def _neg(a):
-  return 0.0 if _is(a, 0.0) else -a
-
-
-def _mv(M, v):
-  return [_add(*[_mul(M[i][j], v[j]) for j in range(3)]) for i in range(3)]
-
-
-def _mm(M, N):
-  return [[_add(*[_mul(M[i][k], N[k][j]) for k in range(3)]) for j in range(3)] for i in range(3)]
-
-
-def _vadd(a, b):
-  return [_add(x, y) for x, y in zip(a, b)]
-
-
-def _vsub(a, b):
-  return [_add(x, _neg(y)) for x, y in zip(a, b)]
-
-
-def _cross(a, b):
-  return [
-    _add(_mul(a[1], b[2]), _neg(_mul(a[2], b[1]))),
-    _add(_mul(a[2], b[0]), _neg(_mul(a[0], b[2]))),
-    _add(_mul(a[0], b[1]), _neg(_mul(a[1], b[0]))),
-  ]
-
-
-def _const(a):
-  a = np.asarray(a, np.float64)
-  return [float(x) for x in a] if a.ndim == 1 else [[float(x) for x in r] for r in a]
-
-
-def _sincos(xp, a):
-  """sin, cos; in float32 JAX a polynomial (Taylor to degree 17/18 after reduction to [-pi, pi],
-  error < 2e-7 for |a| <= pi, ~10x faster than XLA CPU's sin/cos, which dominated the measurement model)."""
-  if xp is np or a.dtype != np.float32:
-    return xp.sin(a), xp.cos(a)
-  a = a - (2 * np.pi) * xp.round(a * (1 / (2 * np.pi)))
-  x2 = a * a
-  s = 1.0 / 355687428096000.0  # 1/17!
-  for n in (15, 13, 11, 9, 7, 5, 3):
-    s = s * (-x2) + 1.0 / float(np.prod(np.arange(1, n + 1)))
-  s = (s * (-x2) + 1.0) * a
-  c = 1.0 / 6402373705728000.0  # 1/18!, Horner in -x^2
-  for n in (16, 14, 12, 10, 8, 6, 4, 2):
-    c = c * (-x2) + 1.0 / float(np.prod(np.arange(1, n + 1)))
-  c = c * (-x2) + 1.0
-  return s, c
-
-
-def _axis_rot(xp, axis: np.ndarray, angle):
-  """Rodrigues: rotation by ``angle`` (...) about the unit ``axis`` (3,), as 3x3 components."""
-  s, c = _sincos(xp, angle)
-  a = [float(x) for x in axis]
-  k = [[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]]
-  coord = [i for i in range(3) if abs(a[i]) == 1.0]
-  if coord:  # a coordinate axis: the exact rotation, its ones and zeros kept symbolic
-    i = coord[0]
-    out = [
-      [(1.0 if r == cc else 0.0) if (r == i or cc == i) else (c if r == cc else 0.0) for cc in range(3)]
-      for r in range(3)
-    ]
-    for r in range(3):
-      for cc in range(3):
-        if k[r][cc] != 0.0:
-          out[r][cc] = s if k[r][cc] > 0 else -s
-    return out
-  one_c = 1.0 - c
-  return [
-    [_add(c if r == cc else 0.0, _mul(k[r][cc], s), _mul(a[r] * a[cc], one_c)) for cc in range(3)] for r in range(3)
-  ]
+# The component algebra (floats folded symbolically, arrays elementwise over the batch) lives in
+# estimator.robot, shared with the generic description; the names below are this module's aliases.
+_mul, _add, _neg, _mv, _mm = robot.mul, robot.add, robot.neg, robot.matvec, robot.matmul
+_vadd, _vsub, _cross, _const = robot.vadd, robot.vsub, robot.cross, robot.const
+_sincos, _axis_rot = robot.sincos, robot.axis_rot
 
 
 def _leg_components(xp, chain: LegChain, q, leg: int):
@@ -245,9 +150,7 @@ def _leg_components(xp, chain: LegChain, q, leg: int):
   return p_foot, anchors, axes
 
 
-def _stack(xp, comps, like):
-  """Components (floats or arrays shaped like ``like``) -> array (..., n)."""
-  return xp.stack([xp.broadcast_to(xp.asarray(c, like.dtype), like.shape) for c in comps], axis=-1)
+_stack = robot.stack_components
 
 
 def foot_pos_body(q, chain: LegChain | None = None, xp=None):
@@ -308,14 +211,7 @@ class _Components:
     return self.comps[idx[-1]]
 
 
-def materialize(xp, comps):
-  """An optimisation barrier on the array components (JAX only): XLA otherwise fuses a long
-  elementwise chain into every stacked output and evaluates it once per output component."""
-  if xp is np:
-    return comps
-  import jax
-
-  return jax.lax.optimization_barrier(comps)
+materialize = robot.materialize
 
 
 def foot_pos_vel_body(q, qd, chain: LegChain | None = None, xp=None):
