@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import types
 import typing
 from collections.abc import Sequence
 from typing import Any, TypeVar
@@ -44,8 +45,8 @@ def _parse_floats(s: str):
 def _arg_type(tp):
   origin = typing.get_origin(tp)
   args = typing.get_args(tp)
-  if origin is typing.Union and type(None) in args:  # Optional[X]
-    inner = [a for a in args if a is not type(None)][0]
+  if origin in (typing.Union, types.UnionType) and type(None) in args:  # X | None, Optional[X]
+    inner = next(a for a in args if a is not type(None))
     base = _arg_type(inner)
     return lambda s: None if s.strip().lower() in ("none", "") else base(s)
   if tp is bool:
@@ -110,7 +111,7 @@ def from_dict(cls: type[C], d: dict[str, Any]) -> C:
   kw = {}
   for k, v in d.items():
     tp = hints[k]
-    if typing.get_origin(tp) is typing.Union:  # Optional[Tuple[...]] is a tuple too
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):  # tuple[...] | None is a tuple too
       tp = next((a for a in typing.get_args(tp) if a is not type(None)), tp)
     if typing.get_origin(tp) is tuple and v is not None:
       v = tuple(v)
