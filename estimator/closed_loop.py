@@ -9,7 +9,7 @@ in the full horizon) and the RMSE of the velocity the controller was given. Writ
 ``closed_loop.json`` and ``closed_loop.png`` (distance against velocity RMSE: the report's
 "the smaller the error, the farther the robot goes" as a measured curve).
 
-The filter step is :func:`estimator.filter._step` on one sample; the sensors are MuJoCo's
+The filter step is :func:`estimator.filter.filter_step` on one sample; the sensors are MuJoCo's
 (IMU quaternion, gyro, accelerometer, encoders, touch) with white noise of std
 ``noise_scale x (acc 0.1 m/s^2, gyro 0.005 rad/s, q 2e-4 rad, qd 0.02 rad/s, quat 0.002 rad)``.
 The touch-down trust ramp is off here (the velocity source sees one sample at a time).
@@ -101,23 +101,8 @@ def make_velocity_source():
     x0, P0 = F.initial_state(p, inp)
     x = jnp.where(vs["init"], vs["x"], x0)
     P = jnp.where(vs["init"], vs["P"], P0)
-    row = jax.tree_util.tree_map(
-      lambda a: a[0],
-      (
-        inp.dt_s[None],
-        inp.valid,
-        inp.predict,
-        inp.update,
-        inp.u_world,
-        inp.z_pos,
-        inp.z_vel,
-        inp.trust,
-        inp.z_height,
-        inp.u_foot,
-      ),
-    )
-    row = (inp.dt_s,) + row[1:]
-    (x, P), _ = F._step(p, (x, P), row)
+    row = F.StepInput(*jax.tree_util.tree_map(lambda a: a[0], tuple(inp._replace(dt_s=inp.dt_s[None]))))
+    (x, P), _ = F.filter_step(p, (x, P), row)
     v = x[:, 1]
     return v, {**vs, "x": x, "P": P, "init": jnp.ones((), bool)}
 

@@ -1,6 +1,11 @@
-"""The report's IMU + leg-kinematics Kalman filter (§1.1-1.2) as a batched, differentiable JAX scan.
+"""The report's IMU + leg-kinematics Kalman filter (§1.1-1.2) for N feet as a batched, differentiable JAX scan.
 
-State (eqs. (1)-(2)), world frame: ``x = (p, v, p_l, p_r)`` in R^12. The report's ``p`` is the
+State (eqs. (1)-(2)) generalised to N feet, world frame: ``x = (p, v, p_foot_1, ..., p_foot_N)`` in
+R^(6 + 3N); the report's biped is N = 2 (``x = (p, v, p_l, p_r)``, R^12) and MIT Cheetah's linear
+KF is N = 4, through the same code. Each foot brings its own rows of eqs. (11)-(16): position
+``p - p_foot_i``, leg-odometry velocity, foot height. The robot (feet, joints, chain constants) is
+a static :class:`estimator.robot.Robot`, by default the dataset's (``robot.from_meta``), which is
+the project's biped when the log carries no robot file. The report's ``p`` is the
 centre of mass; here it is the **base (IMU) origin**: the IMU measures the base frame's motion,
 the leg kinematics gives the feet relative to the base frame, and the dataset's ground truth is
 the base origin, so estimating the base is exact where "COM" would need a varying offset.
@@ -11,7 +16,7 @@ Physically exact where the report is loose (each marked at the line):
   ``g_world = (0, 0, -9.81)`` (the report writes ``R (a + g)``);
 * eq. (9): ``B``'s position block is ``dt^2/2 I`` (the report's ``I_3`` is dimensionally wrong);
 * eqs. (14)-(15): the angular velocity in ``omega x p_foot_body`` is the *body-frame* gyro rate;
-* eq. (19): its second row is ``-R p_r`` (the report repeats ``p_l``);
+* eq. (19): its second row is ``-R p_r`` (the report repeats ``p_l``); row i is ``-R p_foot_i``;
 * eq. (17): ``h`` is this model's foot-sphere radius (0.03 m), not the report's URDF value;
 * eqs. (6)-(7), (13)-(15): the foot is a sphere of radius r that *rolls*: its contact point is
   at rest, its centre (the kinematic foot point) moves at ``w_shank x (r e_z)``. With
@@ -19,23 +24,27 @@ Physically exact where the report is loose (each marked at the line):
   feet's prediction (a known input); ``roll_radius_m = 0`` is the report's fixed point foot.
   On the recorded walks this is a ~10 % velocity scale bias in x (measured, notes/issue5.md).
 
+Per-foot noise: ``q_foot_l``/``q_foot_r`` and ``r_height_l``/``r_height_r`` are the biped's
+feet 0 and 1; with N != 2 feet every foot takes the ``_l`` value (the presets and
+:mod:`estimator.tune` keep both sides equal).
+
 Structure, the lever for speed: with a diagonal R (eq. 27), a diagonal Q (eq. 26) and every H
-row (eq. 20) touching one world axis only, the 12x12 covariance stays block-diagonal *by axis*
-for ever: three independent 4-state filters ``(p_c, v_c, p_l,c, p_r,c)``, c = x, y, z. Each is
-updated by sequential scalar updates (exactly the joint update (23)-(25) for a diagonal R; the
-sum of the sequential ``nu^2/s`` is the joint NIS). x and y see 4 rows each, z 6 (the two foot
-heights, eq. (16)). With isotropic parameters (every Q, R, gate and P0 is one scalar per block)
+row (eq. 20) touching one world axis only, the (6+3N)^2 covariance stays block-diagonal *by axis*
+for ever: three independent (2+N)-state filters ``(p_c, v_c, p_foot_1,c, ..., p_foot_N,c)``,
+c = x, y, z. Each is updated by sequential scalar updates (exactly the joint update (23)-(25) for
+a diagonal R; the sum of the sequential ``nu^2/s`` is the joint NIS). x and y see 2N rows each,
+z 3N (the foot heights, eq. (16)). With isotropic parameters (every Q, R, gate and P0 is one scalar per block)
 the x and y filters see the same rows with the same noise from the same start, so their
 covariances are identical for all time: it and its gains are computed once for both means, and
 only z differs. Measurement construction (kinematics, rotations) does not depend on the state,
 so it is done for every step at once, vectorised, before the scan. The scan step is written by
-hand batch-last (means (4, 3, B), covariances (2, 4, 4, B), inputs time-major (T, B)) rather
-than as ``vmap`` of a per-trajectory step: on XLA CPU the batch-first (B, 3, 4, 4) layout
+hand batch-last (means (S, 3, B), covariances (2, S, S, B), S = 2 + N, inputs time-major (T, B))
+rather than as ``vmap`` of a per-trajectory step: on XLA CPU the batch-first (B, 3, S, S) layout
 vectorises badly, and the per-step kernels must read plain buffers, not fused slices of the
-input arrays (measured; see :func:`_scan_bl` and notes/issue5.md). :func:`_step` is the literal
-per-axis step, kept for one-sample use (closed loop) and as the tests' reference.
-``tests/test_estimator_filter.py`` checks all of this against a literal 12-state / 14-row float64
-NumPy implementation (:mod:`estimator.numpy_ref`).
+input arrays (measured; see :func:`_scan_bl`). :func:`filter_step` is the literal per-axis
+step, public for one-sample use (closed loop) and the tests' reference.
+``tests/test_estimator_filter.py`` checks all of this against a literal (6+3N)-state / 7N-row
+float64 NumPy implementation (:mod:`estimator.numpy_ref`), for the biped and for N = 4.
 
 Contact gating (report §1.2, last paragraph): the rows of a foot with trust ``w`` in [0, 1] get
 their variance, and that foot's Q block, multiplied by ``1 + (1 - w) * swing_scale``; ``w`` is
@@ -55,7 +64,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from estimator import kinematics
+from estimator import robot as robot_lib
+from toolkit import rotations
 
 G_WORLD = (0.0, 0.0, -9.81)
 DEFAULT_DT_S = 0.001
@@ -94,6 +104,14 @@ class FilterParams:
 
   def astype(self, dtype) -> FilterParams:
     return jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), self)
+
+
+def foot_noise(params: FilterParams, n_feet: int):
+  """Per-foot (q_foot, r_height) lists of length ``n_feet``: the biped's (l, r) for N = 2, the
+  ``_l`` values for every foot otherwise."""
+  if n_feet == 2:
+    return [params.q_foot_l, params.q_foot_r], [params.r_height_l, params.r_height_r]
+  return [params.q_foot_l] * n_feet, [params.r_height_l] * n_feet
 
 
 def _make(**kw) -> FilterParams:
@@ -168,11 +186,11 @@ class Inputs(NamedTuple):
     predict: (T,) bool, run the prediction (eqs. (21)-(22)) at this step.
     update: (T,) bool, run the measurement update (eqs. (23)-(25)).
     u_world: (T, 3) eq. (5) acceleration, world frame, m/s^2.
-    z_pos: (T, 2, 3) eqs. (11)-(12) ``-R p_foot_body`` = p - p_foot, world, m.
-    z_vel: (T, 2, 3) eqs. (14)-(15) ``-R (w x p_foot_body + v_foot_body)``, world, m/s.
-    trust: (T, 2) foot trust in [0, 1] (0 in the air).
-    u_foot: (T, 2, 3) known foot-point velocity (the rolling sphere's centre), world, m/s.
-    z_height: (T, 2) eq. (16) foot-height pseudo-measurement (``h`` of eq. (17) for a real
+    z_pos: (T, N, 3) eqs. (11)-(12) ``-R p_foot_body`` = p - p_foot, world, m.
+    z_vel: (T, N, 3) eqs. (14)-(15) ``-R (w x p_foot_body + v_foot_body)``, world, m/s.
+    trust: (T, N) foot trust in [0, 1] (0 in the air).
+    u_foot: (T, N, 3) known foot-point velocity (the rolling sphere's centre), world, m/s.
+    z_height: (T, N) eq. (16) foot-height pseudo-measurement (``h`` of eq. (17) for a real
       robot on flat ground; a field so that a simulation can feed drawn values).
   """
 
@@ -191,9 +209,9 @@ class Inputs(NamedTuple):
 class Estimates(NamedTuple):
   """Filter output per step (a batch adds a leading B).
 
-  x: (T, 12) posterior mean (p, v, p_l, p_r), world frame (eq. (2) layout).
-  P_axes: (T, 3, 4, 4) posterior covariance per world axis over (p_c, v_c, p_l,c, p_r,c), or
-    None (``return_cov=False``); :func:`full_cov` assembles the 12x12.
+  x: (T, 6 + 3N) posterior mean (p, v, p_foot_1, ..., p_foot_N), world frame (eq. (2) layout).
+  P_axes: (T, 3, 2 + N, 2 + N) posterior covariance per world axis over (p_c, v_c, p_foot_i,c),
+    or None (``return_cov=False``); :func:`full_cov` assembles the (6+3N)^2 matrix.
   nis: (T,) normalised innovation squared of the in-contact rows (sum of nu^2/s).
   nis_dof: (T,) how many rows entered ``nis``.
   loglik: (T,) Gaussian log-likelihood of those rows' innovations.
@@ -206,21 +224,7 @@ class Estimates(NamedTuple):
   loglik: jax.Array
 
 
-def quat_to_mat(q):
-  """(..., 4) wxyz unit quaternion (world<-body) -> (..., 3, 3)."""
-  w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-  r = [
-    1 - 2 * (y * y + z * z),
-    2 * (x * y - w * z),
-    2 * (x * z + w * y),
-    2 * (x * y + w * z),
-    1 - 2 * (x * x + z * z),
-    2 * (y * z - w * x),
-    2 * (x * z - w * y),
-    2 * (y * z + w * x),
-    1 - 2 * (x * x + y * y),
-  ]
-  return jnp.stack(r, axis=-1).reshape(q.shape[:-1] + (3, 3))
+quat_to_mat = rotations.quat_to_mat  # re-exported: world<-body rotation of a wxyz quaternion
 
 
 def _matvec(M, v):
@@ -258,16 +262,17 @@ def _trust(params: FilterParams, contact, force, steps, dt: float, dtype):
   return contact * jnp.minimum(ramp, force_w)
 
 
-def _measurement(params: FilterParams, s: dict, dt: float, dtype, steps, on_grid, chain=None) -> dict:
+def _measurement(params: FilterParams, s: dict, dt: float, dtype, steps, on_grid, robot=None) -> dict:
   """The measurement model on component arrays (any common shape, e.g. (B, T)).
   ``steps``: steps since each foot's touch-down (None: no ``trust``),
   ``on_grid``: the decimation grid (report §1.3.2), both broadcastable to the components.
 
-  ``s``: lists of components ``quat[4], gyro[3], acc[3], q[6], qd[6], contact[2], force[2]`` and
+  ``s``: lists of components ``quat[4], gyro[3], acc[3], q[J], qd[J], contact[N], force[N]`` and
   the arrays ``mask``, ``fresh`` (bool). Returns components: ``u[3]``, ``z_pos[leg][3]``,
-  ``z_vel[leg][3]``, ``u_foot[leg][3]``, ``trust[2]`` and the bool arrays ``update``, ``predict``.
+  ``z_vel[leg][3]``, ``u_foot[leg][3]``, ``trust[N]`` and the bool arrays ``update``, ``predict``.
+  ``robot``: the :class:`estimator.robot.Robot` (default the biped).
   Written on components (lists of arrays): on XLA CPU ~3x faster than (..., 3, 3) products
-  (see kinematics.py). Run it in the sensors' own (B, T) layout: computed on time-major
+  (see estimator/robot.py). Run it in the sensors' own (B, T) layout: computed on time-major
   transposes of the sensors it was ~2x slower (each fused kernel read the (B, T, k) arrays
   with a stride of T*k floats per trajectory).
   """
@@ -283,22 +288,23 @@ def _measurement(params: FilterParams, s: dict, dt: float, dtype, steps, on_grid
   a_b, w_b = s["acc"], s["gyro"]
   # eq. (5), physically exact: the IMU's specific force plus gravity.
   u_world = [a + g for a, g in zip(mv(a_b), G_WORLD)]
-  p_b, v_b, w_rel = kinematics.foot_pos_vel_components(jnp, s["q"], s["qd"], chain, omega=True)
+  p_b, v_b, w_rel = robot_lib.foot_pos_vel_components(jnp, s["q"], s["qd"], robot, omega=True)
   r_roll = jnp.asarray(params.roll_radius_m, dtype)
+  n_feet = len(p_b)
   z_pos, z_vel, u_foot = [], [], []
-  for leg in range(2):
+  for leg in range(n_feet):
     z_pos.append([-c for c in mv(p_b[leg])])  # eqs. (11)-(12)
-    wxp = kinematics._cross(w_b, p_b[leg])  # body-frame rate (eqs. (14)-(15))
+    wxp = robot_lib.cross(w_b, p_b[leg])  # body-frame rate (eqs. (14)-(15))
     # rolling sphere: centre velocity w_shank,world x (r e_z) = r (w_y, -w_x, 0)
-    w_shank = mv(kinematics._vadd(w_b, w_rel[leg]))
+    w_shank = mv(robot_lib.vadd(w_b, w_rel[leg]))
     roll = [r_roll * w_shank[1], -r_roll * w_shank[0], 0.0 * w_shank[2]]
     u_foot.append(roll)
-    z_vel.append([-c + rc for c, rc in zip(mv(kinematics._vadd(wxp, v_b[leg])), roll)])
+    z_vel.append([-c + rc for c, rc in zip(mv(robot_lib.vadd(wxp, v_b[leg])), roll)])
   # contact trust (steps None: left to the scan, which counts the steps since touch-down)
   trust = (
     None
     if steps is None
-    else [_trust(params, s["contact"][leg], s["force"][leg], steps[leg], dt, dtype) for leg in range(2)]
+    else [_trust(params, s["contact"][leg], s["force"][leg], steps[leg], dt, dtype) for leg in range(n_feet)]
   )
   if params.decimation_mode not in ("update", "filter_dt"):
     raise ValueError(f"decimation_mode={params.decimation_mode!r}: expected 'update' or 'filter_dt'")
@@ -326,23 +332,26 @@ def _sensor_components(batch, dtype):
   )
 
 
-def make_inputs(params: FilterParams, batch, dtype=jnp.float32, chain=None) -> Inputs:
+def make_inputs(params: FilterParams, batch, dtype=jnp.float32, robot=None) -> Inputs:
   """Measurement model, vectorised over all steps: eqs. (5), (10)-(15) and the contact trust.
 
   ``batch`` is anything with the :class:`estimator.data.Batch` sensor fields, shaped (B, T, ...)
-  or (T, ...): ``imu_quat, gyro, acc, q, qd, contact, contact_force, joint_fresh, mask`` and,
-  optionally, ``meta['dt_s']`` (default 1 ms).
+  or (T, ...): ``imu_quat, gyro, acc, q (J), qd (J), contact (N), contact_force (N), joint_fresh,
+  mask`` and, optionally, ``meta['dt_s']`` (default 1 ms). ``robot``: default the biped.
   """
   meta = getattr(batch, "meta", None) or {}
   dt = float(meta.get("dt_s", meta.get("dt", DEFAULT_DT_S)))
+  robot = robot or batch_robot(batch)
+  check_robot(robot, np.shape(batch.q)[-1], np.shape(batch.contact)[-1])
   s = _sensor_components(batch, dtype)
-  m = _measurement(params, s, dt, dtype, *_time_terms(params, s, -1), chain=chain)
+  m = _measurement(params, s, dt, dtype, *_time_terms(params, s, -1), robot=robot)
   like = s["acc"][0]
-  u_world, z_pos, z_vel, u_foot = kinematics.materialize(jnp, (m["u"], m["z_pos"], m["z_vel"], m["u_foot"]))
-  u_world = kinematics._stack(jnp, u_world, like)
-  z_pos = jnp.stack([kinematics._stack(jnp, z, like) for z in z_pos], axis=-2)
-  z_vel = jnp.stack([kinematics._stack(jnp, z, like) for z in z_vel], axis=-2)
-  u_foot = jnp.stack([kinematics._stack(jnp, z, like) for z in u_foot], axis=-2)
+  stack = robot_lib.stack_components
+  u_world, z_pos, z_vel, u_foot = robot_lib.materialize(jnp, (m["u"], m["z_pos"], m["z_vel"], m["u_foot"]))
+  u_world = stack(jnp, u_world, like)
+  z_pos = jnp.stack([stack(jnp, z, like) for z in z_pos], axis=-2)
+  z_vel = jnp.stack([stack(jnp, z, like) for z in z_vel], axis=-2)
+  u_foot = jnp.stack([stack(jnp, z, like) for z in u_foot], axis=-2)
   trust = jnp.stack(m["trust"], axis=-1)
   lead = s["mask"].shape[:-1]
   return Inputs(
@@ -362,24 +371,25 @@ def make_inputs(params: FilterParams, batch, dtype=jnp.float32, chain=None) -> I
 def initial_state(params: FilterParams, inputs: Inputs):
   """x0, P0 for one trajectory from its first sample: horizontal base position 0 (the estimate's
   world frame has its origin under the start), height and feet from the kinematics with the
-  stance feet at ``h``, velocity 0. Returns x (3, 4) per axis and P (3, 4, 4)."""
+  stance feet at ``h``, velocity 0. Returns x (3, 2 + N) per axis and P (3, 2 + N, 2 + N)."""
   dtype = inputs.u_world.dtype
-  zp = inputs.z_pos[0]  # (2, 3): p - p_foot
+  zp = inputs.z_pos[0]  # (N, 3): p - p_foot
+  n_feet = zp.shape[0]
   w = inputs.trust[0]
   wsum = jnp.sum(w)
-  w_eff = jnp.where(wsum > 0, w / jnp.maximum(wsum, 1e-12), 0.5)
+  w_eff = jnp.where(wsum > 0, w / jnp.maximum(wsum, 1e-12), 1.0 / n_feet)
   pz = params.foot_height_m + jnp.sum(w_eff * zp[:, 2])
   p = jnp.stack([jnp.zeros((), dtype), jnp.zeros((), dtype), pz])
-  feet = p[None, :] - zp  # (2, 3)
-  x = jnp.stack([p, jnp.zeros(3, dtype), feet[0], feet[1]], axis=-1)  # (3 axes, 4)
-  d = jnp.stack([params.p0_pos, params.p0_vel, params.p0_foot, params.p0_foot]).astype(dtype)
-  P = jnp.broadcast_to(jnp.diag(d), (3, 4, 4))
+  feet = p[None, :] - zp  # (N, 3)
+  x = jnp.stack([p, jnp.zeros(3, dtype), *[feet[i] for i in range(n_feet)]], axis=-1)  # (3 axes, 2 + N)
+  d = jnp.stack([params.p0_pos, params.p0_vel] + [params.p0_foot] * n_feet).astype(dtype)
+  P = jnp.broadcast_to(jnp.diag(d), (3, 2 + n_feet, 2 + n_feet))
   return x, P
 
 
 def _scalar_update(x, P, i, j, z, r, active):
   """One scalar measurement ``z = x[i] - x[j] + noise(r)`` (j=None: ``z = x[i]``) on per-axis
-  states x (..., 4), P (..., 4, 4): eqs. (23)-(25) for one row of H. Returns x, P and the row's
+  states x (..., S), P (..., S, S): eqs. (23)-(25) for one row of H. Returns x, P and the row's
   (nu^2/s, log-likelihood) masked by ``active`` (rows of a foot in the air are excluded)."""
   Ph = P[..., :, i] if j is None else P[..., :, i] - P[..., :, j]
   hx = x[..., i] if j is None else x[..., i] - x[..., j]
@@ -411,40 +421,63 @@ def _joseph_update(x, P, i, j, z, r, active):
   return x, P, jnp.where(active, e, 0.0), jnp.where(active, ll, 0.0)
 
 
-def _step(params: FilterParams, carry, inp):
-  """One filter step for one trajectory. carry: x (3, 4), P (3, 4, 4) per axis."""
+class StepInput(NamedTuple):
+  """One step of :class:`Inputs` for one trajectory (the fields without the time axis)."""
+
+  dt_s: jax.Array
+  valid: jax.Array
+  predict: jax.Array
+  update: jax.Array
+  u_world: jax.Array
+  z_pos: jax.Array
+  z_vel: jax.Array
+  trust: jax.Array
+  z_height: jax.Array
+  u_foot: jax.Array
+
+
+def filter_step(params: FilterParams, carry, inp: StepInput):
+  """One filter step for one trajectory, the literal per-axis form: eqs. (21)-(25).
+
+  Args:
+    params: filter parameters.
+    carry: x (3, 2 + N), P (3, 2 + N, 2 + N) per world axis.
+    inp: the step's :class:`StepInput` (``u_foot`` (N, 3), zeros for a point foot).
+
+  Returns:
+    ((x, P), (x, P, nis, nis_dof, loglik)) after the step.
+  """
   x, P = carry
   dt_s, valid, do_pred, do_upd, u, z_pos, z_vel, trust, z_h, u_foot = inp
   dtype = x.dtype
+  n_feet = trust.shape[-1]
+  q_foot, r_height = foot_noise(params, n_feet)
   one = jnp.ones((), dtype)
-  gate = one + (one - trust) * params.swing_scale  # (2,) variance inflation of each foot
+  gate = one + (one - trust) * params.swing_scale  # (N,) variance inflation of each foot
   # ---- prediction, eqs. (21)-(22) with A, B of eq. (9) -----------------------------------
   dtp = jnp.where(do_pred & valid, dt_s, 0.0)
   xp = x.at[:, 0].add(dtp * x[:, 1] + 0.5 * dtp * dtp * u).at[:, 1].add(dtp * u)  # B: dt^2/2, dt
-  xp = xp.at[:, 2:4].add(dtp * jnp.swapaxes(u_foot, 0, 1))  # rolling feet (0 for a point foot)
+  xp = xp.at[:, 2:].add(dtp * jnp.swapaxes(u_foot, 0, 1))  # rolling feet (0 for a point foot)
   # A P A^T for A = [[1, dt], [0, 1]] on the (p, v) pair of each axis
   Pp = P.at[:, 0, :].add(dtp * P[:, 1, :])
   Pp = Pp.at[:, :, 0].add(dtp * Pp[:, :, 1])
   q_diag = dtp * jnp.stack(
-    [params.q_pos * one, params.q_vel * one, params.q_foot_l * gate[0], params.q_foot_r * gate[1]]
+    [params.q_pos * one, params.q_vel * one] + [q_foot[f] * gate[f] for f in range(n_feet)]
   )  # eq. (26)
-  Pp = Pp + jnp.eye(4, dtype=dtype) * q_diag
+  Pp = Pp + jnp.eye(2 + n_feet, dtype=dtype) * q_diag
   # ---- update, eqs. (23)-(25) as scalar rows of H (eq. (20)), R diagonal (eq. (27)) ---------
   upd = _joseph_update if params.joseph else _scalar_update
   act = trust > 0
   xu, Pu = xp, Pp
   nis = jnp.zeros((), dtype)
   ll = jnp.zeros((), dtype)
-  rows = [  # (state i, state j, z (3,), r, foot)
-    (0, 2, z_pos[0], params.r_pos * gate[0], 0),  # p - p_l, eq. (11)
-    (0, 3, z_pos[1], params.r_pos * gate[1], 1),  # p - p_r, eq. (12)
-    (1, None, z_vel[0], params.r_vel * gate[0], 0),  # v, eq. (14)
-    (1, None, z_vel[1], params.r_vel * gate[1], 1),  # v, eq. (15)
-  ]
+  feet = range(n_feet)
+  rows = [(0, 2 + f, z_pos[f], params.r_pos * gate[f], f) for f in feet]  # p - p_foot_f, eqs. (11)-(12)
+  rows += [(1, None, z_vel[f], params.r_vel * gate[f], f) for f in feet]  # v, eqs. (14)-(15)
   for i, j, z, r, foot in rows:  # all three axes at once
     xu, Pu, e, l = upd(xu, Pu, i, j, z, jnp.broadcast_to(r, (3,)), act[foot])
     nis, ll = nis + jnp.sum(e), ll + jnp.sum(l)
-  for i, r, foot in ((2, params.r_height_l * gate[0], 0), (3, params.r_height_r * gate[1], 1)):
+  for i, r, foot in ((2 + f, r_height[f] * gate[f], f) for f in feet):
     xz, Pz, e, l = upd(xu[2], Pu[2], i, None, z_h[foot], r * one, act[foot])  # eq. (16), z only
     xu, Pu = xu.at[2].set(xz), Pu.at[2].set(Pz)
     nis, ll = nis + e, ll + l
@@ -452,22 +485,31 @@ def _step(params: FilterParams, carry, inp):
   do = do_upd & valid
   x_new = jnp.where(do, xu, xp)
   P_new = jnp.where(do, Pu, Pp)
-  dof = jnp.where(do, 7.0 * act[0].astype(dtype) + 7.0 * act[1].astype(dtype), 0.0)
+  dof = jnp.where(do, _dof(act, dtype), 0.0)
   nis = jnp.where(do, nis, 0.0)
   ll = jnp.where(do, ll, 0.0)
   return (x_new, P_new), (x_new, P_new, nis, dof, ll)
 
 
+def _dof(act, dtype):
+  """Rows per in-contact foot: 3 position, 3 velocity, 1 height (7 each)."""
+  dof = 7.0 * act[0].astype(dtype)
+  for f in range(1, act.shape[0]):
+    dof = dof + 7.0 * act[f].astype(dtype)
+  return dof
+
+
 def axes_to_state(x_axes):
-  """(..., 3 axes, 4) -> (..., 12) in eq. (2)'s order (p, v, p_l, p_r)."""
-  return jnp.reshape(jnp.swapaxes(x_axes, -1, -2), x_axes.shape[:-2] + (12,))
+  """(..., 3 axes, 2 + N) -> (..., 6 + 3N) in eq. (2)'s order (p, v, p_foot_1, ..., p_foot_N)."""
+  return jnp.reshape(jnp.swapaxes(x_axes, -1, -2), x_axes.shape[:-2] + (3 * x_axes.shape[-1],))
 
 
 def full_cov(P_axes):
-  """(..., 3, 4, 4) per-axis covariances -> (..., 12, 12) in eq. (2)'s order (NumPy or JAX)."""
+  """(..., 3, S, S) per-axis covariances (S = 2 + N) -> (..., 3S, 3S) in eq. (2)'s order (NumPy or JAX)."""
   xp = np if isinstance(P_axes, np.ndarray) else jnp
-  out = xp.zeros(P_axes.shape[:-3] + (12, 12), P_axes.dtype)
-  idx = np.arange(4) * 3
+  S = P_axes.shape[-1]
+  out = xp.zeros(P_axes.shape[:-3] + (3 * S, 3 * S), P_axes.dtype)
+  idx = np.arange(S) * 3
   for c in range(3):
     ii = idx + c
     if xp is np:
@@ -482,7 +524,7 @@ def full_cov(P_axes):
 # Hand-written on components rather than on (3, 4, 4) blocks, for XLA CPU: ``vmap`` of the
 # per-trajectory step puts the batch first, (B, 3, 4, 4) with tiny trailing dims, which XLA
 # vectorises badly and splits into ~27 kernels per step. Here every mean entry and every unique
-# covariance entry (10 of a symmetric 4x4) is one (B,) vector and each step is a pure elementwise
+# covariance entry (of a symmetric (2+N)^2) is one (B,) vector and each step is a pure elementwise
 # graph over B, inputs time-major (T, B). With isotropic parameters (Q, R, gates and P0 are
 # scalars per block, so always) the x and y covariances are identical for all time: same H rows,
 # same noise, same start. ``share_xy`` computes that covariance and its gains once for both means;
@@ -496,39 +538,35 @@ _PER_AXIS = (0, 1, 2)
 
 
 def _bl_step(params: FilterParams, gmap, joseph: bool, carry, inp):
-  """One step for a batch, batch last. carry: x (4 states, 3 axes, B), P (G, 4, 4, B);
+  """One step for a batch, batch last. carry: x (2 + N states, 3 axes, B), P (G, 2 + N, 2 + N, B);
   ``gmap[c]`` is the covariance group of axis c (x, y share one when ``gmap == (0, 0, 1)``)."""
   x, P = carry
   dtype = x.dtype
   one = jnp.ones((), dtype)
   dtp, do = inp["dtp"], inp["do"]  # (B,)
   stack = lambda cs: jnp.stack([jnp.zeros_like(dtp) if c is None else c for c in cs])
-  trust = stack(inp["trust"])  # (2, B)
+  trust = stack(inp["trust"])  # (N, B)
+  n_feet = trust.shape[0]
+  feet = range(n_feet)
+  q_foot, r_height = foot_noise(params, n_feet)
   gate = one + (one - trust) * params.swing_scale  # variance inflation of each foot
   act = trust > 0
   gm = np.asarray(gmap)
   # ---- prediction, eqs. (21)-(22) with A, B of eq. (9) -----------------------------------
   u = stack(inp["u"])  # (3, B)
   uf = [stack(f) for f in inp["u_foot"]]  # rolling feet (0 for a point foot)
-  xp = jnp.stack([x[0] + (dtp * x[1] + 0.5 * dtp * dtp * u), x[1] + dtp * u, x[2] + dtp * uf[0], x[3] + dtp * uf[1]])
+  xp = jnp.stack([x[0] + (dtp * x[1] + 0.5 * dtp * dtp * u), x[1] + dtp * u] + [x[2 + f] + dtp * uf[f] for f in feet])
   # A P A^T for A = [[1, dt], [0, 1]] on the (p, v) pair of each axis
   Pp = jnp.concatenate([(P[:, 0] + dtp * P[:, 1])[:, None], P[:, 1:]], axis=1)
   Pp = jnp.concatenate([(Pp[:, :, 0] + dtp * Pp[:, :, 1])[:, :, None], Pp[:, :, 1:]], axis=2)
-  q_diag = jnp.stack(
-    [dtp * params.q_pos, dtp * params.q_vel, dtp * (params.q_foot_l * gate[0]), dtp * (params.q_foot_r * gate[1])]
-  )  # eq. (26)
-  Pp = Pp + jnp.asarray(np.eye(4), dtype)[None, :, :, None] * q_diag[None, None]
+  q_diag = jnp.stack([dtp * params.q_pos, dtp * params.q_vel] + [dtp * (q_foot[f] * gate[f]) for f in feet])  # eq. (26)
+  Pp = Pp + jnp.asarray(np.eye(2 + n_feet), dtype)[None, :, :, None] * q_diag[None, None]
   # ---- update, eqs. (23)-(25) as scalar rows of H (eq. (20)), R diagonal (eq. (27)) ---------
-  zh = inp.get("z_height") or [None, None]
+  zh = inp.get("z_height") or [None] * n_feet
   zh = [params.foot_height_m * one if z is None else z for z in zh]
-  rows = [
-    (0, 2, stack(inp["z_pos"][0]), params.r_pos, 0, False),  # p - p_l, eq. (11)
-    (0, 3, stack(inp["z_pos"][1]), params.r_pos, 1, False),  # p - p_r, eq. (12)
-    (1, None, stack(inp["z_vel"][0]), params.r_vel, 0, False),  # v, eq. (14)
-    (1, None, stack(inp["z_vel"][1]), params.r_vel, 1, False),  # v, eq. (15)
-    (2, None, zh[0], params.r_height_l, 0, True),  # eq. (16), z only
-    (3, None, zh[1], params.r_height_r, 1, True),
-  ]
+  rows = [(0, 2 + f, stack(inp["z_pos"][f]), params.r_pos, f, False) for f in feet]  # p - p_foot, eqs. (11)-(12)
+  rows += [(1, None, stack(inp["z_vel"][f]), params.r_vel, f, False) for f in feet]  # v, eqs. (14)-(15)
+  rows += [(2 + f, None, zh[f], r_height[f], f, True) for f in feet]  # eq. (16), z only
   xu, Pu = xp, Pp
   nis = jnp.zeros_like(dtp)
   ll = jnp.zeros_like(dtp)
@@ -558,28 +596,29 @@ def _bl_step(params: FilterParams, gmap, joseph: bool, carry, inp):
   Pu = 0.5 * (Pu + jnp.swapaxes(Pu, 1, 2))
   x_new = jnp.where(do, xu, xp)
   P_new = jnp.where(do, Pu, Pp)
-  dof = jnp.where(do, 7.0 * act[0].astype(dtype) + 7.0 * act[1].astype(dtype), 0.0)
+  dof = jnp.where(do, _dof(act, dtype), 0.0)
   return (x_new, P_new), (x_new, P_new, jnp.where(do, nis, 0.0), dof, jnp.where(do, ll, 0.0))
 
 
 def _initial_state_bl(params: FilterParams, z_pos0, trust0, dtype):
-  """:func:`initial_state` for a batch: z_pos0 [leg][3], trust0 [2] of (B,) at t = 0.
-  Returns x (4, 3, B) and the (4, 4, B) covariance every axis starts from."""
-  wsum = trust0[0] + trust0[1]
-  w_eff = [jnp.where(wsum > 0, w / jnp.maximum(wsum, 1e-12), 0.5) for w in trust0]
-  pz = params.foot_height_m + (w_eff[0] * z_pos0[0][2] + w_eff[1] * z_pos0[1][2])
+  """:func:`initial_state` for a batch: z_pos0 [leg][3], trust0 [N] of (B,) at t = 0.
+  Returns x (2 + N, 3, B) and the (2 + N, 2 + N, B) covariance every axis starts from."""
+  n_feet = len(trust0)
+  wsum = trust0[0]
+  for w in trust0[1:]:
+    wsum = wsum + w
+  w_eff = [jnp.where(wsum > 0, w / jnp.maximum(wsum, 1e-12), 1.0 / n_feet) for w in trust0]
+  hz = w_eff[0] * z_pos0[0][2]
+  for f in range(1, n_feet):
+    hz = hz + w_eff[f] * z_pos0[f][2]
+  pz = params.foot_height_m + hz
   zero = jnp.zeros_like(pz)
   p = [zero, zero, pz]
   x = jnp.stack(
-    [
-      jnp.stack(p),
-      jnp.stack([zero] * 3),
-      jnp.stack([p[c] - z_pos0[0][c] for c in range(3)]),
-      jnp.stack([p[c] - z_pos0[1][c] for c in range(3)]),
-    ]
+    [jnp.stack(p), jnp.stack([zero] * 3)] + [jnp.stack([p[c] - z_pos0[f][c] for c in range(3)]) for f in range(n_feet)]
   )
-  d = jnp.stack([params.p0_pos, params.p0_vel, params.p0_foot, params.p0_foot]).astype(dtype)
-  P = jnp.broadcast_to(jnp.diag(d)[:, :, None], (4, 4) + pz.shape)
+  d = jnp.stack([params.p0_pos, params.p0_vel] + [params.p0_foot] * n_feet).astype(dtype)
+  P = jnp.broadcast_to(jnp.diag(d)[:, :, None], (2 + n_feet, 2 + n_feet) + pz.shape)
   return x, P
 
 
@@ -596,7 +635,7 @@ def _scan_bl(
   dt_s: float = DEFAULT_DT_S,
 ) -> Estimates:
   """The filter over time-major batch-last inputs ``tm`` (entries (T, B), or None) from x0
-  (4, 3, B) and P0 (G, 4, 4, B). Returns Estimates shaped (B, T, ...).
+  (S, 3, B) and P0 (G, S, S, B), S = 2 + N. Returns Estimates shaped (B, T, ...).
 
   Each step's inputs, a (K, B) row gathered from the K (T, B) input arrays, are fetched one step
   ahead into the carry: XLA CPU then runs the step's kernels on plain buffers (``scan`` over
@@ -611,6 +650,8 @@ def _scan_bl(
   step = functools.partial(_bl_step, params, tuple(gmap), bool(params.joseph))
   leaves, tree = jax.tree_util.tree_flatten(tm)
   dtype = x0.dtype
+  n_state = x0.shape[0]
+  n_feet = n_state - 2
   T, B = leaves[0].shape
   is_bool = [a.dtype == bool for a in leaves]
   gm = np.asarray(gmap)
@@ -631,10 +672,10 @@ def _scan_bl(
       c = jnp.stack(inp["contact"])
       last_off = jnp.where(c > 0.5, last_off, t)
       inp["trust"] = [
-        _trust(params, inp["contact"][leg], inp["force"][leg], t - last_off[leg], dt_s, dtype) for leg in range(2)
+        _trust(params, inp["contact"][leg], inp["force"][leg], t - last_off[leg], dt_s, dtype) for leg in range(n_feet)
       ]
     xP, (x, P, nis, dof, ll) = step(xP, inp)
-    x = x.reshape((12,) + x.shape[2:])  # eq. (2) order
+    x = x.reshape((3 * n_state,) + x.shape[2:])  # eq. (2) order
     if direct_out:
       put = lambda buf, v: jax.lax.dynamic_update_index_in_dim(buf, v, t, 1)
       bx, bs, bp = bufs
@@ -652,21 +693,22 @@ def _scan_bl(
   bufs = None
   if direct_out:
     bufs = (
-      jnp.zeros((B, T, 12), dtype),
+      jnp.zeros((B, T, 3 * n_state), dtype),
       jnp.zeros((3, B, T), dtype),
-      jnp.zeros((B, T, 3, 4, 4), dtype) if return_cov else None,
+      jnp.zeros((B, T, 3, n_state, n_state), dtype) if return_cov else None,
     )
-  carry = ((x0, P0), jnp.zeros((), jnp.int32), fetch(0), bufs, jnp.full((2, B), -(10**7), jnp.int32))
+  carry = ((x0, P0), jnp.zeros((), jnp.int32), fetch(0), bufs, jnp.full((n_feet, B), -(10**7), jnp.int32))
   carry, ys = jax.lax.scan(body, carry, None, length=T, unroll=unroll)
   if direct_out:
     bx, bs, bp = carry[3]
     return Estimates(x=bx, P_axes=bp, nis=bs[0], nis_dof=bs[1], loglik=bs[2])
   out, P = ys
-  out = jnp.transpose(out, (2, 0, 1))  # (T, 15, B) -> (B, T, 15)
+  out = jnp.transpose(out, (2, 0, 1))  # (T, 3S + 3, B) -> (B, T, 3S + 3)
   P_axes = None
-  if return_cov:  # (T, G, 4, 4, B) -> (B, T, 3, 4, 4)
+  if return_cov:  # (T, G, S, S, B) -> (B, T, 3, S, S)
     P_axes = jnp.transpose(jnp.take(P, gm, axis=1), (4, 0, 1, 2, 3))
-  return Estimates(x=out[..., :12], P_axes=P_axes, nis=out[..., 12], nis_dof=out[..., 13], loglik=out[..., 14])
+  n = 3 * n_state
+  return Estimates(x=out[..., :n], P_axes=P_axes, nis=out[..., n], nis_dof=out[..., n + 1], loglik=out[..., n + 2])
 
 
 def _inputs_to_bl(inputs: Inputs) -> dict:
@@ -675,31 +717,33 @@ def _inputs_to_bl(inputs: Inputs) -> dict:
   dtype = inputs.u_world.dtype
   dt = jnp.broadcast_to(jnp.asarray(inputs.dt_s, dtype)[..., None], inputs.valid.shape)
   dtp = jnp.where(inputs.predict & inputs.valid, dt, 0.0).T
-  pair = lambda a: [tcomp(a[:, :, leg]) for leg in range(2)]
+  n_feet = inputs.trust.shape[-1]
+  pair = lambda a: [tcomp(a[:, :, leg]) for leg in range(n_feet)]
   return dict(
     dtp=dtp,
     do=(inputs.update & inputs.valid).T,
     u=tcomp(inputs.u_world),
     z_pos=pair(inputs.z_pos),
     z_vel=pair(inputs.z_vel),
-    u_foot=[[None] * 3, [None] * 3] if inputs.u_foot is None else pair(inputs.u_foot),
+    u_foot=[[None] * 3 for _ in range(n_feet)] if inputs.u_foot is None else pair(inputs.u_foot),
     trust=tcomp(inputs.trust),
     z_height=tcomp(inputs.z_height),
   )
 
 
 def _init_to_bl(init, B):
-  """Per-axis (x (3, 4), P (3, 4, 4)), shared by the batch or (B, 3, 4[, 4]), -> batch last."""
+  """Per-axis (x (3, S), P (3, S, S)), shared by the batch or (B, 3, S[, S]), -> batch last."""
   x0, P0 = (jnp.asarray(a) for a in init)
-  x0 = jnp.broadcast_to(jnp.transpose(x0, (2, 1, 0)) if x0.ndim == 3 else x0.T[..., None], (4, 3, B))
-  P0 = jnp.broadcast_to(jnp.moveaxis(P0, 0, -1) if P0.ndim == 4 else P0[..., None], (3, 4, 4, B))
+  S = x0.shape[-1]
+  x0 = jnp.broadcast_to(jnp.transpose(x0, (2, 1, 0)) if x0.ndim == 3 else x0.T[..., None], (S, 3, B))
+  P0 = jnp.broadcast_to(jnp.moveaxis(P0, 0, -1) if P0.ndim == 4 else P0[..., None], (3, S, S, B))
   return x0, P0
 
 
-def _filter_trajectory_axes(
+def filter_trajectory_axes(
   params: FilterParams, inputs: Inputs, return_cov: bool = False, init=None, unroll: int = 1, remat: bool = False
 ) -> Estimates:
-  """The literal per-axis form, :func:`_step` over one trajectory (``lax.scan``): what the
+  """The literal per-axis form, :func:`filter_step` over one trajectory (``lax.scan``): what the
   batch-last path was derived from and is tested against (slower under ``vmap`` on CPU)."""
   x0, P0 = initial_state(params, inputs) if init is None else init
   xs = (
@@ -716,7 +760,7 @@ def _filter_trajectory_axes(
   )
 
   def step(carry, inp):
-    carry, (x, P, nis, dof, ll) = _step(params, carry, inp)
+    carry, (x, P, nis, dof, ll) = filter_step(params, carry, StepInput(*inp))
     return carry, (x, P if return_cov else None, nis, dof, ll)
 
   if remat:
@@ -731,7 +775,7 @@ def filter_trajectory(
 ) -> Estimates:
   """The filter over one trajectory's :class:`Inputs` (no batch axis): ``lax.scan`` over time.
 
-  ``init``: (x (3, 4), P (3, 4, 4)) per axis instead of :func:`initial_state`. ``remat``
+  ``init``: (x (3, 2 + N), P (3, 2 + N, 2 + N)) per axis instead of :func:`initial_state`. ``remat``
   recomputes each step in the backward pass (``jax.checkpoint``): gradients through a long scan
   then store only the carry per step."""
   one = jax.tree_util.tree_map(lambda a: a[None], inputs)
@@ -743,14 +787,14 @@ def filter_inputs(
   params: FilterParams, inputs: Inputs, return_cov: bool = False, unroll: int = 1, remat: bool = False, init=None
 ) -> Estimates:
   """The filter over a padded batch of :class:`Inputs` (leading B): one ``lax.scan`` over time
-  of the batch-last step (:func:`_bl_step`). ``init``: per-axis (x (3, 4), P (3, 4, 4)) shared
-  by the batch, or (B, 3, 4), (B, 3, 4, 4).
+  of the batch-last step (:func:`_bl_step`). ``init``: per-axis (x (3, S), P (3, S, S)) shared
+  by the batch, or (B, 3, S), (B, 3, S, S), S = 2 + N.
 
   ``remat`` (for gradients, as :mod:`estimator.tune` takes them) runs ``vmap`` of the literal
   per-axis step instead: through the backward pass the batch-last step was 1.6x slower at the
   small batches tuning uses (16 x 4000 steps; equal at 128) and compiled slower."""
   if remat:
-    f = lambda i, x0, P0: _filter_trajectory_axes(
+    f = lambda i, x0, P0: filter_trajectory_axes(
       params, i, return_cov, None if x0 is None else (x0, P0), unroll, remat=True
     )
     x0, P0 = (None, None) if init is None else (jnp.asarray(a) for a in init)
@@ -784,13 +828,13 @@ class SensorBatch(NamedTuple):
   meta: dict
 
 
-def _bl_from_sensors(params: FilterParams, b, dt: float, dtype):
+def _bl_from_sensors(params: FilterParams, b, dt: float, dtype, robot=None):
   """Sensors (B, T, ...) -> the time-major batch-last inputs (T, B) and initial state of
   :func:`_scan_bl`."""
   s = _sensor_components(b, dtype)
   T = s["mask"].shape[-1]
   on_grid = (jnp.arange(T) % params.decimation) == 0
-  m = _measurement(params, s, dt, dtype, None, on_grid)  # trust: counted in the scan
+  m = _measurement(params, s, dt, dtype, None, on_grid, robot=robot)  # trust: counted in the scan
   m.update(contact=s["contact"], force=s["force"])
   # computed in the sensors' (B, T) layout (contiguous reads), then each component transposed
   m = jax.tree_util.tree_map(lambda a: a.T, m)
@@ -812,11 +856,11 @@ def _bl_from_sensors(params: FilterParams, b, dt: float, dtype):
   return tm, x0, P0
 
 
-@functools.partial(jax.jit, static_argnames=("meta_dt", "return_cov", "dtype", "unroll"))
-def _run(params, batch_arrays, meta_dt, return_cov, dtype, unroll):
+@functools.partial(jax.jit, static_argnames=("meta_dt", "return_cov", "dtype", "unroll", "robot"))
+def _run(params, batch_arrays, meta_dt, return_cov, dtype, unroll, robot):
   p = params.astype(dtype)
   b = SensorBatch(**batch_arrays, meta={"dt_s": meta_dt})
-  tm, x0, P0 = _bl_from_sensors(p, b, meta_dt, dtype)
+  tm, x0, P0 = _bl_from_sensors(p, b, meta_dt, dtype, robot)
   return _scan_bl(p, tm, x0, jnp.stack([P0, P0]), _XY_SHARED, return_cov, unroll, direct_out=True, dt_s=meta_dt)
 
 
@@ -826,6 +870,20 @@ SENSOR_FIELDS = ("imu_quat", "gyro", "acc", "q", "qd", "contact", "contact_force
 def sensor_arrays(batch) -> dict:
   """The sensor fields of a Batch as a dict (what :func:`run_filter` jits over)."""
   return {k: getattr(batch, k) for k in SENSOR_FIELDS}
+
+
+def batch_robot(batch) -> robot_lib.Robot:
+  """The robot of a Batch: :func:`estimator.robot.from_meta` of its ``meta`` (the biped when the
+  log carries no robot file)."""
+  return robot_lib.from_meta(getattr(batch, "meta", None))
+
+
+def check_robot(robot: robot_lib.Robot, n_joints: int, n_feet: int) -> None:
+  """Raises ValueError naming the field when the sensors do not fit the robot."""
+  if n_joints != robot.n_joints:
+    raise ValueError(f"q has {n_joints} joint columns; robot {robot.name!r} has {robot.n_joints}: {robot.joint_names}")
+  if n_feet != robot.n_feet:
+    raise ValueError(f"contact has {n_feet} feet; robot {robot.name!r} has {robot.n_feet}: {robot.foot_names}")
 
 
 def batch_dt(batch) -> float:
@@ -840,8 +898,12 @@ def run_filter(
   return_cov: bool = False,
   unroll: int = 1,
   shard: bool | None = None,
+  robot: robot_lib.Robot | None = None,
 ) -> Estimates:
   """The filter (:func:`_scan_bl`, jitted) over a padded Batch (B, T, ...); pure in its arrays.
+
+  ``robot`` (static): the legs' kinematics, default :func:`batch_robot` (the dataset's robot file,
+  or the biped); q (B, T, J) and contact (B, T, N) must fit it.
 
   float64 needs ``with jax.enable_x64(True):`` around the call (and the params).
   ``shard`` (default: when there are several devices) splits the batch over ``jax.devices()``
@@ -852,7 +914,9 @@ def run_filter(
   dtype = jnp.dtype(dtype)
   if dtype == jnp.float64 and not jax.config.jax_enable_x64:
     raise ValueError("run_filter(dtype=float64) needs 64-bit JAX: call it inside `with jax.enable_x64(True):`")
+  robot = robot or batch_robot(batch)
   arrays = sensor_arrays(batch)
+  check_robot(robot, int(np.shape(arrays["q"])[-1]), int(np.shape(arrays["contact"])[-1]))
   devices = jax.devices()
   if shard is None:
     shard = len(devices) > 1
@@ -870,7 +934,7 @@ def run_filter(
     mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
     spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
     arrays = jax.device_put(arrays, spec)
-  est = _run(params, arrays, batch_dt(batch), return_cov, dtype, unroll)
+  est = _run(params, arrays, batch_dt(batch), return_cov, dtype, unroll, robot)
   return jax.tree_util.tree_map(lambda a: a[:B], est) if pad else est
 
 

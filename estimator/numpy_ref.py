@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from estimator import kinematics
+from estimator import data, kinematics
+from estimator import robot as robot_lib
+from toolkit import rotations
 
 G_WORLD = np.array([0.0, 0.0, -9.81])
 
@@ -47,87 +49,66 @@ def params_dict(params) -> dict[str, float]:
   return out
 
 
-def quat_to_mat(q: np.ndarray) -> np.ndarray:
-  q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-  w, x, y, z = np.moveaxis(q, -1, 0)
-  r = np.stack(
-    [
-      1 - 2 * (y * y + z * z),
-      2 * (x * y - w * z),
-      2 * (x * z + w * y),
-      2 * (x * y + w * z),
-      1 - 2 * (x * x + z * z),
-      2 * (y * z - w * x),
-      2 * (x * z - w * y),
-      2 * (y * z + w * x),
-      1 - 2 * (x * x + y * y),
-    ],
-    axis=-1,
-  )
-  return r.reshape(q.shape[:-1] + (3, 3))
+quat_to_mat = rotations.quat_to_mat_np  # re-exported for the oracle's users
+mat_to_quat = rotations.mat_to_quat_np
 
 
-def mat_to_quat(R: np.ndarray) -> np.ndarray:
-  """(..., 3, 3) -> (..., 4) wxyz with w >= 0 (Shepperd's method, vectorised)."""
-  R = np.asarray(R, np.float64)
-  flat = R.reshape(-1, 3, 3)
-  out = np.zeros((flat.shape[0], 4))
-  for n, m in enumerate(flat):
-    tr = np.trace(m)
-    if tr > 0:
-      s = 2.0 * np.sqrt(1.0 + tr)
-      out[n] = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-    else:
-      i = int(np.argmax(np.diag(m)))
-      j, k = (i + 1) % 3, (i + 2) % 3
-      s = 2.0 * np.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k])
-      qv = np.zeros(4)
-      qv[0] = (m[k, j] - m[j, k]) / s
-      qv[1 + i] = 0.25 * s
-      qv[1 + j] = (m[j, i] + m[i, j]) / s
-      qv[1 + k] = (m[k, i] + m[i, k]) / s
-      out[n] = qv
-  out *= np.where(out[:, :1] < 0, -1.0, 1.0)
-  return out.reshape(R.shape[:-2] + (4,))
+def _foot_noise(p: dict, n_feet: int):
+  """Per-foot (q_foot, r_height): the biped's (l, r) for N = 2, the ``_l`` values otherwise
+  (as :func:`estimator.filter.foot_noise`)."""
+  if n_feet == 2:
+    return [p["q_foot_l"], p["q_foot_r"]], [p["r_height_l"], p["r_height_r"]]
+  return [p["q_foot_l"]] * n_feet, [p["r_height_l"]] * n_feet
 
 
-def make_inputs_reference(params, traj: dict[str, np.ndarray], dt: float) -> dict[str, np.ndarray]:
-  """The measurement model for one trajectory (no batch axis), in NumPy float64."""
+def _rodrigues(axis, angle: np.ndarray) -> np.ndarray:
+  """(..., 3, 3) rotations by ``angle`` (...) about the unit ``axis`` (3,)."""
+  a = np.asarray(axis, np.float64)
+  K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+  c, s = np.cos(angle)[..., None, None], np.sin(angle)[..., None, None]
+  return c * np.eye(3) + s * K + (1 - c) * np.outer(a, a)
+
+
+def foot_link_rate_reference(q: np.ndarray, qd: np.ndarray, rb: robot_lib.Robot) -> np.ndarray:
+  """Each foot link's angular velocity relative to the base, in the base frame, (T, N, 3): the
+  chain walked literally with 3x3 matrices (link frames, then each hinge's rotation)."""
+  out = np.zeros(q.shape[:-1] + (rb.n_feet, 3))
+  for leg, links in enumerate(rb.legs):
+    rot = np.broadcast_to(np.eye(3), q.shape[:-1] + (3, 3))
+    for link in links:
+      rot = rot @ np.asarray(link.rot)
+      for jt in link.joints:
+        if jt.kind != "hinge":
+          continue
+        out[..., leg, :] += (rot @ np.asarray(jt.axis)) * qd[..., jt.index : jt.index + 1]
+        rot = rot @ _rodrigues(jt.axis, q[..., jt.index] - jt.qpos0)
+  return out
+
+
+def make_inputs_reference(
+  params, traj: dict[str, np.ndarray], dt: float, robot: robot_lib.Robot | None = None
+) -> dict[str, np.ndarray]:
+  """The measurement model for one trajectory (no batch axis), in NumPy float64.
+  ``robot``: default the biped."""
+  rb = robot or robot_lib.biped()
   p = params_dict(params)
-  R = quat_to_mat(np.asarray(traj["imu_quat"], np.float64))
+  R = rotations.quat_to_mat_np(np.asarray(traj["imu_quat"], np.float64))
   acc = np.asarray(traj["acc"], np.float64)
   gyro = np.asarray(traj["gyro"], np.float64)
   u = np.einsum("tij,tj->ti", R, acc) + G_WORLD  # eq. (5), specific force + gravity
   q, qd = np.asarray(traj["q"], np.float64), np.asarray(traj["qd"], np.float64)
-  pb, vb = kinematics.foot_pos_vel_body(q, qd)
+  pb, vb = robot_lib.foot_pos_vel_body(q, qd, rb, xp=np)
   z_pos = -np.einsum("tij,tlj->tli", R, pb)
   z_vel = -np.einsum("tij,tlj->tli", R, np.cross(gyro[:, None, :], pb) + vb)
-  # rolling foot sphere: the shank's world angular velocity x (r e_z), r = roll_radius_m
-  chain = kinematics.default_chain()
-  assert np.allclose(chain.body_rot, np.eye(3)), "the reference assumes unrotated link frames"
-  u_foot = np.zeros_like(z_vel)
-  for leg in range(2):
-    w_rel = np.zeros((q.shape[0], 3))
-    for k in range(3):  # the joint axes in the base frame, from the model directly
-      j = int(chain.jnt_index[leg, k])
-      axis = chain.jnt_axis[leg, k]
-      rot = np.eye(3)
-      for kk in range(k):  # rotations of the earlier joints of this leg
-        jj = int(chain.jnt_index[leg, kk])
-        a = chain.jnt_axis[leg, kk]
-        c, s = np.cos(q[:, jj]), np.sin(q[:, jj])
-        K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-        rot = rot @ (c[:, None, None] * np.eye(3) + s[:, None, None] * K + (1 - c)[:, None, None] * np.outer(a, a))
-      w_rel += np.einsum("...ij,j->...i", rot, axis) * qd[:, j : j + 1]
-    w_world = np.einsum("tij,tj->ti", R, gyro + w_rel)
-    u_foot[:, leg] = p["roll_radius_m"] * np.cross(w_world, np.array([0.0, 0.0, 1.0]))
+  # rolling foot sphere: the foot link's world angular velocity x (r e_z), r = roll_radius_m
+  w_world = np.einsum("tij,tlj->tli", R, gyro[:, None, :] + foot_link_rate_reference(q, qd, rb))
+  u_foot = p["roll_radius_m"] * np.cross(w_world, np.array([0.0, 0.0, 1.0]))
   z_vel = z_vel + u_foot
   contact = np.asarray(traj["contact"], np.float64)
-  T = contact.shape[0]
-  trust = contact.copy()
+  T, n_feet = contact.shape
   ramp = np.ones_like(contact)
   if p["ramp_s"] > 0:
-    for leg in range(2):
+    for leg in range(n_feet):
       n = 10**7
       for t in range(T):
         n = n + 1 if contact[t, leg] > 0.5 else 0
@@ -146,80 +127,80 @@ def make_inputs_reference(params, traj: dict[str, np.ndarray], dt: float) -> dic
   )
 
 
+def measurement_matrix(n_feet: int) -> np.ndarray:
+  """H of eq. (20) for N feet: rows p - p_foot_i (3N), v (3N), foot heights (N); (7N, 6 + 3N)."""
+  n = 6 + 3 * n_feet
+  H = np.zeros((7 * n_feet, n))
+  for f in range(n_feet):
+    H[3 * f : 3 * f + 3, 0:3] = np.eye(3)  # eqs. (11)-(12)
+    H[3 * f : 3 * f + 3, 6 + 3 * f : 9 + 3 * f] = -np.eye(3)
+    H[3 * n_feet + 3 * f : 3 * n_feet + 3 * f + 3, 3:6] = np.eye(3)  # eqs. (14)-(15)
+    H[6 * n_feet + f, 8 + 3 * f] = 1.0  # eq. (16)
+  return H
+
+
 def filter_reference(
-  params, traj: dict[str, np.ndarray], dt: float = 1e-3, inputs: dict[str, np.ndarray] | None = None
+  params,
+  traj: dict[str, np.ndarray],
+  dt: float = 1e-3,
+  inputs: dict[str, np.ndarray] | None = None,
+  robot: robot_lib.Robot | None = None,
 ):
-  """The literal 12-state filter over one trajectory. Returns dict of x (T, 12), P (T, 12, 12),
-  nis (T,), nis_dof (T,), loglik (T,) with the same conventions as :mod:`estimator.filter`."""
+  """The literal (6+3N)-state filter over one trajectory. Returns dict of x (T, 6+3N),
+  P (T, 6+3N, 6+3N), nis (T,), nis_dof (T,), loglik (T,) with the conventions of
+  :mod:`estimator.filter`. ``robot``: default the biped (N = 2: the report's 12 states, 14 rows)."""
   p = params_dict(params)
-  inp = inputs if inputs is not None else make_inputs_reference(params, traj, dt)
-  T = inp["u"].shape[0]
+  inp = inputs if inputs is not None else make_inputs_reference(params, traj, dt, robot)
+  T, n_feet = inp["trust"].shape
+  n = 6 + 3 * n_feet
+  q_foot, r_height = _foot_noise(p, n_feet)
   I3, Z3 = np.eye(3), np.zeros((3, 3))
-  H = np.block(
-    [
-      [I3, Z3, -I3, Z3],
-      [I3, Z3, Z3, -I3],
-      [Z3, I3, Z3, Z3],
-      [Z3, I3, Z3, Z3],
-      [np.zeros((1, 6)), np.array([[0, 0, 1]]), np.zeros((1, 3))],
-      [np.zeros((1, 9)), np.array([[0, 0, 1]])],
-    ]
-  )  # eq. (20)
+  H = measurement_matrix(n_feet)  # eq. (20)
   # initial state (same convention as filter.initial_state)
   zp0, w0 = inp["z_pos"][0], inp["trust"][0]
-  w_eff = w0 / w0.sum() if w0.sum() > 0 else np.full(2, 0.5)
+  w_eff = w0 / w0.sum() if w0.sum() > 0 else np.full(n_feet, 1.0 / n_feet)
   p0 = np.array([0.0, 0.0, p["foot_height_m"] + np.sum(w_eff * zp0[:, 2])])
-  x = np.concatenate([p0, np.zeros(3), p0 - zp0[0], p0 - zp0[1]])
-  P = np.diag(np.repeat([p["p0_pos"], p["p0_vel"], p["p0_foot"], p["p0_foot"]], 3))
-  xs, Ps = np.zeros((T, 12)), np.zeros((T, 12, 12))
+  x = np.concatenate([p0, np.zeros(3)] + [p0 - zp0[f] for f in range(n_feet)])
+  P = np.diag(np.repeat([p["p0_pos"], p["p0_vel"]] + [p["p0_foot"]] * n_feet, 3))
+  xs, Ps = np.zeros((T, n)), np.zeros((T, n, n))
   nis, dof, ll = np.zeros(T), np.zeros(T), np.zeros(T)
+  foot = np.concatenate([np.repeat(np.arange(n_feet), 3)] * 2 + [np.arange(n_feet)])  # row -> foot
   for t in range(T):
     if not inp["valid"][t]:
       xs[t], Ps[t] = x, P
       continue
     dt_t = dt if inp["predict"][t] else 0.0
     gate = 1.0 + (1.0 - inp["trust"][t]) * p["swing_scale"]
-    A = np.eye(12)
+    A = np.eye(n)
     A[0:3, 3:6] = dt_t * I3  # eq. (9)
-    B = np.vstack([0.5 * dt_t**2 * I3, dt_t * I3, Z3, Z3])  # eq. (9), dt^2/2 (report: I_3)
+    B = np.vstack([0.5 * dt_t**2 * I3, dt_t * I3] + [Z3] * n_feet)  # eq. (9), dt^2/2 (report: I_3)
     Q = np.diag(
       dt_t
       * np.concatenate(
-        [
-          np.full(3, p["q_pos"]),
-          np.full(3, p["q_vel"]),
-          np.full(3, p["q_foot_l"] * gate[0]),
-          np.full(3, p["q_foot_r"] * gate[1]),
-        ]
+        [np.full(3, p["q_pos"]), np.full(3, p["q_vel"])] + [np.full(3, q_foot[f] * gate[f]) for f in range(n_feet)]
       )
     )  # eq. (26)
     x = A @ x + B @ inp["u"][t]  # eq. (21)
-    x[6:12] += dt_t * inp["u_foot"][t].reshape(6)  # rolling feet
+    x[6:] += dt_t * inp["u_foot"][t].reshape(3 * n_feet)  # rolling feet
     P = A @ P @ A.T + Q  # eq. (22)
     if inp["update"][t]:
       z = np.concatenate(
-        [inp["z_pos"][t, 0], inp["z_pos"][t, 1], inp["z_vel"][t, 0], inp["z_vel"][t, 1], [p["foot_height_m"]] * 2]
+        [inp["z_pos"][t].reshape(-1), inp["z_vel"][t].reshape(-1), [p["foot_height_m"]] * n_feet]
       )  # eq. (19)
-      r = np.concatenate(
-        [
-          np.full(3, p["r_pos"] * gate[0]),
-          np.full(3, p["r_pos"] * gate[1]),
-          np.full(3, p["r_vel"] * gate[0]),
-          np.full(3, p["r_vel"] * gate[1]),
-          [p["r_height_l"] * gate[0], p["r_height_r"] * gate[1]],
-        ]
+      r = (
+        np.concatenate([np.full(3 * n_feet, p["r_pos"]), np.full(3 * n_feet, p["r_vel"]), np.asarray(r_height)])
+        * gate[foot]
       )  # eq. (27)
       S = H @ P @ H.T + np.diag(r)
       K = np.linalg.solve(S, H @ P).T  # eq. (23): P H^T S^-1 (S symmetric)
       nu = z - H @ x
       x = x + K @ nu  # eq. (24)
-      P = (np.eye(12) - K @ H) @ P  # eq. (25)
+      P = (np.eye(n) - K @ H) @ P  # eq. (25)
       P = 0.5 * (P + P.T)
       # Sequential decomposition of the joint innovation (row order of eq. (19)): the in-contact
       # rows' share of the NIS and log-likelihood.
       L = np.linalg.cholesky(S)
       w = np.linalg.solve(L, nu)
-      foot = np.array([0] * 3 + [1] * 3 + [0] * 3 + [1] * 3 + [0, 1])
       act = inp["trust"][t][foot] > 0
       nis[t] = np.sum(w[act] ** 2)
       ll[t] = np.sum(-0.5 * (np.log(2 * np.pi * np.diag(L)[act] ** 2) + w[act] ** 2))
@@ -532,8 +513,6 @@ def synthetic_batch(
 ):
   """A padded :class:`estimator.data.Batch` of ``n`` synthetic walks (``lengths`` in steps,
   default all full); padding holds the last sample, like :func:`estimator.data.load`."""
-  from estimator.data import Batch
-
   T = int(round(seconds / dt))
   lengths = np.full(n, T) if lengths is None else np.asarray(lengths)
   trajs = [synthetic_trajectory(seed * 1000 + i, seconds, dt, noise=noise) for i in range(n)]
@@ -557,7 +536,7 @@ def synthetic_batch(
     L = lengths[b]
     for k in fields:
       arr[k][b, L:] = arr[k][b, L - 1]
-  return Batch(
+  return data.Batch(
     t=t,
     mask=mask,
     joint_fresh=mask.copy(),
@@ -573,3 +552,185 @@ def traj_dict(batch, b: int) -> dict[str, np.ndarray]:
   """Trajectory ``b`` of a Batch as a dict of float64 arrays (for the reference)."""
   keys = ("imu_quat", "gyro", "acc", "q", "qd", "contact", "contact_force", "joint_fresh", "mask")
   return {k: np.asarray(getattr(batch, k)[b], np.float64 if k not in ("joint_fresh", "mask") else bool) for k in keys}
+
+
+def nominal_joints(rb: robot_lib.Robot, model) -> np.ndarray:
+  """(n_joints,) the middle of each limited joint's range (0 where unlimited), rad or m."""
+  q = np.zeros(rb.n_joints)
+  for i, name in enumerate(rb.joint_names):
+    j = model.joint(name).id
+    if model.jnt_limited[j]:
+      q[i] = 0.5 * (model.jnt_range[j, 0] + model.jnt_range[j, 1])
+  return q
+
+
+def _ik_robot(rb: robot_lib.Robot, target_body: np.ndarray, q0: np.ndarray, iters: int = 40) -> np.ndarray:
+  """Joint coordinates (T, n_joints) putting every foot at target_body (T, N, 3): Gauss-Newton
+  from q0 with each leg's pseudo-inverse (legs with more than 3 joints: the minimum-norm step)."""
+  q = np.broadcast_to(q0, target_body.shape[:-2] + q0.shape).copy()
+  cols = [sorted({jt.index for link in leg for jt in link.joints}) for leg in rb.legs]
+  for _ in range(iters):
+    p = robot_lib.foot_pos_body(q, rb, xp=np)
+    if np.abs(p - target_body).max() < 1e-13:
+      break
+    J = robot_lib.foot_jacobian_body(q, rb, xp=np)
+    for leg, idx in enumerate(cols):
+      step = np.linalg.pinv(J[..., leg, :, :][..., idx]) @ (target_body[..., leg, :] - p[..., leg, :])[..., None]
+      q[..., idx] += step[..., 0]
+  return q
+
+
+def synthetic_legged_trajectory(
+  rb: robot_lib.Robot, q_nominal: np.ndarray, seed: int, seconds: float = 2.0, dt: float = 1e-3, h: float = 0.02
+) -> dict[str, np.ndarray]:
+  """One kinematically consistent trot of any robot: a smooth base motion (forward walk with
+  sway, small roll/pitch/yaw oscillations), each foot fixed on the ground (centre at height
+  ``h``) in stance and on a smooth arc in swing (period 0.5 s, duty 0.6, feet in diagonal pairs
+  for N = 4, evenly phased otherwise), joints by inverse kinematics of the robot's own legs, IMU
+  readings from the analytic motion. Noise-free. Same fields as :func:`synthetic_trajectory`."""
+  rng = np.random.default_rng(seed)
+  n = int(round(seconds / dt))
+  t = np.arange(n) * dt
+  p_nom = robot_lib.foot_pos_body(q_nominal, rb, xp=np)  # (N, 3)
+  z0 = h - float(np.mean(p_nom[:, 2]))  # base height that puts the nominal feet on the ground
+  vx, a_s, f_s = rng.uniform(0.2, 0.4), rng.uniform(0.005, 0.015), rng.uniform(1.5, 2.5)
+  ang = rng.uniform(0.01, 0.04, 3)
+  ph = rng.uniform(0, 2 * np.pi, 4)
+
+  def base(tt):
+    pos = np.stack(
+      [vx * tt, a_s * np.sin(2 * np.pi * f_s * tt + ph[0]), z0 + 0.5 * a_s * np.sin(4 * np.pi * f_s * tt + ph[1])], -1
+    )
+    yaw = ang[0] * np.sin(2 * np.pi * 0.7 * tt + ph[2])
+    pitch = ang[1] * np.sin(2 * np.pi * f_s * tt + ph[3])
+    roll = ang[2] * np.sin(2 * np.pi * f_s * tt)
+    return pos, _rot_zyx(yaw, pitch, roll)
+
+  eps = 1e-4
+  pos, R = base(t)
+  pp, Rp = base(t + eps)
+  pm, Rm = base(t - eps)
+  vel = (pp - pm) / (2 * eps)
+  acc_w = (pp - 2 * pos + pm) / eps**2
+  W = np.einsum("tji,tjk->tik", R, (Rp - Rm) / (2 * eps))  # R^T Rdot = [w_body]x
+  gyro = np.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], -1)
+  # gait: stance when the phase is below the duty factor
+  period, duty = 0.5, 0.6
+  offs = [0.0, 0.5, 0.5, 0.0] if rb.n_feet == 4 else [k / rb.n_feet for k in range(rb.n_feet)]
+
+  def feet(tt):
+    pf = np.zeros(tt.shape + (rb.n_feet, 3))
+    contact = np.zeros(tt.shape + (rb.n_feet,))
+    for leg in range(rb.n_feet):
+      cyc = tt / period + offs[leg]
+      k, u = np.floor(cyc), cyc - np.floor(cyc)
+      contact[..., leg] = u < duty
+
+      def hold(kk, leg):  # foothold of stance kk: under the nominal foot at mid-stance
+        tm = (kk - offs[leg] + 0.5 * duty) * period
+        pb, Rb = base(tm)
+        g = pb + np.einsum("...ij,j->...i", Rb, p_nom[leg])
+        g[..., 2] = h
+        return g
+
+      a, b = hold(k, leg), hold(k + 1, leg)
+      s = np.clip((u - duty) / (1 - duty), 0.0, 1.0)
+      sm = (s * s * (3 - 2 * s))[..., None]
+      arc = a + sm * (b - a)
+      arc[..., 2] += 0.05 * np.sin(np.pi * s) ** 2
+      pf[..., leg, :] = np.where((u < duty)[..., None], a, arc)
+    return pf, contact
+
+  pf, contact = feet(t)
+  vf = (feet(t + eps)[0] - feet(t - eps)[0]) / (2 * eps)
+  vf[contact > 0.5] = 0.0
+  pb = np.einsum("tji,tlj->tli", R, pf - pos[:, None, :])
+  vrel = np.einsum("tji,tlj->tli", R, vf - vel[:, None, :]) - np.cross(gyro[:, None, :], pb)
+  q = _ik_robot(rb, pb, q_nominal)
+  J = robot_lib.foot_jacobian_body(q, rb, xp=np)
+  qd = np.zeros_like(q)
+  for leg, links in enumerate(rb.legs):
+    idx = sorted({jt.index for link in links for jt in link.joints})
+    qd[:, idx] = (np.linalg.pinv(J[:, leg][..., idx]) @ vrel[:, leg][..., None])[..., 0]
+  quat = mat_to_quat(R)
+  return dict(
+    t=t,
+    imu_quat=quat.copy(),
+    gyro=gyro,
+    acc=np.einsum("tji,tj->ti", R, acc_w - G_WORLD),
+    q=q,
+    qd=qd,
+    contact=contact,
+    contact_force=contact * 100.0,
+    true_pos=pos,
+    true_vel=vel,
+    true_quat=quat,
+    true_foot_pos=pf,
+    ik_residual_m=np.abs(robot_lib.foot_pos_body(q, rb, xp=np) - pb).max(),
+  )
+
+
+def synthetic_legged_batch(
+  rb: robot_lib.Robot,
+  q_nominal: np.ndarray,
+  n: int = 2,
+  seconds: float = 2.0,
+  seed: int = 0,
+  dt: float = 1e-3,
+  dtype=np.float32,
+):
+  """A :class:`estimator.data.Batch` of ``n`` :func:`synthetic_legged_trajectory` trots of ``rb``
+  (all full length; ``meta`` carries the robot's names, not its file: pass ``robot=rb`` to the
+  filter)."""
+  T = int(round(seconds / dt))
+  trajs = [synthetic_legged_trajectory(rb, q_nominal, seed * 1000 + i, seconds, dt) for i in range(n)]
+  keys = ("imu_quat", "gyro", "acc", "q", "qd", "contact", "contact_force", "true_pos", "true_vel", "true_quat")
+  arr = {k: np.stack([tr[k] for tr in trajs]).astype(dtype) for k in keys + ("true_foot_pos",)}
+  mask = np.ones((n, T), bool)
+  return data.Batch(
+    t=np.stack([tr["t"] for tr in trajs]),
+    mask=mask,
+    joint_fresh=mask.copy(),
+    lengths=np.full(n, T),
+    names=[f"synthetic_{rb.name}_{seed}_{i}" for i in range(n)],
+    meta={
+      "dt_s": dt,
+      "source": "synthetic",
+      "foot_names": list(rb.foot_names),
+      "joint_names": list(rb.joint_names),
+      "base_frame": rb.base_frame,
+      "ik_residual_m": max(float(tr["ik_residual_m"]) for tr in trajs),
+    },
+    traj_attrs=[{} for _ in range(n)],
+    **arr,
+  )
+
+
+def attitude_reference(params, gyro: np.ndarray, acc: np.ndarray, mask: np.ndarray, dt: float, init_quat=None):
+  """Mahony's filter (:mod:`estimator.attitude`) as a literal float64 NumPy loop over one
+  trajectory: gyro, acc (T, 3), mask (T,). Returns quat (T, 4), gyro_bias (T, 3)."""
+  k_p, k_i, gate, g = (float(np.asarray(getattr(params, k))) for k in ("k_p", "k_i", "acc_gate_mps2", "gravity_mps2"))
+  gyro, acc = np.asarray(gyro, np.float64), np.asarray(acc, np.float64)
+  if init_quat is None:
+    a = acc[0]
+    roll, pitch = np.arctan2(a[1], a[2]), np.arctan2(-a[0], np.hypot(a[1], a[2]))
+    q = rotations.rpy_to_quat_np(np.array([roll, pitch, 0.0]))
+  else:
+    q = np.asarray(init_quat, np.float64).copy()
+  b = np.zeros(3)
+  T = gyro.shape[0]
+  qs, bs = np.zeros((T, 4)), np.zeros((T, 3))
+  for t in range(T):
+    if mask[t]:
+      v_hat = rotations.quat_to_mat_np(q).T @ np.array([0.0, 0.0, 1.0])
+      n = np.linalg.norm(acc[t])
+      w_acc = min(max(1.0 - abs(n - g) / gate, 0.0), 1.0) if gate > 0 else 1.0
+      e = w_acc * np.cross(acc[t] / n, v_hat)
+      w = gyro[t] - b + k_p * e
+      th = np.linalg.norm(w * dt)
+      dq = np.concatenate([[np.cos(th / 2)], np.sin(th / 2) * (w * dt) / th]) if th > 0 else np.array([1.0, 0, 0, 0])
+      q = rotations.quat_mul_np(q, dq)
+      q = q / np.linalg.norm(q)
+      b = b - k_i * e * dt
+    qs[t], bs[t] = q, b
+  return qs, bs

@@ -216,7 +216,7 @@ def test_batch_last_scan_equals_the_per_axis_step():
     ):
       p64 = p.astype(jnp.float64)
       inp = F.make_inputs(p64, b, jnp.float64)
-      ref = jax.jit(jax.vmap(lambda i: F._filter_trajectory_axes(p64, i, return_cov=True)))(inp)
+      ref = jax.jit(jax.vmap(lambda i: F.filter_trajectory_axes(p64, i, return_cov=True)))(inp)
       for est in (
         F.run_filter(p, b, dtype=jnp.float64, return_cov=True),
         jax.jit(lambda i: F.filter_inputs(p64, i, return_cov=True))(inp),
@@ -231,7 +231,7 @@ def test_batch_last_scan_equals_the_per_axis_step():
     P0 = jnp.asarray(L @ np.swapaxes(L, -1, -2) + 1e-4 * np.eye(4))  # a different P0 per axis
     one = jax.tree_util.tree_map(lambda a: a[0], inp)
     est = jax.jit(lambda i: F.filter_trajectory(p64, i, return_cov=True, init=(x0, P0)))(one)
-    ref = jax.jit(lambda i: F._filter_trajectory_axes(p64, i, return_cov=True, init=(x0, P0)))(one)
+    ref = jax.jit(lambda i: F.filter_trajectory_axes(p64, i, return_cov=True, init=(x0, P0)))(one)
     for field in F.Estimates._fields:
       np.testing.assert_allclose(
         np.asarray(getattr(est, field)), np.asarray(getattr(ref, field)), rtol=0, atol=1e-12, err_msg=field
