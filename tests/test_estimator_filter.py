@@ -2,6 +2,7 @@
 linear-Gaussian simulation of the filter's own model)."""
 
 import functools
+import os
 
 import jax
 import jax.numpy as jnp
@@ -13,6 +14,7 @@ from scipy import stats
 from estimator import filter as F
 from estimator import kinematics as K
 from estimator import numpy_ref as nr
+from estimator import robot
 from mjx_envs.biped import model as bm
 
 # ---- kinematics ------------------------------------------------------------------------------
@@ -253,3 +255,65 @@ def test_a_trajectory_gives_the_same_bits_in_any_batch():
       np.testing.assert_array_equal(
         np.asarray(getattr(part, field)), np.asarray(getattr(full, field))[:n], err_msg=field
       )
+
+
+# ---- N feet: a quadruped through the same code ----------------------------------------------------
+
+QUAD = os.path.join(os.path.dirname(robot.__file__), "assets", "quadruped_test.xml")
+QUAD_FEET = ("FL_foot", "FR_foot", "RL_foot", "RR_foot")
+
+
+@functools.cache
+def _quad_trot():
+  """The 4-leg test quadruped (one leg with 4 joints) trotting, noise-free, from its kinematics."""
+  m = mujoco.MjModel.from_xml_path(QUAD)
+  rb = robot.from_model(m, "imu", QUAD_FEET)
+  b = nr.synthetic_legged_batch(rb, nr.nominal_joints(rb, m), n=2, seconds=1.0, seed=1, dtype=np.float64)
+  assert b.meta["ik_residual_m"] < 1e-9
+  return rb, b
+
+
+def test_four_feet_filter_equals_float64_numpy_reference():
+  rb, b = _quad_trot()
+  for p in (F.cheetah_defaults(), F.report_defaults(roll_radius_m=0.02, force_full_n=60.0, decimation=3)):
+    with jax.enable_x64(True):
+      est = F.run_filter(p, b, dtype=jnp.float64, return_cov=True, robot=rb)
+      P = np.asarray(F.full_cov(est.P_axes))
+      x, nis, dof, ll = (np.asarray(a) for a in (est.x, est.nis, est.nis_dof, est.loglik))
+    assert x.shape == (2, 1000, 18) and P.shape == (2, 1000, 18, 18)
+    for i in range(2):
+      ref = nr.filter_reference(p, nr.traj_dict(b, i), F.batch_dt(b), robot=rb)
+      np.testing.assert_allclose(x[i], ref["x"], rtol=0, atol=1e-9)
+      np.testing.assert_allclose(P[i], ref["P"], rtol=0, atol=1e-9)
+      np.testing.assert_allclose(nis[i], ref["nis"], rtol=1e-9, atol=1e-9)
+      np.testing.assert_allclose(ll[i], ref["loglik"], rtol=1e-9, atol=1e-9)
+      np.testing.assert_array_equal(dof[i], ref["nis_dof"])
+    assert set(np.unique(dof)) <= {0.0, 7.0 * 2, 7.0 * 3, 7.0 * 4}  # a trot: 2 to 4 feet down
+
+
+def test_four_feet_batch_last_scan_equals_the_per_axis_step():
+  rb, b = _quad_trot()
+  with jax.enable_x64(True):
+    p64 = F.cheetah_defaults(joseph=True, roll_radius_m=0.02).astype(jnp.float64)
+    inp = F.make_inputs(p64, b, jnp.float64, robot=rb)
+    ref = jax.jit(jax.vmap(lambda i: F.filter_trajectory_axes(p64, i, return_cov=True)))(inp)
+    est = jax.jit(lambda i: F.filter_inputs(p64, i, return_cov=True))(inp)
+    for field in F.Estimates._fields:
+      np.testing.assert_allclose(
+        np.asarray(getattr(est, field)), np.asarray(getattr(ref, field)), rtol=0, atol=1e-12, err_msg=field
+      )
+
+
+def test_four_feet_noise_free_trot_is_tracked_and_the_robot_comes_from_the_file():
+  rb, b = _quad_trot()
+  with open(QUAD, encoding="utf-8") as f:
+    meta = {**b.meta, "model_xml": f.read(), "model_format": "mjcf"}
+  b32 = b._replace(
+    **{k: np.asarray(getattr(b, k), np.float32) for k in ("imu_quat", "gyro", "acc", "q", "qd")}, meta=meta
+  )
+  est = F.run_filter(F.cheetah_defaults(), b32)  # the robot from meta["model_xml"]
+  np.testing.assert_array_equal(np.asarray(est.x), np.asarray(F.run_filter(F.cheetah_defaults(), b32, robot=rb).x))
+  v_err = np.asarray(est.x[:, 300:, 3:6]) - b.true_vel[:, 300:]  # after the start from rest
+  assert np.sqrt(np.mean(v_err**2)) < 0.01  # m/s
+  with pytest.raises(ValueError, match="contact has 4 feet"):
+    F.run_filter(F.cheetah_defaults(), b32._replace(q=b32.q[..., :6]), robot=robot.biped())
