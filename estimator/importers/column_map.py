@@ -48,16 +48,13 @@ import numpy as np
 
 from estimator import data as D
 from estimator.importers import robot_file, signals, truth_align
+from estimator.importers.errors import MapError
 from toolkit import dataset as schema
 
 if sys.version_info >= (3, 11):
   import tomllib
 else:
   import tomli as tomllib
-
-
-class MapError(ValueError):
-  """A column map or log that cannot be imported; the message names the map field."""
 
 
 _TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}

@@ -16,6 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from estimator import robot
+from estimator.importers.errors import MapError
 from toolkit import dataset as schema
 
 G_MPS2 = 9.81
@@ -33,14 +34,14 @@ class RobotFile(NamedTuple):
 def read(path: str, field: str = "robot.file") -> RobotFile:
   """Parse ``path``; errors name ``field``."""
   if not os.path.exists(path):
-    raise ValueError(f"{field}: robot file {path!r} does not exist")
+    raise MapError(f"{field}: robot file {path!r} does not exist")
   with open(path) as fh:
     text = fh.read()
   try:
     fmt = schema.model_format(text)
     root = ET.fromstring(text)
   except (ValueError, ET.ParseError) as e:
-    raise ValueError(f"{field}: {path!r} is not a URDF or MJCF file: {e}") from None
+    raise MapError(f"{field}: {path!r} is not a URDF or MJCF file: {e}") from None
   if fmt == "urdf":
     frames = tuple(e.get("name") for e in root.findall("link"))
     joints = tuple(e.get("name") for e in root.findall("joint") if e.get("type") not in (None, "fixed", "floating"))
@@ -57,7 +58,7 @@ def read(path: str, field: str = "robot.file") -> RobotFile:
   try:
     mass = float(np.sum(robot.load_model(text, fmt).body_mass))
   except ValueError as e:
-    raise ValueError(f"{field}: MuJoCo cannot compile {path!r}: {e}") from None
+    raise MapError(f"{field}: MuJoCo cannot compile {path!r}: {e}") from None
   return RobotFile(path, text, fmt, frames, joints, mass)
 
 
@@ -65,4 +66,4 @@ def check_frame(rf: RobotFile, name: str, field: str) -> None:
   if name not in rf.frames:
     kind = "link" if rf.format == "urdf" else "body or site"
     near = [f for f in rf.frames if name.lower().split("_")[0] in f.lower()][:6] or list(rf.frames[:6])
-    raise ValueError(f"{field} = {name!r}: no {kind} of that name in {os.path.basename(rf.path)} (e.g. {near})")
+    raise MapError(f"{field} = {name!r}: no {kind} of that name in {os.path.basename(rf.path)} (e.g. {near})")

@@ -28,7 +28,8 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from estimator.importers import column_map, robot_file
-from estimator.importers.column_map import MapError, Table
+from estimator.importers.column_map import Table
+from estimator.importers.errors import MapError
 
 
 def _stamp(msg, t_recv_ns: int) -> float:

@@ -9,7 +9,7 @@ clock: ``t_k = t0 + k / r``. The gyro's body-z rate is the same yaw rate up to t
    (``d psi / d k * r``) is resampled onto the log's step and cross-correlated (FFT, normalised)
    with the gyro's, both low-passed alike at ``cutoff_hz`` (zero phase; the turns of a walk are
    slow, the gait's yaw wobble is not what the truth resolves): the best (rate, start).
-2. **Fine, by heading.** Least squares of ``psi_k = int(omega_z) (t_k) + b (t_k - t_first) + c``
+2. **Fine, by heading.** Least squares of ``psi_k = int(omega_z - b) (t_k) + c``
    over (r, t0, gyro z bias b, heading offset c). The heading integrates the rate, so no filter
    choice enters, and the time warp alone pins the rate.
 
@@ -56,7 +56,7 @@ def estimate(
   gyro: np.ndarray,
   quat_wxyz: np.ndarray,
   rate_bounds_hz: tuple[float, float] = (20.0, 250.0),
-  rate_step_hz: float = 0.25,
+  rate_step_hz: float = 0.5,
   cutoff_hz: float = 0.5,
 ) -> Alignment:
   """Rate and start of truth orientations (M, 4) against a log's gyro (T, 3) rad/s at times (T,) s
@@ -92,15 +92,20 @@ def estimate(
     tk = t0 + kk / r
     return tk, (tk >= t_s[0]) & (tk <= t_s[-1])
 
-  _, ins0 = inside(r0, t00)  # fixed support, so the cost is smooth in (r, t0)
+  # a fixed support, kept clear of the log's ends, so that the cost is smooth in (r, t0)
+  margin = max(0.5, 0.02 * (t_s[-1] - t_s[0]))
+  tk0 = t00 + kk / r0
+  ins0 = (tk0 >= t_s[0] + margin) & (tk0 <= t_s[-1] - margin)
 
   def resid(p):
     r, t0, b, c = p
     tk = np.clip(t0 + kk[ins0] / r, t_s[0], t_s[-1])
-    return np.interp(tk, t_s, yg) + b * (tk - t_s[0]) + c - psi[ins0]
+    return np.interp(tk, t_s, yg) - b * (tk - t_s[0]) + c - psi[ins0]
 
   c0 = float(np.mean(-resid([r0, t00, 0.0, 0.0])))
-  sol = optimize.least_squares(resid, [r0, t00, 0.0, c0], x_scale=[1.0, 0.01, 1e-3, 0.1], diff_step=1e-7)
+  sol = optimize.least_squares(
+    resid, [r0, t00, 0.0, c0], x_scale=[1.0, 0.01, 1e-3, 0.1], diff_step=1e-7, xtol=1e-12, ftol=1e-12, gtol=1e-12
+  )
   r, t0, b, _ = (float(v) for v in sol.x)
   e = sol.fun
   dof = max(e.size - 4, 1)
