@@ -14,7 +14,11 @@ numbers are noisy, ratios less so) and a Markdown table for BENCHMARKS.md:
   ``--xla_force_host_platform_device_count=2``);
 * NumPy: :func:`estimator.numpy_ref.filter_reference` (literal 12-state/14-row filter, one
   trajectory, float64) and a filterpy ``KalmanFilter`` loop with the same A, B, H, Q, R;
-* compile time of the batch program; per-step latency of one trajectory (B = 1).
+* compile time of the batch program; per-step latency of one trajectory (B = 1);
+* the 4-leg figure: the same filter for N = 4 feet (18 states, 28 rows) on a quadruped, the Go1
+  URDF of ``--go1-urdf`` if present (else ``estimator/assets/quadruped_test.xml``), trotting from
+  its own kinematics (:func:`estimator.numpy_ref.synthetic_legged_batch`, 4 x 5 s tiled to the
+  batch), with its own NumPy-reference ratio (the literal 18-state / 28-row loop).
 """
 
 from __future__ import annotations
@@ -80,7 +84,7 @@ def _resident(batch):
   return batch._replace(**arrays)
 
 
-def _jax_batch(batch, resident=True):
+def _jax_batch(batch, resident=True, robot=None):
   """(compile s, best run s) of run_filter on ``batch``; ``resident``: arrays put on the device
   once, outside the timing (else NumPy arrays, copied host -> device on every call)."""
   import jax
@@ -91,19 +95,51 @@ def _jax_batch(batch, resident=True):
   if resident:
     batch = _resident(batch)
   t0 = time.perf_counter()
-  jax.block_until_ready(F.run_filter(p, batch).x)
+  jax.block_until_ready(F.run_filter(p, batch, robot=robot).x)
   first = time.perf_counter() - t0
-  run = _best(lambda: jax.block_until_ready(F.run_filter(p, batch).x))
+  run = _best(lambda: jax.block_until_ready(F.run_filter(p, batch, robot=robot).x))
   return first - run, run
 
 
-def _numpy_ref(traj, n):
+def _numpy_ref(traj, n, robot=None):
   from estimator import filter as F
   from estimator import numpy_ref as nr
 
   t = {k: v[:n] for k, v in traj.items()}
   p = F.cheetah_defaults(roll_radius_m=0.03)
-  return _best(lambda: nr.filter_reference(p, t), reps=2) / n
+  return _best(lambda: nr.filter_reference(p, t, robot=robot), reps=2) / n
+
+
+GO1_STANCE_RAD = (0.0, 0.9, -1.8)  # hip, thigh, calf of each Go1 leg: a standing pose
+
+
+def _data4(go1_urdf, B, T):
+  """(tiled batch, small batch, robot, label) of a 4-leg trot (see the module docstring)."""
+  import mujoco
+
+  from estimator import numpy_ref as nr
+  from estimator import robot as robot_lib
+
+  if go1_urdf and os.path.exists(go1_urdf):
+    with open(go1_urdf, encoding="utf-8") as f:
+      text = f.read()
+    rb = robot_lib.from_xml(text, "trunk", ("FR_foot", "FL_foot", "RR_foot", "RL_foot"), model_format="urdf")
+    q0 = np.tile(GO1_STANCE_RAD, 4)
+    label = "Go1 URDF"
+  else:
+    path = os.path.join(os.path.dirname(robot_lib.__file__), "assets", "quadruped_test.xml")
+    m = mujoco.MjModel.from_xml_path(path)
+    rb = robot_lib.from_model(m, "imu", ("FL_foot", "FR_foot", "RL_foot", "RR_foot"))
+    q0 = nr.nominal_joints(rb, m)
+    label = "quadruped_test.xml"
+  small = nr.synthetic_legged_batch(rb, q0, n=4, seconds=5.0, seed=1)
+  b0, t0 = small.mask.shape
+  out = {}
+  for k, v in small._asdict().items():
+    if isinstance(v, np.ndarray) and v.ndim >= 2 and v.shape[:2] == (b0, t0):
+      out[k] = np.tile(v, (int(np.ceil(B / b0)), int(np.ceil(T / t0))) + (1,) * (v.ndim - 2))[:B, :T]
+  tiled = small._replace(**out, names=[f"b{i}" for i in range(B)], lengths=np.full(B, T))
+  return tiled, small, rb, f"{label} ({rb.n_feet} feet, {rb.n_joints} joints)"
 
 
 def _filterpy(traj, n):
@@ -187,6 +223,9 @@ def main(argv=None):
   ap.add_argument("--batch", type=int, default=256)
   ap.add_argument("--seconds", type=float, default=20.0)
   ap.add_argument("--numpy-steps", type=int, default=1000)
+  ap.add_argument(
+    "--go1-urdf", default="../shared/realdata/go1/go1.urdf", help="4-leg robot (absent: the test quadruped)"
+  )
   ap.add_argument("--json", default=None)
   a = ap.parse_args(argv)
   import jax
@@ -219,6 +258,14 @@ def main(argv=None):
   except ImportError:
     fp_step = None
     print("filterpy not installed: skipped")
+  b4, small4, rb4, label4 = _data4(a.go1_urdf, a.batch, T)
+  compile4_s, run4_s = _jax_batch(b4, robot=rb4)
+  sps4 = n_steps / run4_s
+  np4_step = _numpy_ref(nr.traj_dict(small4, 0), a.numpy_steps, robot=rb4)
+  print(
+    f"4 legs, {label4}: JAX {run4_s:.2f} s -> {sps4 / 1e6:.2f} M steps/s (compile {compile4_s:.2f} s); "
+    f"NumPy reference {np4_step * 1e6:.1f} us/step"
+  )
   env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
   root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
   r = subprocess.run(
@@ -253,20 +300,36 @@ def main(argv=None):
     "ratio_jax_vs_numpy_ref": jax_sps * np_step,
     "ratio_jax_vs_filterpy": (jax_sps * fp_step) if fp_step else None,
     "ratio_2dev_vs_1dev": two_sps / jax_sps,
+    "legs4_robot": label4,
+    "legs4_jax_steps_per_s": sps4,
+    "legs4_compile_s": compile4_s,
+    "legs4_numpy_ref_steps_per_s": 1 / np4_step,
+    "legs4_ratio_jax_vs_numpy_ref": sps4 * np4_step,
+    "legs4_vs_biped": sps4 / jax_sps,
   }
   print("\n| measure | value | target |\n|---|---|---|")
   print(
-    f"| batch replay, f32, {a.batch} x {a.seconds:g} s, 1 device, arrays resident | {jax_sps / 1e6:.2f} M steps/s | >= 2 M |"
+    f"| batch replay, f32, {a.batch} x {a.seconds:g} s, 1 device, arrays resident "
+    f"| {jax_sps / 1e6:.2f} M steps/s | >= 2 M |"
   )
   print(f"| same, NumPy arrays in (host -> device copy per call) | {copy_sps / 1e6:.2f} M steps/s | |")
   print(
-    f"| batch sharded on 2 XLA host devices, resident / with copy | {two_sps / 1e6:.2f} M ({res['ratio_2dev_vs_1dev']:.2f}x) / {two_copy_sps / 1e6:.2f} M | |"
+    f"| batch sharded on 2 XLA host devices, resident / with copy "
+    f"| {two_sps / 1e6:.2f} M ({res['ratio_2dev_vs_1dev']:.2f}x) / {two_copy_sps / 1e6:.2f} M | |"
   )
   print(
-    f"| vs NumPy literal loop (float64, 14x14 solve; 1 device, resident) | {res['ratio_jax_vs_numpy_ref']:.0f}x | >= 100x |"
+    f"| vs NumPy literal loop (float64, 14x14 solve; 1 device, resident) "
+    f"| {res['ratio_jax_vs_numpy_ref']:.0f}x | >= 100x |"
   )
   if fp_step:
     print(f"| vs filterpy KalmanFilter loop (1 device, resident) | {res['ratio_jax_vs_filterpy']:.0f}x | >= 100x |")
+  print(
+    f"| 4 legs ({label4}), f32, {a.batch} x {a.seconds:g} s, 1 device, resident | {sps4 / 1e6:.2f} M steps/s "
+    f"({res['legs4_vs_biped']:.2f}x the biped) | |"
+  )
+  print(
+    f"| 4 legs vs NumPy literal loop (float64, 28x28 solve) | {res['legs4_ratio_jax_vs_numpy_ref']:.0f}x | >= 100x |"
+  )
   print(f"| compile (batch program) | {compile_s:.1f} s | <= 5 s |")
   print(f"| per-step latency, one trajectory | {lat_us:.2f} us | <= 5 us |")
   if a.json:
