@@ -44,7 +44,7 @@ def tiny_run(tmp_path_factory):
 
 
 def test_short_ppo_run_learns_to_balance(tiny_run):
-  cfg, res = tiny_run
+  _cfg, res = tiny_run
   rows = run_io.read_jsonl(os.path.join(res.run_dir, "metrics.jsonl"))
   first, last = rows[0]["eval_reward"], rows[-1]["eval_reward"]
   # A random policy keeps level-(1) starts up for ~1 s (reward ≈ 20); the
@@ -79,7 +79,7 @@ def test_config_json_reloads_to_equal_config(tiny_run):
 def test_checkpoint_reloads_to_identical_actions(tiny_run):
   cfg, res = tiny_run
   # the final evaluation scored (and returned) the best checkpoint
-  algo, cfg2, env_name, over, params, step = evaluate.load_run(res.run_dir, res.eval["checkpoint_step"])
+  algo, cfg2, env_name, over, params, _step = evaluate.load_run(res.run_dir, res.eval["checkpoint_step"])
   import mjx_envs
 
   env = mjx_envs.make(env_name, **over)
@@ -164,7 +164,7 @@ def test_sigkill_loses_at_most_one_interval_and_no_half_checkpoint(tmp_path):
     if proc.poll() is None:
       proc.kill()
   ckpts = run_io.list_checkpoints(run_dir)
-  for step, path in ckpts:  # every checkpoint in place is whole
+  for _step, path in ckpts:  # every checkpoint in place is whole
     policies.restore_params(run_io.load_checkpoint(path))
   rows = run_io.read_jsonl(os.path.join(run_dir, "metrics.jsonl"))
   assert rows and ckpts[-1][0] >= rows[-1]["step"] - 40_960  # at most one interval lost
@@ -263,29 +263,66 @@ def test_same_command_runs_on_two_devices(tmp_path):
   assert "success" in p.stdout and str(run_dir) in p.stdout
 
 
-def test_sac_run_writes_a_complete_folder(tmp_path):
-  cfg = dataclasses.replace(
-    sac.defaults_for("cartpole_balance"),
-    out=str(tmp_path),
-    num_timesteps=12_288,
-    num_envs=64,
-    min_replay_size=2048,
-    batch_size=128,
-    grad_updates_per_step=1,
-    num_evals=3,
-    num_eval_envs=16,
-    eval_episodes=16,
-    video=False,
-    hidden=(32, 32),
-  )
-  res = sac.train_sac(cfg, quiet=True)
-  steps = [s for s, _ in run_io.list_checkpoints(res.run_dir)]
+SAC_TINY = dict(
+  num_timesteps=12_288,
+  num_envs=64,
+  min_replay_size=2048,
+  batch_size=128,
+  grad_updates_per_step=1,
+  num_evals=3,
+  num_eval_envs=16,
+  eval_episodes=16,
+  video=False,
+  hidden=(32, 32),
+)
+
+
+def test_sac_run_from_the_default_relative_out_writes_a_complete_folder(tmp_path, monkeypatch, capsys):
+  """As a user types it: from a project root, with the default relative ``--out runs``.
+
+  Brax's SAC hands its staging folder to orbax, which refuses relative paths."""
+  monkeypatch.chdir(tmp_path)
+  argv = ["--env", "cartpole_balance"]
+  for k, v in SAC_TINY.items():
+    argv += ["--" + k.replace("_", "-"), ",".join(map(str, v)) if isinstance(v, tuple) else str(v)]
+  assert sac.main(argv) == 0
+  (run_dir,) = (tmp_path / "runs").glob("cartpole_balance-sac-*")
+  run_dir = str(run_dir)
+  assert run_dir in capsys.readouterr().out
+  steps = [s for s, _ in run_io.list_checkpoints(run_dir)]
   assert len(steps) == 2 and steps[-1] >= 12_288 - 2048
-  assert not os.path.exists(os.path.join(res.run_dir, ".staging"))
-  algo, cfg2, *_, params, step = evaluate.load_run(res.run_dir)
-  assert algo == "sac" and cfg2 == cfg and step == steps[-1]
-  assert res.eval["episodes"] == 16
-  _assert_export_matches(res.run_dir, "last")
+  assert not os.path.exists(os.path.join(run_dir, ".staging"))
+  algo, cfg2, *_, _params, step = evaluate.load_run(run_dir)
+  cfg = dataclasses.replace(sac.defaults_for("cartpole_balance"), **SAC_TINY)
+  assert algo == "sac" and cfg2 == cfg and cfg2.out == "runs" and step == steps[-1]
+  assert json.load(open(os.path.join(run_dir, "eval.json")))["episodes"] == 16
+  _assert_export_matches(run_dir, "last")
+
+
+def test_dmc_evaluation_reports_the_return_not_a_success_rate(tmp_path):
+  """The report's success rule does not cover DMC's swing-up: eval.json and the summary say so."""
+  from brax.training.acme import running_statistics, specs
+
+  import mjx_envs
+
+  env = mjx_envs.make("cartpole_swingup_dmc")
+  cfg = dataclasses.replace(ppo.defaults_for("cartpole_swingup_dmc"), policy_hidden=(4,), value_hidden=(4,))
+  nets = policies.ppo_networks(cfg, env.observation_size, env.action_size)
+  k1, k2 = jax.random.split(jax.random.PRNGKey(0))
+  norm = running_statistics.init_state(specs.Array((env.observation_size,), np.dtype("float32")))
+  params = (norm, nets.policy_network.init(k1), nets.value_network.init(k2))
+  run_dir = str(tmp_path / "run")
+  run_io.save_checkpoint(run_dir, 0, params)
+  run_io.write_json(
+    os.path.join(run_dir, "config.json"),
+    {"algo": "ppo", "config": cli.to_dict(cfg), "env": cfg.env, "env_overrides": {}},
+  )
+  res = evaluate.evaluate_run(run_dir, episodes=4, seconds=1.0, videos=False, checkpoint="last")
+  saved = json.load(open(os.path.join(run_dir, "eval.json")))
+  assert saved["success_rate"] is None and res["success_rate"] is None
+  assert saved["median_time_to_upright_s"] is None and np.isfinite(saved["mean_return"])
+  text = evaluate.format_result(res)
+  assert "success" not in text.replace("no success rule", "") and "mean return" in text
 
 
 def _assert_export_matches(run_dir, which):

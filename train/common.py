@@ -112,11 +112,14 @@ class Run:
     if cfg.resume:
       return cls._resume(algo, cfg, quiet)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    run_dir = os.path.join(cfg.out, f"{cfg.env}-{algo}-{stamp}")
+    # Absolute once, here: orbax (SAC's staging folder, every checkpoint) refuses
+    # relative paths, and the default --out is the relative "runs".
+    out = os.path.abspath(cfg.out)
+    run_dir = os.path.join(out, f"{cfg.env}-{algo}-{stamp}")
     n = 1
     while os.path.exists(run_dir):
       n += 1
-      run_dir = os.path.join(cfg.out, f"{cfg.env}-{algo}-{stamp}-{n}")
+      run_dir = os.path.join(out, f"{cfg.env}-{algo}-{stamp}-{n}")
     os.makedirs(run_dir)
     run = cls(algo, cfg, run_dir, 0, None, 0.0, quiet)
     run._write_config()
@@ -128,7 +131,7 @@ class Run:
 
     from train import policies
 
-    run_dir = cfg.resume
+    run_dir = os.path.abspath(cfg.resume)
     with open(os.path.join(run_dir, "config.json")) as f:
       saved = json.load(f)
     if saved.get("algo") != algo:

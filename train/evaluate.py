@@ -7,7 +7,10 @@ episode in one vmapped, jitted rollout:
   continuously for the final 5 s (single: |θ| < 0.2 rad; double: tip height
   > 0.95 × its maximum) and the cart never reached the rail (|x| within
   1 cm of the joint limit, or the rail end rule fired);
-* balance tasks: an episode succeeds when it never terminated.
+* balance tasks: an episode succeeds when it never terminated;
+* DeepMind Control's swing-up (``cartpole_swingup_dmc``) is outside the
+  report's protocol: it has no success rule, its measure is the return
+  (``success_rate`` is ``None``).
 
 ``--protocol report`` runs the report's three swing-up tests (20 still
 starts over 10 s; 20 Table 1 noise starts over 10 s; the same over 30 s;
@@ -41,6 +44,11 @@ RAIL_MARGIN_M = 0.01
 
 def is_balance(env_name: str) -> bool:
   return "balance" in env_name
+
+
+def has_success_rule(env) -> bool:
+  """Whether the report's success rule applies (its single and double cart-poles, not DMC's task)."""
+  return env.family in ("single", "double")
 
 
 def pick_checkpoint(run_dir: str, which="best"):
@@ -192,8 +200,11 @@ def score(env_name: str, env, traj: dict[str, np.ndarray]) -> dict[str, Any]:
   not_up = ~upright
   last_bad = np.where(not_up.any(axis=1), T - 1 - np.argmax(not_up[:, ::-1], axis=1), -1)
   streak_start = last_bad + 1
+  rated = has_success_rule(env)
   if is_balance(env_name):
     success = ~ever_done
+  elif not rated:
+    success = np.zeros(B, bool)
   else:
     hold = int(round(HOLD_S / dt))
     if hold > T:
@@ -209,12 +220,12 @@ def score(env_name: str, env, traj: dict[str, np.ndarray]) -> dict[str, Any]:
   returns = traj["reward"].sum(axis=1)
   med = float(np.median(t_up[success])) if success.any() else None
   return {
-    "success_rate": float(success.mean()),
+    "success_rate": float(success.mean()) if rated else None,
     "episodes": int(B),
     "seconds": float(T * dt),
     "mean_return": float(returns.mean()),
     "std_return": float(returns.std()),
-    "median_time_to_upright_s": med,
+    "median_time_to_upright_s": med if rated else None,
     "action_jitter": jitter,
     "action_jitter_N": jitter * half * gear,
     "rail_rate": float(rail.mean()),
@@ -351,13 +362,20 @@ def main(argv=None) -> int:
 
 
 def format_result(res: dict[str, Any]) -> str:
-  lines = [
-    f"{res['env']} ({res['algo']}, checkpoint at {res['checkpoint_step']:,} steps): "
-    f"success {100 * res['success_rate']:.1f} % of {res['episodes']} "
-    f"({res['init']} starts, {res['seconds']:.0f} s), mean return {res['mean_return']:.1f}, "
-    f"median time to upright {res['median_time_to_upright_s']} s, "
-    f"action jitter {res['action_jitter']:.3f}"
-  ]
+  head = f"{res['env']} ({res['algo']}, checkpoint at {res['checkpoint_step']:,} steps): "
+  starts = f"{res['episodes']} episodes ({res['init']} starts, {res['seconds']:.0f} s)"
+  if res["success_rate"] is None:
+    # No success rule for this task: the return is what is measured.
+    line = (
+      f"{head}mean return {res['mean_return']:.1f} ± {res['std_return']:.1f} over {starts} "
+      f"(no success rule for this task), action jitter {res['action_jitter']:.3f}"
+    )
+  else:
+    line = (
+      f"{head}success {100 * res['success_rate']:.1f} % of {starts}, mean return {res['mean_return']:.1f}, "
+      f"median time to upright {res['median_time_to_upright_s']} s, action jitter {res['action_jitter']:.3f}"
+    )
+  lines = [line]
   for tag, r in res.get("report_protocol", {}).items():
     lines.append(
       f"  report test {tag}: success {100 * r['success_rate']:.1f} % (report: {100 * r['report_success_rate']:.0f} %)"
