@@ -54,9 +54,12 @@ class AttitudeParams:
 
 
 def default_params(**overrides) -> AttitudeParams:
-  """k_p = 1 /s (tilt follows the accelerometer over ~1 s, gyro-dominated above), k_i = 0.02 /s^2
-  (bias time constant ~ 1/sqrt(k_i) = 7 s), accelerometer trusted within 3 m/s^2 of 1 g."""
-  kw = dict(k_p=1.0, k_i=0.02, acc_gate_mps2=3.0, gravity_mps2=GRAVITY_MPS2)
+  """k_p = 0.2 /s: the tilt follows the accelerometer below ~0.03 Hz, far below a gait's step
+  frequency (1-3 Hz), whose accelerations tilt the specific force by up to ~10 degrees; k_i =
+  k_p^2 / 4 = 0.01 /s^2 makes the small-angle error dynamics s^2 + k_p s + k_i critically damped
+  (double pole at -k_p / 2: bias learnt over ~10 s); accelerometer trusted within 3 m/s^2 of 1 g.
+  ``bench/attitude_accuracy.py`` compares these with a faster correction on the simulated biped."""
+  kw = dict(k_p=0.2, k_i=0.01, acc_gate_mps2=3.0, gravity_mps2=GRAVITY_MPS2)
   kw.update(overrides)
   return AttitudeParams(**{k: np.float32(v) for k, v in kw.items()})
 
@@ -101,30 +104,49 @@ def mahony_step(params: AttitudeParams, carry, inp):
   return (q_new, b_new), (q_new, b_new)
 
 
-def attitude_trajectory(params: AttitudeParams, gyro, acc, mask, dt_s: float, init_quat=None, init_bias=None):
+def initial_tilt(acc, mask, n_init: int):
+  """:func:`tilt_quat` of the mean specific force over the first ``n_init`` valid samples of one
+  trajectory (acc (T, 3), mask (T,)): over whole strides a walking robot's accelerations average
+  out and gravity remains (a single sample of a moving robot is off by up to ~10 degrees)."""
+  n = max(1, min(int(n_init), acc.shape[0]))
+  w = mask[:n].astype(acc.dtype)
+  w = jnp.where(jnp.sum(w) > 0, w, jnp.zeros_like(w).at[0].set(1.0))
+  return tilt_quat(jnp.sum(acc[:n] * w[:, None], axis=0) / jnp.sum(w))
+
+
+def attitude_trajectory(
+  params: AttitudeParams, gyro, acc, mask, dt_s: float, init_quat=None, init_bias=None, n_init: int = 1
+):
   """The filter over one trajectory: gyro, acc (T, 3) (rad/s; m/s^2 specific force, body frame),
-  mask (T,) bool. ``init_quat`` (4,): default :func:`tilt_quat` of the first accelerometer sample;
+  mask (T,) bool. ``init_quat`` (4,): default :func:`initial_tilt` over ``n_init`` samples (yaw 0);
   ``init_bias`` (3,): default 0. Returns :class:`AttitudeEstimate` (T, ...)."""
   dtype = gyro.dtype
-  q0 = tilt_quat(acc[0]) if init_quat is None else jnp.asarray(init_quat, dtype)
+  q0 = initial_tilt(acc, mask, n_init) if init_quat is None else jnp.asarray(init_quat, dtype)
   b0 = jnp.zeros(3, dtype) if init_bias is None else jnp.asarray(init_bias, dtype)
   dt = jnp.full(mask.shape, dt_s, dtype)
   _, (q, b) = jax.lax.scan(functools.partial(mahony_step, params), (q0, b0), (gyro, acc, mask, dt))
   return AttitudeEstimate(quat=q, gyro_bias=b)
 
 
-@functools.partial(jax.jit, static_argnames=("dt_s", "dtype", "has_init"))
-def _run(params, gyro, acc, mask, init_quat, dt_s, dtype, has_init):
+@functools.partial(jax.jit, static_argnames=("dt_s", "dtype", "has_init", "n_init"))
+def _run(params, gyro, acc, mask, init_quat, dt_s, dtype, has_init, n_init):
   p = params.astype(dtype)
   gyro, acc = jnp.asarray(gyro, dtype), jnp.asarray(acc, dtype)
   if has_init:
     f = lambda g, a, m, q0: attitude_trajectory(p, g, a, m, dt_s, q0)
     return jax.vmap(f)(gyro, acc, mask, jnp.asarray(init_quat, dtype))
-  return jax.vmap(lambda g, a, m: attitude_trajectory(p, g, a, m, dt_s))(gyro, acc, mask)
+  return jax.vmap(lambda g, a, m: attitude_trajectory(p, g, a, m, dt_s, n_init=n_init))(gyro, acc, mask)
 
 
 def estimate_attitude(
-  params: AttitudeParams | None, gyro, acc, mask, dt_s: float, init_quat=None, dtype=jnp.float32
+  params: AttitudeParams | None,
+  gyro,
+  acc,
+  mask,
+  dt_s: float,
+  init_quat=None,
+  dtype=jnp.float32,
+  init_window_s: float = 0.0,
 ) -> AttitudeEstimate:
   """Attitude of a padded batch, ``jit(vmap(lax.scan))``.
 
@@ -134,9 +156,11 @@ def estimate_attitude(
     acc: (B, T, 3) specific force, body frame, m/s^2.
     mask: (B, T) bool, False on padding (the estimate is held).
     dt_s: sample period, s.
-    init_quat: (B, 4) wxyz initial orientations (e.g. a known heading), or None (tilt from the
-      first accelerometer sample, yaw 0).
+    init_quat: (B, 4) wxyz initial orientations (e.g. a known heading), or None: yaw 0, roll and
+      pitch from the mean specific force over the first ``init_window_s`` (at least one sample;
+      offline replay may look ahead that far: the rest of the estimate is causal).
     dtype: float32, or float64 inside ``with jax.enable_x64(True):``.
+    init_window_s: see ``init_quat``, s (0: the first sample).
 
   Returns:
     :class:`AttitudeEstimate` with quat (B, T, 4) and gyro_bias (B, T, 3).
@@ -152,16 +176,21 @@ def estimate_attitude(
     raise ValueError(f"mask has shape {np.shape(mask)}; expected (B, T) = {np.shape(gyro)[:2]}")
   has_init = init_quat is not None
   q0 = init_quat if has_init else np.zeros((np.shape(gyro)[0], 4))
-  return _run(params, gyro, acc, jnp.asarray(mask, bool), q0, float(dt_s), dtype, has_init)
+  n_init = max(1, int(round(init_window_s / dt_s)))
+  return _run(params, gyro, acc, jnp.asarray(mask, bool), q0, float(dt_s), dtype, has_init, n_init)
 
 
-def fill_orientation(batch, params: AttitudeParams | None = None, init_quat=None, dt_s: float | None = None):
+def fill_orientation(
+  batch, params: AttitudeParams | None = None, init_quat=None, dt_s: float | None = None, init_window_s: float = 1.0
+):
   """A copy of ``batch`` (an :class:`estimator.data.Batch`) whose ``imu_quat`` is estimated from
   its gyro and accelerometer (the stream it carried, if any, is replaced), with
-  ``meta['orientation_source'] = 'mahony'``. ``dt_s``: default ``meta['dt_s']``."""
+  ``meta['orientation_source'] = 'mahony'``. ``dt_s``: default ``meta['dt_s']``. Offline replay:
+  the initial tilt from the mean specific force over the first ``init_window_s`` (see
+  :func:`estimate_attitude`)."""
   meta = dict(getattr(batch, "meta", None) or {})
   dt = float(dt_s if dt_s is not None else meta.get("dt_s", meta.get("dt", 1e-3)))
-  est = estimate_attitude(params, batch.gyro, batch.acc, batch.mask, dt, init_quat)
+  est = estimate_attitude(params, batch.gyro, batch.acc, batch.mask, dt, init_quat, init_window_s=init_window_s)
   meta["orientation_source"] = "mahony"
   quat = np.asarray(est.quat).astype(np.asarray(batch.gyro).dtype)
   return batch._replace(imu_quat=quat, meta=meta)

@@ -706,13 +706,18 @@ def synthetic_legged_batch(
   )
 
 
-def attitude_reference(params, gyro: np.ndarray, acc: np.ndarray, mask: np.ndarray, dt: float, init_quat=None):
+def attitude_reference(
+  params, gyro: np.ndarray, acc: np.ndarray, mask: np.ndarray, dt: float, init_quat=None, n_init: int = 1
+):
   """Mahony's filter (:mod:`estimator.attitude`) as a literal float64 NumPy loop over one
-  trajectory: gyro, acc (T, 3), mask (T,). Returns quat (T, 4), gyro_bias (T, 3)."""
+  trajectory: gyro, acc (T, 3), mask (T,); without ``init_quat`` the tilt of the mean specific
+  force of the valid ones among the first ``n_init`` samples, yaw 0. Returns quat (T, 4),
+  gyro_bias (T, 3)."""
   k_p, k_i, gate, g = (float(np.asarray(getattr(params, k))) for k in ("k_p", "k_i", "acc_gate_mps2", "gravity_mps2"))
   gyro, acc = np.asarray(gyro, np.float64), np.asarray(acc, np.float64)
   if init_quat is None:
-    a = acc[0]
+    first = np.asarray(mask[:n_init], bool)
+    a = acc[:n_init][first].mean(0) if first.any() else acc[0]
     roll, pitch = np.arctan2(a[1], a[2]), np.arctan2(-a[0], np.hypot(a[1], a[2]))
     q = rotations.rpy_to_quat_np(np.array([roll, pitch, 0.0]))
   else:

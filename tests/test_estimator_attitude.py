@@ -28,11 +28,12 @@ def test_jax_equals_the_float64_numpy_loop_on_a_padded_batch():
   p = A.default_params(k_p=2.0, k_i=0.1)
   init = rotations.rpy_to_quat_np(np.array([[0.1, -0.2, 0.3], [0.0, 0.0, 0.0], [-0.3, 0.1, 2.0]]))
   with jax.enable_x64(True):
-    for q0 in (None, init):
-      est = A.estimate_attitude(p, gyro, acc, mask, DT, init_quat=q0, dtype=jnp.float64)
+    for q0, win in ((None, 0.0), (None, 0.05), (init, 0.0)):
+      est = A.estimate_attitude(p, gyro, acc, mask, DT, init_quat=q0, dtype=jnp.float64, init_window_s=win)
       q, b = np.asarray(est.quat), np.asarray(est.gyro_bias)
       for i in range(B):
-        q_ref, b_ref = nr.attitude_reference(p, gyro[i], acc[i], mask[i], DT, None if q0 is None else q0[i])
+        qi = None if q0 is None else q0[i]
+        q_ref, b_ref = nr.attitude_reference(p, gyro[i], acc[i], mask[i], DT, qi, n_init=max(1, round(win / DT)))
         np.testing.assert_allclose(q[i], q_ref, rtol=0, atol=1e-9)
         np.testing.assert_allclose(b[i], b_ref, rtol=0, atol=1e-9)
   # padding holds the state, and the bias really moved (the integral term is live)
