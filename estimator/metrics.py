@@ -156,6 +156,15 @@ def align_to_truth(pos: np.ndarray, quat: np.ndarray | None, true_pos: np.ndarra
   return p, q, Rz
 
 
+def in_truth_frame(pos, quat, true_pos, true_quat, same_world: bool):
+  """The estimate's positions (T, 3) and orientations (T, 4) | None in the truth's frame, and the
+  rotation used: in the same world (simulation) only the filter's horizontal origin moves to the
+  truth's start; otherwise :func:`align_to_truth` (start pose)."""
+  if same_world:
+    return pos + np.array([true_pos[0, 0], true_pos[0, 1], 0.0]), quat, np.eye(3)
+  return align_to_truth(pos, quat, true_pos, true_quat)
+
+
 def truth_state(batch) -> np.ndarray:
   """(B, T, 6 + 3N) true (p, v, p_foot_1..N) in the filter's frame (horizontal origin at the start)."""
   off = np.zeros((batch.true_pos.shape[0], 1, 3))
@@ -208,11 +217,7 @@ def per_trajectory(
     qt = np.asarray(batch.true_quat[b], np.float64)[m] if has_tq else None
     qe = None if quat is None else np.asarray(quat[b], np.float64)[m]
     pe, ve = x[b, m, 0:3], x[b, m, 3:6]
-    if aligned:  # same world; the filter's horizontal origin is the start
-      off = np.array([pt[0, 0], pt[0, 1], 0.0])
-      pa, qa, Rz = pe + off, qe, np.eye(3)
-    else:
-      pa, qa, Rz = align_to_truth(pe, qe, pt, qt)
+    pa, qa, Rz = in_truth_frame(pe, qe, pt, qt, aligned)
     ev = ve @ Rz.T - np.asarray(batch.true_vel[b], np.float64)[m]
     ev = ev[np.all(np.isfinite(ev), -1)]
     ez = pa[:, 2] - pt[:, 2]

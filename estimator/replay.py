@@ -1,14 +1,24 @@
-"""Replay a dataset through the filter in batch: metrics table, metrics.json, plots.
+"""Replay a dataset through the filter in batch: the estimates, metrics, plots.
 
-    python -m estimator.replay DATA.h5 [--params FILE] [--out DIR] [--smoother] [--sweep]
+    python -m estimator.replay DATA.h5 [--preset report|cheetah | --params FILE] [--out DIR]
 
-Trajectories are read ``--chunk`` at a time (bounded memory for files larger than memory; a
-progress bar when there is more than one chunk); every chunk is padded to the same (B, T grid)
-so the filter compiles once. Writes ``metrics.json`` (per trajectory and overall: velocity RMSE
-x/y/z/norm, drift %, height error, NEES and NIS with their 95 % chi2 bands, filter steps/s),
-``fig1.png`` (the report's Fig. 1: true vs estimated vx, vy, vz and the error over time) and,
-with ``--sweep``, ``sweep.png``/``sweep.json`` (the report's noise-level experiment: velocity
-error against the R and Q scale).
+Any robot: the legs' kinematics come from the robot file the dataset embeds
+(:func:`estimator.robot.from_meta`); a log without an orientation stream gets one from gyro +
+accelerometer (:mod:`estimator.attitude`, ``--attitude``). Trajectories are read ``--chunk`` at a
+time (bounded memory; a progress bar when there is more than one chunk); every chunk is padded to
+the same (B, T grid) so the filter compiles once.
+
+Writes, in ``--out`` (each file atomically: temp path + rename):
+
+- ``estimates.h5`` — per trajectory: time, base position/velocity (world), orientation (wxyz
+  world<-body, the one the filter used), feet (world), covariance diagonals of position, velocity
+  and feet, NIS and its degrees of freedom (``--no-estimates`` to skip);
+- ``metrics.json`` — per trajectory and overall: velocity RMSE, ``drift_pct`` (start->end
+  displacement error, % of path), ``ate_m`` (SE(3)-aligned), ``ate_origin_m``, RPE per distance,
+  ``yaw_drift_deg``, height error, NEES and NIS with their 95 % chi2 bands, filter steps/s;
+- ``fig1.png`` (the report's Fig. 1: true vs estimated vx, vy, vz and the error), ``path.png``
+  (the estimated and true paths seen from above, the estimate put in the truth's frame by its start
+  pose) and, with ``--sweep``, ``sweep.png``/``sweep.json`` (the report's noise-level experiment).
 """
 
 from __future__ import annotations
@@ -18,48 +28,90 @@ import dataclasses
 import json
 import os
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 
+import h5py
+import jax
+import matplotlib
 import numpy as np
+from tqdm import tqdm
+
+from estimator import attitude as A
+from estimator import data as D
+from estimator import filter as F
+from estimator import metrics as M
+from estimator import smoother as S
+from toolkit import io
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
 
 SWEEP_R = (0.01, 0.1, 1.0, 10.0, 100.0, 1000.0)
 SWEEP_Q = (0.1, 1.0, 10.0)
 
 
+def _f(default, help_, shown=None):
+  return dataclasses.field(default=default, metadata={"help": help_, "shown": shown})
+
+
 @dataclasses.dataclass(frozen=True)
 class ReplayConfig:
-  """Replay a biped dataset through the report's Kalman filter."""
+  """Replay a dataset through the report's Kalman filter (any robot, N feet)."""
 
-  data: str  # HDF5 dataset (estimator.data schema)
-  params: str | None = None  # JSON of filter parameters ({"base": "report"|"cheetah", ...})
-  preset: str = "cheetah"  # parameters when --params is not given: report | cheetah
-  out: str | None = None  # output folder (default runs/replay/<data stem>)
-  chunk: int = 64  # trajectories per chunk (memory bound)
-  dtype: str = "float32"  # float32 | float64
-  smoother: bool = False  # also run the RTS smoother and report its error beside the filter's
-  sweep: bool = False  # the report's noise-level experiment on the first chunk
-  decimation: int = 1  # report §1.3.2: measurement only every N steps (1: the fix)
-  decimation_mode: str = "update"  # update | filter_dt (the report's literal bug)
-  plots: bool = True
-  max_steps: int | None = None  # truncate trajectories (quick looks)
+  data: str = _f("", "HDF5 dataset (estimator.data schema; import real logs with python -m estimator.importers)")
+  params: str | None = _f(
+    None, "JSON of filter parameters ({'base': 'report'|'cheetah', field: value, ...}); overrides --preset"
+  )
+  preset: str = _f("cheetah", "filter parameters when --params is not given: report | cheetah")
+  out: str | None = _f(None, "output folder", "runs/replay/<data stem>")
+  names: str | None = _f(None, "comma-separated trajectory names to replay", "all")
+  chunk: int = _f(64, "trajectories per chunk (bounds memory)")
+  dtype: str = _f("float32", "float32 | float64")
+  attitude: str = _f("auto", "orientation the filter uses: auto (the log's stream, else Mahony) | stream | mahony")
+  attitude_k_p: float | None = _f(
+    None, "Mahony proportional gain (tilt correction bandwidth), 1/s", f"{float(A.default_params().k_p):g}"
+  )
+  attitude_k_i: float | None = _f(None, "Mahony integral (gyro-bias) gain, 1/s^2", f"{float(A.default_params().k_i):g}")
+  rpe_delta_m: float = _f(M.RPE_DELTA_M, "RPE segment length, m of travelled truth path")
+  smoother: bool = _f(False, "also run the RTS smoother and report its error beside the filter's")
+  sweep: bool = _f(False, "the report's noise-level experiment (R and Q scaled) on the first chunk")
+  decimation: int = _f(1, "report §1.3.2: measurement only every N steps (1: every step)")
+  decimation_mode: str = _f("update", "update | filter_dt (the report's literal bug)")
+  estimates: bool = _f(True, "write estimates.h5 (positions, velocities, orientations, feet, covariance diagonals)")
+  plots: bool = _f(True, "write fig1.png and path.png (and sweep.png with --sweep)")
+  max_steps: int | None = _f(None, "truncate trajectories to this many steps (quick looks)", "no limit")
+
+
+_TYPES = {"int": int, "float": float, "str": str, "int | None": int, "float | None": float, "str | None": str}
+
+
+def _parser() -> argparse.ArgumentParser:
+  p = argparse.ArgumentParser(prog="python -m estimator.replay", description=__doc__.split("\n\n")[0])
+  for f in dataclasses.fields(ReplayConfig):
+    h = f.metadata["help"]
+    if f.name == "data":
+      p.add_argument("data", help=h)
+    elif f.type in ("bool", bool):
+      flag = ("--no-" if f.default else "--") + f.name.replace("_", "-")
+      act = "store_false" if f.default else "store_true"
+      h = f"{'turn off: ' if f.default else ''}{h} [default: {'on' if f.default else 'off'}]"
+      p.add_argument(flag, dest=f.name, action=act, help=h)
+    else:
+      p.add_argument(
+        "--" + f.name.replace("_", "-"),
+        dest=f.name,
+        type=_TYPES[str(f.type)],
+        default=f.default,
+        metavar=f.name.upper(),
+        help=f"{h} [default: {f.metadata['shown'] or f.default}]".replace("%", "%%"),
+      )
+  return p
 
 
 def _parse(argv) -> ReplayConfig:
-  p = argparse.ArgumentParser(prog="python -m estimator.replay", description=__doc__.split("\n\n")[0])
-  for f in dataclasses.fields(ReplayConfig):
-    name = f.name if f.name == "data" else "--" + f.name.replace("_", "-")
-    if f.type in ("bool", bool):
-      if f.default:
-        p.add_argument("--no-" + f.name, dest=f.name, action="store_false")
-      else:
-        p.add_argument(name, action="store_true")
-    elif f.name == "data":
-      p.add_argument(name)
-    else:
-      typ = int if f.name in ("chunk", "decimation", "max_steps") else str
-      p.add_argument(name, type=typ, default=f.default)
-  return ReplayConfig(**vars(p.parse_args(argv)))
+  return ReplayConfig(**vars(_parser().parse_args(argv)))
 
 
 def _pad_batch(batch, B: int, T: int):
@@ -78,8 +130,6 @@ def _pad_batch(batch, B: int, T: int):
 
 
 def _load_params(cfg: ReplayConfig):
-  from estimator import filter as F
-
   if cfg.params:
     with open(cfg.params) as fh:
       d = json.load(fh)
@@ -91,29 +141,40 @@ def _load_params(cfg: ReplayConfig):
   return F.params_from_dict(d)
 
 
+def _attitude_params(cfg: ReplayConfig):
+  kw = {k: v for k, v in (("k_p", cfg.attitude_k_p), ("k_i", cfg.attitude_k_i)) if v is not None}
+  return A.default_params(**kw)
+
+
+def with_orientation(cfg: ReplayConfig, batch):
+  """The batch with the orientation the filter will use (``--attitude``)."""
+  if cfg.attitude not in ("auto", "stream", "mahony"):
+    raise ValueError(f"--attitude {cfg.attitude!r}: expected auto | stream | mahony")
+  has = bool(batch.meta.get("has_orientation", True))
+  if cfg.attitude == "stream" and not has:
+    raise ValueError(f"--attitude stream: {cfg.data} has no orientation stream (imu/quat); use auto or mahony")
+  if cfg.attitude == "mahony" or not has:
+    return A.fill_orientation(batch, _attitude_params(cfg))
+  return batch._replace(meta={**batch.meta, "orientation_source": "stream"})
+
+
 def _table(rows, overall, title):
   lines = [
     title,
-    f"{'trajectory':<28}{'steps':>7}{'dist m':>8}{'vx':>8}{'vy':>8}{'vz':>8}"
-    f"{'|v| m/s':>9}{'drift %':>9}{'z m':>8}{'NEES':>8}{'NIS':>7}",
+    f"{'trajectory':<24}{'steps':>7}{'dist m':>8}{'|v| m/s':>9}{'drift %':>9}{'ATE m':>8}{'RPE %':>7}"
+    f"{'yaw °':>7}{'z m':>8}{'NEES':>8}{'NIS':>7}",
   ]
-  for r in rows + [dict(overall, name="overall")]:
-    v = r["vel_rmse_mps"]
+  for r in [*rows, dict(overall, name="overall")]:
+    rpe = r["rpe"]["pct"] if "rpe" in r else r.get("rpe_pct", float("nan"))
     lines.append(
-      f"{r['name'][:27]:<28}{r['steps']:>7}{r['distance_m']:>8.2f}{v['x']:>8.4f}"
-      f"{v['y']:>8.4f}{v['z']:>8.4f}{v['norm']:>9.4f}{r['drift_pct']:>9.2f}"
-      f"{r['z_error_m']:>8.4f}{r.get('nees_mean', float('nan')):>8.2f}"
-      f"{r.get('nis_mean', float('nan')):>7.3f}"
+      f"{r['name'][:23]:<24}{r['steps']:>7}{r['distance_m']:>8.2f}{r['vel_rmse_mps']['norm']:>9.4f}"
+      f"{r['drift_pct']:>9.2f}{r['ate_m']:>8.3f}{rpe:>7.2f}{r['yaw_drift_deg']:>7.2f}"
+      f"{r['z_error_m']:>8.4f}{r.get('nees_mean', float('nan')):>8.2f}{r.get('nis_mean', float('nan')):>7.3f}"
     )
   return "\n".join(lines)
 
 
 def _fig1(path, t, true_v, est_v, smooth_v, title):
-  import matplotlib
-
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt
-
   fig, ax = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
   for i, name in enumerate("xyz"):
     a = ax.flat[i]
@@ -133,16 +194,35 @@ def _fig1(path, t, true_v, est_v, smooth_v, title):
     a.set_xlabel("t (s)")
   fig.suptitle(title)
   fig.tight_layout()
-  fig.savefig(path, dpi=110)
+  io.write_atomic(path, ".png", lambda fh: fig.savefig(fh, dpi=110, format="png"))
+  plt.close(fig)
+
+
+def _path_plot(path, true_p, est_p, row, title):
+  fig, ax = plt.subplots(figsize=(6.5, 6.0))
+  ax.plot(true_p[:, 0], true_p[:, 1], color="orange", lw=1.5, label="truth")
+  ax.plot(est_p[:, 0], est_p[:, 1], color="tab:blue", lw=1.0, label="filter")
+  ax.plot(*true_p[0, :2], "ko", ms=5, label="start")
+  ax.plot(*true_p[-1, :2], "o", color="orange", ms=5, label="end (truth)")
+  ax.plot(*est_p[-1, :2], "o", color="tab:blue", ms=5, label="end (filter)")
+  ax.set_aspect("equal", adjustable="datalim")
+  ax.set_xlabel("x (m)")
+  ax.set_ylabel("y (m)")
+  ax.grid(alpha=0.3)
+  ax.legend(fontsize=8, loc="best")
+  ax.set_title(
+    f"{title}\ndrift {row['drift_pct']:.2f} % of {row['distance_m']:.2f} m, ATE {row['ate_m']:.3f} m, "
+    f"yaw drift {row['yaw_drift_deg']:.1f}°",
+    fontsize=9,
+  )
+  fig.tight_layout()
+  io.write_atomic(path, ".png", lambda fh: fig.savefig(fh, dpi=110, format="png"))
   plt.close(fig)
 
 
 def noise_sweep(params, batch, r_scales=SWEEP_R, q_scales=SWEEP_Q, dtype="float32"):
   """The report's noise-level experiment: velocity RMSE (m/s) with R (all rows) and Q (the IMU
   velocity and foot blocks) scaled. Params are traced leaves: one compile for the whole grid."""
-  from estimator import filter as F
-  from estimator import metrics as M
-
   grid = []
   for qs in q_scales:
     for rs in r_scales:
@@ -161,11 +241,6 @@ def noise_sweep(params, batch, r_scales=SWEEP_R, q_scales=SWEEP_Q, dtype="float3
 
 
 def _sweep_plot(path, grid, title):
-  import matplotlib
-
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt
-
   fig, ax = plt.subplots(figsize=(6.5, 4.2))
   for qs in sorted({g["q_scale"] for g in grid}):
     pts = sorted((g["r_scale"], g["vel_rmse_mps"]) for g in grid if g["q_scale"] == qs)
@@ -177,19 +252,72 @@ def _sweep_plot(path, grid, title):
   ax.grid(alpha=0.3)
   ax.legend()
   fig.tight_layout()
-  fig.savefig(path, dpi=110)
+  io.write_atomic(path, ".png", lambda fh: fig.savefig(fh, dpi=110, format="png"))
   plt.close(fig)
 
 
+def _diag(P_axes: np.ndarray) -> np.ndarray:
+  """(B, T, 3, K, K) per-axis blocks -> (B, T, K, 3) variances of (p, v, foot_1..N) per axis."""
+  return np.swapaxes(np.diagonal(P_axes, axis1=-2, axis2=-1), -1, -2)
+
+
+class EstimatesWriter:
+  """``estimates.h5`` beside metrics.json, written under a temporary name and renamed on close."""
+
+  def __init__(self, path: str, attrs: dict):
+    self.path = os.path.abspath(path)
+    fd, self.tmp = tempfile.mkstemp(dir=os.path.dirname(self.path), prefix=".tmp-", suffix=".h5")
+    os.close(fd)
+    self.f = h5py.File(self.tmp, "w")
+    for k, v in attrs.items():
+      self.f.attrs[k] = json.dumps(v) if isinstance(v, (dict, list)) else v
+    self.root = self.f.create_group("trajectories")
+
+  def add(self, name: str, t, x, quat, var, nis, nis_dof, n_feet: int) -> None:
+    """One trajectory's valid steps: x (T, 6 + 3N), quat (T, 4), var (T, 2 + N, 3)."""
+    g = self.root.create_group(name)
+    T = x.shape[0]
+    put = lambda k, a: g.create_dataset(
+      k, data=np.asarray(a, np.float32 if k != "time" else np.float64), compression="gzip"
+    )
+    put("time", t)
+    put("base_pos", x[:, 0:3])
+    put("base_vel", x[:, 3:6])
+    put("base_quat", quat)
+    put("foot_pos", x[:, 6:].reshape(T, n_feet, 3))
+    put("var/base_pos", var[:, 0])
+    put("var/base_vel", var[:, 1])
+    put("var/foot_pos", var[:, 2:])
+    put("nis", nis)
+    put("nis_dof", nis_dof)
+
+  def close(self) -> str:
+    self.f.close()
+    os.chmod(self.tmp, io.default_mode())
+    os.replace(self.tmp, self.path)
+    return self.path
+
+  def abort(self) -> None:
+    self.f.close()
+    if os.path.exists(self.tmp):
+      os.remove(self.tmp)
+
+
+ESTIMATES_DOC = {
+  "time": "(T,) s, the dataset's IMU time",
+  "base_pos": "(T, 3) m, world (filter frame: horizontal origin at the start)",
+  "base_vel": "(T, 3) m/s, world",
+  "base_quat": "(T, 4) wxyz world<-body, the orientation the filter used (stream or Mahony)",
+  "foot_pos": "(T, N, 3) m, world, order of /attrs foot_names",
+  "var/base_pos": "(T, 3) m^2, posterior variance per world axis",
+  "var/base_vel": "(T, 3) (m/s)^2",
+  "var/foot_pos": "(T, N, 3) m^2",
+  "nis": "(T,) normalised innovation squared of the in-contact rows",
+  "nis_dof": "(T,) rows in nis",
+}
+
+
 def replay(cfg: ReplayConfig) -> dict:
-  import jax
-  from tqdm import tqdm
-
-  from estimator import data as D
-  from estimator import filter as F
-  from estimator import metrics as M
-  from estimator import smoother as S
-
   if cfg.dtype not in ("float32", "float64"):
     raise ValueError(f"--dtype {cfg.dtype!r}: expected float32 or float64")
   if cfg.dtype == "float64":
@@ -198,37 +326,69 @@ def replay(cfg: ReplayConfig) -> dict:
   out = cfg.out or os.path.join("runs", "replay", os.path.splitext(os.path.basename(cfg.data))[0])
   os.makedirs(out, exist_ok=True)
   names = D.trajectory_names(cfg.data)
+  if cfg.names:
+    want = [n.strip() for n in cfg.names.split(",") if n.strip()]
+    unknown = [n for n in want if n not in names]
+    if unknown:
+      raise ValueError(f"--names: no trajectory {unknown[0]!r} in {cfg.data} (have {names[:5]})")
+    names = want
   chunks = [names[i : i + cfg.chunk] for i in range(0, len(names), cfg.chunk)]
   B = min(cfg.chunk, len(names))
   rows, rows_s = [], []
   t_filter, steps_total, compile_s = 0.0, 0, None
   first = None
   T_grid = None
-  for names_c in tqdm(chunks, desc="replay", unit="chunk", disable=len(chunks) <= 1):
-    batch = D.load(cfg.data, names_c, max_steps=cfg.max_steps)
-    T = batch.mask.shape[1]
-    T_grid = max(T_grid or 0, int(np.ceil(T / 1000.0) * 1000))
-    padded = _pad_batch(batch, B, T_grid)
-    if compile_s is None:
+  writer = None
+  try:
+    for names_c in tqdm(chunks, desc="replay", unit="chunk", disable=len(chunks) <= 1):
+      batch = with_orientation(cfg, D.load(cfg.data, names_c, max_steps=cfg.max_steps))
+      if writer is None and cfg.estimates:
+        writer = EstimatesWriter(
+          os.path.join(out, "estimates.h5"),
+          {
+            "data": cfg.data,
+            "params": F.params_to_dict(params),
+            "foot_names": list(batch.meta["foot_names"]),
+            "base_frame": batch.meta["base_frame"],
+            "orientation_source": batch.meta["orientation_source"],
+            "datasets": ESTIMATES_DOC,
+          },
+        )
+      T = batch.mask.shape[1]
+      T_grid = max(T_grid or 0, int(np.ceil(T / 1000.0) * 1000))
+      padded = _pad_batch(batch, B, T_grid)
+      if compile_s is None:
+        t0 = time.perf_counter()
+        jax.block_until_ready(F.run_filter(params, padded, dtype=cfg.dtype, return_cov=True).x)
+        compile_s = time.perf_counter() - t0
       t0 = time.perf_counter()
-      jax.block_until_ready(F.run_filter(params, padded, dtype=cfg.dtype, return_cov=True).x)
-      compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    est = F.run_filter(params, padded, dtype=cfg.dtype, return_cov=True)
-    jax.block_until_ready(est.x)
-    t_filter += time.perf_counter() - t0
-    steps_total += int(batch.mask.sum())
-    n = len(names_c)
-    cut = lambda a: np.asarray(a)[:n, :T]
-    x, P, nis, dof = cut(est.x), cut(est.P_axes), cut(est.nis), cut(est.nis_dof)
-    rows += M.per_trajectory(batch, x, P, nis, dof)
-    xs = None
-    if cfg.smoother:
-      _, sm = S.run_smoother(params, padded, dtype=cfg.dtype)
-      xs = cut(sm.x)
-      rows_s += M.per_trajectory(batch, xs, cut(sm.P_axes))
-    if first is None:
-      first = (batch, x, xs)
+      est = F.run_filter(params, padded, dtype=cfg.dtype, return_cov=True)
+      jax.block_until_ready(est.x)
+      t_filter += time.perf_counter() - t0
+      steps_total += int(batch.mask.sum())
+      n = len(names_c)
+      cut = lambda a, n=n, T=T: np.asarray(a)[:n, :T]
+      x, P, nis, dof = cut(est.x), cut(est.P_axes), cut(est.nis), cut(est.nis_dof)
+      quat = np.asarray(batch.imu_quat)
+      rows += M.per_trajectory(batch, x, P, nis, dof, quat=quat, rpe_delta_m=cfg.rpe_delta_m)
+      if writer is not None:
+        var = _diag(P)
+        for b in range(n):
+          m = np.asarray(batch.mask[b])
+          writer.add(batch.names[b], batch.t[b, m], x[b, m], quat[b, m], var[b, m], nis[b, m], dof[b, m], batch.n_feet)
+      xs = None
+      if cfg.smoother:
+        _, sm = S.run_smoother(params, padded, dtype=cfg.dtype)
+        xs = cut(sm.x)
+        rows_s += M.per_trajectory(batch, xs, cut(sm.P_axes), quat=quat, rpe_delta_m=cfg.rpe_delta_m)
+      if first is None:
+        first = (batch, x, xs)
+  except BaseException:
+    if writer is not None:
+      writer.abort()
+    raise
+  if writer is not None:
+    writer.close()
   overall = M.combine(rows)
   overall["filter_steps_per_s"] = steps_total / max(t_filter, 1e-12)
   overall["filter_steps_per_s_note"] = (
@@ -238,47 +398,75 @@ def replay(cfg: ReplayConfig) -> dict:
     f"{os.cpu_count()} cores (shared: noisy)"
   )
   overall["compile_plus_first_run_s"] = compile_s
+  batch0, x0, xs0 = first
   result = {
     "data": cfg.data,
     "config": dataclasses.asdict(cfg),
     "params": F.params_to_dict(params),
+    "attitude": {
+      "source": batch0.meta["orientation_source"],
+      "params": {k: float(np.asarray(v)) for k, v in dataclasses.asdict(_attitude_params(cfg)).items()},
+    },
+    "robot": {"base_frame": batch0.meta["base_frame"], "foot_names": list(batch0.meta["foot_names"])},
     "overall": overall,
     "trajectories": rows,
   }
-  print(_table(rows, overall, f"filter ({cfg.params or cfg.preset}, {cfg.dtype}) on {cfg.data}"))
+  label = cfg.params or cfg.preset
   print(
-    f"filter: {overall['filter_steps_per_s'] / 1e6:.2f} M steps/s; NIS/dof {overall['nis_mean']:.3f} "
-    f"(95 % band {overall['nis_band95'][0]:.3f}-{overall['nis_band95'][1]:.3f}); NEES "
-    f"{overall['nees_mean']:.1f} (band {overall['nees_band95'][0]:.1f}-{overall['nees_band95'][1]:.1f})"
+    _table(rows, overall, f"filter ({label}, {cfg.dtype}, attitude {batch0.meta['orientation_source']}) on {cfg.data}")
+  )
+  print(
+    f"filter: {overall['filter_steps_per_s'] / 1e6:.2f} M steps/s; NIS/dof {overall.get('nis_mean', float('nan')):.3f}"
+    + (
+      f"; NEES {overall['nees_mean']:.1f} (band {overall['nees_band95'][0]:.1f}-{overall['nees_band95'][1]:.1f})"
+      if "nees_mean" in overall
+      else ""
+    )
   )
   if cfg.smoother:
     so = M.combine(rows_s)
     result["smoother"] = {"overall": so, "trajectories": rows_s}
     print(_table(rows_s, so, "RTS smoother"))
-  batch0, x0, xs0 = first
   if cfg.plots:
     L = int(batch0.lengths[0]) if cfg.max_steps is None else min(int(batch0.lengths[0]), cfg.max_steps)
     t = np.asarray(batch0.t[0, :L]) - float(batch0.t[0, 0])
+    _, _, Rz = M.in_truth_frame(
+      x0[0, :L, :3],
+      batch0.imu_quat[0, :L],
+      batch0.true_pos[0, :L],
+      batch0.true_quat[0, :L],
+      bool(batch0.meta.get("truth_world_aligned", True)),
+    )
     _fig1(
       os.path.join(out, "fig1.png"),
       t,
       np.asarray(batch0.true_vel[0, :L]),
-      x0[0, :L, 3:6],
-      None if xs0 is None else xs0[0, :L, 3:6],
-      f"{batch0.names[0]}: world velocity, true vs estimated ({cfg.params or cfg.preset})",
+      x0[0, :L, 3:6] @ Rz.T,
+      None if xs0 is None else xs0[0, :L, 3:6] @ Rz.T,
+      f"{batch0.names[0]}: world velocity, true vs estimated ({label})",
     )
+    if batch0.has_truth:
+      true_p = np.asarray(batch0.true_pos[0, :L], np.float64)
+      tq = batch0.true_quat[0, :L] if "truth/base_quat" in batch0.meta.get("truth_channels", []) else None
+      est_p, _, _ = M.in_truth_frame(
+        x0[0, :L, :3],
+        np.asarray(batch0.imu_quat[0, :L], np.float64),
+        true_p,
+        tq,
+        bool(batch0.meta.get("truth_world_aligned", True)),
+      )
+      _path_plot(os.path.join(out, "path.png"), true_p, est_p, rows[0], f"{batch0.names[0]} ({label})")
   if cfg.sweep:
     b_sw = _pad_batch(batch0, B, T_grid)
     b_sw = b_sw._replace(mask=b_sw.mask.copy())
     grid = noise_sweep(params, b_sw, dtype=cfg.dtype)
     result["sweep"] = grid
-    with open(os.path.join(out, "sweep.json"), "w") as fh:
-      json.dump(grid, fh, indent=1)
+    io.write_json(os.path.join(out, "sweep.json"), grid)
     if cfg.plots:
       _sweep_plot(
         os.path.join(out, "sweep.png"),
         grid,
-        f"noise-level sweep on {len(batch0.names)} trajectories ({cfg.params or cfg.preset})",
+        f"noise-level sweep on {len(batch0.names)} trajectories ({label})",
       )
     best = min(grid, key=lambda g: g["vel_rmse_mps"])
     print(
@@ -286,20 +474,16 @@ def replay(cfg: ReplayConfig) -> dict:
       ", ".join(f"R x{g['r_scale']:g} Q x{g['q_scale']:g}: {g['vel_rmse_mps']:.4f}" for g in grid),
     )
     print(f"best: R x{best['r_scale']:g}, Q x{best['q_scale']:g} -> {best['vel_rmse_mps']:.4f} m/s")
-  with open(os.path.join(out, "metrics.json"), "w") as fh:
-    json.dump(result, fh, indent=1)
-  print(
-    f"wrote {out}/metrics.json"
-    + (", fig1.png" if cfg.plots else "")
-    + (", sweep.png" if cfg.sweep and cfg.plots else "")
-  )
+  io.write_json(os.path.join(out, "metrics.json"), result)
+  written = ["metrics.json"] + (["estimates.h5"] if cfg.estimates else [])
+  written += (["fig1.png"] + (["path.png"] if batch0.has_truth else [])) if cfg.plots else []
+  written += (["sweep.json"] + (["sweep.png"] if cfg.plots else [])) if cfg.sweep else []
+  print(f"wrote {out}/: {', '.join(written)}")
   return result
 
 
 def main(argv: Sequence[str] | None = None) -> int:
   cfg = _parse(argv)
-  from estimator import data as D
-
   try:
     replay(cfg)
   except (D.DatasetError, FileNotFoundError, ValueError) as e:

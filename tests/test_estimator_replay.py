@@ -1,11 +1,16 @@
-"""The replay and tuning entry points on the committed example dataset."""
+"""The replay and tuning entry points on the committed example dataset and the Go1 log."""
 
 import json
 import os
+import re
 
+import h5py
+import numpy as np
 import pytest
 
-from estimator import replay, tune
+from estimator import data, replay, tune
+from estimator import filter as F
+from estimator.importers import column_map
 
 DATA = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "examples", "biped_small.h5")
 needs_data = pytest.mark.skipif(not os.path.exists(DATA), reason="examples/biped_small.h5 absent")
@@ -13,7 +18,21 @@ needs_data = pytest.mark.skipif(not os.path.exists(DATA), reason="examples/biped
 
 @needs_data
 def test_replay_writes_metrics_and_figures(tmp_path):
-  rc = replay.main([DATA, "--out", str(tmp_path), "--chunk", "3", "--max-steps", "1500", "--sweep", "--smoother"])
+  rc = replay.main(
+    [
+      DATA,
+      "--out",
+      str(tmp_path),
+      "--chunk",
+      "3",
+      "--max-steps",
+      "1500",
+      "--sweep",
+      "--smoother",
+      "--rpe-delta-m",
+      "0.25",
+    ]
+  )
   assert rc == 0
   m = json.load(open(tmp_path / "metrics.json"))
   o = m["overall"]
@@ -26,8 +45,42 @@ def test_replay_writes_metrics_and_figures(tmp_path):
   assert lo < 1 < hi
   assert len(m["sweep"]) == len(replay.SWEEP_R) * len(replay.SWEEP_Q)
   assert "smoother" in m
-  for f in ("fig1.png", "sweep.png", "sweep.json"):
+  for f in ("fig1.png", "path.png", "sweep.png", "sweep.json", "estimates.h5"):
     assert (tmp_path / f).stat().st_size > 0
+  assert not [p for p in os.listdir(tmp_path) if p.startswith(".tmp")]
+  for k in ("ate_m", "ate_origin_m", "rpe_pct", "yaw_drift_deg"):
+    assert np.isfinite(o[k]), k
+
+
+@needs_data
+def test_replay_writes_the_estimates_the_filter_computes(tmp_path):
+  assert replay.main([DATA, "--out", str(tmp_path), "--max-steps", "1200", "--no-plots", "--preset", "report"]) == 0
+  b = data.load(DATA, max_steps=1200)
+  est = F.run_filter(F.report_defaults(), b, return_cov=True)
+  with h5py.File(tmp_path / "estimates.h5") as f:
+    assert sorted(f["trajectories"]) == b.names and f.attrs["orientation_source"] == "stream"
+    g = f["trajectories"][b.names[1]]
+    np.testing.assert_allclose(g["base_vel"][()], np.asarray(est.x)[1, :, 3:6], atol=1e-5)
+    np.testing.assert_allclose(g["foot_pos"][()], np.asarray(est.x)[1, :, 6:].reshape(-1, 2, 3), atol=1e-5)
+    P = np.asarray(est.P_axes)[1]  # (T, 3, 4, 4): axis c, state (p, v, foot_L, foot_R)
+    np.testing.assert_allclose(g["var/base_pos"][()], P[:, :, 0, 0], rtol=1e-5)
+    np.testing.assert_allclose(g["var/foot_pos"][()][:, 1, 2], P[:, 2, 3, 3], rtol=1e-5)
+    np.testing.assert_allclose(g["base_quat"][()], b.imu_quat[1], atol=1e-7)
+    np.testing.assert_allclose(g["time"][()], b.t[1])
+
+
+def test_every_replay_option_says_what_it_does_and_its_default():
+  text = replay._parser().format_help()
+  opts = re.findall(r"^  (--[a-z-]+)", text, flags=re.M)
+  assert len(opts) == len(dataclasses_fields()) - 1  # every field but the positional data
+  for chunk in re.split(r"\n  (?=--)", text.split("options:")[1])[1:]:
+    assert "[default:" in chunk and len(chunk.split("[default:")[0].split()) > 3, chunk
+
+
+def dataclasses_fields():
+  import dataclasses
+
+  return dataclasses.fields(replay.ReplayConfig)
 
 
 def test_replay_names_a_missing_file(tmp_path, capsys):
@@ -44,3 +97,27 @@ def test_tuning_lowers_the_training_loss_and_writes_loadable_params(tmp_path):
   cfg = replay.ReplayConfig(data=DATA, params=str(tmp_path / "tuned_params.json"))
   params = replay._load_params(cfg)
   assert abs(float(params.r_vel) - p["r_vel"]) < 1e-6 * max(1.0, p["r_vel"])
+
+
+GO1 = os.environ.get("GO1_DATA", os.path.join(os.path.dirname(__file__), "..", "..", "shared", "realdata", "go1"))
+GO1_MAP = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "examples", "go1_columns.toml")
+
+
+@pytest.mark.skipif(not os.path.exists(os.path.join(GO1, "go1.csv")), reason=f"Go1 log absent at {GO1}")
+def test_replay_on_the_imported_go1_log(tmp_path):
+  h5 = column_map.import_log(GO1_MAP, str(tmp_path / "go1.h5"), data_dir=GO1)
+  out = tmp_path / "run"
+  assert replay.main([h5, "--out", str(out), "--max-steps", "4000", "--preset", "report"]) == 0
+  o = json.load(open(out / "metrics.json"))["overall"]
+  for k in ("drift_pct", "ate_m", "yaw_drift_deg"):
+    assert np.isfinite(o[k]), k
+  assert 0 < o["ate_m"] < 1.0 and o["distance_m"] > 3.0
+  with h5py.File(out / "estimates.h5") as f:
+    g = f["trajectories"]["go1_trot"]
+    assert g["foot_pos"].shape == (4000, 4, 3) and g["var/foot_pos"].shape == (4000, 4, 3)
+    assert list(
+      json.loads(f.attrs["foot_names"]) if isinstance(f.attrs["foot_names"], str) else f.attrs["foot_names"]
+    ) == ["FR_foot", "FL_foot", "RR_foot", "RL_foot"]
+    assert f.attrs["orientation_source"] == "mahony"
+  assert (out / "path.png").stat().st_size > 0
+  assert replay.main([h5, "--out", str(out), "--attitude", "stream"]) == 2  # no stream in this log
