@@ -2,8 +2,12 @@
 
 The chain constants (body offsets, body and joint frames, joint axes, foot sites) are read once
 from the same MJCF the simulator uses (``mjx_envs/biped/assets/biped.xml``), so the filter's
-kinematics is MuJoCo's kinematics by construction; ``tests/test_estimator_kinematics.py``
+kinematics is MuJoCo's kinematics by construction; ``tests/test_estimator_filter.py``
 checks it against ``mj_kinematics``'s ``site_xpos`` to 1e-9 m in float64.
+
+This module is the report's biped reference (its 3-hinge chains and the DH tables below). The
+filter itself uses the generic :mod:`estimator.robot` description, which for the biped is this
+chain bit for bit (``tests/test_estimator_robot.py``) and shares its component algebra.
 
 Every function is written against an array namespace ``xp`` (``numpy`` or ``jax.numpy``), so the
 JAX filter and the float64 NumPy reference (:mod:`estimator.numpy_ref`) share one derivation

@@ -1,14 +1,17 @@
 """Float64 NumPy reference of the filter, written literally, plus synthetic test data.
 
-:func:`filter_reference` is the report's filter as printed: the 12-state A, B (eq. (9)), the
-14-row z, H (eqs. (19)-(20)), the 14x14 solve of eq. (23), updates (24)-(25), Q and R of
-eqs. (26)-(27), with the same physical corrections as :mod:`estimator.filter` (specific force,
-dt^2/2, body-frame gyro, P_r in eq. (19)'s second row). It never touches JAX, so it is the oracle
+:func:`filter_reference` is the report's filter as printed, for N feet: the (6+3N)-state A, B
+(eq. (9)), the 7N-row z, H (eqs. (19)-(20), :func:`measurement_matrix`), the 7N x 7N solve of
+eq. (23), updates (24)-(25), Q and R of eqs. (26)-(27), with the same physical corrections as
+:mod:`estimator.filter` (specific force, dt^2/2, body-frame gyro, P_r in eq. (19)'s second row).
+The biped (N = 2) is the report's 12 states and 14 rows. It never touches JAX, so it is the oracle
 for the JAX scan and the "straightforward NumPy loop" baseline of ``bench/ekf_throughput.py``.
+:func:`attitude_reference` is the same for :mod:`estimator.attitude`.
 
-:func:`synthetic_batch` builds kinematically consistent walking data: a smooth base trajectory,
-feet fixed on the ground in stance and on smooth arcs in swing, joint angles by inverse
-kinematics of the model's own legs, IMU readings from the analytic motion, optional noise.
+:func:`synthetic_batch` builds kinematically consistent walking data for the biped: a smooth base
+trajectory, feet fixed on the ground in stance and on smooth arcs in swing, joint angles by
+inverse kinematics of the model's own legs, IMU readings from the analytic motion, optional
+noise. :func:`synthetic_legged_batch` does the same for any :class:`estimator.robot.Robot` (a trot).
 """
 
 from __future__ import annotations

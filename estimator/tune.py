@@ -70,8 +70,9 @@ def _sub(batch, idx, max_steps=None):
   return batch._replace(**out)
 
 
-def make_loss(base, batch, remat=True):
-  """loss(log_theta) = mean |v_est - v_true|^2 over the valid steps; pure and jittable."""
+def make_loss(base, batch, remat=True, robot=None):
+  """loss(log_theta) = mean |v_est - v_true|^2 over the valid steps; pure and jittable.
+  ``robot``: default the batch's (:func:`estimator.filter.batch_robot`: its robot file, or the biped)."""
   import jax
   import jax.numpy as jnp
 
@@ -81,6 +82,7 @@ def make_loss(base, batch, remat=True):
   true_v = jnp.asarray(batch.true_vel, jnp.float32)
   mask = jnp.asarray(batch.mask)
   dt = F.batch_dt(batch)
+  robot = robot or F.batch_robot(batch)
 
   class _B:
     pass
@@ -98,7 +100,7 @@ def make_loss(base, batch, remat=True):
       setattr(b, k, v)
     b.meta = {"dt_s": dt}
     p = params_of(theta)
-    est = F.filter_inputs(p, F.make_inputs(p, b), remat=remat)
+    est = F.filter_inputs(p, F.make_inputs(p, b, robot=robot), remat=remat)
     e = jnp.sum((est.x[..., 3:6] - true_v) ** 2, -1)
     return jnp.sum(jnp.where(mask, e, 0.0)) / jnp.sum(mask)
 
