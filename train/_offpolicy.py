@@ -28,91 +28,27 @@ import math
 from collections.abc import Callable
 from typing import NamedTuple
 
-from train import common
+from train import common, run_config
 
 
 @dataclasses.dataclass(frozen=True)
-class OffPolicyConfig:
-  """Fields shared by the replay-buffer algorithms. Every field is a CLI flag."""
+class OffPolicyConfig(run_config.ReplayConfig):
+  """Fields shared by the replay-buffer algorithms of this loop. Every field is a CLI flag."""
 
-  env: str = dataclasses.field(default="cartpole_balance", metadata={"help": "registered env name (mjx_envs.names())"})
-  num_timesteps: int = dataclasses.field(
-    default=200_000, metadata={"help": "total env (control) steps to train for, replay prefill included"}
-  )
-  seed: int = dataclasses.field(default=0, metadata={"help": "PRNG seed (same seed, same run on CPU)"})
-  num_envs: int = dataclasses.field(
-    default=64, metadata={"help": "parallel envs feeding the replay buffer (env steps per iteration)"}
-  )
-  num_evals: int = dataclasses.field(
-    default=11, metadata={"help": "evaluations (and checkpoints) over the run, including the one at step 0"}
-  )
-  out: str = dataclasses.field(
-    default="runs", metadata={"help": "folder under which runs/<env>-<algo>-<timestamp>/ is created"}
-  )
-  resume: str | None = dataclasses.field(
-    default=None,
-    metadata={
-      "help": "run folder to continue from its last checkpoint (networks restored; optimiser and replay buffer restart)"
-    },
-  )
-  init: str | None = dataclasses.field(
-    default=None, metadata={"help": "env initial-state name for training (None: the env's default)"}
-  )
-  reward: str | None = dataclasses.field(default=None, metadata={"help": "env reward name (None: the env's default)"})
-  episode_seconds: float | None = dataclasses.field(
-    default=None, metadata={"help": "training episode length, seconds (None: the env's default)"}
-  )
-  batch_size: int = dataclasses.field(default=256, metadata={"help": "transitions per gradient step"})
-  grad_updates_per_step: int = dataclasses.field(
-    default=8, metadata={"help": "gradient steps per iteration (one iteration = num_envs env steps)"}
-  )
-  learning_rate: float = dataclasses.field(default=1e-3, metadata={"help": "Adam learning rate"})
-  discounting: float = dataclasses.field(default=0.99, metadata={"help": "discount factor per control step (0, 1]"})
-  reward_scaling: float = dataclasses.field(default=1.0, metadata={"help": "multiplier on rewards before learning"})
-  min_replay_size: int = dataclasses.field(
-    default=8192, metadata={"help": "transitions collected with random actions before learning starts"}
-  )
-  max_replay_size: int | None = dataclasses.field(
-    default=None, metadata={"help": "replay capacity, transitions (None: min(num_timesteps, 1,000,000))"}
-  )
-  normalize_observations: bool = dataclasses.field(
-    default=True, metadata={"help": "running mean/std observation normaliser"}
-  )
-  hidden: tuple[int, ...] = dataclasses.field(default=(256, 256), metadata={"help": "MLP hidden sizes (every network)"})
-  num_eval_envs: int = dataclasses.field(default=128, metadata={"help": "episodes per periodic evaluation"})
-  eval_episodes: int = dataclasses.field(default=200, metadata={"help": "episodes of the final evaluation"})
-  eval_init: str | None = dataclasses.field(
-    default=None, metadata={"help": "initial state of the final evaluation (None: per-task)"}
-  )
-  eval_seconds: float | None = dataclasses.field(
-    default=None, metadata={"help": "episode length of the final evaluation, s (None: per-task)"}
-  )
-  video: bool = dataclasses.field(default=True, metadata={"help": "render rollout.mp4 and the eval videos"})
-  final_checkpoint: str = dataclasses.field(
-    default="best",
-    metadata={"help": "checkpoint the final evaluation scores: 'best' (highest periodic eval reward) or 'last'"},
+  resume: str | None = run_config.default("resume", None, note="networks restored; optimiser and replay buffer restart")
+  min_replay_size: int = run_config.default("min_replay_size", 8192, note="with random actions")
+  max_replay_size: int | None = run_config.default(
+    "max_replay_size", None, note="None: num_timesteps, at most 1,000,000"
   )
 
   def validate_offpolicy(self) -> None:
-    common.validate_common(self)
+    self.validate_replay()
     c = self
-    for k in ("batch_size", "grad_updates_per_step"):
-      v = getattr(c, k)
-      if not (isinstance(v, int) and v >= 1):
-        raise ValueError(f"{k}={v!r}: expected an integer >= 1")
-    if not (isinstance(c.min_replay_size, int) and 0 <= c.min_replay_size < c.num_timesteps):
-      raise ValueError(
-        f"min_replay_size={c.min_replay_size!r}: expected an integer in [0, num_timesteps={c.num_timesteps})"
-      )
     if c.max_replay_size is not None and not c.max_replay_size >= max(c.batch_size, c.min_replay_size, c.num_envs):
       raise ValueError(
         f"max_replay_size={c.max_replay_size}: expected >= batch_size, min_replay_size "
         f"and num_envs ({max(c.batch_size, c.min_replay_size, c.num_envs)})"
       )
-    if not c.hidden or any((not isinstance(h, int)) or h < 1 for h in c.hidden):
-      raise ValueError(f"hidden={c.hidden!r}: expected one or more positive layer sizes, e.g. 256,256")
-    if not c.reward_scaling > 0:
-      raise ValueError(f"reward_scaling={c.reward_scaling}: expected > 0")
 
   def replay_capacity(self) -> int:
     if self.max_replay_size is not None:

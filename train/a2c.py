@@ -29,91 +29,30 @@ import dataclasses
 import sys
 
 import train  # noqa: F401  (GL backend before mujoco)
-from train import common
+from train import brax_ppo, common, run_config
 from train import defaults as per_env
 
 
 @dataclasses.dataclass(frozen=True)
-class A2CConfig:
+class A2CConfig(brax_ppo.ActorCriticConfig):
   """Synchronous A2C run. Every field is a CLI flag (``--num-timesteps`` ...)."""
 
-  env: str = dataclasses.field(default="cartpole_balance", metadata={"help": "registered env name (mjx_envs.names())"})
-  num_timesteps: int = dataclasses.field(default=2_000_000, metadata={"help": "total env (control) steps to train for"})
-  seed: int = dataclasses.field(default=0, metadata={"help": "PRNG seed (same seed, same run on CPU)"})
-  num_envs: int = dataclasses.field(
-    default=128, metadata={"help": "parallel envs: A3C's workers, stepped synchronously in one vmapped batch"}
-  )
-  num_evals: int = dataclasses.field(
-    default=17, metadata={"help": "evaluations (and checkpoints) over the run, including the one at step 0"}
-  )
-  out: str = dataclasses.field(
-    default="runs", metadata={"help": "folder under which runs/<env>-a2c-<timestamp>/ is created"}
-  )
-  resume: str | None = dataclasses.field(
-    default=None, metadata={"help": "run folder to continue from its last checkpoint (its config.json is used)"}
-  )
-  init: str | None = dataclasses.field(
-    default=None, metadata={"help": "env initial-state name for training (None: the env's default)"}
-  )
-  reward: str | None = dataclasses.field(default=None, metadata={"help": "env reward name (None: the env's default)"})
-  episode_seconds: float | None = dataclasses.field(
-    default=None, metadata={"help": "training episode length, seconds (None: the env's default)"}
-  )
-  unroll_length: int = dataclasses.field(
-    default=8, metadata={"help": "control steps per env per update (the n of n-step returns)"}
-  )
-  discounting: float = dataclasses.field(
-    default=0.97, metadata={"help": "discount factor gamma per control step (0, 1]"}
-  )
-  gae_lambda: float = dataclasses.field(default=0.95, metadata={"help": "GAE lambda [0, 1] (1: n-step returns)"})
-  learning_rate: float = dataclasses.field(default=1e-3, metadata={"help": "Adam learning rate"})
-  entropy_cost: float = dataclasses.field(default=1e-3, metadata={"help": "entropy bonus coefficient"})
+  env: str = run_config.default("env", "cartpole_balance")
+  num_timesteps: int = run_config.default("num_timesteps", 2_000_000)
+  num_envs: int = run_config.default("num_envs", 128, note="A3C's workers, stepped synchronously in one vmapped batch")
+  num_evals: int = run_config.default("num_evals", 17)
+  reward_scaling: float = run_config.default("reward_scaling", 0.1)
+  unroll_length: int = run_config.default("unroll_length", 8, note="the n of the n-step returns")
+  max_grad_norm: float | None = run_config.default("max_grad_norm", 0.5)
   vf_loss_coefficient: float = dataclasses.field(default=0.5, metadata={"help": "weight of the value loss"})
   normalize_advantage: bool = dataclasses.field(
     default=False, metadata={"help": "standardise advantages per batch (not in textbook A2C)"}
   )
-  reward_scaling: float = dataclasses.field(default=0.1, metadata={"help": "multiplier on rewards before learning"})
-  max_grad_norm: float | None = dataclasses.field(
-    default=0.5, metadata={"help": "global gradient-norm clip (None: off)"}
-  )
-  normalize_observations: bool = dataclasses.field(
-    default=True, metadata={"help": "running mean/std observation normaliser"}
-  )
-  policy_hidden: tuple[int, ...] = dataclasses.field(
-    default=(64, 64), metadata={"help": "policy MLP hidden sizes, e.g. 64,64"}
-  )
-  value_hidden: tuple[int, ...] = dataclasses.field(default=(64, 64), metadata={"help": "value MLP hidden sizes"})
-  num_eval_envs: int = dataclasses.field(default=128, metadata={"help": "episodes per periodic evaluation"})
-  eval_episodes: int = dataclasses.field(
-    default=200, metadata={"help": "episodes of the final evaluation (train.evaluate protocol)"}
-  )
-  eval_init: str | None = dataclasses.field(
-    default=None, metadata={"help": "initial state of the final evaluation (None: per-task, see train.common)"}
-  )
-  eval_seconds: float | None = dataclasses.field(
-    default=None, metadata={"help": "episode length of the final evaluation, s (None: per-task)"}
-  )
-  video: bool = dataclasses.field(default=True, metadata={"help": "render rollout.mp4 and the eval videos"})
-  final_checkpoint: str = dataclasses.field(
-    default="best",
-    metadata={"help": "checkpoint the final evaluation scores: 'best' (highest periodic eval reward) or 'last'"},
-  )
 
   def validate(self) -> A2CConfig:
-    common.validate_common(self)
-    c = self
-    if not (isinstance(c.unroll_length, int) and c.unroll_length >= 1):
-      raise ValueError(f"unroll_length={c.unroll_length!r}: expected an integer >= 1")
-    if not 0 <= c.gae_lambda <= 1:
-      raise ValueError(f"gae_lambda={c.gae_lambda}: expected in [0, 1]")
-    if c.entropy_cost < 0:
-      raise ValueError(f"entropy_cost={c.entropy_cost}: expected >= 0")
-    if not c.vf_loss_coefficient > 0:
-      raise ValueError(f"vf_loss_coefficient={c.vf_loss_coefficient}: expected > 0")
-    if c.max_grad_norm is not None and not c.max_grad_norm > 0:
-      raise ValueError(f"max_grad_norm={c.max_grad_norm}: expected > 0 or None")
-    if not c.reward_scaling > 0:
-      raise ValueError(f"reward_scaling={c.reward_scaling}: expected > 0")
+    self.validate_actor_critic()
+    if not self.vf_loss_coefficient > 0:
+      raise ValueError(f"vf_loss_coefficient={self.vf_loss_coefficient}: expected > 0")
     return self
 
 
@@ -124,26 +63,7 @@ def defaults_for(env: str) -> A2CConfig:
   return dataclasses.replace(A2CConfig(env=env), **getattr(per_env, "A2C", {}).get(env, {}))
 
 
-def networks(cfg, obs_size: int, act_size: int):
-  from brax.training.agents.ppo import networks as ppo_nets
-
-  from train import policies
-
-  return ppo_nets.make_ppo_networks(
-    obs_size,
-    act_size,
-    preprocess_observations_fn=policies._preprocess(cfg.normalize_observations),
-    policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
-    value_hidden_layer_sizes=tuple(cfg.value_hidden),
-  )
-
-
-def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool = True):
-  """``policy(obs, key) -> (action, extras)``: the tanh-Gaussian's mode when deterministic."""
-  from brax.training.agents.ppo import networks as ppo_nets
-
-  nets = networks(cfg, obs_size, act_size)
-  return ppo_nets.make_inference_fn(nets)(tuple(params[:2]), deterministic=deterministic)
+make_policy = brax_ppo.make_policy
 
 
 def train_a2c(cfg: A2CConfig, quiet: bool = False):
@@ -152,17 +72,6 @@ def train_a2c(cfg: A2CConfig, quiet: bool = False):
 
   run = common.Run.start("a2c", cfg, quiet=quiet)
   env = run.env
-
-  def network_factory(observation_size, action_size, preprocess_observations_fn):
-    from brax.training.agents.ppo import networks as ppo_nets
-
-    return ppo_nets.make_ppo_networks(
-      observation_size,
-      action_size,
-      preprocess_observations_fn=preprocess_observations_fn,
-      policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
-      value_hidden_layer_sizes=tuple(cfg.value_hidden),
-    )
 
   steps_left, num_evals = run.remaining()
   _, params, _ = ppo.train(
@@ -186,7 +95,7 @@ def train_a2c(cfg: A2CConfig, quiet: bool = False):
     reward_scaling=cfg.reward_scaling,
     max_grad_norm=cfg.max_grad_norm,
     normalize_observations=cfg.normalize_observations,
-    network_factory=network_factory,
+    network_factory=brax_ppo.network_factory(cfg.policy_hidden, cfg.value_hidden),
     num_eval_envs=cfg.num_eval_envs,
     seed=run.train_seed(),
     restore_params=run.restore,

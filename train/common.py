@@ -21,6 +21,7 @@ from typing import Any, NamedTuple
 import mjx_envs
 from toolkit import cli
 from toolkit import io as run_io
+from train import run_config
 
 EVAL_DEFAULTS: dict[str, tuple[str | None, float | None]] = {
   "cartpole_balance": ("balance_3", 15.0),
@@ -31,45 +32,7 @@ EVAL_DEFAULTS: dict[str, tuple[str | None, float | None]] = {
 }
 
 
-def env_overrides(cfg) -> dict[str, Any]:
-  over = {}
-  for k in ("init", "reward", "episode_seconds"):
-    v = getattr(cfg, k, None)
-    if v is not None:
-      over[k] = v
-  return over
-
-
-def validate_common(cfg) -> None:
-  """Checks shared by every algorithm config; raises ValueError naming the field."""
-  if cfg.env not in mjx_envs.names():
-    raise ValueError(f"env={cfg.env!r}: unknown; valid names: {', '.join(mjx_envs.names())}")
-  ints = ("num_timesteps", "num_envs", "num_eval_envs", "eval_episodes")
-  for k in ints:
-    v = getattr(cfg, k)
-    if not (isinstance(v, int) and v >= 1):
-      raise ValueError(f"{k}={v!r}: expected an integer >= 1")
-  if not (isinstance(cfg.num_evals, int) and cfg.num_evals >= 2):
-    raise ValueError(f"num_evals={cfg.num_evals!r}: expected an integer >= 2 (one at step 0, one at the end)")
-  if not 0 < cfg.discounting <= 1:
-    raise ValueError(f"discounting={cfg.discounting}: expected in (0, 1]")
-  if not cfg.learning_rate > 0:
-    raise ValueError(f"learning_rate={cfg.learning_rate}: expected > 0")
-  if cfg.final_checkpoint not in ("best", "last"):
-    raise ValueError(f"final_checkpoint={cfg.final_checkpoint!r}: expected 'best' or 'last'")
-  if cfg.eval_seconds is not None and not cfg.eval_seconds > 0:
-    raise ValueError(f"eval_seconds={cfg.eval_seconds}: expected > 0")
-  if cfg.resume is not None and not os.path.isfile(os.path.join(cfg.resume, "config.json")):
-    raise ValueError(f"resume={cfg.resume!r}: not a run folder (no config.json)")
-  # Env overrides are checked by building the env's config (no compile).
-  try:
-    mjx_envs.default_config(cfg.env)
-    over = env_overrides(cfg)
-    dataclasses.replace(mjx_envs.default_config(cfg.env), **over).validate()
-    if cfg.eval_init is not None:
-      dataclasses.replace(mjx_envs.default_config(cfg.env), **{**over, "init": cfg.eval_init}).validate()
-  except ValueError as e:
-    raise ValueError(f"env overrides: {e}") from None
+env_overrides = run_config.env_overrides
 
 
 def parse_cli(cls: type, defaults_for: Callable[[str], Any], argv: Sequence[str] | None, prog: str, description: str):
@@ -136,7 +99,7 @@ class Run:
       saved = json.load(f)
     if saved.get("algo") != algo:
       raise ValueError(f"resume={run_dir!r} is a {saved.get('algo')} run, not {algo}")
-    saved_cfg = cli.from_dict(type(cfg), saved["config"])
+    saved_cfg = run_config.from_saved(type(cfg), saved["config"])
     cfg = dataclasses.replace(saved_cfg, resume=run_dir)
     ck = run_io.latest_checkpoint(run_dir)
     if ck is None:

@@ -34,7 +34,7 @@ import numpy as np
 import mjx_envs
 import train  # noqa: F401  (picks the GL backend before mujoco is imported)
 from toolkit import io as run_io
-from train import policies
+from train import policies, run_config
 
 UPRIGHT_RAD = 0.2
 DOUBLE_TIP_FRACTION = 0.95
@@ -90,9 +90,7 @@ def load_run(run_dir: str, which="last"):
     saved = json.load(f)
   algo = saved.get("algo")
   mod = policies.algo_module(algo, where=path)
-  from toolkit import cli
-
-  cfg = cli.from_dict(mod.CONFIG_CLS, saved["config"])
+  cfg = run_config.from_saved(mod.CONFIG_CLS, saved["config"])
   step, ck_path = pick_checkpoint(run_dir, which)
   params = policies.restore_for(algo, run_io.load_checkpoint(ck_path))
   return algo, cfg, saved["env"], saved["env_overrides"], params, step

@@ -9,6 +9,8 @@ import numpy as np
 from brax.training import types as brax_types
 from brax.training.acme import running_statistics
 
+from train import brax_ppo
+
 
 def as_normalizer(d: Any):
   """Orbax restores the running-statistics state as a dict; make it a state again."""
@@ -28,19 +30,10 @@ def restore_params(raw: Any) -> tuple:
   return tuple(raw)
 
 
-def _preprocess(normalize: bool):
-  return running_statistics.normalize if normalize else (lambda x, y: x)
-
-
 def ppo_networks(cfg, obs_size: int, act_size: int):
-  from brax.training.agents.ppo import networks as ppo_nets
-
-  return ppo_nets.make_ppo_networks(
-    obs_size,
-    act_size,
-    preprocess_observations_fn=_preprocess(cfg.normalize_observations),
-    policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
-    value_hidden_layer_sizes=tuple(cfg.value_hidden),
+  """Brax PPO networks of a PPO / A2C / throw-catch run's config."""
+  return brax_ppo.networks(
+    obs_size, act_size, cfg.policy_hidden, cfg.value_hidden, brax_ppo.preprocess_fn(cfg.normalize_observations)
   )
 
 
@@ -50,7 +43,7 @@ def sac_networks(cfg, obs_size: int, act_size: int):
   return sac_nets.make_sac_networks(
     obs_size,
     act_size,
-    preprocess_observations_fn=_preprocess(cfg.normalize_observations),
+    preprocess_observations_fn=brax_ppo.preprocess_fn(cfg.normalize_observations),
     hidden_layer_sizes=tuple(cfg.hidden),
   )
 
@@ -119,11 +112,7 @@ def make_policy(algo: str, cfg, obs_size: int, act_size: int, params: tuple, det
   """
   repeat = int(getattr(cfg, "action_repeat", 1))
   if algo == "ppo":
-    from brax.training.agents.ppo import networks as ppo_nets
-
-    nets = ppo_networks(cfg, obs_size, act_size)
-    pol = ppo_nets.make_inference_fn(nets)(tuple(params[:2]), deterministic=deterministic)
-    return with_action_repeat(pol, repeat, act_size)
+    return with_action_repeat(brax_ppo.make_policy(cfg, obs_size, act_size, params, deterministic), repeat, act_size)
   if algo == "sac":
     from brax.training.agents.sac import networks as sac_nets
 

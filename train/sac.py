@@ -20,90 +20,32 @@ import sys
 
 import train  # noqa: F401  (GL backend before mujoco)
 from toolkit import io as run_io
-from train import common
+from train import common, run_config
 from train import defaults as per_env
 
 
 @dataclasses.dataclass(frozen=True)
-class SACConfig:
+class SACConfig(run_config.ReplayConfig):
   """Brax SAC run. Every field is a CLI flag."""
 
-  env: str = dataclasses.field(default="cartpole_balance", metadata={"help": "registered env name (mjx_envs.names())"})
-  num_timesteps: int = dataclasses.field(default=200_000, metadata={"help": "total env (control) steps to train for"})
-  seed: int = dataclasses.field(default=0, metadata={"help": "PRNG seed (same seed, same run on CPU)"})
-  num_envs: int = dataclasses.field(default=64, metadata={"help": "parallel envs feeding the replay buffer"})
-  num_evals: int = dataclasses.field(
-    default=11, metadata={"help": "evaluations (and checkpoints) over the run, including the one at step 0"}
-  )
-  out: str = dataclasses.field(
-    default="runs", metadata={"help": "folder under which runs/<env>-sac-<timestamp>/ is created"}
-  )
-  resume: str | None = dataclasses.field(
-    default=None, metadata={"help": "run folder to continue from its last checkpoint"}
-  )
-  init: str | None = dataclasses.field(
-    default=None, metadata={"help": "env initial-state name for training (None: the env's default)"}
-  )
-  reward: str | None = dataclasses.field(default=None, metadata={"help": "env reward name (None: the env's default)"})
-  episode_seconds: float | None = dataclasses.field(
-    default=None, metadata={"help": "training episode length, seconds (None: the env's default)"}
-  )
-  batch_size: int = dataclasses.field(default=256, metadata={"help": "transitions per gradient step"})
-  grad_updates_per_step: int = dataclasses.field(
-    default=8, metadata={"help": "gradient steps per batch of num_envs env steps"}
-  )
-  learning_rate: float = dataclasses.field(
-    default=1e-3, metadata={"help": "Adam learning rate (actor, critic, temperature)"}
-  )
-  discounting: float = dataclasses.field(
-    default=0.99, metadata={"help": "discount factor per decision, i.e. per action_repeat control steps (0, 1]"}
-  )
+  learning_rate: float = run_config.default("learning_rate", 1e-3, note="actor, critic and temperature")
+  max_replay_size: int | None = run_config.default("max_replay_size", None, note="None: the steps left to train")
+  hidden: tuple[int, ...] = run_config.default("hidden", (128, 128))
   action_repeat: int = dataclasses.field(
     default=1,
     metadata={
-      "help": "control steps each action is held for (the policy decides every action_repeat steps; rewards in between are summed; env steps count every control step)"
+      "help": "control steps each action is held for (the policy decides every action_repeat steps; rewards in "
+      "between are summed; env steps count every control step)"
     },
   )
-  reward_scaling: float = dataclasses.field(default=1.0, metadata={"help": "multiplier on rewards before learning"})
   tau: float = dataclasses.field(default=0.005, metadata={"help": "target-network Polyak rate (0, 1]"})
-  min_replay_size: int = dataclasses.field(
-    default=8192, metadata={"help": "transitions collected before learning starts"}
-  )
-  max_replay_size: int | None = dataclasses.field(
-    default=None, metadata={"help": "replay capacity, transitions (None: num_timesteps)"}
-  )
-  normalize_observations: bool = dataclasses.field(
-    default=True, metadata={"help": "running mean/std observation normaliser"}
-  )
-  hidden: tuple[int, ...] = dataclasses.field(
-    default=(128, 128), metadata={"help": "actor and critic MLP hidden sizes"}
-  )
-  num_eval_envs: int = dataclasses.field(default=128, metadata={"help": "episodes per periodic evaluation"})
-  eval_episodes: int = dataclasses.field(default=200, metadata={"help": "episodes of the final evaluation"})
-  eval_init: str | None = dataclasses.field(
-    default=None, metadata={"help": "initial state of the final evaluation (None: per-task)"}
-  )
-  eval_seconds: float | None = dataclasses.field(
-    default=None, metadata={"help": "episode length of the final evaluation, s (None: per-task)"}
-  )
-  video: bool = dataclasses.field(default=True, metadata={"help": "render rollout.mp4 and the eval videos"})
-  final_checkpoint: str = dataclasses.field(
-    default="best",
-    metadata={"help": "checkpoint the final evaluation scores: 'best' (highest periodic eval reward) or 'last'"},
-  )
 
   def validate(self) -> SACConfig:
-    common.validate_common(self)
-    c = self
-    for k in ("batch_size", "grad_updates_per_step", "action_repeat"):
-      if not (isinstance(getattr(c, k), int) and getattr(c, k) >= 1):
-        raise ValueError(f"{k}={getattr(c, k)!r}: expected an integer >= 1")
-    if not 0 < c.tau <= 1:
-      raise ValueError(f"tau={c.tau}: expected in (0, 1]")
-    if not 0 <= c.min_replay_size < c.num_timesteps:
-      raise ValueError(f"min_replay_size={c.min_replay_size}: expected in [0, num_timesteps={c.num_timesteps})")
-    if c.max_replay_size is not None and c.max_replay_size < c.batch_size:
-      raise ValueError(f"max_replay_size={c.max_replay_size}: expected >= batch_size={c.batch_size}")
+    self.validate_replay()
+    if not (isinstance(self.action_repeat, int) and self.action_repeat >= 1):
+      raise ValueError(f"action_repeat={self.action_repeat!r}: expected an integer >= 1")
+    if not 0 < self.tau <= 1:
+      raise ValueError(f"tau={self.tau}: expected in (0, 1]")
     return self
 
 
