@@ -232,6 +232,7 @@ def per_trajectory(
       },
       "distance_m": path_length(pt, horizontal=True),
       "distance_3d_m": path_length(pt),
+      "distance_est_m": path_length(pa, horizontal=True),
       "end_horizontal_error_m": float(np.linalg.norm(pa[-1, :2] - pt[-1, :2])),
       "drift_pct": drift_pct(pa, pt),
       "drift_3d_pct": drift_pct(pa, pt, horizontal=False),
@@ -285,6 +286,9 @@ def combine(rows: list) -> dict:
     "yaw_drift_deg": mean("yaw_drift_deg"),
     "yaw_drift_abs_max_deg": float(np.max(np.abs([r["yaw_drift_deg"] for r in rows]))),
     "distance_m": float(np.sum([r["distance_m"] for r in rows])),
+    "path_scale": float(
+      np.sum([r["distance_est_m"] for r in rows]) / max(np.sum([r["distance_m"] for r in rows]), 1e-9)
+    ),
     "z_error_m": float(np.sqrt(np.sum([r["z_sq_sum"] for r in rows]) / steps)),
     "metric_notes": {
       "drift_pct": "100 |horizontal start->end displacement error| / horizontal truth path (mean over trajectories)",
@@ -293,6 +297,7 @@ def combine(rows: list) -> dict:
       "truth's world differs)",
       "rpe_pct": f"translation RPE RMSE per {rows[0]['rpe']['delta_m']:g} m of truth path, % (evo_rpe, segments)",
       "yaw_drift_deg": "start->end heading change error (mean over trajectories)",
+      "path_scale": "estimated / true horizontal path length (a closed loop hides a scale error from drift_pct)",
     },
   }
   if all("nees_sum" in r for r in rows):
