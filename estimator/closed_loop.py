@@ -69,6 +69,7 @@ def make_velocity_source():
 
   from estimator import filter as F
   from mjx_envs.biped import model as bm
+  from toolkit import rotations
 
   ids = bm.ids(bm.load_model())
   a0, a1 = ids["imu_acc"]
@@ -82,9 +83,7 @@ def make_velocity_source():
     n = lambda kk, shape, sd: s * sd * jax.random.normal(kk, shape)
     dq = n(k[4], (3,), BASE_NOISE["quat"])
     quat = meas["quat"]
-    dquat = jnp.concatenate([jnp.ones(1), 0.5 * dq])
-    w1, v1, w2, v2 = quat[0], quat[1:], dquat[0], dquat[1:]
-    quat = jnp.concatenate([jnp.stack([w1 * w2 - v1 @ v2]), w1 * v2 + w2 * v1 + jnp.cross(v1, v2)])
+    quat = rotations.quat_mul(quat, jnp.concatenate([jnp.ones(1), 0.5 * dq]))  # small-angle noise
     b = _One()
     b.imu_quat = (quat / jnp.linalg.norm(quat))[None]
     b.gyro = (meas["gyro"] + n(k[0], (3,), BASE_NOISE["gyro"]))[None]
@@ -115,6 +114,7 @@ def run(cfg: ClosedLoopConfig) -> dict:
 
   from mjx_envs.biped import model as bm
   from mjx_envs.biped import walk_eval as W
+  from toolkit import rotations
 
   sets = _param_sets(cfg.presets)
   scales = [float(s) for s in cfg.noise_scales.split(",")]
@@ -162,7 +162,7 @@ def run(cfg: ClosedLoopConfig) -> dict:
   qpos = tr["qpos"]  # (T, B, 13)
   t_fall = tr["t_fall_s"]
   rec_t = tr["time"]
-  R = np.asarray(jax.vmap(jax.vmap(lambda q: W.ctl.quat_to_mat(q)))(jnp.asarray(qpos[..., 3:7])))
+  R = rotations.quat_to_mat_np(qpos[..., 3:7])
   yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
   vh = tr["vel_heading"]
   v_true = np.stack(
