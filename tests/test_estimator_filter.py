@@ -47,7 +47,7 @@ def test_foot_velocity_is_the_jacobian_of_the_position():
     jac = jax.vmap(jax.jacfwd(lambda x: K.foot_pos_body(x, xp=jnp)))(jnp.asarray(q))
     _, v_jax = K.foot_pos_vel_body(jnp.asarray(q), jnp.asarray(qd))
     jac, v_jax = np.asarray(jac), np.asarray(v_jax)
-  p_np, v_np = K.foot_pos_vel_body(q, qd)
+  _, v_np = K.foot_pos_vel_body(q, qd)
   np.testing.assert_allclose(K.foot_jacobian_body(q), jac, atol=1e-12)
   np.testing.assert_allclose(v_np, np.einsum("blij,bj->bli", jac, qd), atol=1e-12)
   np.testing.assert_allclose(v_jax, v_np, atol=1e-12)
@@ -218,10 +218,10 @@ def test_batch_last_scan_equals_the_per_axis_step():
     ):
       p64 = p.astype(jnp.float64)
       inp = F.make_inputs(p64, b, jnp.float64)
-      ref = jax.jit(jax.vmap(lambda i: F.filter_trajectory_axes(p64, i, return_cov=True)))(inp)
+      ref = jax.jit(jax.vmap(lambda i, p64=p64: F.filter_trajectory_axes(p64, i, return_cov=True)))(inp)
       for est in (
         F.run_filter(p, b, dtype=jnp.float64, return_cov=True),
-        jax.jit(lambda i: F.filter_inputs(p64, i, return_cov=True))(inp),
+        jax.jit(lambda i, p64=p64: F.filter_inputs(p64, i, return_cov=True))(inp),
       ):
         for field in F.Estimates._fields:
           np.testing.assert_allclose(
