@@ -886,6 +886,16 @@ def check_robot(robot: robot_lib.Robot, n_joints: int, n_feet: int) -> None:
     raise ValueError(f"contact has {n_feet} feet; robot {robot.name!r} has {robot.n_feet}: {robot.foot_names}")
 
 
+def check_orientation(batch) -> None:
+  """Raises ValueError when the batch has no orientation stream and none was estimated (its
+  ``imu_quat`` is NaN): :func:`estimator.attitude.fill_orientation` makes one from gyro + acc."""
+  meta = getattr(batch, "meta", None) or {}
+  if meta.get("has_orientation", True) is False and meta.get("orientation_source") in (None, "stream"):
+    raise ValueError(
+      "imu_quat: the log has no orientation stream; estimate one first: estimator.attitude.fill_orientation(batch)"
+    )
+
+
 def batch_dt(batch) -> float:
   meta = getattr(batch, "meta", None) or {}
   return float(meta.get("dt_s", meta.get("dt", DEFAULT_DT_S)))
@@ -914,6 +924,7 @@ def run_filter(
   dtype = jnp.dtype(dtype)
   if dtype == jnp.float64 and not jax.config.jax_enable_x64:
     raise ValueError("run_filter(dtype=float64) needs 64-bit JAX: call it inside `with jax.enable_x64(True):`")
+  check_orientation(batch)
   robot = robot or batch_robot(batch)
   arrays = sensor_arrays(batch)
   check_robot(robot, int(np.shape(arrays["q"])[-1]), int(np.shape(arrays["contact"])[-1]))

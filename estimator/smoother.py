@@ -90,4 +90,5 @@ def run_smoother(params: F.FilterParams, batch, dtype=jnp.float32, robot=None):
   dtype = jnp.dtype(dtype)
   if dtype == jnp.float64 and not jax.config.jax_enable_x64:
     raise ValueError("run_smoother(dtype=float64) needs `with jax.enable_x64(True):`")
+  F.check_orientation(batch)
   return _run(params, F.sensor_arrays(batch), F.batch_dt(batch), dtype, robot or F.batch_robot(batch))

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from estimator import attitude as A
+from estimator import filter as F
 from estimator import numpy_ref as nr
 from toolkit import rotations
 
@@ -106,5 +107,11 @@ def test_fill_orientation_replaces_the_stream_and_bad_shapes_are_named():
   # on a noise-free walk the tilt is within a degree of the truth
   err = rotations.quat_to_rpy_np(filled.imu_quat) - rotations.quat_to_rpy_np(b.true_quat)
   assert np.abs(err[..., :2]).max() < np.deg2rad(1.0)
+  # a log without an orientation stream is refused by the KF until one is estimated
+  bare = b._replace(imu_quat=np.full_like(b.imu_quat, np.nan), meta={**b.meta, "has_orientation": False})
+  with pytest.raises(ValueError, match="fill_orientation"):
+    F.run_filter(F.cheetah_defaults(), bare)
+  est = F.run_filter(F.cheetah_defaults(), A.fill_orientation(bare))
+  assert np.all(np.isfinite(np.asarray(est.x)))
   with pytest.raises(ValueError, match="gyro"):
     A.estimate_attitude(None, np.zeros((4, 3)), np.zeros((4, 3)), np.ones(4, bool), DT)
