@@ -135,17 +135,23 @@ def inference(
   return ppo_nets.make_inference_fn(nets)((normalizer, policy), deterministic=deterministic)
 
 
-def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool = True):
-  """The run's policy from its config (``policy_hidden``, ``value_hidden``, ``normalize_observations``)
-  and its :class:`PPOParams` (or the plain tuple a checkpoint restores to)."""
-  p = PPOParams(*params)
+def policy_of(cfg, obs_size: int, act_size: int, normalizer, policy, deterministic: bool = True):
+  """:func:`inference` with the sizes of a config's ``policy_hidden``, ``value_hidden``,
+  ``normalize_observations``."""
   return inference(
     obs_size,
     act_size,
     cfg.policy_hidden,
     cfg.value_hidden,
     cfg.normalize_observations,
-    p.normalizer,
-    p.policy,
+    normalizer,
+    policy,
     deterministic,
   )
+
+
+def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool = True):
+  """The run's policy from its config and its :class:`PPOParams` (or the plain tuple a checkpoint
+  restores to)."""
+  p = PPOParams(*params)
+  return policy_of(cfg, obs_size, act_size, p.normalizer, p.policy, deterministic)

@@ -54,7 +54,7 @@ import os
 import sys
 import time
 import types
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -62,6 +62,7 @@ import numpy as np
 
 import mjx_envs
 from toolkit import io as run_io
+from train import brax_ppo, handover, run_config
 
 STATE_IDX = (0, 2, 4, 1, 3, 5)
 """(x, θ1, θ2, ẋ, θ̇1, θ̇2) from the double cart-pole's observation."""
@@ -70,21 +71,18 @@ GAIN_SCALE = (1.0, 3.0, 3.0, 0.3, 0.3, 0.3)
 
 
 @dataclasses.dataclass(frozen=True)
-class CEMSwingupConfig:
+class CEMSwingupConfig(run_config.RunConfig):
   """Open-loop + time-varying feedback swing-up by CEM, PPO catcher. Every field is a CLI flag."""
 
-  env: str = dataclasses.field(
-    default="double_cartpole_swingup", metadata={"help": "registered env name (only the double cart-pole swing-up)"}
+  RETIRED: ClassVar[tuple[str, ...]] = ("resume", "episode_seconds")
+
+  env: str = run_config.default("env", "double_cartpole_swingup", note="only the double cart-pole swing-up")
+  seed: int = run_config.default("seed", 0, note="seeds the searches' NumPy generator")
+  eval_episodes: int = run_config.default("eval_episodes", 100, note="hanging starts, also of the hold test")
+  init: str | None = run_config.default(
+    "init", "swingup_noise", note="saved with the run: train.evaluate's default starts"
   )
-  seed: int = dataclasses.field(
-    default=0, metadata={"help": "seed of the searches' NumPy generator (same seed, same run on CPU)"}
-  )
-  out: str = dataclasses.field(
-    default="runs", metadata={"help": "folder under which runs/<env>-cem_swingup-<timestamp>/ is created"}
-  )
-  resume: str | None = dataclasses.field(
-    default=None, metadata={"help": "not supported (must be None); kept for the shared run shell"}
-  )
+
   catcher_run: str | None = dataclasses.field(
     default=None,
     metadata={"help": "PPO double_cartpole_balance run folder: the catcher inside the hand-over region (required)"},
@@ -179,30 +177,9 @@ class CEMSwingupConfig:
   )
   ff_smoothing: float = dataclasses.field(default=0.8, metadata={"help": "CEM update of the nominal, as smoothing"})
   # --- final evaluation (train.evaluate's protocol + the hold test)
-  eval_episodes: int = dataclasses.field(
-    default=100, metadata={"help": "hanging starts of the final evaluation and of the hold test"}
-  )
-  eval_init: str | None = dataclasses.field(
-    default=None, metadata={"help": "starts of the final evaluation (None: swingup_noise)"}
-  )
-  eval_seconds: float | None = dataclasses.field(
-    default=None,
-    metadata={"help": "episode length of the train.evaluate-style evaluation, s (None: 25 as train.common)"},
-  )
   hold_seconds: float = dataclasses.field(
     default=20.0,
     metadata={"help": "hold test: upright for at least the last this-many s of (this + 10) s, never at the rail"},
-  )
-  video: bool = dataclasses.field(default=True, metadata={"help": "render the evaluation videos"})
-  init: str | None = dataclasses.field(
-    default="swingup_noise", metadata={"help": "env initial state saved with the run (train.evaluate's default starts)"}
-  )
-  reward: str | None = dataclasses.field(
-    default=None, metadata={"help": "env reward saved with the run (None: the env's)"}
-  )
-  episode_seconds: float | None = dataclasses.field(
-    default=None,
-    metadata={"help": "unused (search episodes: ff/feedback_episode_seconds); kept for the shared run shell"},
   )
 
   def validate(self) -> CEMSwingupConfig:
@@ -211,8 +188,7 @@ class CEMSwingupConfig:
       if c.env not in mjx_envs.names():
         raise ValueError(f"env={c.env!r}: unknown; valid names: {', '.join(mjx_envs.names())}")
       raise ValueError(f"env={c.env!r}: train.cem_swingup supports only 'double_cartpole_swingup'")
-    if c.resume is not None:
-      raise ValueError(f"resume={c.resume!r}: train.cem_swingup does not resume; expected None")
+    c.validate_run()
     if not c.catcher_run:
       raise ValueError("catcher_run: required (a PPO double_cartpole_balance run folder)")
     for k in (
@@ -329,17 +305,10 @@ def _catcher_cfg(cfg):
   )
 
 
-def _handover(cfg):
-  from train import throw_catch
-
-  lims = throw_catch.handover_limits(cfg)
-  return lambda obs: throw_catch.in_catch_region(obs, *lims, cfg.handover_min_tip_m)
-
-
 def composite_action(cfg, catcher, U, K, S, obs, t, key):
   """The catcher inside the hand-over region, the time-indexed thrower outside."""
   a_c, _ = catcher(obs, key)
-  use = _handover(cfg)(obs)
+  use = handover.region(cfg)(obs)
   return jnp.where(use[..., None], a_c, thrower_action(U, K, S, obs, t)[..., None])
 
 
@@ -350,10 +319,8 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
   Called plainly (no carry) it acts as after the manoeuvre (catcher or 0).
   """
   del deterministic  # the controller is deterministic; the catcher plays its mode
-  from train import throw_catch
-
   U, K, S = (jnp.asarray(p, jnp.float32) for p in params[:3])
-  catcher = throw_catch._ppo_policy(_catcher_cfg(cfg), obs_size, act_size, params[3], params[4], True)
+  catcher = brax_ppo.policy_of(_catcher_cfg(cfg), obs_size, act_size, params[3], params[4], True)
   n = U.shape[0]
 
   def call(obs, key):
@@ -564,18 +531,14 @@ def _with_catcher_fields(cfg: CEMSwingupConfig) -> CEMSwingupConfig:
 
 def train_cem_swingup(cfg: CEMSwingupConfig, quiet: bool = False):
   """Both searches, the run folder, train.evaluate's protocol and the hold test."""
-  from train import (
-    common,
-    pilco,
-    throw_catch,
-  )
+  from train import common
   from train import evaluate as ev
 
   cfg = _with_catcher_fields(cfg.validate())
   _, _, _, _, c_params, c_step = ev.load_run(cfg.catcher_run, "best")
   run = common.Run.start("cem_swingup", cfg, quiet=quiet)
   env = run.env
-  catcher = throw_catch._ppo_policy(
+  catcher = brax_ppo.policy_of(
     _catcher_cfg(cfg),
     env.observation_size,
     env.action_size,
@@ -602,7 +565,7 @@ def train_cem_swingup(cfg: CEMSwingupConfig, quiet: bool = False):
   run_io.save_checkpoint(run.run_dir, int(out["env_steps"]), params)
   policy = make_policy(cfg, env.observation_size, env.action_size, params)
   t_eval = time.perf_counter()
-  e = pilco.evaluate_controller(cfg, env, policy, seed=cfg.seed + 10_000)
+  e = ev.evaluate_with_hold(cfg, policy, seed=cfg.seed + 10_000)
   result = ev._public(e["res"])
   result.update(
     env=cfg.env,

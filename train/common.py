@@ -21,15 +21,10 @@ from typing import Any, NamedTuple
 import mjx_envs
 from toolkit import cli
 from toolkit import io as run_io
+from train import evaluate as ev
 from train import run_config
 
-EVAL_DEFAULTS: dict[str, tuple[str | None, float | None]] = {
-  "cartpole_balance": ("balance_3", 15.0),
-  "cartpole_swingup": ("swingup_noise", 10.0),
-  "double_cartpole_balance": ("balance", 30.0),
-  "double_cartpole_swingup": ("swingup_noise", 25.0),
-  "cartpole_swingup_dmc": ("dmc", 10.0),
-}
+EVAL_DEFAULTS = ev.EVAL_DEFAULTS
 
 
 env_overrides = run_config.env_overrides
@@ -72,7 +67,7 @@ class Run:
   @classmethod
   def start(cls, algo: str, cfg, quiet: bool = False) -> Run:
     cfg = cfg.validate()
-    if cfg.resume:
+    if getattr(cfg, "resume", None):
       return cls._resume(algo, cfg, quiet)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     # Absolute once, here: orbax (SAC's staging folder, every checkpoint) refuses
@@ -123,7 +118,7 @@ class Run:
     import jax
     import mujoco
 
-    cfg = dataclasses.replace(self.cfg, resume=None)
+    cfg = dataclasses.replace(self.cfg, resume=None) if hasattr(self.cfg, "resume") else self.cfg
     run_io.write_json(
       os.path.join(self.run_dir, "config.json"),
       {
@@ -199,11 +194,7 @@ class Run:
 
   # ---- the end -------------------------------------------------------
   def finish(self, params) -> TrainResult:
-    from train import evaluate as ev
-    from train import (
-      plots,
-      policies,
-    )
+    from train import plots, policies
 
     if self._bar is not None:
       self._bar.close()

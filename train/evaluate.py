@@ -28,18 +28,28 @@ import time
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import mjx_envs
 import train  # noqa: F401  (picks the GL backend before mujoco is imported)
 from toolkit import io as run_io
 from train import policies, run_config
+from train import rollout as rollout_lib
 
-UPRIGHT_RAD = 0.2
-DOUBLE_TIP_FRACTION = 0.95
+UPRIGHT_RAD = rollout_lib.UPRIGHT_RAD
+DOUBLE_TIP_FRACTION = rollout_lib.DOUBLE_TIP_FRACTION
+RAIL_MARGIN_M = rollout_lib.RAIL_MARGIN_M
 HOLD_S = 5.0
-RAIL_MARGIN_M = 0.01
+
+
+# Final evaluation per task when a run does not set eval_init / eval_seconds: (init, seconds).
+EVAL_DEFAULTS: dict[str, tuple[str | None, float | None]] = {
+  "cartpole_balance": ("balance_3", 15.0),
+  "cartpole_swingup": ("swingup_noise", 10.0),
+  "double_cartpole_balance": ("balance", 30.0),
+  "double_cartpole_swingup": ("swingup_noise", 25.0),
+  "cartpole_swingup_dmc": ("dmc", 10.0),
+}
 
 
 def is_balance(env_name: str) -> bool:
@@ -96,49 +106,9 @@ def load_run(run_dir: str, which="last"):
   return algo, cfg, saved["env"], saved["env_overrides"], params, step
 
 
-def policy_step(policy, obs, key, carry):
-  """One action of ``policy``: ``(action, extras, carry)``.
-
-  A policy is ``policy(obs, key) -> (action, extras)``; one with state across
-  control steps (e.g. train.pilco's tracking controller, which counts its
-  steps) also has ``policy.init_carry`` (the state at an episode's start) and
-  ``policy.step(obs, key, carry) -> (action, extras, carry)``, used here.
-  """
-  if hasattr(policy, "step"):
-    return policy.step(obs, key, carry)
-  a, extras = policy(obs, key)
-  return a, extras, carry
-
-
-def initial_carry(policy):
-  """``policy.init_carry`` for a policy with state (:func:`policy_step`), else a dummy 0."""
-  return getattr(policy, "init_carry", jnp.int32(0))
-
-
-def _rollout_fn(env, policy, n_steps: int):
-  """jit(vmap) of one episode from a given start (qpos, qvel) of ``n_steps`` control steps.
-
-  An episode that terminates is frozen there (``alive`` goes to 0).
-  """
-
-  def one(q0, v0, k):
-    s = env.reset_to(q0, v0)
-
-    def body(carry, kk):
-      s, alive, c = carry
-      a, _, c = policy_step(policy, s.obs, kk, c)
-      a = jnp.clip(a, -1.0, 1.0)
-      s2 = env.step(s, a)
-      # frozen after the end: keep the last state
-      s2 = jax.tree.map(lambda new, old: jnp.where(alive, new, old), s2, s)
-      out = dict(qpos=s2.data.qpos, action=a, reward=s2.reward * alive, done=s2.done * alive, alive=alive)
-      return (s2, alive * (1.0 - s2.done), c), out
-
-    _, out = jax.lax.scan(body, (s, jnp.float32(1.0), initial_carry(policy)), jax.random.split(k, n_steps))
-    out["qpos0"] = s.data.qpos
-    return out
-
-  return jax.jit(jax.vmap(one))
+policy_step = rollout_lib.policy_step
+initial_carry = rollout_lib.initial_carry
+_rollout_fn = rollout_lib.episodes_fn
 
 
 # (id(policy), env name, overrides without init, n_steps) -> (env, fn, policy)
@@ -183,21 +153,11 @@ def score(env_name: str, env, traj: dict[str, np.ndarray]) -> dict[str, Any]:
   dt = env.dt
   alive = traj["alive"]
   ever_done = traj["done"].max(axis=1) > 0
-  theta1 = np.arctan2(np.sin(q[..., 1]), np.cos(q[..., 1]))
-  if env.family == "double":
-    tip = env._l1 * np.cos(q[..., 1]) + env._l2 * np.cos(q[..., 1] + q[..., 2])
-    upright = tip > DOUBLE_TIP_FRACTION * (env._l1 + env._l2)
-  else:
-    upright = np.abs(theta1) < UPRIGHT_RAD
-  upright = upright & (alive > 0)
-  rail_lim = env.mj_model.jnt_range[0, 1] if not env.config.end_at_rail else env.config.rail_limit_m
-  rail = np.any(np.abs(q[..., 0]) >= rail_lim - RAIL_MARGIN_M, axis=1)
+  upright = rollout_lib.upright(env, q) & (alive > 0)
+  rail = rollout_lib.at_rail(env, q)
   if env.config.end_at_rail:
     rail = rail | (ever_done & np.any(np.abs(q[..., 0]) > env.config.rail_limit_m, axis=1))
-  # Start of the final upright streak (T if not upright at the end).
-  not_up = ~upright
-  last_bad = np.where(not_up.any(axis=1), T - 1 - np.argmax(not_up[:, ::-1], axis=1), -1)
-  streak_start = last_bad + 1
+  streak_start = rollout_lib.final_streak_start(upright)
   rated = has_success_rule(env)
   if is_balance(env_name):
     success = ~ever_done
@@ -256,6 +216,23 @@ def evaluate_policy(
   res["_traj"] = traj
   res["_env"] = env
   return res
+
+
+def evaluate_with_hold(cfg, policy, seed: int) -> dict[str, Any]:
+  """This module's protocol on ``cfg.eval_episodes`` starts (``cfg.eval_init``, ``cfg.eval_seconds``, per-task
+  defaults) and the hold test (:func:`train.rollout.hold_result`, ``cfg.hold_seconds``) of a two-stage
+  swing-up controller: ``{"res": evaluate_policy's result, "hold": hold_result}``."""
+  d_init, d_secs = EVAL_DEFAULTS[cfg.env]
+  init = cfg.eval_init or d_init
+  over = {k: v for k, v in (("reward", cfg.reward),) if v is not None}
+  res = evaluate_policy(
+    cfg.env, over, policy, episodes=cfg.eval_episodes, init=init, seconds=cfg.eval_seconds or d_secs, seed=seed
+  )
+  # hold test: long enough to swing up (10 s at most) and then hold hold_seconds
+  hold = evaluate_policy(
+    cfg.env, over, policy, episodes=cfg.eval_episodes, init=init, seconds=cfg.hold_seconds + 10.0, seed=seed
+  )
+  return {"res": res, "hold": rollout_lib.hold_result(hold["_env"], hold["_traj"], cfg.hold_seconds)}
 
 
 REPORT_PROTOCOL = (  # §2.5.1 (report's result in the last column)

@@ -45,7 +45,7 @@ import os
 import sys
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, ClassVar
 
 import flax.linen as nn
 import jax
@@ -58,26 +58,28 @@ import train  # noqa: F401  (GL backend before mujoco)
 from models import dynamics as dyn
 from models import trajopt as to
 from toolkit import io as run_io
+from train import rollout as rollout_lib
+from train import run_config
 
 N_STATE = 6
 ANGLE_DIMS = (1, 2)
 
 
 @dataclasses.dataclass(frozen=True)
-class PILCOConfig:
+class PILCOConfig(run_config.RunConfig):
   """Model-based swing-up run (collect → fit → improve). Every field is a CLI flag."""
 
-  env: str = dataclasses.field(
-    default="double_cartpole_swingup",
-    metadata={"help": "registered env name (only the double cart-pole swing-up is supported)"},
+  RETIRED: ClassVar[tuple[str, ...]] = ("resume", "episode_seconds")
+
+  env: str = run_config.default("env", "double_cartpole_swingup", note="only the double cart-pole swing-up")
+  eval_episodes: int = run_config.default("eval_episodes", 100, note="hanging starts")
+  init: str | None = run_config.default(
+    "init",
+    "swingup_noise",
+    note="saved with the run: train.evaluate's default starts; trials start hanging with start_noise_rad",
   )
-  seed: int = dataclasses.field(default=0, metadata={"help": "PRNG seed (same seed, same run on CPU)"})
-  out: str = dataclasses.field(
-    default="runs", metadata={"help": "folder under which runs/<env>-pilco-<timestamp>/ is created"}
-  )
-  resume: str | None = dataclasses.field(
-    default=None, metadata={"help": "not supported for this algorithm (must be None); kept for the shared run shell"}
-  )
+  reward: str | None = run_config.default("reward", None, note="logged for the trials")
+
   # --- initial random data and the model
   random_samples: int = dataclasses.field(
     default=200_000,
@@ -264,14 +266,6 @@ class PILCOConfig:
     },
   )
   # --- final evaluation
-  eval_episodes: int = dataclasses.field(default=100, metadata={"help": "hanging starts of the final evaluation"})
-  eval_init: str | None = dataclasses.field(
-    default=None, metadata={"help": "initial state of the final evaluation (None: swingup_noise)"}
-  )
-  eval_seconds: float | None = dataclasses.field(
-    default=None,
-    metadata={"help": "episode length of the train.evaluate-style evaluation, s (None: 25 as train.common)"},
-  )
   hold_seconds: float = dataclasses.field(
     default=20.0, metadata={"help": "the hold test: upright (tip > 0.95 max) for at least this long, s"}
   )
@@ -284,19 +278,6 @@ class PILCOConfig:
   upper_bound_steps: int = dataclasses.field(
     default=1500, metadata={"help": "policy gradient steps of the upper-bound search through MJX"}
   )
-  video: bool = dataclasses.field(default=True, metadata={"help": "render rollout.mp4 and the eval videos"})
-  init: str | None = dataclasses.field(
-    default="swingup_noise",
-    metadata={
-      "help": "env initial state saved with the run (train.evaluate's default starts); trials start hanging with start_noise_rad"
-    },
-  )
-  reward: str | None = dataclasses.field(
-    default=None, metadata={"help": "env reward name logged for trials (None: the env's, Table 2 row 6)"}
-  )
-  episode_seconds: float | None = dataclasses.field(
-    default=None, metadata={"help": "unused by the loop (trials last trial_seconds); kept for the shared run shell"}
-  )
 
   def validate(self) -> PILCOConfig:
     c = self
@@ -304,8 +285,7 @@ class PILCOConfig:
       if c.env not in mjx_envs.names():
         raise ValueError(f"env={c.env!r}: unknown; valid names: {', '.join(mjx_envs.names())}")
       raise ValueError(f"env={c.env!r}: train.pilco supports only 'double_cartpole_swingup'")
-    if c.resume is not None:
-      raise ValueError(f"resume={c.resume!r}: train.pilco does not resume (a run is minutes); expected None")
+    c.validate_run()
     ints = (
       "random_samples",
       "model_iterations",
@@ -1168,7 +1148,7 @@ def run_loop(
       before = lp.eval_model_cost(swing, model, k_e)
       n = cfg.policy_first_steps if it == 0 else cfg.policy_steps
       if n:
-        swing, losses = lp.search(swing, model, k_s, n)
+        swing, _losses = lp.search(swing, model, k_s, n)
       after = lp.eval_model_cost(swing, model, k_e)
       ctrl = lp.params(swing)
     search_s = time.perf_counter() - t_it
@@ -1253,49 +1233,15 @@ def _env_reward(env, s):
 
 
 # ---- evaluation and the run folder ----------------------------------------
-def hold_result(env, traj: dict[str, np.ndarray], hold_s: float) -> dict[str, Any]:
-  """The hold test: tip > 0.95 × max continuously for the final ``hold_s`` and never at the rail.
-
-  ``traj`` as :func:`train.evaluate.rollout` returns it (qpos (B, T, 3)).
-  """
-  from train import evaluate as ev
-
-  q = traj["qpos"]
-  B, T = q.shape[:2]
-  tip = env._l1 * np.cos(q[..., 1]) + env._l2 * np.cos(q[..., 1] + q[..., 2])
-  up = (tip > ev.DOUBLE_TIP_FRACTION * (env._l1 + env._l2)) & (traj["alive"] > 0)
-  not_up = ~up
-  last_bad = np.where(not_up.any(axis=1), T - 1 - np.argmax(not_up[:, ::-1], axis=1), -1)
-  held_s = (T - 1 - last_bad) * env.dt
-  rail = np.any(np.abs(q[..., 0]) >= env.mj_model.jnt_range[0, 1] - ev.RAIL_MARGIN_M, axis=1)
-  ok = (held_s >= hold_s - 1e-9) & ~rail
-  return {
-    "hold_seconds": hold_s,
-    "episodes": int(B),
-    "seconds": float(T * env.dt),
-    "success_rate": float(ok.mean()),
-    "rail_rate": float(rail.mean()),
-    "median_held_s": float(np.median(held_s)),
-    "median_time_to_upright_s": float(np.median((last_bad[ok] + 1) * env.dt)) if ok.any() else None,
-  }
+hold_result = rollout_lib.hold_result
 
 
 def evaluate_controller(cfg: PILCOConfig, env, policy, seed: int) -> dict[str, Any]:
-  """train.evaluate's protocol (same fields and success rule) plus the hold test."""
-  from train import common
+  """train.evaluate's protocol plus the hold test (:func:`train.evaluate.evaluate_with_hold`)."""
+  del env
   from train import evaluate as ev
 
-  d_init, d_secs = common.EVAL_DEFAULTS[cfg.env]
-  init = cfg.eval_init or d_init
-  over = {k: v for k, v in (("reward", cfg.reward),) if v is not None}
-  res = ev.evaluate_policy(
-    cfg.env, over, policy, episodes=cfg.eval_episodes, init=init, seconds=cfg.eval_seconds or d_secs, seed=seed
-  )
-  # hold test: long enough to swing up (10 s at most) and then hold hold_seconds
-  hold = ev.evaluate_policy(
-    cfg.env, over, policy, episodes=cfg.eval_episodes, init=init, seconds=cfg.hold_seconds + 10.0, seed=seed
-  )
-  return {"res": res, "hold": hold_result(hold["_env"], hold["_traj"], cfg.hold_seconds)}
+  return ev.evaluate_with_hold(cfg, policy, seed)
 
 
 def model_quality(
@@ -1319,7 +1265,7 @@ def model_quality(
     "held_out_samples": int(held_out[0].shape[0]),
     "open_loop": {},
   }
-  k1, k2, k3 = jax.random.split(key, 3)
+  k1, k2, _k3 = jax.random.split(key, 3)
   s0 = hanging_starts(k1, n, cfg.start_noise_rad)
   S, A = rollout_real(loop.env, cfg, params, s0, 100)
   step = jax.jit(jax.vmap(loop.true_step))

@@ -50,7 +50,9 @@ class RunConfig:
   init: str | None = _f(None, "env initial-state name for training (None: the env's default)")
   reward: str | None = _f(None, "env reward name (None: the env's default)")
   eval_episodes: int = _f(200, "episodes of the final evaluation (train.evaluate's protocol)")
-  eval_init: str | None = _f(None, "initial state of the final evaluation (None: per task, train.common.EVAL_DEFAULTS)")
+  eval_init: str | None = _f(
+    None, "initial state of the final evaluation (None: per task, train.evaluate.EVAL_DEFAULTS)"
+  )
   eval_seconds: float | None = _f(None, "episode length of the final evaluation, s (None: per task)")
   video: bool = _f(True, "render rollout.mp4 and the evaluation videos")
 

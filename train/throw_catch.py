@@ -54,24 +54,34 @@ from __future__ import annotations
 import dataclasses
 import os
 import sys
+from typing import Any, NamedTuple
 
 import train  # noqa: F401  (GL backend before mujoco)
-from train import common
+from train import brax_ppo, common, handover, run_config
 from train import defaults as per_env
+from train import rollout as rollout_lib
 
 CATCHER_ENV = {"cartpole_swingup": "cartpole_balance", "double_cartpole_swingup": "double_cartpole_balance"}
 
 
 @dataclasses.dataclass(frozen=True)
-class ThrowCatchConfig:
-  """Throw-catch run. Every field is a CLI flag (``--handover-theta-rad`` ...)."""
+class ThrowCatchConfig(brax_ppo.PPOTrainConfig):
+  """Throw-catch run. Every field is a CLI flag (``--handover-theta-rad`` ...).
 
-  env: str = dataclasses.field(
-    default="cartpole_swingup", metadata={"help": "swing-up task: cartpole_swingup or double_cartpole_swingup"}
+  The PPO fields set both agents' training (the catcher's curriculum and the thrower's phase);
+  ``init``, ``reward``, ``episode_seconds`` and ``resume`` are the thrower's.
+  """
+
+  env: str = run_config.default(
+    "env", "cartpole_swingup", note="a swing-up task: cartpole_swingup or double_cartpole_swingup"
   )
-  num_timesteps: int = dataclasses.field(
-    default=2_000_000, metadata={"help": "thrower env steps (with the catcher in the loop)"}
+  num_timesteps: int = run_config.default(
+    "num_timesteps", 2_000_000, note="the thrower's, with the catcher in the loop"
   )
+  num_evals: int = run_config.default("num_evals", 11, note="of the thrower phase")
+  reward_scaling: float = run_config.default("reward_scaling", 0.1)
+  policy_hidden: tuple[int, ...] = run_config.default("policy_hidden", (64, 64), note="both agents")
+  value_hidden: tuple[int, ...] = run_config.default("value_hidden", (64, 64), note="both agents")
   catcher_curriculum: str = dataclasses.field(
     default="balance_1,balance_2,balance_3",
     metadata={"help": "catcher's initial-state names in training order, comma-separated (Table 3 levels)"},
@@ -128,64 +138,6 @@ class ThrowCatchConfig:
       "help": "double only: the region also needs the tip at least this high above the hinge, m (max 1.2; with a wide θ/θ̇ box this alone is the rule); None: off"
     },
   )
-  seed: int = dataclasses.field(default=0, metadata={"help": "PRNG seed (same seed, same run on CPU)"})
-  num_envs: int = dataclasses.field(default=256, metadata={"help": "parallel envs in the training batch (both phases)"})
-  num_evals: int = dataclasses.field(
-    default=11, metadata={"help": "evaluations (and checkpoints) of the thrower phase, including the one at its step 0"}
-  )
-  out: str = dataclasses.field(
-    default="runs", metadata={"help": "folder under which runs/<env>-throw_catch-<timestamp>/ is created"}
-  )
-  resume: str | None = dataclasses.field(
-    default=None, metadata={"help": "run folder to continue the thrower phase from its last checkpoint"}
-  )
-  init: str | None = dataclasses.field(
-    default=None, metadata={"help": "thrower's initial-state name (None: the swing-up env's default)"}
-  )
-  reward: str | None = dataclasses.field(
-    default=None, metadata={"help": "thrower's reward name (None: the swing-up env's default)"}
-  )
-  episode_seconds: float | None = dataclasses.field(
-    default=None, metadata={"help": "thrower's training episode length, s (None: the env's default)"}
-  )
-  unroll_length: int = dataclasses.field(
-    default=20, metadata={"help": "PPO: control steps per env per rollout segment"}
-  )
-  batch_size: int = dataclasses.field(default=256, metadata={"help": "PPO: segments per SGD minibatch"})
-  num_minibatches: int = dataclasses.field(default=8, metadata={"help": "PPO: minibatches per rollout batch"})
-  num_updates_per_batch: int = dataclasses.field(default=8, metadata={"help": "PPO: passes over each rollout batch"})
-  discounting: float = dataclasses.field(
-    default=0.97, metadata={"help": "PPO: discount factor per control step (0, 1] (both phases)"}
-  )
-  gae_lambda: float = dataclasses.field(default=0.95, metadata={"help": "PPO: GAE lambda [0, 1]"})
-  learning_rate: float = dataclasses.field(default=1e-3, metadata={"help": "PPO: Adam learning rate"})
-  entropy_cost: float = dataclasses.field(default=1e-3, metadata={"help": "PPO: entropy bonus coefficient"})
-  clipping_epsilon: float = dataclasses.field(default=0.3, metadata={"help": "PPO: ratio clip"})
-  reward_scaling: float = dataclasses.field(
-    default=0.1, metadata={"help": "PPO: multiplier on rewards before learning"}
-  )
-  max_grad_norm: float | None = dataclasses.field(
-    default=None, metadata={"help": "PPO: global gradient-norm clip (None: off) (both phases)"}
-  )
-  normalize_observations: bool = dataclasses.field(
-    default=True, metadata={"help": "running mean/std observation normaliser (each agent its own)"}
-  )
-  policy_hidden: tuple[int, ...] = dataclasses.field(
-    default=(64, 64), metadata={"help": "policy MLP hidden sizes (both agents)"}
-  )
-  value_hidden: tuple[int, ...] = dataclasses.field(
-    default=(64, 64), metadata={"help": "value MLP hidden sizes (both agents)"}
-  )
-  num_eval_envs: int = dataclasses.field(default=128, metadata={"help": "episodes per periodic evaluation"})
-  eval_episodes: int = dataclasses.field(
-    default=200, metadata={"help": "episodes of the final evaluation (train.evaluate protocol)"}
-  )
-  eval_init: str | None = dataclasses.field(
-    default=None, metadata={"help": "initial state of the final evaluation (None: per-task, see train.common)"}
-  )
-  eval_seconds: float | None = dataclasses.field(
-    default=None, metadata={"help": "episode length of the final evaluation, s (None: per-task)"}
-  )
   hold_episodes: int = dataclasses.field(default=100, metadata={"help": "hold test: hanging starts (0: skip the test)"})
   hold_init: str = dataclasses.field(
     default="swingup_noise", metadata={"help": "hold test: initial-state name of the hanging starts"}
@@ -193,11 +145,6 @@ class ThrowCatchConfig:
   hold_seconds: float = dataclasses.field(default=30.0, metadata={"help": "hold test: episode length, s"})
   hold_min_s: float = dataclasses.field(
     default=20.0, metadata={"help": "hold test: upright for at least this long at the end of the episode, s"}
-  )
-  video: bool = dataclasses.field(default=True, metadata={"help": "render rollout.mp4 and the eval videos"})
-  final_checkpoint: str = dataclasses.field(
-    default="best",
-    metadata={"help": "checkpoint the final evaluation scores: 'best' (highest periodic eval reward) or 'last'"},
   )
 
   def levels(self) -> tuple[str, ...]:
@@ -216,7 +163,7 @@ class ThrowCatchConfig:
     c = self
     if c.env not in CATCHER_ENV:
       raise ValueError(f"env={c.env!r}: expected a swing-up task, one of {', '.join(CATCHER_ENV)}")
-    common.validate_common(c)
+    c.validate_ppo()
     if c.has_catcher() and not c.levels():
       raise ValueError(
         f"catcher_curriculum={c.catcher_curriculum!r}: expected one or more initial-state names, or 'none'"
@@ -245,32 +192,21 @@ class ThrowCatchConfig:
       raise ValueError(f"handover_theta_rad={c.handover_theta_rad}: expected > 0")
     if not c.handover_omega_rad_s > 0:
       raise ValueError(f"handover_omega_rad_s={c.handover_omega_rad_s}: expected > 0")
-    _check_min_tip(c.env, c.handover_min_tip_m)
+    handover.check_min_tip(c.env, c.handover_min_tip_m)
     for k in ("handover_theta2_rad", "handover_omega2_rad_s"):
       v = getattr(c, k)
       if v is not None and not c.env.startswith("double"):
         raise ValueError(f"{k}={v}: only the double cart-pole has a link 2")
       if v is not None and not v > 0:
         raise ValueError(f"{k}={v}: expected > 0 or None")
-    if c.unroll_length < 1 or c.batch_size < 1 or c.num_minibatches < 1 or c.num_updates_per_batch < 1:
-      raise ValueError("unroll_length, batch_size, num_minibatches, num_updates_per_batch: expected >= 1")
-    if (c.batch_size * c.num_minibatches) % c.num_envs:
-      raise ValueError(
-        f"batch_size*num_minibatches = {c.batch_size * c.num_minibatches} must be a "
-        f"multiple of num_envs = {c.num_envs} (Brax PPO's rollout layout)"
-      )
-    if not 0 <= c.gae_lambda <= 1:
-      raise ValueError(f"gae_lambda={c.gae_lambda}: expected in [0, 1]")
-    if not c.clipping_epsilon > 0:
-      raise ValueError(f"clipping_epsilon={c.clipping_epsilon}: expected > 0")
-    if c.entropy_cost < 0:
-      raise ValueError(f"entropy_cost={c.entropy_cost}: expected >= 0")
     if not (isinstance(c.hold_episodes, int) and c.hold_episodes >= 0):
       raise ValueError(f"hold_episodes={c.hold_episodes!r}: expected an integer >= 0")
     if not 0 < c.hold_min_s <= c.hold_seconds:
       raise ValueError(f"hold_min_s={c.hold_min_s}: expected in (0, hold_seconds={c.hold_seconds}]")
     try:
-      dataclasses.replace(mjx_envs.default_config(c.env), **{**common.env_overrides(c), "init": c.hold_init}).validate()
+      dataclasses.replace(
+        mjx_envs.default_config(c.env), **{**run_config.env_overrides(c), "init": c.hold_init}
+      ).validate()
     except ValueError as e:
       raise ValueError(f"hold_init={c.hold_init!r}: {e}") from None
     return self
@@ -307,75 +243,30 @@ def defaults_for(env: str) -> ThrowCatchConfig:
 
 
 # ---- the pure core: hand-over rule and composite policy -----------------
-def _check_min_tip(env: str, min_tip_m) -> None:
-  if min_tip_m is None:
-    return
-  if not env.startswith("double"):
-    raise ValueError(f"handover_min_tip_m={min_tip_m}: only the double cart-pole observes a tip height")
-  if not (isinstance(min_tip_m, (int, float)) and 0 < min_tip_m < 1.2):
-    raise ValueError(f"handover_min_tip_m={min_tip_m!r}: expected a height in (0, 1.2) m")
+in_catch_region = handover.in_catch_region
+handover_limits = handover.handover_limits
 
 
-def in_catch_region(obs, theta_rad, omega_rad_s, min_tip_m: float | None = None):
-  """Hand-over rule on observations ``(..., O)`` -> bool ``(...)``.
+class ThrowCatchParams(NamedTuple):
+  """A throw-catch checkpoint: the thrower's PPO parameters and the frozen catcher's."""
 
-  Observation layout (``mjx_envs.cartpole``): ``[x, ẋ, θ1, θ̇1, (θ2, θ̇2,) ...]``
-  with θ2 relative to link 1; single poles have 6 entries, doubles 11, the
-  last the tip height (``min_tip_m``: also require it at least this high).
-  ``theta_rad``/``omega_rad_s``: one limit for every link, or a pair (link 1, link 2).
-  """
-  import jax.numpy as jnp
-
-  n_links = 2 if obs.shape[-1] == 11 else 1
-  per = lambda v: tuple(v) if isinstance(v, (tuple, list)) else (v,) * n_links
-  th, om = per(theta_rad), per(omega_rad_s)
-  if len(th) != n_links or len(om) != n_links:
-    raise ValueError(f"theta_rad/omega_rad_s: expected one value or {n_links} (one per link)")
-  ok = jnp.ones(obs.shape[:-1], bool)
-  for i in range(n_links):
-    ok = ok & (jnp.abs(obs[..., 2 + 2 * i]) < th[i]) & (jnp.abs(obs[..., 3 + 2 * i]) < om[i])
-  if min_tip_m is not None:
-    if n_links != 2:
-      raise ValueError("min_tip_m: only the double cart-pole observes a tip height")
-    ok = ok & (obs[..., 10] >= min_tip_m)
-  return ok
-
-
-def handover_limits(cfg):
-  """(θ limits, θ̇ limits) of the region: a float for every link, or (link 1, link 2)."""
-  t2, w2 = getattr(cfg, "handover_theta2_rad", None), getattr(cfg, "handover_omega2_rad_s", None)
-  if t2 is None and w2 is None:
-    return cfg.handover_theta_rad, cfg.handover_omega_rad_s
-  return (
-    (cfg.handover_theta_rad, cfg.handover_theta_rad if t2 is None else t2),
-    (cfg.handover_omega_rad_s, cfg.handover_omega_rad_s if w2 is None else w2),
-  )
-
-
-def _ppo_policy(cfg, obs_size, act_size, norm, pol, deterministic):
-  from brax.training.agents.ppo import networks as ppo_nets
-
-  from train import policies
-
-  nets = ppo_nets.make_ppo_networks(
-    obs_size,
-    act_size,
-    preprocess_observations_fn=policies._preprocess(cfg.normalize_observations),
-    policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
-    value_hidden_layer_sizes=tuple(cfg.value_hidden),
-  )
-  return ppo_nets.make_inference_fn(nets)((norm, pol), deterministic=deterministic)
+  thrower_normalizer: Any
+  thrower_policy: Any
+  thrower_value: Any
+  catcher_normalizer: Any
+  catcher_policy: Any
 
 
 def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool = True):
   """The composite ``policy(obs, key) -> (action, extras)``: catcher inside the region, thrower outside.
 
-  ``params = (thrower normaliser, thrower policy, thrower value, catcher
-  normaliser, catcher policy)``. The catcher always plays its mode.
+  ``params``: :class:`ThrowCatchParams` (or the 5-tuple a checkpoint restores to). The
+  catcher always plays its mode.
   """
   import jax.numpy as jnp
 
-  thrower = _ppo_policy(cfg, obs_size, act_size, params[0], params[1], deterministic)
+  p = ThrowCatchParams(*params)
+  thrower = brax_ppo.policy_of(cfg, obs_size, act_size, p.thrower_normalizer, p.thrower_policy, deterministic)
   if not cfg.has_catcher():
 
     def alone(obs, key):
@@ -383,10 +274,10 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
       return a, {"catcher": jnp.zeros(obs.shape[:-1], bool)}
 
     return alone
-  catcher = _ppo_policy(cfg, obs_size, act_size, params[3], params[4], True)
+  catcher = brax_ppo.policy_of(cfg, obs_size, act_size, p.catcher_normalizer, p.catcher_policy, True)
 
   def policy(obs, key):
-    a_t, extras = thrower(obs, key)
+    a_t, _ = thrower(obs, key)
     a_c, _ = catcher(obs, key)
     use = in_catch_region(obs, *handover_limits(cfg), cfg.handover_min_tip_m)
     return jnp.where(use[..., None], a_c, a_t), {"catcher": use}
@@ -402,22 +293,6 @@ def restore_params(raw):
   raw[0] = policies.as_normalizer(raw[0])
   raw[3] = policies.as_normalizer(raw[3])
   return tuple(raw)
-
-
-def _make_handover_env(env, catcher_policy, cfg):
-  import jax
-  import jax.numpy as jnp
-  from brax.envs import base as brax_base
-
-  class HandOver(brax_base.Wrapper):
-    """The swing-up env with the frozen catcher acting inside its region."""
-
-    def step(self, state, action):
-      a_c, _ = catcher_policy(state.obs, jax.random.PRNGKey(0))
-      use = in_catch_region(state.obs, *handover_limits(cfg), cfg.handover_min_tip_m)
-      return self.env.step(state, jnp.where(use[..., None], a_c, action))
-
-  return HandOver(env)
 
 
 # ---- the impure shell --------------------------------------------------------
@@ -448,7 +323,7 @@ def training_env(cfg: ThrowCatchConfig):
 
 
 def _training_overrides(cfg):
-  over = common.env_overrides(cfg)
+  over = run_config.env_overrides(cfg)
   if cfg.train_rail_limit_m is not None:
     over.update(end_at_rail=True, rail_limit_m=float(cfg.train_rail_limit_m))
   if cfg.train_hold_after_s is not None:
@@ -461,40 +336,6 @@ def training_env_config(cfg):
   import mjx_envs
 
   return dataclasses.replace(mjx_envs.default_config(cfg.env), **_training_overrides(cfg))
-
-
-def _ppo_kwargs(cfg):
-  return dict(
-    num_envs=cfg.num_envs,
-    unroll_length=cfg.unroll_length,
-    batch_size=cfg.batch_size,
-    num_minibatches=cfg.num_minibatches,
-    num_updates_per_batch=cfg.num_updates_per_batch,
-    discounting=cfg.discounting,
-    gae_lambda=cfg.gae_lambda,
-    learning_rate=cfg.learning_rate,
-    entropy_cost=cfg.entropy_cost,
-    clipping_epsilon=cfg.clipping_epsilon,
-    reward_scaling=cfg.reward_scaling,
-    normalize_observations=cfg.normalize_observations,
-    num_eval_envs=cfg.num_eval_envs,
-    max_grad_norm=cfg.max_grad_norm,
-  )
-
-
-def _network_factory(cfg):
-  def factory(observation_size, action_size, preprocess_observations_fn):
-    from brax.training.agents.ppo import networks as ppo_nets
-
-    return ppo_nets.make_ppo_networks(
-      observation_size,
-      action_size,
-      preprocess_observations_fn=preprocess_observations_fn,
-      policy_hidden_layer_sizes=tuple(cfg.policy_hidden),
-      value_hidden_layer_sizes=tuple(cfg.value_hidden),
-    )
-
-  return factory
 
 
 def train_catcher(cfg: ThrowCatchConfig, run_dir: str, quiet: bool = True):
@@ -529,11 +370,10 @@ def train_catcher(cfg: ThrowCatchConfig, run_dir: str, quiet: bool = True):
       num_timesteps=cfg.catcher_steps_per_level,
       num_evals=3,
       episode_length=env.episode_length,
-      network_factory=_network_factory(cfg),
       seed=cfg.seed + 1000 * (li + 1),
       restore_params=params,
       progress_fn=progress,
-      **_ppo_kwargs(cfg),
+      **cfg.train_kwargs(),
     )
     done_steps += max(last["step"], cfg.catcher_steps_per_level)
     last["step"] = 0
@@ -545,24 +385,14 @@ def score_hold(env, traj, hold_min_s: float):
   criterion: single |θ| < 0.2 rad, double tip height > 0.95 × max) for the
   last ``hold_min_s`` of the episode, never within 1 cm of the rail (or past
   the rail end rule) and never terminated. Returns (ok, held, rail) bool arrays."""
-  import numpy as np
-
-  from train import evaluate as ev
-
-  q, alive = traj["qpos"], traj["alive"] > 0
-  if env.family == "double":
-    tip = env._l1 * np.cos(q[..., 1]) + env._l2 * np.cos(q[..., 1] + q[..., 2])
-    up = tip > ev.DOUBLE_TIP_FRACTION * (env._l1 + env._l2)
-  else:
-    up = np.abs(np.arctan2(np.sin(q[..., 1]), np.cos(q[..., 1]))) < ev.UPRIGHT_RAD
-  up = up & alive
+  q = traj["qpos"]
+  up = rollout_lib.upright(env, q) & (traj["alive"] > 0)
   T = up.shape[1]
   hold = int(round(hold_min_s / env.dt))
   if not 1 <= hold <= T:
     raise ValueError(f"hold_min_s={hold_min_s}: expected in (0, episode length {T * env.dt:.1f} s]")
-  held = up[:, T - hold :].all(axis=1)
-  rail_lim = env.mj_model.jnt_range[0, 1] if not env.config.end_at_rail else env.config.rail_limit_m
-  rail = np.any(np.abs(q[..., 0]) >= rail_lim - ev.RAIL_MARGIN_M, axis=1)
+  held = rollout_lib.final_streak_start(up) <= T - hold
+  rail = rollout_lib.at_rail(env, q)
   ok = held & ~rail & (traj["done"].max(axis=1) == 0)
   return ok, held, rail
 
@@ -595,7 +425,7 @@ def hold_test(cfg: ThrowCatchConfig, policy, seed: int):
   """Hanging starts over ``hold_seconds``: upright for the last ``hold_min_s`` and never at the rail."""
   r = hold_test_policy(
     cfg.env,
-    common.env_overrides(cfg),
+    run_config.env_overrides(cfg),
     policy,
     episodes=cfg.hold_episodes,
     init=cfg.hold_init,
@@ -644,7 +474,7 @@ def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
     c_params, c_steps, c_wall = train_catcher(cfg, run.run_dir, quiet=quiet)
     catcher = (c_params[0], c_params[1])
     thrower_restore = None
-    c_pol = _ppo_policy(cfg, obs_size, act_size, catcher[0], catcher[1], True)
+    c_pol = brax_ppo.policy_of(cfg, obs_size, act_size, catcher[0], catcher[1], True)
     lvl = cfg.levels()[-1]
     c_env = CATCHER_ENV[cfg.env]
     r = ev.evaluate_policy(c_env, {}, c_pol, episodes=cfg.eval_episodes, init=lvl, seed=cfg.seed + 30_000)
@@ -668,8 +498,8 @@ def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
     catcher_info["thrower_init"] = {"run": cfg.thrower_init_run, "checkpoint_step": init_step}
   train_env = training_env(cfg)
   if cfg.has_catcher():
-    catcher_policy = _ppo_policy(cfg, obs_size, act_size, catcher[0], catcher[1], True)
-    train_env = _make_handover_env(train_env, catcher_policy, cfg)
+    catcher_policy = brax_ppo.policy_of(cfg, obs_size, act_size, catcher[0], catcher[1], True)
+    train_env = handover.with_catcher(train_env, catcher_policy, cfg)
 
   def both(params):
     # Without a catcher the thrower's own (normaliser, policy) fill the catcher slots,
@@ -686,12 +516,11 @@ def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
     num_timesteps=steps_left,
     num_evals=num_evals,
     episode_length=env.episode_length,
-    network_factory=_network_factory(cfg),
     seed=run.train_seed(),
     restore_params=thrower_restore,
     progress_fn=run.progress,
     policy_params_fn=checkpoint,
-    **_ppo_kwargs(cfg),
+    **cfg.train_kwargs(),
   )
   result = run.finish(both(t_params))
   if cfg.hold_episodes:
@@ -759,7 +588,7 @@ def hold_test_main(argv) -> int:
   algo, cfg, env_name, _, params, step = ev.load_run(a.run_dir, a.checkpoint)
   env_name = a.env or env_name
   try:
-    _check_min_tip(env_name, a.handover_min_tip_m)
+    handover.check_min_tip(env_name, a.handover_min_tip_m)
   except ValueError as e:
     p.error(f"--handover-min-tip-m: {e}")
   try:
@@ -809,23 +638,9 @@ def rollout_states(env, policy, x0, n_steps: int, key):
   import jax.numpy as jnp
   import numpy as np
 
-  n = env.n_joints
-
-  def one(x, k):
-    s = env.reset_to(x[:n], x[n:])
-
-    def body(c, kk):
-      s, alive = c
-      a, _ = policy(s.obs, kk)
-      s2 = env.step(s, jnp.clip(a, -1.0, 1.0))
-      s2 = jax.tree.map(lambda new, old: jnp.where(alive > 0, new, old), s2, s)
-      return (s2, alive * (1.0 - s2.done)), (s2.data.qpos, s2.data.qvel, alive)
-
-    _, out = jax.lax.scan(body, (s, jnp.float32(1.0)), jax.random.split(k, n_steps))
-    return out
-
-  out = jax.jit(jax.vmap(one))(jnp.asarray(x0), jax.random.split(key, x0.shape[0]))
-  return tuple(np.asarray(o) for o in out)
+  n, x0 = env.n_joints, jnp.asarray(x0)
+  out = rollout_lib.episodes_fn(env, policy, n_steps)(x0[:, :n], x0[:, n:], jax.random.split(key, x0.shape[0]))
+  return tuple(np.asarray(out[k]) for k in ("qpos", "qvel", "alive"))
 
 
 def arrival_states(qpos, qvel, alive, l1: float, l2: float, min_tip_m: float, max_abs_x_m: float):

@@ -1,0 +1,126 @@
+"""Closed-loop episodes of a policy and the upright / hold scorers every algorithm's evaluation uses.
+
+One rollout (:func:`episodes_fn`: jit(vmap) of episodes from given starts, frozen after their
+end) and one definition of "upright" (:func:`upright`: single pole |θ| < 0.2 rad, double pole
+tip height > 0.95 × its maximum), of the final upright streak and of touching the rail, shared
+by :mod:`train.evaluate`, the hold tests of :mod:`train.throw_catch`, :mod:`train.pilco` and
+:mod:`train.cem_swingup`.
+
+A policy is ``policy(obs, key) -> (action, extras)``; one with state across control steps
+(a controller that counts its steps, an action held for several steps) also has
+``policy.init_carry`` (the state at an episode's start) and ``policy.step(obs, key, carry) ->
+(action, extras, carry)``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+UPRIGHT_RAD = 0.2
+DOUBLE_TIP_FRACTION = 0.95
+RAIL_MARGIN_M = 0.01
+
+
+def policy_step(policy, obs, key, carry):
+  """One action of ``policy``: ``(action, extras, carry)`` (the carry passes through a policy without state)."""
+  if hasattr(policy, "step"):
+    return policy.step(obs, key, carry)
+  a, extras = policy(obs, key)
+  return a, extras, carry
+
+
+def initial_carry(policy):
+  """``policy.init_carry`` for a policy with state, else a dummy 0."""
+  return getattr(policy, "init_carry", jnp.int32(0))
+
+
+def episodes_fn(env, policy, n_steps: int):
+  """jit(vmap) of episodes of ``n_steps`` control steps: ``fn(qpos0 (B, nq), qvel0 (B, nv), keys (B,))``.
+
+  Returns a dict of arrays ``(B, n_steps, ...)`` after each control step (``qpos``, ``qvel``,
+  ``action``, ``reward``, ``done``, ``alive``) and ``qpos0 (B, nq)``. Actions are clipped to
+  [-1, 1]; an episode that terminates is frozen there (``alive`` goes to 0, rewards stop).
+  """
+
+  def one(q0, v0, k):
+    s = env.reset_to(q0, v0)
+
+    def body(carry, kk):
+      s, alive, c = carry
+      a, _, c = policy_step(policy, s.obs, kk, c)
+      a = jnp.clip(a, -1.0, 1.0)
+      s2 = env.step(s, a)
+      s2 = jax.tree.map(lambda new, old: jnp.where(alive > 0, new, old), s2, s)
+      out = dict(
+        qpos=s2.data.qpos,
+        qvel=s2.data.qvel,
+        action=a,
+        reward=s2.reward * alive,
+        done=s2.done * alive,
+        alive=alive,
+      )
+      return (s2, alive * (1.0 - s2.done), c), out
+
+    _, out = jax.lax.scan(body, (s, jnp.float32(1.0), initial_carry(policy)), jax.random.split(k, n_steps))
+    out["qpos0"] = s.data.qpos
+    return out
+
+  return jax.jit(jax.vmap(one))
+
+
+def tip_height_m(env, qpos):
+  """Height of the double pole's tip above the hinge, m, of ``qpos (..., 3)``."""
+  return env._l1 * np.cos(qpos[..., 1]) + env._l2 * np.cos(qpos[..., 1] + qpos[..., 2])
+
+
+def upright(env, qpos) -> np.ndarray:
+  """Upright per state ``(...)``: single pole |θ| < UPRIGHT_RAD, double pole tip > DOUBLE_TIP_FRACTION × max."""
+  if env.family == "double":
+    return tip_height_m(env, qpos) > DOUBLE_TIP_FRACTION * (env._l1 + env._l2)
+  return np.abs(np.arctan2(np.sin(qpos[..., 1]), np.cos(qpos[..., 1]))) < UPRIGHT_RAD
+
+
+def final_streak_start(up: np.ndarray) -> np.ndarray:
+  """Per episode of ``up (B, T)``, the step index where its final upright streak starts (T if not up at the end)."""
+  T = up.shape[1]
+  not_up = ~up
+  last_bad = np.where(not_up.any(axis=1), T - 1 - np.argmax(not_up[:, ::-1], axis=1), -1)
+  return last_bad + 1
+
+
+def rail_limit_m(env) -> float:
+  """Where the cart meets the rail: the joint limit, or the rail end rule's distance where the env has one."""
+  return float(env.config.rail_limit_m if env.config.end_at_rail else env.mj_model.jnt_range[0, 1])
+
+
+def at_rail(env, qpos, limit_m: float | None = None) -> np.ndarray:
+  """Per episode of ``qpos (B, T, nq)``: the cart came within RAIL_MARGIN_M of the rail (``limit_m``, default
+  :func:`rail_limit_m`)."""
+  lim = rail_limit_m(env) if limit_m is None else limit_m
+  return np.any(np.abs(qpos[..., 0]) >= lim - RAIL_MARGIN_M, axis=1)
+
+
+def hold_result(env, traj: dict[str, np.ndarray], hold_s: float) -> dict[str, Any]:
+  """The hold test: tip > 0.95 × max continuously for the final ``hold_s`` and never at the rail.
+
+  ``traj`` as :func:`episodes_fn` returns it (qpos (B, T, 3)).
+  """
+  q = traj["qpos"]
+  B, T = q.shape[:2]
+  start = final_streak_start(upright(env, q) & (traj["alive"] > 0))
+  held_s = (T - start) * env.dt
+  rail = at_rail(env, q, limit_m=float(env.mj_model.jnt_range[0, 1]))
+  ok = (held_s >= hold_s - 1e-9) & ~rail
+  return {
+    "hold_seconds": hold_s,
+    "episodes": int(B),
+    "seconds": float(T * env.dt),
+    "success_rate": float(ok.mean()),
+    "rail_rate": float(rail.mean()),
+    "median_held_s": float(np.median(held_s)),
+    "median_time_to_upright_s": float(np.median(start[ok] * env.dt)) if ok.any() else None,
+  }
