@@ -25,25 +25,20 @@ Time limit: ``step`` never ends an episode on time. The limit is
 from __future__ import annotations
 
 import dataclasses
-import os
 
 import jax
 import jax.numpy as jnp
 import mujoco
 
+from mjx_envs import assets
+from mjx_envs import geometry as geo
 from mjx_envs import initial_states as inits
 from mjx_envs import rewards as rw
 from mjx_envs._mjx import mjx
+from mjx_envs.assets import ASSETS, MODELS
 from mjx_envs.base import MjxEnv, State
 
-ASSETS = os.path.join(os.path.dirname(__file__), "assets")
-
-# model name -> (asset file, family)
-MODELS = {
-  "cartpole": ("cartpole.xml", "single"),
-  "double_cartpole": ("double_cartpole.xml", "double"),
-  "cartpole_dmc": ("cartpole_dmc.xml", "dmc"),
-}
+__all__ = ["ASSETS", "MAX_SPEED", "MODELS", "CartPole", "CartPoleConfig", "load_mj_model"]
 _REWARDS = {"single": rw.SINGLE, "double": rw.DOUBLE, "dmc": rw.DMC}
 _INITS = {"single": inits.SINGLE, "double": inits.DOUBLE, "dmc": inits.DMC}
 _N_JOINTS = {"single": 2, "double": 3, "dmc": 2}
@@ -148,37 +143,14 @@ class CartPoleConfig:
 
 
 def load_mj_model(config: CartPoleConfig) -> mujoco.MjModel:
-  """The native MuJoCo model exactly as the env simulates it (trims applied)."""
-  path = os.path.join(ASSETS, MODELS[config.model][0])
-  m = mujoco.MjModel.from_xml_path(path)
-  m.opt.timestep = config.physics_dt_s
-  # Sparse mass matrix in MJX. Same physics: native MuJoCo always factors M
-  # sparsely (this flag only picks the constraint-Jacobian layout there), and
-  # MJX's sparse path is the same L'DL factorisation, unrolled into scalar ops
-  # instead of a batched LAPACK Cholesky (+ cho_solve) per step, twice with
-  # Euler's implicit damping. Measured (bench/env_throughput.py, 2 CPU cores,
-  # batch 4096, 50 control steps, one XLA device; see BENCHMARKS.md), MJX
-  # physics steps/s dense -> sparse and MJX/native: cartpole_balance 1.19M ->
-  # 1.63M (1.03x -> 1.17x), cartpole_swingup 1.11M -> 1.75M (0.87x -> 1.34x),
-  # cartpole_swingup_dmc 0.91M -> 1.11M (0.77x -> 1.03x),
-  # double_cartpole_balance 0.79M -> 1.06M (0.65x -> 1.04x),
-  # double_cartpole_swingup 0.56M -> 1.02M (0.49x -> 0.85x).
-  # Tried on top, no measurable gain (so not applied): disabling Euler damping
-  # (also not negligible here: max ||dt M^-1 D|| = 2e-2 single, 5e-3 double;
-  # 9e-6 DMC), clampctrl (the env clips already), filterparent, midphase,
-  # refsafe, sensor, frictionloss, equality; Newton instead of CG is slower.
-  m.opt.jacobian = int(mujoco.mjtJacobian.mjJAC_SPARSE)
-  dis = mujoco.mjtDisableBit
-  m.opt.disableflags |= int(dis.mjDSBL_CONTACT)
-  if config.end_at_rail:
-    # The episode is over before the slider limit could push back.
-    m.opt.disableflags |= int(dis.mjDSBL_CONSTRAINT)
-  else:
-    m.opt.solver = int(mujoco.mjtSolver.mjSOL_CG)
-    m.opt.iterations = config.solver_iterations
-    m.opt.ls_iterations = config.ls_iterations
-    m.opt.disableflags |= int(dis.mjDSBL_WARMSTART)
-  return m
+  """The native MuJoCo model exactly as the env simulates it (trims applied, see ``assets.load_model``)."""
+  return assets.load_model(
+    config.model,
+    physics_dt_s=config.physics_dt_s,
+    end_at_rail=config.end_at_rail,
+    solver_iterations=config.solver_iterations,
+    ls_iterations=config.ls_iterations,
+  )
 
 
 # m/s or rad/s: a faster state is a diverged integration (ends the episode as end/nan).
@@ -210,15 +182,23 @@ class CartPole(MjxEnv):
     self.n_joints = self.mj_model.nq
     lo, hi = self.mj_model.actuator_ctrlrange[0]
     self._ctrl_mid, self._ctrl_half = float(lo + hi) / 2, float(hi - lo) / 2
-    # Link lengths from the model itself, for the analytic tip height.
-    tip = self.mj_model.site("tip")
-    if self.family == "double":
-      self._l1 = float(self.mj_model.body("pole2").pos[2])
-    else:
-      self._l1 = float(tip.pos[2])
-    self._l2 = float(tip.pos[2]) if self.family == "double" else 0.0
-    self._hinge_z = float(self.mj_model.body("cart").pos[2])
+    self.geometry = geo.PoleGeometry.from_model(self.mj_model)
+    """The links as the MJCF defines them (lengths, mass, inertia, gravity, hinge height)."""
     self._goal_tip = rw.GOAL_TIP_HEIGHT_M.get((self.family, config.reward))
+
+  # Private aliases of ``geometry`` that callers outside the package still read; the public
+  # names are ``geometry.l1_m``, ``geometry.l2_m`` and ``hinge_height_m``.
+  @property
+  def _l1(self) -> float:
+    return self.geometry.l1_m
+
+  @property
+  def _l2(self) -> float:
+    return self.geometry.l2_m
+
+  @property
+  def _hinge_z(self) -> float:
+    return self.geometry.hinge_height_m
 
   # ---- sizes and rates -------------------------------------------------
   @property
@@ -241,13 +221,14 @@ class CartPole(MjxEnv):
     return (self._ctrl_mid - self._ctrl_half, self._ctrl_mid + self._ctrl_half)
 
   # ---- pure core -------------------------------------------------------
+  @property
+  def hinge_height_m(self) -> float:
+    """Height of the cart's hinge above the world origin, metres (the tip height's zero)."""
+    return self.geometry.hinge_height_m
+
   def tip_height(self, qpos: jax.Array) -> jax.Array:
-    """Height of the pole tip above the cart's hinge, metres (y of Table 2)."""
-    th1 = qpos[1]
-    y = self._l1 * jnp.cos(th1)
-    if self.family == "double":
-      y = y + self._l2 * jnp.cos(th1 + qpos[2])
-    return y
+    """Height of the pole tip above the cart's hinge, metres (y of Table 2), from ``qpos (..., nq)``."""
+    return geo.tip_height(qpos, self.geometry)
 
   def pole_state(self, qpos, qvel, ctrl) -> rw.PoleState:
     zero = jnp.zeros_like(qpos[0])
@@ -255,16 +236,16 @@ class CartPole(MjxEnv):
     return rw.PoleState(
       x=qpos[0],
       x_dot=qvel[0],
-      theta1=rw.wrap_angle(qpos[1]),
+      theta1=geo.wrap_angle(qpos[1]),
       theta1_dot=qvel[1],
-      theta2=rw.wrap_angle(qpos[2]) if double else zero,
+      theta2=geo.wrap_angle(qpos[2]) if double else zero,
       theta2_dot=qvel[2] if double else zero,
       tip_height_m=self.tip_height(qpos),
       ctrl=ctrl,
     )
 
   def _obs(self, qpos, qvel) -> jax.Array:
-    th = rw.wrap_angle(qpos[1:])
+    th = geo.wrap_angle(qpos[1:])
     parts = [qpos[:1], qvel[:1]]
     for i in range(th.shape[0]):
       if self.config.observe_angles:

@@ -12,7 +12,11 @@ import math
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
+
+from mjx_envs import assets
+from mjx_envs import geometry as geo
 
 PI = math.pi
 
@@ -237,7 +241,7 @@ class ReversedFallSpec(InitSpec):
     rows, tip = _FALL_BANKS[key]
     keep = np.ones(len(rows), bool)
     if self.energy_bin_j is not None:
-      e = _link_energy_np(rows[:, :3].T, rows[:, 3:].T)
+      e = geo.link_energy_of_state(_DOUBLE_GEOMETRY, rows[:, :3], rows[:, 3:])
       b = np.floor((e - e.min()) / self.energy_bin_j).astype(int)
       cap = int(np.median(np.bincount(b)[np.bincount(b) > 0]))
       # each state's rank among its bin's states in a seeded shuffle; keep the first `cap`
@@ -261,12 +265,10 @@ class ReversedFallSpec(InitSpec):
     return b[jax.random.randint(key, (), 0, b.shape[0])]
 
 
-def _link_energy_np(q, v):
-  """The links' energy (J, :func:`mjx_envs.rewards.link_energy` in NumPy) from positions
-  ``q = (x, θ1, θ2)`` and velocities ``v``, one state or columns of many (``q[i]`` arrays)."""
-  from mjx_envs import rewards as rw
-
-  return rw.link_energy(q[1], q[2], v[1], v[1] + v[2], np)
+# The double cart-pole as the falls are simulated: 10 ms Euler steps, the slider's joint limit on
+# (CG, one iteration, as the double swing-up task's default config simulates it), no force.
+_FALL_PHYSICS_DT_S = 0.01
+_DOUBLE_GEOMETRY = assets.pole_geometry("double_cartpole")
 
 
 def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed, drain_gain=0.0, stop_energy_j=None):
@@ -277,23 +279,18 @@ def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed, drain_gai
   motion of the system (the inertial, Coriolis and gravity terms are even in time; only
   the joint damping, 0.05 N·m·s/rad, breaks it), with the force played backwards: the
   reversed record is a swing-*up* path from near hanging to upright, every state of it on
-  the way up. Measured (gain 0.02): 60-65 s from upright to within 0.5 J of hanging still,
-  the cart within ±0.4 m."""
-  import mujoco
+  the way up. With gain 0.02 a fall takes about a minute from upright to within 0.5 J of
+  hanging still, the cart within ±0.4 m.
 
-  from mjx_envs import registry
-  from mjx_envs import rewards as rw
-  from mjx_envs.cartpole import load_mj_model
-
-  cfg = registry.default_config("double_cartpole_swingup")
-  m = load_mj_model(cfg)
+  Returns ``(states (N, 6) float32, tip heights (N,) float32)``."""
+  m = assets.load_model("double_cartpole", physics_dt_s=_FALL_PHYSICS_DT_S, end_at_rail=False)
+  geom = _DOUBLE_GEOMETRY
   d = mujoco.MjData(m)
   rng = np.random.default_rng(seed)
   rail = float(m.jnt_range[0, 1])
-  l1 = float(m.body("pole2").pos[2])
-  l2 = float(m.site("tip").pos[2])
+  l1 = geom.l1_m
   n_steps = int(round(seconds / m.opt.timestep))
-  mass, lc = rw._LINK_M, rw._LINK_C
+  mass, lc = geom.link_mass_kg, geom.link_com_m
   rows, tips = [], []
   for _ in range(n_falls):
     mujoco.mj_resetData(m, d)
@@ -303,15 +300,15 @@ def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed, drain_gai
       if t % record_every == 0:
         if abs(d.qpos[0]) > rail - 0.1:
           break
-        if stop_energy_j is not None and _link_energy_np(d.qpos, d.qvel) < stop_energy_j:
+        if stop_energy_j is not None and geo.link_energy_of_state(geom, d.qpos, d.qvel) < stop_energy_j:
           break
         if drain_gain > 0:
           q, v = d.qpos, d.qvel
           p = mass * ((lc + l1) * np.cos(q[1]) * v[1] + lc * np.cos(q[1] + q[2]) * (v[1] + v[2]))
           d.ctrl[0] = np.clip(drain_gain * p - 0.5 * q[0] - 0.3 * v[0], -1.0, 1.0)
-        th = np.arctan2(np.sin(d.qpos[1:3]), np.cos(d.qpos[1:3]))
+        th = geo.wrap_angle(d.qpos[1:3])
         rows.append([d.qpos[0], th[0], th[1], -d.qvel[0], -d.qvel[1], -d.qvel[2]])
-        tips.append(l1 * np.cos(d.qpos[1]) + l2 * np.cos(d.qpos[1] + d.qpos[2]))
+        tips.append(geo.tip_height(d.qpos, geom))
       mujoco.mj_step(m, d)
   return np.asarray(rows, np.float32), np.asarray(tips, np.float32)
 

@@ -14,6 +14,12 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+
+from mjx_envs import assets
+from mjx_envs import geometry as geo
+from mjx_envs import initial_states as inits
+from mjx_envs.geometry import wrap_angle
 
 
 class PoleState(NamedTuple):
@@ -32,11 +38,6 @@ class PoleState(NamedTuple):
   theta2_dot: jax.Array
   tip_height_m: jax.Array
   ctrl: jax.Array  # normalised action in [-1, 1], shape (1,)
-
-
-def wrap_angle(theta: jax.Array) -> jax.Array:
-  """Wrap to (-pi, pi] through atan2(sin, cos) (report §2.4.5)."""
-  return jnp.arctan2(jnp.sin(theta), jnp.cos(theta))
 
 
 Terms = dict[str, jax.Array]
@@ -257,10 +258,9 @@ def double_swingup_still_alive(s: PoleState) -> Terms:
 DOUBLE["swingup_still_alive"] = double_swingup_still_alive
 
 
-# Links of assets/double_cartpole.xml (capsules, density 1000): mass, centre of
-# mass from the hinge, inertia about the centre (hinge axis), length.
-_LINK_M, _LINK_C, _LINK_I, _LINK_L, _G = 4.19874, 0.3, 0.15497, 0.6, 9.81
-DOUBLE_UPRIGHT_ENERGY_J = _LINK_M * _G * (_LINK_C + _LINK_L + _LINK_C)  # both links up, still
+# The double cart-pole's links, read from its MJCF.
+DOUBLE_GEOMETRY = assets.pole_geometry("double_cartpole")
+DOUBLE_UPRIGHT_ENERGY_J = DOUBLE_GEOMETRY.upright_energy_j  # both links up, still
 
 
 def double_pole_energy(s: PoleState) -> jax.Array:
@@ -273,18 +273,7 @@ def double_pole_energy(s: PoleState) -> jax.Array:
   """
   w1 = jnp.clip(s.theta1_dot, -50.0, 50.0)
   phi = jnp.clip(s.theta1_dot + s.theta2_dot, -50.0, 50.0)  # link 2's absolute angular speed
-  return link_energy(s.theta1, s.theta2, w1, phi, jnp)
-
-
-def link_energy(theta1, theta2, w1, phi, xp=jnp):
-  """The links' energy (cart frame, J) from θ1, θ2 (rad) and the links' absolute angular
-  speeds w1 = θ̇1, phi = θ̇1 + θ̇2 (rad/s); ``xp`` = ``jnp`` or ``numpy`` (the start banks'
-  simulation calls it per state in NumPy, where a jitted call would cost more than the step)."""
-  ke1 = 0.5 * (_LINK_I + _LINK_M * _LINK_C**2) * w1**2
-  v2sq = _LINK_L**2 * w1**2 + _LINK_C**2 * phi**2 + 2 * _LINK_L * _LINK_C * w1 * phi * xp.cos(theta2)
-  ke2 = 0.5 * _LINK_M * v2sq + 0.5 * _LINK_I * phi**2
-  pe = _LINK_M * _G * ((_LINK_C + _LINK_L) * xp.cos(theta1) + _LINK_C * xp.cos(theta1 + theta2))
-  return ke1 + ke2 + pe
+  return geo.link_energy(DOUBLE_GEOMETRY, s.theta1, s.theta2, w1, phi)
 
 
 def double_swingup_energy_alive(s: PoleState) -> Terms:
@@ -343,10 +332,6 @@ def manifold_bank(n: int = MANIFOLD_BANK_SIZE, seed: int = 0):
   """``n`` rows of the ``reversed_fall`` start bank (numpy, float32, drawn without
   replacement, seeded): the states from which the unforced poles coast up to near
   upright. Built once per process."""
-  import numpy as np
-
-  from mjx_envs import initial_states as inits
-
   if (n, seed) not in _MANIFOLD_BANK:
     rows = inits.DOUBLE["reversed_fall"].bank()
     idx = np.random.default_rng(seed).choice(len(rows), size=min(n, len(rows)), replace=False)
@@ -388,7 +373,7 @@ def double_swingup_manifold_alive(s: PoleState) -> Terms:
   """
   t = double_swingup_catch_alive(s)
   d2 = manifold_distance2(s, manifold_bank())
-  t["manifold"] = 2.0 * jnp.exp(-0.5 * d2) * (1.0 + s.tip_height_m / (_LINK_L * 2)) / 2.0
+  t["manifold"] = 2.0 * jnp.exp(-0.5 * d2) * (1.0 + s.tip_height_m / DOUBLE_GEOMETRY.max_tip_m) / 2.0
   return t
 
 

@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 import mjx_envs
+from mjx_envs import assets
+from mjx_envs import geometry as geo
 from mjx_envs import initial_states as inits
 from mjx_envs import rewards as rw
 
@@ -25,6 +27,11 @@ def _state(x=0.0, th1=0.0, th2=0.0, xd=0.0, w1=0.0, w2=0.0, u=0.0):
     tip_height_m=f(0.0),
     ctrl=jnp.array([u], jnp.float32),
   )
+
+
+def _energy(q, v):
+  """The links' energy (NumPy float64) of positions ``(..., 3)`` and velocities ``(..., 3)``."""
+  return geo.link_energy_of_state(rw.DOUBLE_GEOMETRY, q, v)
 
 
 def _r(**kw):
@@ -150,7 +157,7 @@ def test_mix3_draws_hanging_broad_and_near_upright_starts():
 def test_link_energy_matches_mujoco_and_the_energy_term_by_hand():
   import mujoco
 
-  m = mujoco.MjModel.from_xml_path(mjx_envs.cartpole.os.path.join(mjx_envs.cartpole.ASSETS, "double_cartpole.xml"))
+  m = mujoco.MjModel.from_xml_path(assets.model_path("double_cartpole"))
   m.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_ENERGY)
   d = mujoco.MjData(m)
   for q, v in [([0, 0.3, -0.5], [0, 1.0, 2.0]), ([0, 2.0, 1.0], [0, -3.0, 0.5]), ([0, -3.1, 0.1], [0, 0, 0])]:
@@ -334,7 +341,7 @@ def test_manifold_reward_is_the_nearest_bank_state_by_numpy():
 def test_link_energy_numpy_twin_matches_the_reward_energy():
   rng = np.random.default_rng(5)
   x = rng.uniform(-4.0, 4.0, (50, 6))
-  e_np = inits._link_energy_np(x[:, :3].T, x[:, 3:].T)
+  e_np = _energy(x[:, :3], x[:, 3:])
   s = rw.PoleState(
     x=jnp.asarray(x[:, 0], jnp.float32),
     x_dot=jnp.asarray(x[:, 3], jnp.float32),
@@ -346,13 +353,13 @@ def test_link_energy_numpy_twin_matches_the_reward_energy():
     ctrl=jnp.zeros(1),
   )
   np.testing.assert_allclose(e_np, np.asarray(rw.double_pole_energy(s)), rtol=1e-4, atol=1e-3)
-  assert inits._link_energy_np(np.zeros(3), np.zeros(3)) == pytest.approx(rw.DOUBLE_UPRIGHT_ENERGY_J)
+  assert _energy(np.zeros(3), np.zeros(3)) == pytest.approx(rw.DOUBLE_UPRIGHT_ENERGY_J)
 
 
 def test_swingdown_controller_drains_the_energy_and_the_bank_spans_hanging_to_upright():
   # one driven fall of 20 s: the links' energy goes down from the upright level, the cart stays near the centre
   rows, _ = inits._simulate_falls(20.0, 1, 0.05, 5, 0, drain_gain=0.02)
-  e = inits._link_energy_np(rows[:, :3].T, rows[:, 3:].T)
+  e = _energy(rows[:, :3], rows[:, 3:])
   assert e[0] == pytest.approx(rw.DOUBLE_UPRIGHT_ENERGY_J, abs=0.5)
   assert e[-1] < e[0] - 60.0 and np.all(np.abs(rows[:, 0]) < 0.5)
   # (no passive comparison: unforced, the cart drifts to the rail within ~6 s and the links'
@@ -360,7 +367,7 @@ def test_swingdown_controller_drains_the_energy_and_the_bank_spans_hanging_to_up
   # the registered bank: every energy from the stop level up to the upright one, thinned evenly
   spec = inits.DOUBLE["reversed_swingdown"]
   b = spec.bank()
-  eb = inits._link_energy_np(b[:, :3].T, b[:, 3:].T)
+  eb = _energy(b[:, :3], b[:, 3:])
   assert eb.min() >= spec.stop_energy_j - 1e-3 and eb.min() < spec.stop_energy_j + 2.0
   assert eb.max() > rw.DOUBLE_UPRIGHT_ENERGY_J - 1.0
   counts = np.bincount(np.floor((eb - eb.min()) / spec.energy_bin_j).astype(int))
