@@ -39,8 +39,8 @@ from mjx_envs.assets import ASSETS, MODELS
 from mjx_envs.base import MjxEnv, State
 
 __all__ = ["ASSETS", "MAX_SPEED", "MODELS", "CartPole", "CartPoleConfig", "load_mj_model"]
-_REWARDS = {"single": rw.SINGLE, "double": rw.DOUBLE, "dmc": rw.DMC}
-_INITS = {"single": inits.SINGLE, "double": inits.DOUBLE, "dmc": inits.DMC}
+_REWARDS = rw.BY_FAMILY
+_INITS = inits.BY_FAMILY
 _N_JOINTS = {"single": 2, "double": 3, "dmc": 2}
 
 

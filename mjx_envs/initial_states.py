@@ -53,59 +53,6 @@ def _spec(center, half=None, std=None, doc=""):
   )
 
 
-# Single pole: state (x, θ, ẋ, θ̇).
-SINGLE: dict[str, InitSpec] = {
-  "balance_1": _spec([0, 0, 0, 0], [0.1, 0.1, 0.1, 0.1], doc="Table 3 balance level (1): every value U(-0.1, 0.1)."),
-  "balance_2": _spec([0, 0, 0, 0], [0.4, 0.2, 0.8, 0.6], doc="Table 3 balance level (2): x±0.4, θ±0.2, ẋ±0.8, θ̇±0.6."),
-  "balance_3": _spec([0, 0, 0, 0], [0.6, 0.3, 1.8, 1.8], doc="Table 3 balance level (3): x±0.6, θ±0.3, ẋ±1.8, θ̇±1.8."),
-  "swingup": _spec([0, -PI, 0, 0], doc="Table 3 swing-up: hanging still at x = 0 (deterministic)."),
-  "swingup_noise": _spec(
-    [0, -PI, 0, 0],
-    [0.5, PI, 2.0, 2.0],
-    doc="Table 1 noise: x U(-0.5,0.5), θ U(-π,π) about hanging (so any angle), ẋ U(-2,2), θ̇ U(-2,2).",
-  ),
-  "thrower": _spec(
-    [0, -PI, 0, 0],
-    [0.1, 0.1, 0, 0],
-    [0, 0, 0.1, 0.1],
-    doc="§2.4.3 thrower: U(-0.1,0.1) on x and θ, N(0, 0.1) on the velocities, then θ -= π (hanging).",
-  ),
-  "catcher": _spec(
-    [0, 0, 0, 0],
-    [0.5, 0.5, 1.5, 3.0],
-    doc="§2.4.3 catcher: near-upright states with speed, as a thrower "
-    "delivers them. The report gives no ranges; ours: x±0.5, "
-    "θ±0.5, ẋ±1.5, θ̇±3.0.",
-  ),
-}
-
-# Double pole: state (x, θ1, θ2, ẋ, θ̇1, θ̇2).
-DOUBLE: dict[str, InitSpec] = {
-  "balance": _spec([0] * 6, [0.1] * 6, doc="Table 3 double balance: every value U(-0.1, 0.1)."),
-  "swingup": _spec([0, -PI, 0, 0, 0, 0], doc="Table 3 double swing-up: hanging still (deterministic)."),
-  "swingup_noise": _spec(
-    [0, -PI, 0, 0, 0, 0], [0, 0.1, 0.1, 0, 0, 0], doc="Hanging, still, θ1 and θ2 each U(-0.1, 0.1)."
-  ),
-  "thrower": _spec(
-    [0, -PI, 0, 0, 0, 0],
-    [0.1, 0.1, 0.1, 0, 0, 0],
-    [0, 0, 0, 0.1, 0.1, 0.1],
-    doc="§2.4.3 thrower, double: U(-0.1,0.1) on positions, N(0, 0.1) on velocities, θ1 -= π.",
-  ),
-  "catcher": _spec(
-    [0] * 6,
-    [0.3, 0.2, 0.3, 1.0, 1.5, 2.0],
-    doc="§2.4.3 catcher, double (ranges ours): x±0.3, θ1±0.2, θ2±0.3, ẋ±1, θ̇1±1.5, θ̇2±2.",
-  ),
-}
-
-# DMC cartpole: state (x, θ, ẋ, θ̇).
-DMC: dict[str, InitSpec] = {
-  "dmc": _spec([0, PI, 0, 0], std=[0.01, 0.01, 0.01, 0.01], doc="DMC swing_up: x, θ-π, ẋ, θ̇ each N(0, 0.01)."),
-}
-
-
-# ---- issue 7 (model-free double swing-up): a mixture of start boxes -------
 @dataclasses.dataclass(frozen=True)
 class MixSpec(InitSpec):
   """A mixture of :class:`InitSpec` boxes: part ``i`` with probability ``weights[i]``.
@@ -126,32 +73,6 @@ class MixSpec(InitSpec):
     return xs[i]
 
 
-_DOUBLE_BROAD = _spec(
-  [0, -PI, 0, 0, 0, 0],
-  [0.5, PI, PI, 1.0, 2.0, 2.0],
-  doc="Double, broad: x U(-0.5,0.5), θ1 U(-π,π) about hanging (any angle), θ2 U(-π,π), ẋ U(-1,1), θ̇1, θ̇2 U(-2,2).",
-)
-DOUBLE["swingup_broad"] = _DOUBLE_BROAD
-DOUBLE["swingup_mix"] = MixSpec(
-  _DOUBLE_BROAD.center,
-  _DOUBLE_BROAD.half,
-  _DOUBLE_BROAD.std,
-  doc="Half §2.4.3 thrower starts (hanging), half 'swingup_broad' (any angles, "
-  "moving): the broad half puts the learner near upright from the first "
-  "update, the hanging half is the test's start.",
-  parts=(DOUBLE["thrower"], _DOUBLE_BROAD),
-  weights=(0.5, 0.5),
-)
-
-DOUBLE["handover"] = _spec(
-  [0] * 6,
-  [0.3, 0.2, 0.2, 0.5, 1.5, 1.5],
-  doc="Double, the default throw-catch hand-over region as a start box "
-  "(|θ1|, |θ2| < 0.2 rad, |θ̇1|, |θ̇2| < 1.5 rad/s) with x±0.3, ẋ±0.5: "
-  "to measure what a catcher holds of it.",
-)
-
-
 def _bounding(*parts: InitSpec):
   """(center, half) of the box holding every part's uniform box (Gaussian parts: ±4 std)."""
   lo = [min(p.center[i] - p.half[i] - 4 * p.std[i] for p in parts) for i in range(len(parts[0].center))]
@@ -159,19 +80,7 @@ def _bounding(*parts: InitSpec):
   return (tuple((a + b) / 2 for a, b in zip(lo, hi)), tuple((b - a) / 2 for a, b in zip(lo, hi)))
 
 
-DOUBLE["swingup_mix3"] = MixSpec(
-  *_bounding(_DOUBLE_BROAD, DOUBLE["catcher"]),
-  _DOUBLE_BROAD.std,
-  doc="0.4 §2.4.3 thrower (hanging), 0.4 'swingup_broad', 0.2 §2.4.3 'catcher' "
-  "(near upright, moving). Measured with 'swingup_mix' (PPO, 6 M steps): the "
-  "learner never held a near-upright start, which the broad box draws with "
-  "p < 1 %; the catcher part trains the hold from the start.",
-  parts=(DOUBLE["thrower"], _DOUBLE_BROAD, DOUBLE["catcher"]),
-  weights=(0.4, 0.4, 0.2),
-)
-
-
-# ---- issue 7: a reverse curriculum from time-reversed falls ---------------
+# ---- a reverse curriculum from time-reversed falls ----
 _FALL_BANKS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # (states, tip heights)
 _FILTERED_BANKS: dict[tuple, np.ndarray] = {}
 
@@ -313,85 +222,6 @@ def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed, drain_gai
   return np.asarray(rows, np.float32), np.asarray(tips, np.float32)
 
 
-DOUBLE["reversed_fall"] = ReversedFallSpec(
-  (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-  (1.0, PI, PI, 4.0, 20.0, 40.0),
-  (0.0,) * 6,
-  doc="Time-reversed passive falls from upright (0-3 s back): states that coast up "
-  "to near upright with the motor off (a reverse curriculum; see ReversedFallSpec).",
-)
-for _t in (1.0, 2.0):
-  DOUBLE[f"reversed_fall_{_t:.0f}s"] = ReversedFallSpec(
-    (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-    (1.0, PI, PI, 4.0, 20.0, 40.0),
-    (0.0,) * 6,
-    doc=f"'reversed_fall' cut at {_t:.0f} s back (the falls' first {_t:.0f} s): an earlier "
-    "stage of the reverse curriculum (train stage by stage with --thrower-init-run).",
-    seconds=_t,
-  )
-DOUBLE["swingup_reverse_mix"] = MixSpec(
-  *_bounding(DOUBLE["reversed_fall"], DOUBLE["thrower"]),
-  (0.0,) * 6,
-  doc="0.4 §2.4.3 thrower (hanging, the test's start), 0.6 'reversed_fall' (on the way "
-  "up at the upright energy: the balance and the approach are trained from the "
-  "first update).",
-  parts=(DOUBLE["thrower"], DOUBLE["reversed_fall"]),
-  weights=(0.4, 0.6),
-)
-
-DOUBLE["reversed_swingdown"] = ReversedFallSpec(
-  (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-  (1.0, PI, PI, 4.0, 20.0, 40.0),
-  (0.0,) * 6,
-  doc="Time-reversed *driven* falls: a swing-down controller drains the links' energy "
-  "from upright to within 0.5 J of hanging still (about 60 s), played backwards: "
-  "states on whole swing-up paths from hanging to upright, at every energy between "
-  "(a reverse curriculum over the whole task; see _simulate_falls), thinned to the "
-  "same count in every 2-J energy bin.",
-  seconds=90.0,
-  n_falls=128,
-  drain_gain=0.02,
-  stop_energy_j=-48.9,
-  energy_bin_j=2.0,
-)
-DOUBLE["swingdown_mix"] = MixSpec(
-  *_bounding(DOUBLE["reversed_swingdown"], DOUBLE["thrower"], DOUBLE["reversed_fall"]),
-  (0.0,) * 6,
-  doc="0.3 §2.4.3 thrower (hanging, the test's start), 0.5 'reversed_swingdown', 0.2 "
-  "'reversed_fall' (the approach to the top, thin in the energy-thinned bank).",
-  parts=(DOUBLE["thrower"], DOUBLE["reversed_swingdown"], DOUBLE["reversed_fall"]),
-  weights=(0.3, 0.5, 0.2),
-)
-
-DOUBLE["reverse_curriculum_mix"] = MixSpec(
-  *_bounding(DOUBLE["reversed_fall_1s"], DOUBLE["reversed_fall"], DOUBLE["reversed_swingdown"], DOUBLE["thrower"]),
-  (0.0,) * 6,
-  doc="All stages of the reverse curriculum in one draw: 0.3 'reversed_fall_1s', 0.3 "
-  "'reversed_fall', 0.25 'reversed_swingdown', 0.15 §2.4.3 thrower (hanging).",
-  parts=(DOUBLE["reversed_fall_1s"], DOUBLE["reversed_fall"], DOUBLE["reversed_swingdown"], DOUBLE["thrower"]),
-  weights=(0.3, 0.3, 0.25, 0.15),
-)
-
-# ---- issue 7: a catcher for the states a swing-up arrives in ---------------
-DOUBLE["arrival"] = ReversedFallSpec(
-  (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-  (0.5, 0.8, 1.6, 4.0, 10.0, 20.0),
-  (0.0,) * 6,
-  doc="The 'reversed_fall' states with the tip at least 1.08 m up (of 1.2) and the cart "
-  "within 0.5 m of the centre: poles arriving at the top with the upright energy, "
-  "what a catcher must take over from a thrower.",
-  min_tip_m=1.08,
-  max_abs_x_m=0.5,
-)
-DOUBLE["catch_mix"] = MixSpec(
-  *_bounding(DOUBLE["arrival"], DOUBLE["balance"]),
-  (0.0,) * 6,
-  doc="0.7 'arrival' (poles coasting up into the top), 0.3 Table 3 double balance.",
-  parts=(DOUBLE["arrival"], DOUBLE["balance"]),
-  weights=(0.7, 0.3),
-)
-
-
 # ---- starts recorded elsewhere: a bank in a .npy file ----------------------
 FILE_PREFIX = "file:"
 _FILE_BANKS: dict[str, np.ndarray] = {}
@@ -447,3 +277,180 @@ def lookup(table: dict[str, InitSpec], name: str, n_state: int) -> InitSpec:
     doc=f"{len(rows)} starts from {path}",
     path=path,
   )
+
+
+# ---- the registry: every named start distribution, one literal table per pendulum family ----
+# Parts that other entries mix are named first.
+_THROWER = _spec(
+  [0, -PI, 0, 0, 0, 0],
+  [0.1, 0.1, 0.1, 0, 0, 0],
+  [0, 0, 0, 0.1, 0.1, 0.1],
+  doc="§2.4.3 thrower, double: U(-0.1,0.1) on positions, N(0, 0.1) on velocities, θ1 -= π.",
+)
+_CATCHER = _spec(
+  [0] * 6,
+  [0.3, 0.2, 0.3, 1.0, 1.5, 2.0],
+  doc="§2.4.3 catcher, double (ranges ours): x±0.3, θ1±0.2, θ2±0.3, ẋ±1, θ̇1±1.5, θ̇2±2.",
+)
+_BALANCE = _spec([0] * 6, [0.1] * 6, doc="Table 3 double balance: every value U(-0.1, 0.1).")
+_BROAD = _spec(
+  [0, -PI, 0, 0, 0, 0],
+  [0.5, PI, PI, 1.0, 2.0, 2.0],
+  doc="Double, broad: x U(-0.5,0.5), θ1 U(-π,π) about hanging (any angle), θ2 U(-π,π), ẋ U(-1,1), θ̇1, θ̇2 U(-2,2).",
+)
+# Every reversed-fall bank's box: the reach of a fall's states (x, θ1, θ2, ẋ, θ̇1, θ̇2).
+_FALL_BOX = ((0.0,) * 6, (1.0, PI, PI, 4.0, 20.0, 40.0), (0.0,) * 6)
+_REVERSED_FALL = ReversedFallSpec(
+  *_FALL_BOX,
+  doc="Time-reversed passive falls from upright (0-3 s back): states that coast up "
+  "to near upright with the motor off (a reverse curriculum; see ReversedFallSpec).",
+)
+
+
+def _reversed_fall_cut(seconds: float) -> ReversedFallSpec:
+  return ReversedFallSpec(
+    *_FALL_BOX,
+    doc=f"'reversed_fall' cut at {seconds:.0f} s back (the falls' first {seconds:.0f} s): an earlier "
+    "stage of the reverse curriculum (train stage by stage with --thrower-init-run).",
+    seconds=seconds,
+  )
+
+
+_REVERSED_FALL_1S = _reversed_fall_cut(1.0)
+_REVERSED_SWINGDOWN = ReversedFallSpec(
+  *_FALL_BOX,
+  doc="Time-reversed *driven* falls: a swing-down controller drains the links' energy "
+  "from upright to within 0.5 J of hanging still (about 60 s), played backwards: "
+  "states on whole swing-up paths from hanging to upright, at every energy between "
+  "(a reverse curriculum over the whole task; see _simulate_falls), thinned to the "
+  "same count in every 2-J energy bin.",
+  seconds=90.0,
+  n_falls=128,
+  drain_gain=0.02,
+  stop_energy_j=-48.9,
+  energy_bin_j=2.0,
+)
+_ARRIVAL = ReversedFallSpec(
+  (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+  (0.5, 0.8, 1.6, 4.0, 10.0, 20.0),
+  (0.0,) * 6,
+  doc="The 'reversed_fall' states with the tip at least 1.08 m up (of 1.2) and the cart "
+  "within 0.5 m of the centre: poles arriving at the top with the upright energy, "
+  "what a catcher must take over from a thrower.",
+  min_tip_m=1.08,
+  max_abs_x_m=0.5,
+)
+
+
+def _mix(doc: str, *weighted: tuple[float, InitSpec]) -> MixSpec:
+  """A :class:`MixSpec` of ``(weight, part)`` pairs, its box the parts' bounding box."""
+  parts = tuple(p for _, p in weighted)
+  return MixSpec(
+    *_bounding(*parts),
+    (0.0,) * 6,
+    doc=doc,
+    parts=parts,
+    weights=tuple(w for w, _ in weighted),
+  )
+
+
+# Single pole: state (x, θ, ẋ, θ̇).
+SINGLE: dict[str, InitSpec] = {
+  "balance_1": _spec([0, 0, 0, 0], [0.1, 0.1, 0.1, 0.1], doc="Table 3 balance level (1): every value U(-0.1, 0.1)."),
+  "balance_2": _spec([0, 0, 0, 0], [0.4, 0.2, 0.8, 0.6], doc="Table 3 balance level (2): x±0.4, θ±0.2, ẋ±0.8, θ̇±0.6."),
+  "balance_3": _spec([0, 0, 0, 0], [0.6, 0.3, 1.8, 1.8], doc="Table 3 balance level (3): x±0.6, θ±0.3, ẋ±1.8, θ̇±1.8."),
+  "swingup": _spec([0, -PI, 0, 0], doc="Table 3 swing-up: hanging still at x = 0 (deterministic)."),
+  "swingup_noise": _spec(
+    [0, -PI, 0, 0],
+    [0.5, PI, 2.0, 2.0],
+    doc="Table 1 noise: x U(-0.5,0.5), θ U(-π,π) about hanging (so any angle), ẋ U(-2,2), θ̇ U(-2,2).",
+  ),
+  "thrower": _spec(
+    [0, -PI, 0, 0],
+    [0.1, 0.1, 0, 0],
+    [0, 0, 0.1, 0.1],
+    doc="§2.4.3 thrower: U(-0.1,0.1) on x and θ, N(0, 0.1) on the velocities, then θ -= π (hanging).",
+  ),
+  "catcher": _spec(
+    [0, 0, 0, 0],
+    [0.5, 0.5, 1.5, 3.0],
+    doc="§2.4.3 catcher: near-upright states with speed, as a thrower "
+    "delivers them. The report gives no ranges; ours: x±0.5, "
+    "θ±0.5, ẋ±1.5, θ̇±3.0.",
+  ),
+}
+
+# Double pole: state (x, θ1, θ2, ẋ, θ̇1, θ̇2).
+DOUBLE: dict[str, InitSpec] = {
+  "balance": _BALANCE,
+  "swingup": _spec([0, -PI, 0, 0, 0, 0], doc="Table 3 double swing-up: hanging still (deterministic)."),
+  "swingup_noise": _spec(
+    [0, -PI, 0, 0, 0, 0], [0, 0.1, 0.1, 0, 0, 0], doc="Hanging, still, θ1 and θ2 each U(-0.1, 0.1)."
+  ),
+  "thrower": _THROWER,
+  "catcher": _CATCHER,
+  "swingup_broad": _BROAD,
+  "swingup_mix": _mix(
+    "Half §2.4.3 thrower starts (hanging), half 'swingup_broad' (any angles, "
+    "moving): the broad half puts the learner near upright from the first "
+    "update, the hanging half is the test's start.",
+    (0.5, _THROWER),
+    (0.5, _BROAD),
+  ),
+  "handover": _spec(
+    [0] * 6,
+    [0.3, 0.2, 0.2, 0.5, 1.5, 1.5],
+    doc="Double, the default throw-catch hand-over region as a start box "
+    "(|θ1|, |θ2| < 0.2 rad, |θ̇1|, |θ̇2| < 1.5 rad/s) with x±0.3, ẋ±0.5: "
+    "to measure what a catcher holds of it.",
+  ),
+  "swingup_mix3": _mix(
+    "0.4 §2.4.3 thrower (hanging), 0.4 'swingup_broad', 0.2 §2.4.3 'catcher' "
+    "(near upright, moving). Why the catcher part: trained on 'swingup_mix', the "
+    "learner never held a near-upright start, which the broad box draws with "
+    "p < 1 %; the catcher part trains the hold from the start.",
+    (0.4, _THROWER),
+    (0.4, _BROAD),
+    (0.2, _CATCHER),
+  ),
+  "reversed_fall": _REVERSED_FALL,
+  "reversed_fall_1s": _REVERSED_FALL_1S,
+  "reversed_fall_2s": _reversed_fall_cut(2.0),
+  "swingup_reverse_mix": _mix(
+    "0.4 §2.4.3 thrower (hanging, the test's start), 0.6 'reversed_fall' (on the way "
+    "up at the upright energy: the balance and the approach are trained from the "
+    "first update).",
+    (0.4, _THROWER),
+    (0.6, _REVERSED_FALL),
+  ),
+  "reversed_swingdown": _REVERSED_SWINGDOWN,
+  "swingdown_mix": _mix(
+    "0.3 §2.4.3 thrower (hanging, the test's start), 0.5 'reversed_swingdown', 0.2 "
+    "'reversed_fall' (the approach to the top, thin in the energy-thinned bank).",
+    (0.3, _THROWER),
+    (0.5, _REVERSED_SWINGDOWN),
+    (0.2, _REVERSED_FALL),
+  ),
+  "reverse_curriculum_mix": _mix(
+    "All stages of the reverse curriculum in one draw: 0.3 'reversed_fall_1s', 0.3 "
+    "'reversed_fall', 0.25 'reversed_swingdown', 0.15 §2.4.3 thrower (hanging).",
+    (0.3, _REVERSED_FALL_1S),
+    (0.3, _REVERSED_FALL),
+    (0.25, _REVERSED_SWINGDOWN),
+    (0.15, _THROWER),
+  ),
+  "arrival": _ARRIVAL,
+  "catch_mix": _mix(
+    "0.7 'arrival' (poles coasting up into the top), 0.3 Table 3 double balance.",
+    (0.7, _ARRIVAL),
+    (0.3, _BALANCE),
+  ),
+}
+
+# DMC cartpole: state (x, θ, ẋ, θ̇).
+DMC: dict[str, InitSpec] = {
+  "dmc": _spec([0, PI, 0, 0], std=[0.01, 0.01, 0.01, 0.01], doc="DMC swing_up: x, θ-π, ẋ, θ̇ each N(0, 0.01)."),
+}
+
+# pendulum family (``CartPoleConfig.family()``) -> its starts
+BY_FAMILY: dict[str, dict[str, InitSpec]] = {"single": SINGLE, "double": DOUBLE, "dmc": DMC}

@@ -35,12 +35,11 @@ Each task has exactly one default config, here. Why each default:
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 
 from mjx_envs.cartpole import CartPole, CartPoleConfig
 
-_DEFAULTS: dict[str, Callable[[], CartPoleConfig]] = {
-  "cartpole_balance": lambda: CartPoleConfig(
+_DEFAULTS: dict[str, CartPoleConfig] = {
+  "cartpole_balance": CartPoleConfig(
     model="cartpole",
     reward="balance",
     init="balance_3",
@@ -50,7 +49,7 @@ _DEFAULTS: dict[str, Callable[[], CartPoleConfig]] = {
     angle_limit_rad=0.6,
     end_at_rail=True,
   ),
-  "cartpole_swingup": lambda: CartPoleConfig(
+  "cartpole_swingup": CartPoleConfig(
     model="cartpole",
     reward="swingup_1_alive",
     init="swingup_noise",
@@ -60,7 +59,7 @@ _DEFAULTS: dict[str, Callable[[], CartPoleConfig]] = {
     angle_limit_rad=None,
     end_at_rail=True,
   ),
-  "double_cartpole_balance": lambda: CartPoleConfig(
+  "double_cartpole_balance": CartPoleConfig(
     model="double_cartpole",
     reward="balance",
     init="balance",
@@ -70,7 +69,7 @@ _DEFAULTS: dict[str, Callable[[], CartPoleConfig]] = {
     min_tip_height_m=1.02,
     end_at_rail=True,
   ),
-  "double_cartpole_swingup": lambda: CartPoleConfig(
+  "double_cartpole_swingup": CartPoleConfig(
     model="double_cartpole",
     reward="swingup_2",
     init="thrower",
@@ -79,7 +78,7 @@ _DEFAULTS: dict[str, Callable[[], CartPoleConfig]] = {
     episode_seconds=15.0,
     end_at_rail=False,
   ),
-  "cartpole_swingup_dmc": lambda: CartPoleConfig(
+  "cartpole_swingup_dmc": CartPoleConfig(
     model="cartpole_dmc",
     reward="dmc_smooth",
     init="dmc",
@@ -102,7 +101,7 @@ def default_config(name: str) -> CartPoleConfig:
   """A fresh copy of the task's default config (frozen, never shared state)."""
   if name not in _DEFAULTS:
     raise ValueError(f"unknown env {name!r}; valid names: {', '.join(names())}")
-  return _DEFAULTS[name]()
+  return dataclasses.replace(_DEFAULTS[name])
 
 
 def make(name: str, **overrides) -> CartPole:

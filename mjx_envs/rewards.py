@@ -161,31 +161,6 @@ def dmc_smooth(s: PoleState) -> Terms:
   }
 
 
-RewardFn = Callable[[PoleState], Terms]
-
-# name -> function, per pendulum family.
-SINGLE: dict[str, RewardFn] = {
-  "balance": balance,
-  "swingup_1": swingup_1,
-  "swingup_2": swingup_2,
-  "swingup_1_rail": swingup_1_rail,
-  "swingup_1_alive": swingup_1_alive,
-}
-DOUBLE: dict[str, RewardFn] = {
-  "balance": double_balance,
-  "swingup_1": double_swingup_1,
-  "swingup_2": double_swingup_2,
-}
-DMC: dict[str, RewardFn] = {"dmc_smooth": dmc_smooth}
-
-# Rewards whose terms multiply instead of add.
-PRODUCT = frozenset({"dmc_smooth"})
-
-# Rewards that come with an end rule of their own: tip height (m) above which
-# the episode ends (Table 2 row 5, "Stop if y > 1.1").
-GOAL_TIP_HEIGHT_M = {("double", "swingup_1"): 1.1}
-
-
 def combine(name: str, terms: Terms) -> jax.Array:
   vals = list(terms.values())
   out = vals[0]
@@ -194,7 +169,7 @@ def combine(name: str, terms: Terms) -> jax.Array:
   return out
 
 
-# ---- issue 7 (model-free double swing-up): a bounded, smooth shaped reward ----
+# ---- double swing-up: bounded, smooth shaped rewards ----
 def double_swingup_smooth(s: PoleState) -> Terms:
   """Shaped double swing-up reward, bounded in [-2.1, 1.5] per step (sum of the terms).
 
@@ -222,9 +197,6 @@ def double_swingup_smooth(s: PoleState) -> Terms:
   }
 
 
-DOUBLE["swingup_smooth"] = double_swingup_smooth
-
-
 def double_swingup_still(s: PoleState) -> Terms:
   """``swingup_smooth`` plus a spin penalty, bounded in [-3.11, 1.5] per step.
 
@@ -239,9 +211,6 @@ def double_swingup_still(s: PoleState) -> Terms:
   return t
 
 
-DOUBLE["swingup_still"] = double_swingup_still
-
-
 def double_swingup_still_alive(s: PoleState) -> Terms:
   """``swingup_still`` + 3.2 per step (so every step's reward is > 0, in [0.09, 4.7]).
 
@@ -253,9 +222,6 @@ def double_swingup_still_alive(s: PoleState) -> Terms:
   t = double_swingup_still(s)
   t["alive"] = 3.2 * jnp.ones_like(s.x)
   return t
-
-
-DOUBLE["swingup_still_alive"] = double_swingup_still_alive
 
 
 # The double cart-pole's links, read from its MJCF.
@@ -292,9 +258,6 @@ def double_swingup_energy_alive(s: PoleState) -> Terms:
   return t
 
 
-DOUBLE["swingup_energy_alive"] = double_swingup_energy_alive
-
-
 def double_swingup_catch_alive(s: PoleState) -> Terms:
   """Energy shaping with a dominant catch term, no spin penalty; every step in [1.09, 7.7].
 
@@ -316,10 +279,7 @@ def double_swingup_catch_alive(s: PoleState) -> Terms:
   return t
 
 
-DOUBLE["swingup_catch_alive"] = double_swingup_catch_alive
-
-
-# ---- issue 7, session 8: pay the thrower for arriving in a catchable shape ----
+# ---- pay the thrower for arriving in a catchable shape ----
 # Scales of the distance to the reversed-fall bank, per state entry
 # (x, θ1, θ2, ẋ, θ̇1, θ̇2): the cart's position is left out (a catch can start
 # anywhere on the rail), angles in 0.25 rad, speeds in 1 m/s and 1.5 rad/s.
@@ -377,9 +337,6 @@ def double_swingup_manifold_alive(s: PoleState) -> Terms:
   return t
 
 
-DOUBLE["swingup_manifold_alive"] = double_swingup_manifold_alive
-
-
 def double_swingup_top_alive(s: PoleState) -> Terms:
   """Only the catch pays: ``2.2 + 3 top`` with ``swingup_smooth``'s cart terms; every step in [0.09, 5.2].
 
@@ -397,4 +354,36 @@ def double_swingup_top_alive(s: PoleState) -> Terms:
   return t
 
 
-DOUBLE["swingup_top_alive"] = double_swingup_top_alive
+RewardFn = Callable[[PoleState], Terms]
+
+# ---- the registry: name -> reward function, one literal table per pendulum family ----
+SINGLE: dict[str, RewardFn] = {
+  "balance": balance,
+  "swingup_1": swingup_1,
+  "swingup_2": swingup_2,
+  "swingup_1_rail": swingup_1_rail,
+  "swingup_1_alive": swingup_1_alive,
+}
+DOUBLE: dict[str, RewardFn] = {
+  "balance": double_balance,
+  "swingup_1": double_swingup_1,
+  "swingup_2": double_swingup_2,
+  "swingup_smooth": double_swingup_smooth,
+  "swingup_still": double_swingup_still,
+  "swingup_still_alive": double_swingup_still_alive,
+  "swingup_energy_alive": double_swingup_energy_alive,
+  "swingup_catch_alive": double_swingup_catch_alive,
+  "swingup_manifold_alive": double_swingup_manifold_alive,
+  "swingup_top_alive": double_swingup_top_alive,
+}
+DMC: dict[str, RewardFn] = {"dmc_smooth": dmc_smooth}
+
+# pendulum family (``CartPoleConfig.family()``) -> its rewards
+BY_FAMILY: dict[str, dict[str, RewardFn]] = {"single": SINGLE, "double": DOUBLE, "dmc": DMC}
+
+# Rewards whose terms multiply instead of add (see ``combine``).
+PRODUCT = frozenset({"dmc_smooth"})
+
+# Rewards that come with an end rule of their own: tip height (m) above which
+# the episode ends (Table 2 row 5, "Stop if y > 1.1").
+GOAL_TIP_HEIGHT_M = {("double", "swingup_1"): 1.1}
