@@ -186,6 +186,24 @@ class CartPole(MjxEnv):
     """The links as the MJCF defines them (lengths, mass, inertia, gravity, hinge height)."""
     self._goal_tip = rw.GOAL_TIP_HEIGHT_M.get((self.family, config.reward))
 
+  # ---- the env's parts, public: starts, rewards, geometry ---------------
+  @property
+  def start_distribution(self) -> inits.InitSpec:
+    """The initial-state distribution the config's ``init`` names (``reset`` draws from it)."""
+    return self._init
+
+  def sample_start(self, key: jax.Array) -> jax.Array:
+    """One start ``(x, θ1[, θ2], ẋ, θ̇1[, θ̇2])``, shape ``(2 * n_joints,)`` float32, as ``reset`` draws it."""
+    return self._init.sample(key)
+
+  def reward_terms(self, s: rw.PoleState) -> rw.Terms:
+    """The config's reward terms of a :class:`~mjx_envs.rewards.PoleState` (see :meth:`pole_state`)."""
+    return self._reward_fn(s)
+
+  def reward_of(self, s: rw.PoleState) -> jax.Array:
+    """The config's reward of a :class:`~mjx_envs.rewards.PoleState`: its terms combined."""
+    return rw.combine(self.config.reward, self._reward_fn(s))
+
   # Private aliases of ``geometry`` that callers outside the package still read; the public
   # names are ``geometry.l1_m``, ``geometry.l2_m`` and ``hinge_height_m``.
   @property
@@ -231,6 +249,7 @@ class CartPole(MjxEnv):
     return geo.tip_height(qpos, self.geometry)
 
   def pole_state(self, qpos, qvel, ctrl) -> rw.PoleState:
+    """What a reward sees of ``qpos (nq,)``, ``qvel (nq,)`` and the normalised action ``ctrl (1,)``."""
     zero = jnp.zeros_like(qpos[0])
     double = self.family == "double"
     return rw.PoleState(
@@ -277,7 +296,7 @@ class CartPole(MjxEnv):
 
   def _evaluate(self, qpos, qvel, ctrl, nan, time_s):
     s = self.pole_state(qpos, qvel, ctrl)
-    terms = self._reward_fn(s)
+    terms = self.reward_terms(s)
     reward = rw.combine(self.config.reward, terms)
     ends = self._ends(s, time_s)
     metrics = {f"reward/{k}": v for k, v in terms.items()}
@@ -288,7 +307,7 @@ class CartPole(MjxEnv):
 
   def reset(self, rng: jax.Array) -> State:
     """A start drawn from the config's initial-state distribution."""
-    x0 = self._init.sample(rng)
+    x0 = self.sample_start(rng)
     n = self.n_joints
     return self.reset_to(x0[:n], x0[n:])
 

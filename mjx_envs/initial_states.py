@@ -124,7 +124,7 @@ class ReversedFallSpec(InitSpec):
   """Keep only states with the cart within this distance of the rail's centre, m (None: all)."""
   drain_gain: float = 0.0
   """> 0: the fall is *driven*: ``u = clip(drain_gain p - 0.5 x - 0.3 ẋ, -1, 1)`` with ``p``
-  the links' horizontal momentum relative to the cart, kg·m/s (see :func:`_simulate_falls`)."""
+  the links' horizontal momentum relative to the cart, kg·m/s (see :func:`simulate_falls`)."""
   stop_energy_j: float | None = None
   """End a fall's record once the links' energy (cart frame) is below this, J (None: run ``seconds``)."""
   energy_bin_j: float | None = None
@@ -143,7 +143,7 @@ class ReversedFallSpec(InitSpec):
       self.stop_energy_j,
     )
     if key not in _FALL_BANKS:
-      _FALL_BANKS[key] = _simulate_falls(*key)
+      _FALL_BANKS[key] = simulate_falls(*key)
     fkey = key + (self.min_tip_m, self.max_abs_x_m, self.energy_bin_j)
     if fkey in _FILTERED_BANKS:
       return _FILTERED_BANKS[fkey]
@@ -180,7 +180,7 @@ _FALL_PHYSICS_DT_S = 0.01
 _DOUBLE_GEOMETRY = assets.pole_geometry("double_cartpole")
 
 
-def _simulate_falls(seconds, n_falls, perturb_rad, record_every, seed, drain_gain=0.0, stop_energy_j=None):
+def simulate_falls(seconds, n_falls, perturb_rad, record_every, seed, drain_gain=0.0, stop_energy_j=None):
   """Falls from upright; with ``drain_gain`` > 0 a swing-*down* controller drains the links'
   energy: the cart frame's fictitious force does work ``-ẍ p`` on the links (``p`` their
   horizontal momentum relative to the cart), so accelerating the cart along ``p`` removes
@@ -322,7 +322,7 @@ _REVERSED_SWINGDOWN = ReversedFallSpec(
   doc="Time-reversed *driven* falls: a swing-down controller drains the links' energy "
   "from upright to within 0.5 J of hanging still (about 60 s), played backwards: "
   "states on whole swing-up paths from hanging to upright, at every energy between "
-  "(a reverse curriculum over the whole task; see _simulate_falls), thinned to the "
+  "(a reverse curriculum over the whole task; see simulate_falls), thinned to the "
   "same count in every 2-J energy bin.",
   seconds=90.0,
   n_falls=128,

@@ -1,18 +1,20 @@
-"""Issue 7 deliverable 5: the shaped double swing-up reward and the mixed start distribution."""
+"""The shaped double swing-up rewards and the mixed, banked and file start distributions."""
 
 import dataclasses
 import math
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
 import mjx_envs
-from mjx_envs import assets
+from mjx_envs import assets, registry
 from mjx_envs import geometry as geo
 from mjx_envs import initial_states as inits
 from mjx_envs import rewards as rw
+from mjx_envs.cartpole import load_mj_model
 
 
 def _state(x=0.0, th1=0.0, th2=0.0, xd=0.0, w1=0.0, w2=0.0, u=0.0):
@@ -155,8 +157,6 @@ def test_mix3_draws_hanging_broad_and_near_upright_starts():
 
 
 def test_link_energy_matches_mujoco_and_the_energy_term_by_hand():
-  import mujoco
-
   m = mujoco.MjModel.from_xml_path(assets.model_path("double_cartpole"))
   m.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_ENERGY)
   d = mujoco.MjData(m)
@@ -189,11 +189,6 @@ def test_reversed_fall_bank_is_a_fall_played_backwards():
   """Each bank row is (q(t), -v(t)) of a passive fall from upright: stepping the
   un-reversed row forward ``record_every`` native MuJoCo steps gives the next row
   of the same fall, un-reversed (same integrator, so to float32 rounding)."""
-  import mujoco
-
-  from mjx_envs import registry
-  from mjx_envs.cartpole import load_mj_model
-
   spec = inits.DOUBLE["reversed_fall"]
   bank = spec.bank()
   assert bank.dtype == np.float32 and bank.shape[1] == 6
@@ -215,7 +210,7 @@ def test_reversed_fall_bank_is_a_fall_played_backwards():
     np.testing.assert_allclose(-d.qvel, bank[k + 1, 3:], atol=2e-3, rtol=1e-4)
   # the env draws starts from it (and from hanging in the mix)
   env = mjx_envs.make("double_cartpole_swingup", init="swingup_reverse_mix")
-  x0 = np.asarray(jax.vmap(env._init.sample)(jax.random.split(jax.random.PRNGKey(0), 2000)))
+  x0 = np.asarray(jax.vmap(env.sample_start)(jax.random.split(jax.random.PRNGKey(0), 2000)))
   hanging = np.abs(np.abs(x0[:, 1]) - math.pi) < 0.11 + 1e-6
   from_bank = (x0[:, None, :] == bank[None, :200, :]).all(-1).any(-1)
   assert 0.3 < hanging.mean() < 0.6 and from_bank.sum() > 0
@@ -242,7 +237,7 @@ def test_arrival_bank_is_the_filtered_reversed_fall_bank():
     dataclasses.replace(spec, min_tip_m=1.5).bank()
   # the catcher's mix draws from both parts
   env = mjx_envs.make("double_cartpole_balance", init="catch_mix")
-  x0 = np.asarray(jax.vmap(env._init.sample)(jax.random.split(jax.random.PRNGKey(0), 1000)))
+  x0 = np.asarray(jax.vmap(env.sample_start)(jax.random.split(jax.random.PRNGKey(0), 1000)))
   small = np.all(np.abs(x0) <= 0.1 + 1e-6, axis=1)
   assert 0.2 < small.mean() < 0.45
 
@@ -290,7 +285,7 @@ def test_file_bank_init_draws_the_rows_and_bad_files_name_init(tmp_path):
   path = str(tmp_path / "bank.npy")
   np.save(path, rows)
   env = mjx_envs.make("double_cartpole_balance", init=f"file:{path}")
-  x0 = np.asarray(jax.vmap(env._init.sample)(jax.random.split(jax.random.PRNGKey(0), 64)))
+  x0 = np.asarray(jax.vmap(env.sample_start)(jax.random.split(jax.random.PRNGKey(0), 64)))
   hit = (x0[:, None, :] == rows[None]).all(-1)
   assert hit.any(1).all() and hit.any(0).all()  # every draw is a row; both rows drawn
   s = env.reset_to(jnp.asarray(rows[0, :3]), jnp.asarray(rows[0, 3:]))
@@ -358,7 +353,7 @@ def test_link_energy_numpy_twin_matches_the_reward_energy():
 
 def test_swingdown_controller_drains_the_energy_and_the_bank_spans_hanging_to_upright():
   # one driven fall of 20 s: the links' energy goes down from the upright level, the cart stays near the centre
-  rows, _ = inits._simulate_falls(20.0, 1, 0.05, 5, 0, drain_gain=0.02)
+  rows, _ = inits.simulate_falls(20.0, 1, 0.05, 5, 0, drain_gain=0.02)
   e = _energy(rows[:, :3], rows[:, 3:])
   assert e[0] == pytest.approx(rw.DOUBLE_UPRIGHT_ENERGY_J, abs=0.5)
   assert e[-1] < e[0] - 60.0 and np.all(np.abs(rows[:, 0]) < 0.5)
@@ -374,7 +369,7 @@ def test_swingdown_controller_drains_the_energy_and_the_bank_spans_hanging_to_up
   assert counts.max() <= 1.1 * np.median(counts[counts > 0])  # no bin far over the cap
   assert np.mean(eb < 0.0) < 0.8  # the near-hanging tail no longer dominates
   env = mjx_envs.make("double_cartpole_swingup", init="swingdown_mix")
-  x = np.asarray(jax.vmap(env._init.sample)(jax.random.split(jax.random.PRNGKey(4), 2000)))
+  x = np.asarray(jax.vmap(env.sample_start)(jax.random.split(jax.random.PRNGKey(4), 2000)))
   hanging = np.all(np.abs(x[:, 1:3] - np.array([-math.pi, 0.0])) <= 0.1 + 1e-6, axis=1) & (
     np.abs(x[:, 0]) <= 0.1 + 1e-6
   )
