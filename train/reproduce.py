@@ -45,6 +45,17 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+import mjx_envs
+from estimator import closed_loop as CL
+from estimator import data as D
+from estimator import filter as F
+from estimator import kinematics as K
+from estimator import metrics as M
+from mjx_envs.biped import model as bm
+from toolkit import io as run_io
+from train import common, pilco, policies
+from train import evaluate as ev
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -198,8 +209,6 @@ def _bars(path: str, labels, ours, report, ylabel: str, title: str) -> str:
 
 # ---- estimator experiments ---------------------------------------------------
 def _batch(ctx: Ctx):
-  from estimator import data as D
-
   path = ctx.cfg.data if os.path.isabs(ctx.cfg.data) else os.path.join(REPO, ctx.cfg.data)
   return D.load(path, max_steps=ctx.s["ekf_max_steps"])
 
@@ -209,9 +218,6 @@ R_SETTINGS = (0.1, 1.0, 10.0)  # Fig. 1's three experiments: R increasing (value
 
 def exp_ekf_noise(ctx: Ctx) -> Result:
   """Report Fig. 1: the filter (report_defaults, eqs. (26)-(27)) with R x 0.1, x 1, x 10."""
-  from estimator import filter as F
-  from estimator import metrics as M
-
   batch = _batch(ctx)
   base = F.report_defaults()
   rows, ests = [], []
@@ -263,9 +269,6 @@ def exp_ekf_noise(ctx: Ctx) -> Result:
 
 def exp_decimation(ctx: Ctx) -> Result:
   """Report §1.3.2: measurement step inside ``if iter % decimation == 0`` (the bug) vs the fix."""
-  from estimator import filter as F
-  from estimator import metrics as M
-
   batch = _batch(ctx)
   N = ctx.s["decimation"]
   cases = [
@@ -296,9 +299,6 @@ def exp_decimation(ctx: Ctx) -> Result:
 
 def exp_dh_tables(ctx: Ctx) -> Result:
   """Report App. B: the hand-derived DH tables vs the model's (MJCF) leg kinematics."""
-  from estimator import kinematics as K
-  from mjx_envs.biped import model as bm
-
   n = ctx.s["dh_n"]
   chk = K.dh_crosscheck(n=n, seed=ctx.cfg.seed)
   m = bm.load_model()
@@ -349,8 +349,6 @@ def exp_dh_tables(ctx: Ctx) -> Result:
 
 def exp_closed_loop(ctx: Ctx) -> Result:
   """Report §1.3.1: distance walked before falling, against the velocity estimate's error."""
-  from estimator import closed_loop as CL
-
   kw = dict(ctx.s["closed_loop"], seed=ctx.cfg.seed, out=os.path.join(ctx.cfg.runs_dir, "closed_loop"))
   cfg = CL.ClosedLoopConfig(**kw)
   if getattr(CL, "SOURCE", None) is None:
@@ -409,10 +407,6 @@ def _train_or_reuse(ctx: Ctx, key: str, algo: str, env: str, over: dict[str, Any
 
 
 def _load_policy(run_dir: str):
-  import mjx_envs
-  from train import evaluate as ev
-  from train import policies
-
   algo, cfg, env_name, over, params, step = ev.load_run(run_dir, "best")
   env = mjx_envs.make(env_name, **over)
   return algo, env_name, over, policies.make_policy(algo, cfg, env.observation_size, env.action_size, params), step
@@ -420,8 +414,6 @@ def _load_policy(run_dir: str):
 
 def exp_swingup(ctx: Ctx) -> Result:
   """Report §2.5.1: single swing-up, 20 still starts (10 s), 20 Table 1 starts at 10 s and 30 s."""
-  from train import evaluate as ev
-
   run_dir = _train_or_reuse(ctx, "swingup", "ppo", "cartpole_swingup", ctx.s["ppo_swingup"])
   algo, env_name, over, policy, step = _load_policy(run_dir)
   n = ctx.s["protocol_episodes"]
@@ -452,10 +444,6 @@ def exp_swingup(ctx: Ctx) -> Result:
 
 def exp_double_balance(ctx: Ctx) -> Result:
   """Report §2.6: double pendulum stabilisation (report: A2C; reward curves Fig. 8 e-g)."""
-  from toolkit import io as run_io
-  from train import common
-  from train import evaluate as ev
-
   run_dir = _train_or_reuse(ctx, "double_balance", "ppo", "double_cartpole_balance", ctx.s["ppo_double_balance"])
   algo, env_name, over, policy, step = _load_policy(run_dir)
   init, secs = common.EVAL_DEFAULTS[env_name]
@@ -484,9 +472,6 @@ def exp_double_balance(ctx: Ctx) -> Result:
 
 def exp_double_swingup(ctx: Ctx) -> Result:
   """Report §2.6-2.7: double swing-up, model-free (DDPG, failed) and model-based (PILCO-style)."""
-  from train import common
-  from train import evaluate as ev
-
   n = ctx.s["episodes"]
   env_name = "double_cartpole_swingup"
   init, secs = common.EVAL_DEFAULTS[env_name]
@@ -509,8 +494,6 @@ def exp_double_swingup(ctx: Ctx) -> Result:
     parts.append(f"model-free: not run: {type(e).__name__}: {e}")
   # model-based: train.pilco (models.dynamics + policy search through the model)
   try:
-    from train import pilco
-
     over_p = dict(ctx.s["pilco"])
     if "eval_episodes" in over_p and not ctx.cfg.quick:
       over_p["eval_episodes"] = n
@@ -565,9 +548,6 @@ def exp_double_swingup(ctx: Ctx) -> Result:
 
 def exp_dqn_jitter(ctx: Ctx) -> Result:
   """Report §2.5: DQN's actions jitter (frame-rate-bound discrete actions) vs continuous actions."""
-  from train import common
-  from train import evaluate as ev
-
   env = "cartpole_balance"
   n = ctx.s["episodes"]
   init, secs = common.EVAL_DEFAULTS[env]
@@ -732,8 +712,6 @@ def _merge_previous(cfg: ReproduceConfig, rows: list[dict[str, Any]], wall: floa
 
 
 def reproduce(cfg: ReproduceConfig) -> list[dict[str, Any]]:
-  from toolkit import io as run_io
-
   names = [s for s in cfg.only.split(",") if s] or list(EXPERIMENTS)
   for s in names:
     if s not in EXPERIMENTS:
