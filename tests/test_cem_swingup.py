@@ -126,7 +126,7 @@ def test_policy_replays_the_search_episode_and_the_catcher_acts_in_its_region(tm
   # train.evaluate's rollout of the policy (the task as registered) = the search's episode
   sr = cs.Search(cfg, catcher)
   q0 = jnp.array([0.0, -np.pi + 0.05, -0.03])
-  up, y, alive, states = jax.jit(lambda: sr.episode(U, K, S, q0, 14))()
+  _up, y, alive, states = jax.jit(lambda: sr.episode(U, K, S, q0, 14))()
   env = mjx_envs.make("double_cartpole_swingup")
   r = evaluate._rollout_fn(env, pol, 14)(q0[None], jnp.zeros((1, 3)), jax.random.split(jax.random.PRNGKey(1), 1))
   q = np.asarray(r["qpos"][0])
@@ -152,15 +152,15 @@ def test_tiny_run_folder_evaluates_like_any_run(tmp_path):
   rows = run_io.read_jsonl(os.path.join(res.run_dir, "metrics.jsonl"))
   assert [r["stage"] for r in rows] == ["nominal"] * 4 + ["feedback_0"] * 2 + ["feedback_1"]
   assert [r["restart"] for r in rows[:4]] == [0, 0, 1, 1]
-  algo, cfg2, env_name, over, params, _ = evaluate.load_run(res.run_dir)
-  assert algo == "cem_swingup" and cfg2 == dataclasses.replace(res_cfg(res), resume=None)
+  algo, cfg2, _env_name, _over, params, _ = evaluate.load_run(res.run_dir)
+  assert algo == "cem_swingup" and cfg2 == res_cfg(res)
   assert params[0].shape == (10,) and params[1].shape == (10, 6) and params[2].shape == (10, 6)
   again = evaluate.evaluate_run(res.run_dir, episodes=3, seconds=5.0, seed=10_000, videos=False, out_name="eval2.json")
   assert again["mean_return"] == pytest.approx(e["mean_return"], rel=1e-5)  # same starts, same actions
   # same seed, same search (CPU)
-  from train import throw_catch
+  from train import brax_ppo
 
-  catcher = throw_catch._ppo_policy(cs._catcher_cfg(cfg2), 11, 1, params[3], params[4], True)
+  catcher = brax_ppo.policy_of(cs._catcher_cfg(cfg2), 11, 1, params[3], params[4], True)
   out = cs.search(cfg2, catcher)
   np.testing.assert_array_equal(out["U"], np.asarray(params[0]))
   np.testing.assert_array_equal(out["K"], np.asarray(params[1]))
@@ -194,7 +194,7 @@ def test_config_errors_name_the_field(over, field):
 
 
 def test_catcher_run_must_be_a_ppo_double_balance_run(tmp_path):
-  with pytest.raises(ValueError, match="catcher_run.*no config.json"):
+  with pytest.raises(ValueError, match=r"catcher_run.*no config.json"):
     cs._with_catcher_fields(
       dataclasses.replace(cs.defaults_for("double_cartpole_swingup"), catcher_run=str(tmp_path / "nope"))
     )

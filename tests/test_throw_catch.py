@@ -11,7 +11,7 @@ import pytest
 
 import mjx_envs
 from toolkit import io as run_io
-from train import evaluate, policies, throw_catch
+from train import arrivals, evaluate, policies, rollout, throw_catch
 
 
 def test_handover_rule_single_and_double_by_hand():
@@ -215,14 +215,12 @@ def test_score_hold_by_hand_double():
   ended = up.copy()
   done = np.zeros((7, T))
   done[6, 10] = 1.0
-  ok, held, railed = throw_catch.score_hold(
-    env, _fake_traj([up, late, too_late, rail, bent, near, ended], done), hold_s
-  )
+  ok, held, railed = rollout.score_hold(env, _fake_traj([up, late, too_late, rail, bent, near, ended], done), hold_s)
   np.testing.assert_array_equal(ok, [True, True, False, False, False, True, False])
   np.testing.assert_array_equal(held, [True, True, False, True, False, True, True])
   np.testing.assert_array_equal(railed, [False, False, False, True, False, False, False])
   with pytest.raises(ValueError, match="hold_min_s"):
-    throw_catch.score_hold(env, _fake_traj([up]), 3.5)
+    rollout.score_hold(env, _fake_traj([up]), 3.5)
 
 
 def test_no_catcher_policy_is_the_thrower_alone():
@@ -306,14 +304,14 @@ def test_thrower_init_run_must_be_a_matching_ppo_run(tmp_path):
   dataclasses.replace(base, thrower_init_run=str(run)).validate()
   with pytest.raises(ValueError, match="policy_hidden"):
     dataclasses.replace(base, thrower_init_run=str(run), policy_hidden=(128, 128)).validate()
-  with pytest.raises(ValueError, match="thrower_init_run.*no config.json"):
+  with pytest.raises(ValueError, match=r"thrower_init_run.*no config.json"):
     dataclasses.replace(base, thrower_init_run=str(tmp_path / "nope")).validate()
   # the same checks for a ready-made catcher, which needs a catcher (not 'none')
   with_catcher = dataclasses.replace(base, catcher_curriculum="balance")
   dataclasses.replace(with_catcher, catcher_run=str(run)).validate()
-  with pytest.raises(ValueError, match="catcher_run.*value_hidden"):
+  with pytest.raises(ValueError, match=r"catcher_run.*value_hidden"):
     dataclasses.replace(with_catcher, catcher_run=str(run), value_hidden=(32,)).validate()
-  with pytest.raises(ValueError, match="catcher_run.*'none'"):
+  with pytest.raises(ValueError, match=r"catcher_run.*'none'"):
     dataclasses.replace(base, catcher_run=str(run)).validate()
   (run / "config.json").write_text(json.dumps({"algo": "sac", "config": {}}))
   with pytest.raises(ValueError, match="a sac run; expected a ppo or throw_catch run"):
@@ -333,11 +331,11 @@ def test_arrival_states_are_the_upward_tip_crossings_by_hand():
   q[0, :, 0] = [0.0, 0.1, 0.2, 0.3]
   v = np.arange(2 * 4 * 3, dtype=np.float32).reshape(2, 4, 3)
   alive = np.ones((2, 4), np.float32)
-  s = throw_catch.arrival_states(q, v, alive, 0.6, 0.6, 1.08, 0.8)
+  s = arrivals.arrival_states(q, v, alive, 0.6, 0.6, 1.08, 0.8)
   np.testing.assert_allclose(s, [[0.2, 0.2, 0.0, *v[0, 2]]], rtol=1e-6)
-  assert throw_catch.arrival_states(q, v, alive, 0.6, 0.6, 1.08, 0.15).shape == (0, 6)  # x = 0.2 > 0.15
+  assert arrivals.arrival_states(q, v, alive, 0.6, 0.6, 1.08, 0.15).shape == (0, 6)  # x = 0.2 > 0.15
   alive[0, 2:] = 0
-  assert throw_catch.arrival_states(q, v, alive, 0.6, 0.6, 1.08, 0.8).shape == (0, 6)  # after the end
+  assert arrivals.arrival_states(q, v, alive, 0.6, 0.6, 1.08, 0.8).shape == (0, 6)  # after the end
 
 
 @pytest.mark.parametrize(

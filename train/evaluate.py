@@ -235,6 +235,28 @@ def evaluate_with_hold(cfg, policy, seed: int) -> dict[str, Any]:
   return {"res": res, "hold": rollout_lib.hold_result(hold["_env"], hold["_traj"], cfg.hold_seconds)}
 
 
+def hold_test_policy(
+  env_name: str, overrides, policy, *, episodes: int, init: str, seconds: float, hold_min_s: float, seed: int
+):
+  """``episodes`` starts from ``init`` over ``seconds``, scored by :func:`train.rollout.score_hold`."""
+  res = evaluate_policy(env_name, overrides, policy, episodes=episodes, init=init, seconds=seconds, seed=seed)
+  ok, held, rail = rollout_lib.score_hold(res["_env"], res["_traj"], hold_min_s)
+  return {
+    "env": env_name,
+    "env_overrides": dict(overrides),
+    "episodes": int(episodes),
+    "init": init,
+    "seconds": float(seconds),
+    "hold_min_s": float(hold_min_s),
+    "success_rate": float(ok.mean()),
+    "upright_held_rate": float(held.mean()),
+    "rail_rate": float(rail.mean()),
+    "action_jitter": res["action_jitter"],
+    "seed": seed,
+    "eval_wall_s": res["eval_wall_s"],
+  }
+
+
 REPORT_PROTOCOL = (  # §2.5.1 (report's result in the last column)
   ("still_10s", "swingup", 10.0, 1.00),
   ("table1_noise_10s", "swingup_noise", 10.0, 0.90),

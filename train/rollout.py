@@ -124,3 +124,20 @@ def hold_result(env, traj: dict[str, np.ndarray], hold_s: float) -> dict[str, An
     "median_held_s": float(np.median(held_s)),
     "median_time_to_upright_s": float(np.median(start[ok] * env.dt)) if ok.any() else None,
   }
+
+
+def score_hold(env, traj, hold_min_s: float):
+  """Hold criterion on rollouts (numpy): per episode, upright (``train.evaluate``'s
+  criterion: single |θ| < 0.2 rad, double tip height > 0.95 × max) for the
+  last ``hold_min_s`` of the episode, never within 1 cm of the rail (or past
+  the rail end rule) and never terminated. Returns (ok, held, rail) bool arrays."""
+  q = traj["qpos"]
+  up = upright(env, q) & (traj["alive"] > 0)
+  T = up.shape[1]
+  hold = int(round(hold_min_s / env.dt))
+  if not 1 <= hold <= T:
+    raise ValueError(f"hold_min_s={hold_min_s}: expected in (0, episode length {T * env.dt:.1f} s]")
+  held = final_streak_start(up) <= T - hold
+  rail = at_rail(env, q)
+  ok = held & ~rail & (traj["done"].max(axis=1) == 0)
+  return ok, held, rail

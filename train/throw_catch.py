@@ -57,9 +57,11 @@ import sys
 from typing import Any, NamedTuple
 
 import train  # noqa: F401  (GL backend before mujoco)
+from train import arrivals as arrivals_prog
 from train import brax_ppo, common, handover, run_config
 from train import defaults as per_env
-from train import rollout as rollout_lib
+from train import evaluate as ev
+from train import hold_test as hold_test_prog
 
 CATCHER_ENV = {"cartpole_swingup": "cartpole_balance", "double_cartpole_swingup": "double_cartpole_balance"}
 
@@ -380,50 +382,9 @@ def train_catcher(cfg: ThrowCatchConfig, run_dir: str, quiet: bool = True):
   return params, done_steps, time.perf_counter() - t0
 
 
-def score_hold(env, traj, hold_min_s: float):
-  """Hold criterion on rollouts (numpy): per episode, upright (``train.evaluate``'s
-  criterion: single |θ| < 0.2 rad, double tip height > 0.95 × max) for the
-  last ``hold_min_s`` of the episode, never within 1 cm of the rail (or past
-  the rail end rule) and never terminated. Returns (ok, held, rail) bool arrays."""
-  q = traj["qpos"]
-  up = rollout_lib.upright(env, q) & (traj["alive"] > 0)
-  T = up.shape[1]
-  hold = int(round(hold_min_s / env.dt))
-  if not 1 <= hold <= T:
-    raise ValueError(f"hold_min_s={hold_min_s}: expected in (0, episode length {T * env.dt:.1f} s]")
-  held = rollout_lib.final_streak_start(up) <= T - hold
-  rail = rollout_lib.at_rail(env, q)
-  ok = held & ~rail & (traj["done"].max(axis=1) == 0)
-  return ok, held, rail
-
-
-def hold_test_policy(
-  env_name: str, overrides, policy, *, episodes: int, init: str, seconds: float, hold_min_s: float, seed: int
-):
-  """``episodes`` starts from ``init`` over ``seconds``, scored by :func:`score_hold`."""
-  from train import evaluate as ev
-
-  res = ev.evaluate_policy(env_name, overrides, policy, episodes=episodes, init=init, seconds=seconds, seed=seed)
-  ok, held, rail = score_hold(res["_env"], res["_traj"], hold_min_s)
-  return {
-    "env": env_name,
-    "env_overrides": dict(overrides),
-    "episodes": int(episodes),
-    "init": init,
-    "seconds": float(seconds),
-    "hold_min_s": float(hold_min_s),
-    "success_rate": float(ok.mean()),
-    "upright_held_rate": float(held.mean()),
-    "rail_rate": float(rail.mean()),
-    "action_jitter": res["action_jitter"],
-    "seed": seed,
-    "eval_wall_s": res["eval_wall_s"],
-  }
-
-
 def hold_test(cfg: ThrowCatchConfig, policy, seed: int):
   """Hanging starts over ``hold_seconds``: upright for the last ``hold_min_s`` and never at the rail."""
-  r = hold_test_policy(
+  r = ev.hold_test_policy(
     cfg.env,
     run_config.env_overrides(cfg),
     policy,
@@ -454,7 +415,6 @@ def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
   from brax.training.agents.ppo import train as ppo
 
   from toolkit import io as run_io
-  from train import evaluate as ev
 
   run = common.Run.start("throw_catch", cfg, quiet=quiet)
   cfg = run.cfg
@@ -537,189 +497,13 @@ def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
   return result
 
 
-def hold_test_main(argv) -> int:
-  """``python -m train.throw_catch hold-test RUN_DIR``: the hold test on any run folder."""
-  import argparse
-
-  import jax.numpy as jnp
-
-  import mjx_envs
-  from toolkit import io as run_io
-  from train import evaluate as ev
-  from train import policies
-
-  p = argparse.ArgumentParser(
-    prog="python -m train.throw_catch hold-test",
-    description="Hold test of a trained run on the task as registered (no training-time "
-    "overrides): N starts, success = upright for the last --hold-min-s of "
-    "--seconds, never at the rail. --catcher RUN_DIR composes the run (thrower) "
-    "with a balance run (catcher) through the hand-over rule.",
-  )
-  p.add_argument("run_dir")
-  p.add_argument("--env", default=None, help="task to test on (default: the run's env)")
-  p.add_argument("--episodes", type=int, default=100)
-  p.add_argument("--init", default="swingup_noise")
-  p.add_argument("--seconds", type=float, default=30.0)
-  p.add_argument("--hold-min-s", type=float, default=20.0)
-  p.add_argument("--seed", type=int, default=40_000)
-  p.add_argument("--checkpoint", default="best", help="'best', 'last' or a step number")
-  p.add_argument("--catcher", default=None, help="PPO balance run folder to act inside the hand-over region")
-  p.add_argument("--catcher-checkpoint", default="best")
-  p.add_argument("--handover-theta-rad", type=float, default=0.2)
-  p.add_argument("--handover-omega-rad-s", type=float, default=1.5)
-  p.add_argument(
-    "--handover-theta2-rad", type=float, default=None, help="double: link 2's |θ2| limit (default: as link 1)"
-  )
-  p.add_argument(
-    "--handover-omega2-rad-s", type=float, default=None, help="double: link 2's |θ̇2| limit (default: as link 1)"
-  )
-  p.add_argument(
-    "--handover-min-tip-m",
-    type=float,
-    default=None,
-    help="double: the region also needs the tip this high, m (default: off)",
-  )
-  p.add_argument("--out", default=None, help="JSON file for the result (default: RUN_DIR/hold_test.json)")
-  a = p.parse_args(argv)
-  if a.episodes < 1:
-    p.error(f"--episodes {a.episodes}: expected >= 1")
-  if not 0 < a.hold_min_s <= a.seconds:
-    p.error(f"--hold-min-s {a.hold_min_s}: expected in (0, --seconds {a.seconds}]")
-  algo, cfg, env_name, _, params, step = ev.load_run(a.run_dir, a.checkpoint)
-  env_name = a.env or env_name
-  try:
-    handover.check_min_tip(env_name, a.handover_min_tip_m)
-  except ValueError as e:
-    p.error(f"--handover-min-tip-m: {e}")
-  try:
-    env = mjx_envs.make(env_name, init=a.init)
-  except ValueError as e:
-    p.error(f"--env/--init: {e}")
-  policy = policies.make_policy(algo, cfg, env.observation_size, env.action_size, params)
-  info = {"run_dir": a.run_dir, "algo": algo, "checkpoint_step": step}
-  if a.catcher:
-    c_algo, c_cfg, _, _, c_params, c_step = ev.load_run(a.catcher, a.catcher_checkpoint)
-    catcher = policies.make_policy(c_algo, c_cfg, env.observation_size, env.action_size, c_params)
-    thrower = policy
-
-    def policy(obs, key):
-      a_t, _ = thrower(obs, key)
-      a_c, _ = catcher(obs, key)
-      use = in_catch_region(obs, *handover_limits(a), a.handover_min_tip_m)
-      return jnp.where(use[..., None], a_c, a_t), {}
-
-    info.update(
-      catcher=a.catcher,
-      catcher_checkpoint_step=c_step,
-      handover_theta_rad=a.handover_theta_rad,
-      handover_omega_rad_s=a.handover_omega_rad_s,
-      handover_theta2_rad=a.handover_theta2_rad,
-      handover_omega2_rad_s=a.handover_omega2_rad_s,
-      handover_min_tip_m=a.handover_min_tip_m,
-    )
-  r = hold_test_policy(
-    env_name, {}, policy, episodes=a.episodes, init=a.init, seconds=a.seconds, hold_min_s=a.hold_min_s, seed=a.seed
-  )
-  r.update(info)
-  run_io.write_json(a.out or os.path.join(a.run_dir, "hold_test.json"), r)
-  print(
-    f"hold test ({env_name}, checkpoint {step:,}{', with catcher' if a.catcher else ''}): "
-    f"{100 * r['success_rate']:.1f} % of {r['episodes']} {a.init} starts upright for the last "
-    f"{a.hold_min_s:.0f} of {a.seconds:.0f} s (upright held {100 * r['upright_held_rate']:.1f} %, "
-    f"rail {100 * r['rail_rate']:.1f} %)"
-  )
-  return 0
-
-
-def rollout_states(env, policy, x0, n_steps: int, key):
-  """Closed-loop episodes from starts ``x0 (B, 2n)``: ``(qpos, qvel, alive)``, each ``(B, T, ...)``
-  (after each control step; frozen after an episode ends)."""
-  import jax
-  import jax.numpy as jnp
-  import numpy as np
-
-  n, x0 = env.n_joints, jnp.asarray(x0)
-  out = rollout_lib.episodes_fn(env, policy, n_steps)(x0[:, :n], x0[:, n:], jax.random.split(key, x0.shape[0]))
-  return tuple(np.asarray(out[k]) for k in ("qpos", "qvel", "alive"))
-
-
-def arrival_states(qpos, qvel, alive, l1: float, l2: float, min_tip_m: float, max_abs_x_m: float):
-  """States ``(K, 6)`` (x, θ1, θ2 wrapped, ẋ, θ̇1, θ̇2) at each step where the tip rises
-  through ``min_tip_m`` (below at t-1, at or above at t), the cart within ``max_abs_x_m``."""
-  import numpy as np
-
-  tip = l1 * np.cos(qpos[..., 1]) + l2 * np.cos(qpos[..., 1] + qpos[..., 2])
-  up = (tip[:, 1:] >= min_tip_m) & (tip[:, :-1] < min_tip_m) & (alive[:, 1:] > 0)
-  up &= np.abs(qpos[:, 1:, 0]) <= max_abs_x_m
-  e, t = np.nonzero(up)
-  q, v = qpos[e, t + 1], qvel[e, t + 1]
-  th = np.arctan2(np.sin(q[:, 1:3]), np.cos(q[:, 1:3]))
-  return np.concatenate([q[:, :1], th, v], axis=1).astype(np.float32)
-
-
-def arrivals_main(argv) -> int:
-  """``python -m train.throw_catch arrivals RUN_DIR --out FILE.npy``: what a thrower delivers at the top."""
-  import argparse
-
-  import jax
-
-  import mjx_envs
-  from toolkit import io as run_io
-  from train import evaluate as ev
-  from train import policies
-
-  p = argparse.ArgumentParser(
-    prog="python -m train.throw_catch arrivals",
-    description="Record the states in which a double swing-up run's policy brings the tip up "
-    "through --min-tip-m (each pass of each episode, task as registered) into a .npy "
-    "bank; train a catcher on them with `python -m train.ppo --env "
-    "double_cartpole_balance --init file:FILE.npy`.",
-  )
-  p.add_argument("run_dir")
-  p.add_argument("--out", required=True, help=".npy file to write (atomically)")
-  p.add_argument("--episodes", type=int, default=512)
-  p.add_argument("--seconds", type=float, default=15.0)
-  p.add_argument("--init", default="swingup_noise")
-  p.add_argument("--min-tip-m", type=float, default=1.08, help="tip height a pass must rise through, m (max 1.2)")
-  p.add_argument("--max-abs-x-m", type=float, default=0.8, help="keep passes with the cart at most this far out, m")
-  p.add_argument("--seed", type=int, default=50_000)
-  p.add_argument("--checkpoint", default="best")
-  a = p.parse_args(argv)
-  if a.episodes < 1:
-    p.error(f"--episodes {a.episodes}: expected >= 1")
-  if not 0 < a.min_tip_m < 1.2:
-    p.error(f"--min-tip-m {a.min_tip_m}: expected in (0, 1.2)")
-  if not a.out.endswith(".npy"):
-    p.error(f"--out {a.out!r}: expected a .npy path")
-  algo, cfg, env_name, _, params, step = ev.load_run(a.run_dir, a.checkpoint)
-  if not env_name.startswith("double"):
-    p.error(f"{a.run_dir}: a {env_name} run; expected a double cart-pole run")
-  try:
-    env = mjx_envs.make(env_name, init=a.init)
-  except ValueError as e:
-    p.error(f"--init: {e}")
-  policy = policies.make_policy(algo, cfg, env.observation_size, env.action_size, params)
-  k0, k1 = jax.random.split(jax.random.PRNGKey(a.seed))
-  x0 = jax.vmap(env._init.sample)(jax.random.split(k0, a.episodes))
-  q, v, alive = rollout_states(env, policy, x0, int(round(a.seconds / env.dt)), k1)
-  s = arrival_states(q, v, alive, env._l1, env._l2, a.min_tip_m, a.max_abs_x_m)
-  if not len(s):
-    print(f"no pass through {a.min_tip_m} m in {a.episodes} episodes: nothing written", file=sys.stderr)
-    return 1
-  run_io.write_npy(a.out, s)
-  print(
-    f"{len(s)} arrivals (tip up through {a.min_tip_m} m, |x| <= {a.max_abs_x_m} m) from "
-    f"{a.episodes} {a.init} episodes of {a.seconds:.0f} s, checkpoint {step:,}: {a.out}"
-  )
-  return 0
-
-
 def main(argv=None) -> int:
   argv = list(sys.argv[1:] if argv is None else argv)
+  # The two evaluation programs on a run folder keep their subcommand names here.
   if argv[:1] == ["hold-test"]:
-    return hold_test_main(argv[1:])
+    return hold_test_prog.main(argv[1:], prog="python -m train.throw_catch hold-test")
   if argv[:1] == ["arrivals"]:
-    return arrivals_main(argv[1:])
+    return arrivals_prog.main(argv[1:], prog="python -m train.throw_catch arrivals")
   cfg = common.parse_cli(
     ThrowCatchConfig, defaults_for, argv, prog="python -m train.throw_catch", description=__doc__.split("\n\n")[0]
   )
