@@ -62,7 +62,7 @@ class ReplayConfig:
 
   data: str = _f("", "HDF5 dataset (estimator.data schema; import real logs with python -m estimator.importers)")
   params: str | None = _f(
-    None, "JSON of filter parameters ({'base': 'report'|'cheetah', field: value, ...}); overrides --preset"
+    None, "JSON of filter parameters ({'base': 'report'|'cheetah', field: value, ...}); overrides --preset", "none"
   )
   preset: str = _f("cheetah", "filter parameters when --params is not given: report | cheetah")
   out: str | None = _f(None, "output folder", "runs/replay/<data stem>")
@@ -87,7 +87,7 @@ class ReplayConfig:
 _TYPES = {"int": int, "float": float, "str": str, "int | None": int, "float | None": float, "str | None": str}
 
 
-def _parser() -> argparse.ArgumentParser:
+def build_parser() -> argparse.ArgumentParser:
   p = argparse.ArgumentParser(prog="python -m estimator.replay", description=__doc__.split("\n\n")[0])
   for f in dataclasses.fields(ReplayConfig):
     h = f.metadata["help"]
@@ -111,7 +111,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _parse(argv) -> ReplayConfig:
-  return ReplayConfig(**vars(_parser().parse_args(argv)))
+  return ReplayConfig(**vars(build_parser().parse_args(argv)))
 
 
 def _pad_batch(batch, B: int, T: int):
@@ -129,7 +129,7 @@ def _pad_batch(batch, B: int, T: int):
   return batch._replace(**out)
 
 
-def _load_params(cfg: ReplayConfig):
+def load_params(cfg: ReplayConfig):
   if cfg.params:
     with open(cfg.params) as fh:
       d = json.load(fh)
@@ -322,7 +322,7 @@ def replay(cfg: ReplayConfig) -> dict:
     raise ValueError(f"--dtype {cfg.dtype!r}: expected float32 or float64")
   if cfg.dtype == "float64":
     jax.config.update("jax_enable_x64", True)
-  params = _load_params(cfg)
+  params = load_params(cfg)
   out = cfg.out or os.path.join("runs", "replay", os.path.splitext(os.path.basename(cfg.data))[0])
   os.makedirs(out, exist_ok=True)
   names = D.trajectory_names(cfg.data)

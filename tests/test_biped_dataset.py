@@ -87,6 +87,7 @@ def test_four_feet_without_orientation_stream_or_full_truth(tmp_path):
   assert not b.meta["has_orientation"] and np.all(np.isnan(b.imu_quat))
   assert b.has_truth and b.meta["truth_channels"] == ["truth/base_pos"] and np.all(np.isnan(b.true_vel))
   np.testing.assert_allclose(b.q[0], tr["joints/q"], rtol=1e-6)
+  assert data.main(["check", p]) == 0
   with h5py.File(p, "r+") as f:
     del f.attrs["base_frame"]
   with pytest.raises(data.DatasetError, match="base_frame"):

@@ -5,6 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from estimator import metrics as M
+from estimator.data import Batch
 
 evo_core = pytest.importorskip("evo.core", reason="evo (the test extra) is not installed")
 from evo.core import geometry, sync  # noqa: E402
@@ -99,8 +100,6 @@ def test_drift_and_yaw_drift_by_hand():
 
 
 def test_per_trajectory_in_another_world_is_aligned_by_the_start_pose_only():
-  from estimator.data import Batch
-
   p, q = _loop(T=400, seed=5)
   T = p.shape[0]
   R = Rotation.from_euler("z", -65, degrees=True)

@@ -70,7 +70,7 @@ def test_replay_writes_the_estimates_the_filter_computes(tmp_path):
 
 
 def test_every_replay_option_says_what_it_does_and_its_default():
-  text = replay._parser().format_help()
+  text = replay.build_parser().format_help()
   opts = re.findall(r"^  (--[a-z-]+)", text, flags=re.M)
   assert len(opts) == len(dataclasses_fields()) - 1  # every field but the positional data
   for chunk in re.split(r"\n  (?=--)", text.split("options:")[1])[1:]:
@@ -95,7 +95,7 @@ def test_tuning_lowers_the_training_loss_and_writes_loadable_params(tmp_path):
   assert h[-1] < h[0]
   p = json.load(open(tmp_path / "tuned_params.json"))
   cfg = replay.ReplayConfig(data=DATA, params=str(tmp_path / "tuned_params.json"))
-  params = replay._load_params(cfg)
+  params = replay.load_params(cfg)
   assert abs(float(params.r_vel) - p["r_vel"]) < 1e-6 * max(1.0, p["r_vel"])
 
 

@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from estimator import data as D
-from estimator.importers import column_map, rosbag, signals
+from estimator.importers import column_map, signals
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -44,6 +44,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if a.cmd == "csv":
       column_map.import_log(a.map, a.out, a.data_dir, a.log, a.split, a.name)
     elif a.cmd == "bag":
+      # rosbags is an optional dependency (the "ros" extra): CSV imports must not need it
+      try:
+        from estimator.importers import rosbag
+      except ImportError as e:
+        print(f"python -m estimator.importers bag: needs rosbags (pip install -e '.[ros]'): {e}", file=sys.stderr)
+        return 2
       rosbag.import_bag(a.map, a.bag, a.out, a.data_dir, a.split, a.name)
     else:
       fit = column_map.align_truth(a.map, a.data_dir)
