@@ -56,6 +56,8 @@ def _log(tmp_path, seconds=12.0, rate=200.0, seed=0):
   cols.update({f"a{a}": acc[:, i] for i, a in enumerate("xyz")})
   cols.update({f"q_{j}": np.degrees(q[:, k]) for k, j in enumerate(bm.JOINTS)})
   cols.update({"fL": np.round(force[:, 0]), "fR": np.round(force[:, 1])})
+  psi_log = yaw(t)
+  cols.update({"ox": 0 * t, "oy": 0 * t, "oz": np.sin(psi_log / 2), "ow": np.cos(psi_log / 2)})  # x, y, z, w
   log = tmp_path / "walk.csv"
   np.savetxt(log, np.stack(list(cols.values()), -1), delimiter=",", header=",".join(cols), comments="", fmt="%.9g")
   tt = 10.0 - 1.2 + np.arange(int((seconds + 2.0) * 57.3)) / 57.3
@@ -150,9 +152,28 @@ def test_csv_import_converts_units_signs_contact_and_joint_velocity(tmp_path):
   np.testing.assert_allclose(b.contact_force[0].sum(-1).mean(), MASS * G, rtol=1e-3)
 
 
-def test_truth_without_time_stamps_is_aligned_by_the_gyro(tmp_path):
+def test_an_orientation_stream_is_reordered_and_resampled(tmp_path):
+  log, _ = _log(tmp_path, seconds=3.0)
+  m = _map(log)
+  m["imu"]["quat"] = {"columns": ["ox", "oy", "oz", "ow"], "order": "xyzw"}
+  b = data.load(C.import_log(_write_map(tmp_path, m), str(tmp_path / "walk.h5")))
+  assert b.meta["has_orientation"]
+  psi = yaw(b.t[0])
+  np.testing.assert_allclose(
+    b.imu_quat[0], np.stack([np.cos(psi / 2), 0 * psi, 0 * psi, np.sin(psi / 2)], -1), atol=1e-4
+  )
+
+
+def test_truth_without_time_stamps_is_aligned_by_the_gyro(tmp_path, capsys):
+  from estimator.importers.__main__ import main
+
   log, truth = _log(tmp_path)
-  out = C.import_log(_write_map(tmp_path, _map(log, truth)), str(tmp_path / "walk.h5"))
+  mp = _write_map(tmp_path, _map(log, truth))
+  assert main(["align-truth", mp]) == 0
+  fits = json.loads(capsys.readouterr().out)
+  assert fits["order xyzw (declared)"]["rate_hz"] == pytest.approx(57.3, abs=0.05)
+  assert fits["order wxyz"]["residual_deg"] > 10 * fits["order xyzw (declared)"]["residual_deg"]
+  out = C.import_log(mp, str(tmp_path / "walk.h5"))
   b = data.load(out)
   a = b.traj_attrs[0]["truth_alignment"]
   assert a["rate_hz"] == pytest.approx(57.3, abs=0.05)
