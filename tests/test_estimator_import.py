@@ -321,6 +321,14 @@ def _write_bag(path, storage):
     ci = w.add_connection("/imu", "sensor_msgs/msg/Imu", typestore=ts)
     cj = w.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=ts)
     cf = [w.add_connection(f"/force/{f}", "geometry_msgs/msg/WrenchStamped", typestore=ts) for f in bm.FEET]
+    cm = w.add_connection("/mocap", "geometry_msgs/msg/PoseStamped", typestore=ts)
+    for s in 100.0 - 0.5 + np.arange(0, 4.0, 1 / 120):  # a mocap stream of its own, stamped
+      pose = T["geometry_msgs/msg/Pose"](
+        position=T["geometry_msgs/msg/Point"](x=0.3 * s, y=0.0, z=0.5),
+        orientation=Q(x=0.0, y=0.0, z=float(np.sin(yaw(s) / 2)), w=float(np.cos(yaw(s) / 2))),
+      )
+      msg = T["geometry_msgs/msg/PoseStamped"](header=hdr(s, "world"), pose=pose)
+      w.write(cm, int(s * 1e9), ts.serialize_cdr(msg, "geometry_msgs/msg/PoseStamped"))
     for s in t_imu:
       msg = T["sensor_msgs/msg/Imu"](
         header=hdr(s),
@@ -354,7 +362,7 @@ def test_ros2_bag_import(tmp_path, storage):
   _write_bag(bag, storage)
   m = {
     "robot": {"file": bm.ASSET, "base_frame": "imu", "feet": list(bm.FEET), "joints": list(bm.JOINTS)},
-    "bag": {"imu": "/imu", "joints": "/joint_states", "forces": [f"/force/{f}" for f in bm.FEET]},
+    "bag": {"imu": "/imu", "joints": "/joint_states", "forces": [f"/force/{f}" for f in bm.FEET], "truth": "/mocap"},
     "contact": {"on": 0.5 * MASS * G, "off": 0.2 * MASS * G, "bias": 0.0},
     "log": {"rate_hz": 200.0},
   }
@@ -368,6 +376,9 @@ def test_ros2_bag_import(tmp_path, storage):
   np.testing.assert_allclose(b.q[0][inner], want_q[inner], atol=1e-4)  # names matched, stream interpolated
   np.testing.assert_allclose(b.qd[0][inner][5:-5], (0.2 * np.cos(t[:, None]) + 0 * want_q)[inner][5:-5], atol=1e-3)
   assert (b.contact[0] == stance(t)).mean() > 0.98
+  assert b.has_truth and b.meta["truth_world_aligned"] is False
+  np.testing.assert_allclose(b.true_pos[0, :, 0], 0.3 * t, atol=1e-4)
+  np.testing.assert_allclose(np.unwrap(2 * np.arctan2(b.true_quat[0, :, 3], b.true_quat[0, :, 0])), yaw(t), atol=1e-4)
   m2 = copy.deepcopy(m)
   m2["bag"]["imu"] = "/imu_raw"
   with pytest.raises(C.MapError, match=r"bag.imu = '/imu_raw': no such topic"):
