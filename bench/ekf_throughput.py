@@ -101,6 +101,21 @@ def _jax_batch(batch, resident=True, robot=None):
   return first - run, run
 
 
+def compiled_program_text(batch, robot=None) -> str:
+  """The optimised XLA program of run_filter's batch call on ``batch`` (as compiled for this
+  device) without source metadata: two trees whose texts are equal run the same kernels, so
+  their speed is equal whatever the machine's load (``--hlo-out``, then ``diff``)."""
+  import re
+
+  from estimator import filter as F
+
+  txt = F.lower_run_filter(F.cheetah_defaults(roll_radius_m=0.03), batch, robot=robot).compile().as_text()
+  i = txt.find("FileNames")
+  if i >= 0:  # the metadata tables sit between the module header and the first computation
+    txt = txt[:i] + txt[txt.index("\n%", i) :]
+  return re.sub(r", metadata=\{[^}]*\}", "", txt)
+
+
 def _numpy_ref(traj, n, robot=None):
   from estimator import filter as F
   from estimator import numpy_ref as nr
@@ -227,11 +242,17 @@ def main(argv=None):
     "--go1-urdf", default="../shared/realdata/go1/go1.urdf", help="4-leg robot (absent: the test quadruped)"
   )
   ap.add_argument("--json", default=None)
+  ap.add_argument("--hlo-out", default=None, help="write the biped batch program's optimised XLA text here and exit")
   a = ap.parse_args(argv)
   import jax
 
   T = int(round(a.seconds * 1000))
   batch, small, src = _data(a.data, a.batch, T)
+  if a.hlo_out:
+    with open(a.hlo_out, "w") as fh:
+      fh.write(compiled_program_text(batch))
+    print(f"wrote {a.hlo_out}")
+    return None
   n_steps = a.batch * T
   print(
     f"data: {src}, tiled to {a.batch} x {T}; {os.cpu_count()} cores, "

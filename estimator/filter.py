@@ -224,9 +224,6 @@ class Estimates(NamedTuple):
   loglik: jax.Array
 
 
-quat_to_mat = rotations.quat_to_mat  # re-exported: world<-body rotation of a wxyz quaternion
-
-
 def _matvec(M, v):
   """(..., 3, 3) @ (..., 3) without einsum (XLA CPU runs tiny batched dots slowly)."""
   return jnp.sum(M * v[..., None, :], axis=-1)
@@ -279,11 +276,7 @@ def _measurement(params: FilterParams, s: dict, dt: float, dtype, steps, on_grid
   quat = s["quat"]
   qn = jnp.sqrt(sum(c * c for c in quat))
   qw, qx, qy, qz = (c / qn for c in quat)
-  R = [
-    [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
-    [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
-    [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)],
-  ]
+  R = rotations.quat_to_mat_components(qw, qx, qy, qz)
   mv = lambda v: [R[i][0] * v[0] + R[i][1] * v[1] + R[i][2] * v[2] for i in range(3)]
   a_b, w_b = s["acc"], s["gyro"]
   # eq. (5), physically exact: the IMU's specific force plus gravity.
@@ -947,6 +940,15 @@ def run_filter(
     arrays = jax.device_put(arrays, spec)
   est = _run(params, arrays, batch_dt(batch), return_cov, dtype, unroll, robot)
   return jax.tree_util.tree_map(lambda a: a[:B], est) if pad else est
+
+
+def lower_run_filter(
+  params: FilterParams, batch, dtype=jnp.float32, return_cov: bool = False, unroll: int = 1, robot=None
+) -> jax.stages.Lowered:
+  """:func:`run_filter`'s one-device program for ``batch``, lowered (``.compile().as_text()``
+  gives the optimised XLA program, e.g. to check that two trees compile to the same kernels)."""
+  robot = robot or batch_robot(batch)
+  return _run.lower(params, sensor_arrays(batch), batch_dt(batch), return_cov, jnp.dtype(dtype), unroll, robot)
 
 
 PRESETS = {"report": report_defaults, "cheetah": cheetah_defaults}

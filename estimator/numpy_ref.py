@@ -52,10 +52,6 @@ def params_dict(params) -> dict[str, float]:
   return out
 
 
-quat_to_mat = rotations.quat_to_mat_np  # re-exported for the oracle's users
-mat_to_quat = rotations.mat_to_quat_np
-
-
 def _foot_noise(p: dict, n_feet: int):
   """Per-foot (q_foot, r_height): the biped's (l, r) for N = 2, the ``_l`` values otherwise
   (as :func:`estimator.filter.foot_noise`)."""
@@ -469,7 +465,7 @@ def synthetic_trajectory(
     idx = chain.jnt_index[leg]
     qd[:, idx] = np.linalg.solve(J[:, leg][..., idx], vrel[:, leg][..., None])[..., 0]
   acc_b = np.einsum("tji,tj->ti", R, acc_w - G_WORLD)
-  quat = mat_to_quat(R)
+  quat = rotations.mat_to_quat_np(R)
   out = dict(
     t=t,
     imu_quat=quat.copy(),
@@ -655,7 +651,7 @@ def synthetic_legged_trajectory(
   for leg, links in enumerate(rb.legs):
     idx = sorted({jt.index for link in links for jt in link.joints})
     qd[:, idx] = (np.linalg.pinv(J[:, leg][..., idx]) @ vrel[:, leg][..., None])[..., 0]
-  quat = mat_to_quat(R)
+  quat = rotations.mat_to_quat_np(R)
   return dict(
     t=t,
     imu_quat=quat.copy(),

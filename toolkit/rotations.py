@@ -25,8 +25,19 @@ def _mat_entries(w, x, y, z):
   ]
 
 
-def quat_to_mat(q):
-  """(..., 4) wxyz unit quaternion (world<-body) -> (..., 3, 3) rotation matrix (not renormalised)."""
+def quat_to_mat_components(w, x, y, z) -> list:
+  """The rotation matrix of a unit quaternion given as four components (floats or arrays of
+  any common shape), as a 3x3 nested list: the form for code that keeps vectors as component
+  lists (elementwise over a batch, no (..., 3, 3) arrays)."""
+  e = _mat_entries(w, x, y, z)
+  return [e[0:3], e[3:6], e[6:9]]
+
+
+def quat_to_mat(q, normalize: bool = False):
+  """(..., 4) wxyz unit quaternion (world<-body) -> (..., 3, 3) rotation matrix; ``normalize``
+  divides by the norm first (for a quaternion that has drifted off the unit sphere)."""
+  if normalize:
+    q = q / jnp.sqrt(jnp.sum(q * q, axis=-1, keepdims=True))
   r = _mat_entries(q[..., 0], q[..., 1], q[..., 2], q[..., 3])
   return jnp.stack(r, axis=-1).reshape(q.shape[:-1] + (3, 3))
 
