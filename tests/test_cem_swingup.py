@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import mjx_envs
+from mjx_envs import geometry
 from toolkit import io as run_io
 from train import cem_swingup as cs
 from train import evaluate, policies, ppo
@@ -132,7 +133,7 @@ def test_policy_replays_the_search_episode_and_the_catcher_acts_in_its_region(tm
   q = np.asarray(r["qpos"][0])
   assert np.asarray(alive).all() and np.abs(q[:, 0]).max() < 0.9
   d = np.asarray(states)[1:, :3] - q[:-1]
-  np.testing.assert_allclose(np.arctan2(np.sin(d), np.cos(d)), 0.0, atol=1e-4)  # angles wrapped in obs
+  np.testing.assert_allclose(geometry.wrap_angle(d), 0.0, atol=1e-4)  # angles wrapped in obs
   np.testing.assert_allclose(np.asarray(y), 0.6 * np.cos(q[:, 1]) + 0.6 * np.cos(q[:, 1] + q[:, 2]), atol=1e-4)
 
 

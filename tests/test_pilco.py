@@ -175,15 +175,58 @@ TINY = dict(
 )
 
 
-def test_short_trajopt_loop_lowers_the_model_cost(env):
-  cfg = pilco.PILCOConfig(**{**TINY, "iterations": 2, "controller": "trajopt", "track_library": True})
-  out = pilco.run_loop(cfg, env, jax.random.PRNGKey(0))
+@pytest.fixture(scope="module")
+def loops(env):
+  """The trajopt loop run once per scripted scenario (trial outcomes fixed), shared by the loop tests.
+
+  Each run compiles the loop's programs; the scenarios share their shapes, so after the first
+  the persistent compile cache serves them.
+  """
+  mp = pytest.MonkeyPatch()
+  calls, made, script = [], [], {"ups": iter(())}
+  orig_search, orig_tracking = pilco.Loop.traj_search, pilco.Loop.tracking
+
+  def counting(self, *a, **k):
+    calls.append(1)
+    return orig_search(self, *a, **k)
+
+  def recording(self, *a, **k):
+    made.append(orig_tracking(self, *a, **k))
+    return made[-1]
+
+  mp.setattr(pilco.Loop, "traj_search", counting)
+  mp.setattr(pilco.Loop, "tracking", recording)
+  mp.setattr(pilco, "upright_at_end", lambda geom, S, dt, seconds=1.0: np.array([next(script["ups"])]))
+
+  def run(ups, **over):
+    calls.clear()
+    made.clear()
+    script["ups"] = iter(ups)
+    cfg = pilco.PILCOConfig(**{**TINY, "track_library": True, "stop_after_successes": 3, **over})
+    out = pilco.run_loop(cfg, env, jax.random.PRNGKey(0))
+    return cfg, out, len(calls), list(made)
+
+  try:
+    return {
+      # trial 0 fails (re-optimised after the refit), then one controller holds three starts: stop
+      "streak": run([False, True, True, True], iterations=6),
+      # up, up, down (one controller), then a new controller fails: the budget ends before a streak of 3
+      "budget": run([True, True, False, False], iterations=4),
+      # without the freeze it re-optimises after every trial, successful ones too
+      "no_freeze": run([True, True], iterations=2, stop_after_successes=2, freeze_on_success=False),
+    }
+  finally:
+    mp.undo()
+
+
+def test_short_trajopt_loop_lowers_the_model_cost(env, loops):
+  cfg, out, _, _ = loops["streak"]
   h, lp = out["history"], out["loop"]
-  assert len(h) == 2 and h[-1]["interaction_s"] == pytest.approx(1.0)
+  assert len(h) == 4 and h[-1]["interaction_s"] == pytest.approx(4 * cfg.trial_seconds)
   T = int(round(cfg.traj_seconds / env.dt))
   # the optimised swing-up beats doing nothing on the model it was optimised on
   idle = lp.traj_cost(out["model"], jnp.zeros((T, 1)))
-  assert h[-1]["model_cost_after"] < 0.9 * idle, (h, idle)
+  assert h[1]["model_cost_after"] < 0.9 * idle, (h, idle)
   # re-optimising after the refit never ends above the warm start (the last nominal)
   assert h[1]["model_cost_after"] <= h[1]["model_cost_before"] + 1e-4 * abs(h[1]["model_cost_before"])
   p = out["params"]
@@ -200,31 +243,21 @@ def test_short_trajopt_loop_lowers_the_model_cost(env):
   np.testing.assert_allclose(p["S"][8 * T], pilco.hanging_rest(), atol=1e-6)
 
 
-def test_freeze_on_success_keeps_the_controller_and_stops_on_its_streak(env, monkeypatch):
-  # every trial "ends upright": with freeze_on_success the first controller is
-  # tested on `stop_after_successes` starts and never re-optimised
-  monkeypatch.setattr(pilco, "upright_at_end", lambda geom, S, dt, seconds=1.0: np.ones(len(S), bool))
-  calls = []
-  orig = pilco.Loop.traj_search
-
-  def counting(self, *a, **k):
-    calls.append(1)
-    return orig(self, *a, **k)
-
-  monkeypatch.setattr(pilco.Loop, "traj_search", counting)
-  cfg = pilco.PILCOConfig(**{**TINY, "iterations": 5, "stop_after_successes": 3})
-  out = pilco.run_loop(cfg, env, jax.random.PRNGKey(0))
-  assert len(out["history"]) == 3 and len(calls) == 1
+def test_freeze_on_success_keeps_the_controller_and_stops_on_its_streak(env, loops):
+  # after the first upright trial the same controller is re-tested on new starts and never
+  # re-optimised; three upright trials in a row stop the loop
+  cfg, out, n_searches, _ = loops["streak"]
+  assert len(out["history"]) == 4 and n_searches == 2
+  assert [r["trial_upright_at_end"] for r in out["history"]] == [False, True, True, True]
   starts = [t[0][0] for t in out["trials"]]
-  # a random first start, then the re-tests from the start square's corners (verify_starts='box')
+  # random starts until a trial ends upright, then the re-tests from the start square's corners
   assert cfg.verify_starts == "box"
   box = np.asarray(pilco.verification_starts(cfg.start_noise_rad))
-  np.testing.assert_allclose(starts[1], box[0], atol=1e-6)
-  np.testing.assert_allclose(starts[2], box[1], atol=1e-6)
-  assert not any(np.allclose(starts[0], b) for b in box)
-  a = [t[1][0] for t in out["trials"]]
+  np.testing.assert_allclose(starts[2], box[0], atol=1e-6)
+  np.testing.assert_allclose(starts[3], box[1], atol=1e-6)
+  assert not any(np.allclose(starts[i], b) for i in (0, 1) for b in box)
   geom = pilco.Geometry(env)
-  for S, A in out["trials"]:  # ... one controller: each trial's first action is its action
+  for S, A in out["trials"][1:]:  # ... one controller: each trial's first action is its action
     np.testing.assert_allclose(
       A[0], pilco.act(cfg, out["params"], pilco.obs_from_state(geom, S[0]), jnp.int32(0)), atol=1e-5
     )
@@ -240,29 +273,15 @@ def test_freeze_on_success_keeps_the_controller_and_stops_on_its_streak(env, mon
   # time-free (the old lookup) is the same controller without the count
   free = pilco.make_policy(dataclasses.replace(cfg, track_window=-1), 11, 1, out["params"])
   assert not hasattr(free, "step")
-  # without the freeze it re-optimises after every trial (two trials show it)
-  calls.clear()
-  out = pilco.run_loop(
-    dataclasses.replace(cfg, freeze_on_success=False, stop_after_successes=2), env, jax.random.PRNGKey(0)
-  )
-  assert len(out["history"]) == 2 and len(calls) == 2
+  # without the freeze it re-optimises after every trial (two upright trials show it)
+  _, out, n_searches, _ = loops["no_freeze"]
+  assert len(out["history"]) == 2 and n_searches == 2
 
 
-def test_budget_end_returns_the_controller_of_the_longest_streak(env, monkeypatch):
+def test_budget_end_returns_the_controller_of_the_longest_streak(loops):
   # trials: up, up, down (same controller), then a new controller fails; no streak of 3
   # completes, so the loop hands over the first controller, not the last one tried
-  ups = iter([True, True, False, False])
-  monkeypatch.setattr(pilco, "upright_at_end", lambda geom, S, dt, seconds=1.0: np.array([next(ups)]))
-  made = []
-  orig = pilco.Loop.tracking
-
-  def recording(self, *a, **k):
-    made.append(orig(self, *a, **k))
-    return made[-1]
-
-  monkeypatch.setattr(pilco.Loop, "tracking", recording)
-  cfg = pilco.PILCOConfig(**{**TINY, "iterations": 4, "stop_after_successes": 3})
-  out = pilco.run_loop(cfg, env, jax.random.PRNGKey(0))
+  _, out, _, made = loops["budget"]
   assert len(out["history"]) == 4 and len(made) == 2
   assert out["params"] is made[0]
 

@@ -320,6 +320,8 @@ def test_thrower_init_run_must_be_a_matching_ppo_run(tmp_path):
 
 def test_arrival_states_are_the_upward_tip_crossings_by_hand():
   # 2 episodes, 4 steps; tip = 0.6 cos θ1 + 0.6 cos(θ1 + θ2); θ2 = 0 so tip = 1.2 cos θ1
+  GEOM = mjx_envs.make("double_cartpole_swingup").geometry
+  assert (GEOM.l1_m, GEOM.l2_m) == pytest.approx((0.6, 0.6))
   th = np.array(
     [
       [2.0, 0.6, 0.2, 0.5],  # crosses 1.08 (θ1 < 0.451) at step 2 only, down at 3
@@ -331,11 +333,11 @@ def test_arrival_states_are_the_upward_tip_crossings_by_hand():
   q[0, :, 0] = [0.0, 0.1, 0.2, 0.3]
   v = np.arange(2 * 4 * 3, dtype=np.float32).reshape(2, 4, 3)
   alive = np.ones((2, 4), np.float32)
-  s = arrivals.arrival_states(q, v, alive, 0.6, 0.6, 1.08, 0.8)
+  s = arrivals.arrival_states(q, v, alive, GEOM, 1.08, 0.8)
   np.testing.assert_allclose(s, [[0.2, 0.2, 0.0, *v[0, 2]]], rtol=1e-6)
-  assert arrivals.arrival_states(q, v, alive, 0.6, 0.6, 1.08, 0.15).shape == (0, 6)  # x = 0.2 > 0.15
+  assert arrivals.arrival_states(q, v, alive, GEOM, 1.08, 0.15).shape == (0, 6)  # x = 0.2 > 0.15
   alive[0, 2:] = 0
-  assert arrivals.arrival_states(q, v, alive, 0.6, 0.6, 1.08, 0.8).shape == (0, 6)  # after the end
+  assert arrivals.arrival_states(q, v, alive, GEOM, 1.08, 0.8).shape == (0, 6)  # after the end
 
 
 @pytest.mark.parametrize(

@@ -17,6 +17,7 @@ import numpy as np
 
 import mjx_envs
 import train  # noqa: F401  (GL backend before mujoco)
+from mjx_envs import geometry
 from toolkit import io as run_io
 from train import evaluate as ev
 from train import policies
@@ -31,15 +32,15 @@ def rollout_states(env, policy, x0, n_steps: int, key):
   return tuple(np.asarray(out[k]) for k in ("qpos", "qvel", "alive"))
 
 
-def arrival_states(qpos, qvel, alive, l1: float, l2: float, min_tip_m: float, max_abs_x_m: float):
+def arrival_states(qpos, qvel, alive, geom: geometry.PoleGeometry, min_tip_m: float, max_abs_x_m: float):
   """States ``(K, 6)`` (x, θ1, θ2 wrapped, ẋ, θ̇1, θ̇2) at each step where the tip rises
   through ``min_tip_m`` (below at t-1, at or above at t), the cart within ``max_abs_x_m``."""
-  tip = l1 * np.cos(qpos[..., 1]) + l2 * np.cos(qpos[..., 1] + qpos[..., 2])
+  tip = geometry.tip_height(qpos, geom)
   up = (tip[:, 1:] >= min_tip_m) & (tip[:, :-1] < min_tip_m) & (alive[:, 1:] > 0)
   up &= np.abs(qpos[:, 1:, 0]) <= max_abs_x_m
   e, t = np.nonzero(up)
   q, v = qpos[e, t + 1], qvel[e, t + 1]
-  th = np.arctan2(np.sin(q[:, 1:3]), np.cos(q[:, 1:3]))
+  th = geometry.wrap_angle(q[:, 1:3])
   return np.concatenate([q[:, :1], th, v], axis=1).astype(np.float32)
 
 
@@ -77,9 +78,9 @@ def main(argv=None, prog: str = "python -m train.arrivals") -> int:
     p.error(f"--init: {e}")
   policy = policies.make_policy(algo, cfg, env.observation_size, env.action_size, params)
   k0, k1 = jax.random.split(jax.random.PRNGKey(a.seed))
-  x0 = jax.vmap(env._init.sample)(jax.random.split(k0, a.episodes))
+  x0 = jax.vmap(env.sample_start)(jax.random.split(k0, a.episodes))
   q, v, alive = rollout_states(env, policy, x0, int(round(a.seconds / env.dt)), k1)
-  s = arrival_states(q, v, alive, env._l1, env._l2, a.min_tip_m, a.max_abs_x_m)
+  s = arrival_states(q, v, alive, env.geometry, a.min_tip_m, a.max_abs_x_m)
   if not len(s):
     print(f"no pass through {a.min_tip_m} m in {a.episodes} episodes: nothing written", file=sys.stderr)
     return 1

@@ -61,6 +61,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import mjx_envs
+from mjx_envs import geometry
 from toolkit import io as run_io
 from train import brax_ppo, handover, run_config
 
@@ -275,7 +276,7 @@ def state_of(obs: jax.Array) -> jax.Array:
 def state_error(obs: jax.Array, ref: jax.Array) -> jax.Array:
   """``state_of(obs) - ref`` with both angle differences wrapped to (-π, π]."""
   e = state_of(obs) - ref
-  wrap = lambda d: jnp.arctan2(jnp.sin(d), jnp.cos(d))
+  wrap = geometry.wrap_angle
   return e.at[..., 1].set(wrap(e[..., 1])).at[..., 2].set(wrap(e[..., 2]))
 
 
@@ -352,7 +353,7 @@ class Search:
     self.env = mjx_envs.make(cfg.env, end_at_rail=True, rail_limit_m=float(cfg.train_rail_limit_m))
     self.catcher = catcher
     self.n = int(round(cfg.ff_seconds / self.env.dt))
-    self.L = self.env._l1 + self.env._l2
+    self.L = self.env.geometry.max_tip_m
     self._fns = {}
 
   def episode(self, U, K, S, q0, n_steps: int):

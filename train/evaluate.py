@@ -140,7 +140,7 @@ def rollout(
   env0, fn, _ = _CACHE[ck]
   env = mjx_envs.make(env_name, **({**base, "init": init_name} if init_name else base))
   k_start, k_act = jax.random.split(key)
-  x0 = jax.vmap(env._init.sample)(jax.random.split(k_start, episodes))
+  x0 = jax.vmap(env.sample_start)(jax.random.split(k_start, episodes))
   n = env.n_joints
   out = fn(x0[:, :n], x0[:, n:], jax.random.split(k_act, episodes))
   return env, jax.tree.map(np.asarray, out)

@@ -55,6 +55,7 @@ import optax
 
 import mjx_envs
 import train  # noqa: F401  (GL backend before mujoco)
+from mjx_envs import geometry
 from models import dynamics as dyn
 from models import trajopt as to
 from toolkit import io as run_io
@@ -397,26 +398,19 @@ def defaults_for(env: str) -> PILCOConfig:
 
 
 # ---- state <-> observation ----------------------------------------------
-class Geometry:
-  """Link lengths of the env (from its MJCF), for the tip and the cost."""
-
-  def __init__(self, env):
-    self.l1, self.l2 = float(env._l1), float(env._l2)
-
-  @property
-  def max_tip_m(self) -> float:
-    return self.l1 + self.l2
+def Geometry(env) -> geometry.PoleGeometry:
+  """The env's link geometry (from its MJCF), for the tip and the cost."""
+  return env.geometry
 
 
-def wrap(t):
-  return jnp.arctan2(jnp.sin(t), jnp.cos(t))
+wrap = geometry.wrap_angle
 
 
 def obs_from_state(geom: Geometry, s: jax.Array) -> jax.Array:
   """The env's observation (CartPole._obs, double) of state ``s`` (6,) -> (11,)."""
   x, t1, t2, xd, t1d, t2d = (s[i] for i in range(6))
   w1, w2 = wrap(t1), wrap(t2)
-  y = geom.l1 * jnp.cos(t1) + geom.l2 * jnp.cos(t1 + t2)
+  y = geometry.tip_height(s[:3], geom)
   return jnp.stack([x, xd, w1, t1d, w2, t2d, jnp.sin(w1), jnp.cos(w1), jnp.sin(w2), jnp.cos(w2), y])
 
 
@@ -623,8 +617,8 @@ def hanging_starts(key: jax.Array, n: int, noise_rad: float) -> jax.Array:
 def cost_saturating(cfg: PILCOConfig, geom: Geometry, s, a):
   """PILCO's saturating cost 1 - exp(-d²/2σ²), d = tip distance from upright (cart frame)."""
   t1, t12 = s[1], s[1] + s[2]
-  dx = geom.l1 * jnp.sin(t1) + geom.l2 * jnp.sin(t12)
-  dy = geom.max_tip_m - (geom.l1 * jnp.cos(t1) + geom.l2 * jnp.cos(t12))
+  dx = geom.l1_m * jnp.sin(t1) + geom.l2_m * jnp.sin(t12)
+  dy = geom.max_tip_m - geometry.tip_height(s[:3], geom)
   return 1.0 - jnp.exp(-(dx**2 + dy**2) / (2.0 * cfg.cost_width_m**2))
 
 
@@ -861,7 +855,7 @@ def hanging_rest() -> jax.Array:
 # ---- the loop ------------------------------------------------------------
 def upright_at_end(geom: Geometry, S: np.ndarray, dt: float, seconds: float = 1.0) -> np.ndarray:
   """(B,) trial ended upright: tip > 0.95 max for its last ``seconds`` and never at the rail."""
-  tip = geom.l1 * np.cos(S[..., 1]) + geom.l2 * np.cos(S[..., 1] + S[..., 2])
+  tip = geometry.tip_height(S[..., :3], geom)
   n = max(1, int(round(seconds / dt)))
   up = (tip[:, -n:] > 0.95 * geom.max_tip_m).all(axis=1)
   return up & (np.abs(S[..., 0]) < 0.99).all(axis=1)
@@ -1176,7 +1170,7 @@ def run_loop(
       trial_upright_at_end=up,
       wall_s=time.perf_counter() - t0,
       search_s=search_s,
-      max_tip_m=float(np.max(lp.geom.l1 * np.cos(S[:, 1]) + lp.geom.l2 * np.cos(S[:, 1] + S[:, 2]))),
+      max_tip_m=float(np.max(geometry.tip_height(S[:, :3], lp.geom))),
     )
     history.append(row)
     what = "same controller" if frozen else f"model cost {before:.3f} -> {after:.3f}"
@@ -1226,10 +1220,7 @@ def run_loop(
 
 def _env_reward(env, s):
   """The env's own reward (Table 2 row 6 by default) at state s."""
-  ps = env.pole_state(s[:3], s[3:], jnp.zeros((1,)))
-  from mjx_envs import rewards as rw
-
-  return rw.combine(env.config.reward, env._reward_fn(ps))
+  return env.reward_of(env.pole_state(s[:3], s[3:], jnp.zeros((1,))))
 
 
 # ---- evaluation and the run folder ----------------------------------------

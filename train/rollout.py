@@ -20,6 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_envs import geometry
+
 UPRIGHT_RAD = 0.2
 DOUBLE_TIP_FRACTION = 0.95
 RAIL_MARGIN_M = 0.01
@@ -72,16 +74,11 @@ def episodes_fn(env, policy, n_steps: int):
   return jax.jit(jax.vmap(one))
 
 
-def tip_height_m(env, qpos):
-  """Height of the double pole's tip above the hinge, m, of ``qpos (..., 3)``."""
-  return env._l1 * np.cos(qpos[..., 1]) + env._l2 * np.cos(qpos[..., 1] + qpos[..., 2])
-
-
 def upright(env, qpos) -> np.ndarray:
   """Upright per state ``(...)``: single pole |θ| < UPRIGHT_RAD, double pole tip > DOUBLE_TIP_FRACTION × max."""
   if env.family == "double":
-    return tip_height_m(env, qpos) > DOUBLE_TIP_FRACTION * (env._l1 + env._l2)
-  return np.abs(np.arctan2(np.sin(qpos[..., 1]), np.cos(qpos[..., 1]))) < UPRIGHT_RAD
+    return geometry.tip_height(qpos, env.geometry) > DOUBLE_TIP_FRACTION * env.geometry.max_tip_m
+  return np.abs(geometry.wrap_angle(qpos[..., 1])) < UPRIGHT_RAD
 
 
 def final_streak_start(up: np.ndarray) -> np.ndarray:
