@@ -135,7 +135,8 @@ class CEMSwingupConfig(run_config.RunConfig):
   ff_min_upright_s: float = dataclasses.field(
     default=7.5,
     metadata={
-      "help": "a nominal search whose best candidate is upright less than this in its episode after ff_iterations is run again, s (the earlier the catch, the less time start errors have to grow)"
+      "help": "a nominal search whose best candidate is upright less than this in its episode after ff_iterations is "
+      "run again, s (the earlier the catch, the less time start errors have to grow)"
     },
   )
   ff_restarts: int = dataclasses.field(
@@ -166,7 +167,8 @@ class CEMSwingupConfig(run_config.RunConfig):
   advance_after: int = dataclasses.field(
     default=5,
     metadata={
-      "help": "a stage before the last ends early once the mean candidate holds every start this many iterations running"
+      "help": "a stage before the last ends early once the mean candidate holds every start this many iterations "
+      "running"
     },
   )
   feedback_episode_seconds: float = dataclasses.field(

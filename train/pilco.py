@@ -106,14 +106,16 @@ class PILCOConfig(run_config.RunConfig):
   model_refit_iterations: int = dataclasses.field(
     default=3000,
     metadata={
-      "help": "dynamics gradient steps of each refit after a trial (continues from the last fit; 500 measured too few for the trajopt loop)"
+      "help": "dynamics gradient steps of each refit after a trial (continues from the last fit; 500 measured too few"
+      " for the trajopt loop)"
     },
   )
   model_batch: int = dataclasses.field(default=1024, metadata={"help": "transitions per dynamics gradient step"})
   ensemble_size: int = dataclasses.field(
     default=3,
     metadata={
-      "help": "dynamics ensemble members (1 = the report's single MLP; the trajectory optimisation uses the members' mean)"
+      "help": "dynamics ensemble members (1 = the report's single MLP; the trajectory optimisation uses the members' "
+      "mean)"
     },
   )
   trial_weight: float = dataclasses.field(
@@ -131,7 +133,8 @@ class PILCOConfig(run_config.RunConfig):
   cost: str = dataclasses.field(
     default="saturating",
     metadata={
-      "help": "'saturating' (PILCO: 1 - exp(-d²/2σ²), d the tip's distance from upright) or 'table2_row6' (θ1² + (θ1+θ2)²)"
+      "help": "'saturating' (PILCO: 1 - exp(-d²/2σ²), d the tip's distance from upright) or 'table2_row6' (θ1² + "
+      "(θ1+θ2)²)"
     },
   )
   cost_width_m: float = dataclasses.field(default=1.0, metadata={"help": "σ of the saturating cost, m"})
@@ -143,7 +146,8 @@ class PILCOConfig(run_config.RunConfig):
   rail_soft_m: float = dataclasses.field(
     default=0.5,
     metadata={
-      "help": "|x| beyond which the cost adds cost_rail·(1 - exp(-100·(|x| - r)²)) (keeps the cart off the rail stop at 1 m)"
+      "help": "|x| beyond which the cost adds cost_rail·(1 - exp(-100·(|x| - r)²)) (keeps the cart off the rail stop "
+      "at 1 m)"
     },
   )
   cost_rail: float = dataclasses.field(
@@ -177,7 +181,8 @@ class PILCOConfig(run_config.RunConfig):
   controller: str = dataclasses.field(
     default="trajopt",
     metadata={
-      "help": "'trajopt' (open-loop swing-up optimised through the model + TVLQR tracking, nearest-state indexed, + LQR) or 'policy' (swing-up MLP by policy search)"
+      "help": "'trajopt' (open-loop swing-up optimised through the model + TVLQR tracking, nearest-state indexed, + "
+      "LQR) or 'policy' (swing-up MLP by policy search)"
     },
   )
   traj_seconds: float = dataclasses.field(
@@ -186,7 +191,8 @@ class PILCOConfig(run_config.RunConfig):
   traj_restarts: int = dataclasses.field(
     default=16,
     metadata={
-      "help": "vmapped restarts of the trajectory optimisation (random sine warm starts; after the first trial half of them start from the last nominal)"
+      "help": "vmapped restarts of the trajectory optimisation (random sine warm starts; after the first trial half "
+      "of them start from the last nominal)"
     },
   )
   traj_iterations: int = dataclasses.field(
@@ -209,7 +215,8 @@ class PILCOConfig(run_config.RunConfig):
   traj_bias_correction: bool = dataclasses.field(
     default=False,
     metadata={
-      "help": "re-optimise on the model corrected along the last real trial (time-indexed bias s_real' - f(s_real, a_real), Abbeel et al. 2006), from that trial's start and actions (measured worse: off by default)"
+      "help": "re-optimise on the model corrected along the last real trial (time-indexed bias s_real' - f(s_real, "
+      "a_real), Abbeel et al. 2006), from that trial's start and actions (measured worse: off by default)"
     },
   )
   traj_terminal_weight: float = dataclasses.field(
@@ -222,19 +229,23 @@ class PILCOConfig(run_config.RunConfig):
   track_library: bool = dataclasses.field(
     default=False,
     metadata={
-      "help": "also optimise nominals from the 8 hanging starts offset by ±start_noise_rad / 0 in (θ1, θ2) (warm-started by the main nominal) and track the nearest step of any of them"
+      "help": "also optimise nominals from the 8 hanging starts offset by ±start_noise_rad / 0 in (θ1, θ2) "
+      "(warm-started by the main nominal) and track the nearest step of any of them"
     },
   )
   track_temperature: float = dataclasses.field(
     default=0.0,
     metadata={
-      "help": "0: track the nearest nominal step; > 0: blend every step's TVLQR action, weights softmax(-(d - d_min)/T) of the weighted squared distance d"
+      "help": "0: track the nearest nominal step; > 0: blend every step's TVLQR action, weights softmax(-(d - "
+      "d_min)/T) of the weighted squared distance d"
     },
   )
   track_window: int = dataclasses.field(
     default=1,
     metadata={
-      "help": "search the nominal step only within ±track_window control steps of the time since the start (the controller counts its steps; past the nominal's end, all steps); -1: the nearest step of the whole nominal (time-free)"
+      "help": "search the nominal step only within ±track_window control steps of the time since the start (the "
+      "controller counts its steps; past the nominal's end, all steps); -1: the nearest step of the whole "
+      "nominal (time-free)"
     },
   )
   track_tail_steps: int = dataclasses.field(
@@ -251,19 +262,24 @@ class PILCOConfig(run_config.RunConfig):
   stop_after_successes: int = dataclasses.field(
     default=8,
     metadata={
-      "help": "stop once this many consecutive trials end upright (tip > 0.95 max for their last second); with freeze_on_success and verify_starts='box': one random start, then 7 of the start square's corners and edges. If the budget ends first, the controller of the longest streak is returned"
+      "help": "stop once this many consecutive trials end upright (tip > 0.95 max for their last second); with "
+      "freeze_on_success and verify_starts='box': one random start, then 7 of the start square's corners and "
+      "edges. If the budget ends first, the controller of the longest streak is returned"
     },
   )
   verify_starts: str = dataclasses.field(
     default="box",
     metadata={
-      "help": "starts of the trials that re-test a controller (freeze_on_success): 'box' = the corners, then the edge midpoints, of the ±start_noise_rad square in (θ1, θ2); 'random' = uniform like the first trial"
+      "help": "starts of the trials that re-test a controller (freeze_on_success): 'box' = the corners, then the edge"
+      " midpoints, of the ±start_noise_rad square in (θ1, θ2); 'random' = uniform like the first trial"
     },
   )
   freeze_on_success: bool = dataclasses.field(
     default=True,
     metadata={
-      "help": "after a trial that ends upright, keep the same controller for the next trial (the model is still refit); so the stop rule's streak is of one controller on that many starts (verify_starts). False: re-optimise after every trial"
+      "help": "after a trial that ends upright, keep the same controller for the next trial (the model is still "
+      "refit); so the stop rule's streak is of one controller on that many starts (verify_starts). False: "
+      "re-optimise after every trial"
     },
   )
   # --- final evaluation

@@ -82,6 +82,11 @@ class ThrowCatchConfig(brax_ppo.PPOTrainConfig):
   )
   num_evals: int = run_config.default("num_evals", 11, note="of the thrower phase")
   reward_scaling: float = run_config.default("reward_scaling", 0.1)
+  num_envs: int = run_config.default("num_envs", 256, note="both phases")
+  init: str | None = run_config.default("init", None, note="the thrower's")
+  reward: str | None = run_config.default("reward", None, note="the thrower's")
+  episode_seconds: float | None = run_config.default("episode_seconds", None, note="the thrower's")
+  resume: str | None = run_config.default("resume", None, note="continues the thrower phase")
   policy_hidden: tuple[int, ...] = run_config.default("policy_hidden", (64, 64), note="both agents")
   value_hidden: tuple[int, ...] = run_config.default("value_hidden", (64, 64), note="both agents")
   catcher_curriculum: str = dataclasses.field(
@@ -91,31 +96,38 @@ class ThrowCatchConfig(brax_ppo.PPOTrainConfig):
   train_rail_limit_m: float | None = dataclasses.field(
     default=None,
     metadata={
-      "help": "thrower's training env only: end the episode when |x| exceeds this, m (the rail as an end rule, as the balance tasks have it); None: the task's own rail. Evaluation always uses the task's own"
+      "help": "thrower's training env only: end the episode when |x| exceeds this, m (the rail as an end rule, as the"
+      " balance tasks have it); None: the task's own rail. Evaluation always uses the task's own"
     },
   )
   train_hold_after_s: float | None = dataclasses.field(
     default=None,
     metadata={
-      "help": "double thrower's training env only: from this episode time on, s, the episode ends when the tip drops below train_min_tip_m (be up by then and stay up: the balance task's end rule, delayed for the swing-up); None: off. Evaluation always uses the task's own rules"
+      "help": "double thrower's training env only: from this episode time on, s, the episode ends when the tip drops "
+      "below train_min_tip_m (be up by then and stay up: the balance task's end rule, delayed for the "
+      "swing-up); None: off. Evaluation always uses the task's own rules"
     },
   )
   train_min_tip_m: float = dataclasses.field(
     default=1.02,
     metadata={
-      "help": "tip height for train_hold_after_s, m above the hinge (1.02 = the double balance task's rule, Table 2; max 1.2)"
+      "help": "tip height for train_hold_after_s, m above the hinge (1.02 = the double balance task's rule, Table 2; "
+      "max 1.2)"
     },
   )
   catcher_run: str | None = dataclasses.field(
     default=None,
     metadata={
-      "help": "PPO balance run folder whose best checkpoint is the catcher (skips the curriculum); hidden sizes must match policy_hidden/value_hidden"
+      "help": "PPO balance run folder whose best checkpoint is the catcher (skips the curriculum); hidden sizes must "
+      "match policy_hidden/value_hidden"
     },
   )
   thrower_init_run: str | None = dataclasses.field(
     default=None,
     metadata={
-      "help": "PPO or throw_catch run folder whose best checkpoint's (normaliser, policy, value) starts the thrower (e.g. a balance run: the thrower starts as a balancer; a throw_catch run: its thrower); its hidden sizes must match policy_hidden/value_hidden. None: fresh networks"
+      "help": "PPO or throw_catch run folder whose best checkpoint's (normaliser, policy, value) starts the thrower "
+      "(e.g. a balance run: the thrower starts as a balancer; a throw_catch run: its thrower); its hidden "
+      "sizes must match policy_hidden/value_hidden. None: fresh networks"
     },
   )
   catcher_steps_per_level: int = dataclasses.field(
@@ -137,7 +149,8 @@ class ThrowCatchConfig(brax_ppo.PPOTrainConfig):
   handover_min_tip_m: float | None = dataclasses.field(
     default=None,
     metadata={
-      "help": "double only: the region also needs the tip at least this high above the hinge, m (max 1.2; with a wide θ/θ̇ box this alone is the rule); None: off"
+      "help": "double only: the region also needs the tip at least this high above the hinge, m (max 1.2; with a wide"
+      " θ/θ̇ box this alone is the rule); None: off"
     },
   )
   hold_episodes: int = dataclasses.field(default=100, metadata={"help": "hold test: hanging starts (0: skip the test)"})
