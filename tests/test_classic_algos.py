@@ -1,4 +1,4 @@
-"""DQN, A2C and DDPG (issue 7): losses against hand-derived oracles, tiny runs that learn,
+"""DQN, A2C and DDPG: losses against hand-derived oracles, tiny runs that learn,
 run folders that train.evaluate reloads to identical actions, same seed same run, CLI errors."""
 
 import dataclasses

@@ -1,4 +1,4 @@
-"""Throw-catch (issue 7): the hand-over rule, the composite policy, a tiny run end to end."""
+"""Throw-catch: the hand-over rule, the composite policy, a tiny run end to end."""
 
 import dataclasses
 import json
@@ -183,7 +183,7 @@ def test_tiny_throw_catch_run_folder_evaluates_like_any_run(tmp_path):
   assert out["episodes"] == 8 and 0.0 <= out["success_rate"] <= 1.0
 
 
-# ---- issue 7 deliverable 5: hold scoring, thrower alone, training env --------
+# ---- hold scoring, thrower alone, training env ---------------------------------
 
 
 def _fake_traj(q, done=None):

@@ -30,8 +30,7 @@ method (CEM).
    U(−n, n); n goes through ``noise_schedule`` (a curriculum on the start
    noise), each stage warm-started from the last.
 
-Why (measured, notes/issue7_double_swingup.md, session 9): eight sessions of
-PPO/SAC throwers (shaped rewards, reverse curricula, catcher in the loop)
+Why (docs/double_swingup.md): PPO/SAC throwers (shaped rewards, reverse curricula, catcher in the loop)
 held 0 % of hanging starts: the swing-up is a precise timed manoeuvre. The
 open loop alone is a knife edge (from hanging at rest it is held; with
 0.001 rad of start noise 5 %), so the feedback is what makes it robust, and a

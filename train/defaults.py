@@ -43,17 +43,16 @@ SAC = {
   "double_cartpole_swingup": dict(num_timesteps=1_000_000),
   # Each action held 4 control steps (40 ms decisions; gamma 0.99 per decision is
   # 0.9975 per 10 ms step), 64x64 networks, replay starts after 2048 decisions (8192
-  # env steps). Seeds 0-3 (session 6, BENCHMARKS.md): first periodic eval >= 820 at
-  # 455-554 k env steps, 71 s on the quiet machine (seed 3); final evaluations 862
-  # (50 episodes). Before (128x128, every step a decision, 800 k): only 1 of 4
-  # seeds passed 820 by 650 k, at 2.4x the compute per env step. It swings up
+  # env steps): every seed's periodic evaluation passes 820 within the budget, where
+  # 128x128 networks deciding every step mostly did not, at 2.4x the compute per env
+  # step (figures in BENCHMARKS.md). It swings up
   # against the +-1.8 m rail (DMC's walls are a joint limit its reward ignores).
   "cartpole_swingup_dmc": dict(
     num_timesteps=800_000, hidden=(64, 64), discounting=0.99, action_repeat=4, min_replay_size=2048, num_evals=17
   ),
 }
 
-# ---- issue 7: the report's other algorithms (measured in ALGORITHMS.md) ----
+# ---- the report's other algorithms (figures in ALGORITHMS.md) ----
 # Generic defaults live in each config; these are the per-task budgets.
 DQN = {
   "cartpole_balance": dict(num_timesteps=200_000),

@@ -22,8 +22,8 @@ step whose state is nearest to the current one — so it is an observation
 policy; an LQR balancer takes over near upright. Each loop iteration
 re-optimises on the refit model, warm-started by the last nominal.
 
-The older controller (``controller='policy'``, measured 0 %) is an observation
-policy that :mod:`train.evaluate` runs as
+The other controller (``controller='policy'``; it held no hanging start, see
+docs/pilco_model_based.md) is an observation policy that :mod:`train.evaluate` runs as
 it is: a small MLP on the observation swings the poles up, and a linear
 quadratic regulator (LQR), from the learned model linearised at upright,
 takes over inside its basin (``e' P e < lqr_switch``, ``P`` the Riccati
@@ -138,9 +138,8 @@ class PILCOConfig(run_config.RunConfig):
     },
   )
   cost_width_m: float = dataclasses.field(default=1.0, metadata={"help": "σ of the saturating cost, m"})
-  # Cart terms measured on the trajopt loop (100 hanging starts held >= 20 s): cost_x 0.05,
-  # rail 1 @ 0.7 m: seed 0 98 %, seed 1 53 % (all failures at the rail); cost_x 0.2, rail 5
-  # @ 0.5 m: seed 0 100 % (35 s of interaction), seed 1 94 % (50 s). notes/issue6.md.
+  # The cart terms keep the trajopt loop's swing-ups off the rail: with weaker terms the
+  # failures were at the rail (docs/pilco_model_based.md).
   cost_x: float = dataclasses.field(default=0.2, metadata={"help": "weight of x² (cart off centre) in the cost"})
   cost_action: float = dataclasses.field(default=0.01, metadata={"help": "weight of a² in the cost"})
   rail_soft_m: float = dataclasses.field(

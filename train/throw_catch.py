@@ -35,7 +35,7 @@ success = upright (``train.evaluate``'s criterion) for the last
 Resume (``--resume RUN_DIR``): the catcher and the thrower come from the last
 checkpoint and only the thrower phase continues.
 
-Options for the model-free double swing-up (issue 7, deliverable 5):
+Options for the model-free double swing-up:
 ``--catcher-curriculum none`` trains the thrower alone (a single PPO policy;
 the checkpoint keeps the 5-tuple layout with the thrower in the catcher
 slots); ``--train-rail-limit-m M`` makes the thrower's *training* env end
@@ -326,8 +326,7 @@ def training_env(cfg: ThrowCatchConfig):
   limit.
 
   ``train_hold_after_s``: the double balance task's end rule (tip below
-  ``train_min_tip_m``), applied from that episode time on. Why (measured,
-  session 6): with no end rule, PPO from hanging and from ``reversed_fall``
+  ``train_min_tip_m``), applied from that episode time on. Why: with no end rule, PPO from hanging and from ``reversed_fall``
   starts learned to swing *through* the top again and again (upright 2 s of
   every 15, from every start family, also from near-upright ones) and never to
   hold; falling cost only the difference of two bounded rewards.
