@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jp
 
 from mjx_envs.biped import model as bm
+from toolkit import rotations
 
 # --- leg geometry (from assets/biped.xml; the joint layout is fixed) ---------
 ABAD_POS_BODY_M = ((0.0014, 0.095, -0.0778), (0.0014, -0.095, -0.0778))  # abduction axis origin
@@ -253,17 +254,13 @@ def leg_ik(p_body: jax.Array, leg: int) -> jax.Array:
   return jp.stack([qa, qh, qk])
 
 
-def quat_to_mat(q: jax.Array) -> jax.Array:
-  """World<-body rotation matrix of a unit quaternion (w, x, y, z)."""
-  q = q / jp.linalg.norm(q)
-  w, x, y, z = q[0], q[1], q[2], q[3]
-  return jp.array(
-    [
-      [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ]
-  )
+# The rotation helpers live in toolkit.rotations; ``quat_to_mat`` stays importable from here.
+quat_to_mat = rotations.quat_to_mat
+
+
+def unit_quat_to_mat(q: jax.Array) -> jax.Array:
+  """World<-body rotation of a measured (w, x, y, z) quaternion, normalised first (sensor noise)."""
+  return rotations.quat_to_mat(q / jp.linalg.norm(q))
 
 
 def _rz(yaw):
@@ -308,7 +305,7 @@ def control_with_info(
   v_world = jp.asarray(base_vel_world, f32)
 
   # Orientation: world<-body = Rz(yaw) R_hb, R_hb = Ry(pitch) Rx(roll).
-  R = quat_to_mat(jp.asarray(meas["quat"], f32))
+  R = unit_quat_to_mat(jp.asarray(meas["quat"], f32))
   yaw = jp.arctan2(R[1, 0], R[0, 0])
   R_hb = _rz(yaw).T @ R
   pitch = jp.arcsin(jp.clip(-R_hb[2, 0], -1.0, 1.0))
@@ -341,7 +338,7 @@ def control_with_info(
   sw = 1 - stance
   sw_right = sw == 1
 
-  q_st, qd_st = q[stance], qd[stance]
+  q_st = q[stance]
   q_sw, qd_sw = q[sw], qd[sw]
   p_st_b = foot_pos_body(q_st, stance)
   p_sw_b = foot_pos_body(q_sw, sw)
