@@ -4,6 +4,7 @@ import dataclasses
 import math
 
 import flax.struct
+import h5py
 import jax
 import jax.numpy as jp
 import numpy as np
@@ -11,7 +12,7 @@ import pytest
 
 from estimator import data
 from mjx_envs.biped import model as bm
-from mjx_envs.biped import record, sensors
+from mjx_envs.biped import record, sensors, walk_eval
 
 
 class _Hold:
@@ -77,9 +78,9 @@ def test_bias_random_walk_grows_like_sqrt_time():
 
 
 def test_noise_config_errors_name_the_field():
-  with pytest.raises(ValueError, match="noise.acc_noise_density"):
+  with pytest.raises(ValueError, match=r"noise\.acc_noise_density"):
     sensors.NoiseConfig(acc_noise_density=-1.0).validate()
-  with pytest.raises(ValueError, match="noise.joint_pos_bits"):
+  with pytest.raises(ValueError, match=r"noise\.joint_pos_bits"):
     sensors.NoiseConfig(joint_pos_bits=2.5).validate()
 
 
@@ -139,3 +140,15 @@ def test_same_seed_same_file_contents(clean_recording):
   for f in ("acc", "q", "true_pos", "contact_force"):
     np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
   assert a.meta["model_hash"] == bm.model_hash() and a.meta["controller"] == "tests.hold"
+
+
+def test_recorded_episodes_are_the_walk_evaluations_of_the_same_seed(clean_recording):
+  """The recorder and walk_eval draw their episodes from one sampler: the file's commands,
+  floors and pushes are walk_eval's for the same seed and episode fields."""
+  ev = walk_eval.sample_episodes(walk_eval.EvalConfig(episodes=3, seconds=0.3, push_min_n=0.0, push_max_n=0.0, seed=4))
+  with h5py.File(str(clean_recording / "a.h5"), "r") as f:
+    for i in range(3):
+      g = f["trajectories"][f"traj_{i:04d}"]
+      np.testing.assert_allclose(np.asarray(g.attrs["command"], np.float64), ev["command"][i], rtol=0, atol=0)
+      assert float(g.attrs["friction"]) == ev["friction"][i]
+      assert float(g.attrs["push_time_s"]) == ev["push_time_s"][i]

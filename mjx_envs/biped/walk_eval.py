@@ -5,9 +5,11 @@
 One vmapped MJX batch: each episode has its own command (forward speed, and
 lateral speed / yaw rate if asked for), floor friction (the MJX model is
 vmapped over ``geom_friction``), perturbed start and one horizontal push on
-the base. A fall is base height < 0.35 m or tilt > 45°; a fallen episode is
-frozen from then on. Writes ``DIR/walk_eval.json`` (atomic), ``DIR/velocity.png``
-and ``DIR/walk.mp4`` (or .gif).
+the base, drawn by :func:`mjx_envs.biped.rollout.sample_episodes` (the recorder
+draws the same episodes from the same seed). A fall is base height < 0.35 m or
+tilt > 45° (:func:`mjx_envs.biped.rollout.fallen`); a fallen episode is frozen
+from then on. Writes ``DIR/walk_eval.json`` (atomic), ``DIR/velocity.png`` and
+``DIR/walk.mp4`` (or .gif).
 
 :func:`simulate` is the reusable part: a chunked ``lax.scan`` over
 ``mjx.step`` with the controller in the loop, closed on any velocity source
@@ -18,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 import os
 import sys
 import time
@@ -32,77 +33,52 @@ import numpy as np
 from mjx_envs._mjx import mjx
 from mjx_envs.biped import controller as ctl
 from mjx_envs.biped import model as bm
-
-FALL_HEIGHT_M = 0.35
-FALL_TILT_RAD = math.radians(45.0)
-
-
-def _f(default, help_):
-  return dataclasses.field(default=default, metadata={"help": help_})
+from mjx_envs.biped import rollout
+from toolkit import cli, io, video
 
 
 @dataclasses.dataclass(frozen=True)
-class EvalConfig:
-  episodes: int = _f(100, "number of episodes (one vmapped batch)")
-  seconds: float = _f(20.0, "episode length, s")
-  seed: int = _f(0, "seed of commands, frictions, starts and pushes")
-  out: str = _f("runs/walk_eval", "output folder (JSON, plot, video)")
-  vx_min: float = _f(0.2, "lowest commanded forward speed, m/s")
-  vx_max: float = _f(1.0, "highest commanded forward speed, m/s")
-  vy_max: float = _f(0.0, "lateral command drawn from U(-vy_max, vy_max), m/s")
-  yaw_rate_max: float = _f(0.0, "yaw-rate command drawn from U(-max, max), rad/s")
-  friction_min: float = _f(0.4, "lowest floor friction coefficient")
-  friction_max: float = _f(1.0, "highest floor friction coefficient")
-  push_min_n: float = _f(10.0, "smallest horizontal push on the base, N")
-  push_max_n: float = _f(30.0, "largest horizontal push on the base, N")
-  push_seconds: float = _f(0.1, "push duration, s (one push per episode, random direction)")
-  push_earliest_s: float = _f(2.0, "pushes start in [push_earliest_s, seconds - 1], s")
-  init_joint_rad: float = _f(0.05, "σ of the initial joint-angle perturbation, rad")
-  init_vel: float = _f(0.1, "σ of the initial base velocity (m/s) and joint rates (rad/s)")
-  init_tilt_rad: float = _f(0.03, "σ of the initial base roll and pitch, rad")
-  settle_s: float = _f(3.0, "tracking error counts after this time, s (the command ramps at 1 m/s²)")
-  vel_bias: float = _f(0.0, "constant forward (heading-frame) bias added to the velocity the controller sees, m/s")
-  chunk_seconds: float = _f(1.0, "simulated seconds per jitted chunk (one progress-bar tick)")
-  video: bool = _f(True, "render one episode's walk")
-  video_episode: int = _f(0, "which episode to render")
-  video_fps: int = _f(50, "video frame rate")
-  progress: bool = _f(True, "progress bar")
+class EvalConfig(rollout.EpisodeConfig):
+  """The evaluation: the episodes (fields of :class:`~mjx_envs.biped.rollout.EpisodeConfig`), the start's
+  perturbation, the tracking window and the outputs."""
+
+  episodes: int = rollout.field(100, "number of episodes (one vmapped batch)")
+  out: str = rollout.field("runs/walk_eval", "output folder (JSON, plot, video)")
+  init_joint_rad: float = rollout.field(0.05, "σ of the initial joint-angle perturbation, rad")
+  init_vel: float = rollout.field(0.1, "σ of the initial base velocity (m/s) and joint rates (rad/s)")
+  init_tilt_rad: float = rollout.field(0.03, "σ of the initial base roll and pitch, rad")
+  settle_s: float = rollout.field(3.0, "tracking error counts after this time, s (the command ramps at 1 m/s²)")
+  vel_bias: float = rollout.field(
+    0.0, "constant forward (heading-frame) bias added to the velocity the controller sees, m/s"
+  )
+  video: bool = rollout.field(True, "render one episode's walk")
+  video_episode: int = rollout.field(0, "which episode to render")
+  video_fps: int = rollout.field(50, "video frame rate")
+  progress: bool = rollout.field(True, "progress bar")
 
   def validate(self) -> EvalConfig:
-    def need(cond, name, what):
-      if not cond:
-        raise ValueError(f"EvalConfig.{name}={getattr(self, name)!r}: expected {what}")
-
-    need(isinstance(self.episodes, int) and self.episodes >= 1, "episodes", "an integer >= 1")
-    need(self.seconds > 0, "seconds", "> 0")
-    need(0 <= self.vx_min <= self.vx_max, "vx_min", "0 <= vx_min <= vx_max")
-    need(self.vy_max >= 0, "vy_max", ">= 0")
-    need(self.yaw_rate_max >= 0, "yaw_rate_max", ">= 0")
-    need(0 < self.friction_min <= self.friction_max <= 5, "friction_min", "0 < friction_min <= friction_max <= 5")
-    need(0 <= self.push_min_n <= self.push_max_n, "push_min_n", "0 <= push_min_n <= push_max_n")
-    need(self.push_seconds >= 0, "push_seconds", ">= 0")
-    need(self.push_earliest_s >= 0, "push_earliest_s", ">= 0")
+    super().validate()
+    need = self._need
     for n in ("init_joint_rad", "init_vel", "init_tilt_rad", "settle_s"):
       need(getattr(self, n) >= 0, n, ">= 0")
-    need(self.chunk_seconds > 0, "chunk_seconds", "> 0")
     need(0 <= self.video_episode < self.episodes, "video_episode", f"in [0, episodes={self.episodes})")
     need(self.video_fps >= 1, "video_fps", ">= 1")
     return self
 
+  def init_sigmas(self) -> tuple[float, float, float]:
+    return (self.init_joint_rad, self.init_vel, self.init_tilt_rad)
+
 
 # --- pure pieces -------------------------------------------------------------------
 
-
-def fallen(qpos: jax.Array) -> jax.Array:
-  """Base below 0.35 m or tilted over 45° (``qpos`` (..., 13))."""
-  x, y = qpos[..., 4], qpos[..., 5]
-  up_z = 1.0 - 2.0 * (x * x + y * y)  # world z of the body z axis
-  return (qpos[..., 2] < FALL_HEIGHT_M) | (up_z < math.cos(FALL_TILT_RAD))
+fallen = rollout.fallen
+sample_episodes = rollout.sample_episodes
+initial_data = rollout.initial_data
 
 
 def heading_velocity(qpos: jax.Array, qvel: jax.Array) -> jax.Array:
   """True base velocity in the heading (yaw-only) frame, (3,)."""
-  R = ctl.quat_to_mat(qpos[3:7])
+  R = ctl.unit_quat_to_mat(qpos[3:7])
   yaw = jp.arctan2(R[1, 0], R[0, 0])
   c, s = jp.cos(yaw), jp.sin(yaw)
   v = qvel[0:3]
@@ -190,11 +166,7 @@ def _chunk(
   def body(c, k):
     return vstep(c, k, ep["friction"], ep["command"], ep["push_time_s"], ep["push_force_n"], ep["key"])
 
-  def rec(c, k1):
-    c, outs = jax.lax.scan(body, c, k1 + jp.arange(record_every))
-    return c, jax.tree.map(lambda a: a[-1], outs)
-
-  return jax.lax.scan(rec, carry, k0 + jp.arange(0, chunk_steps, record_every))
+  return rollout.scan_chunk(body, carry, k0, chunk_steps, record_every)
 
 
 def simulate(
@@ -284,9 +256,10 @@ def simulate(
 
     bar = tqdm(total=round(n_chunks * chunk_steps * dt, 6), unit="sim s", desc="walk", leave=False)
   traces = []
-  for i in range(n_chunks):
-    carry, outs = _chunk(mx, carry, jp.int32(i * chunk_steps), ep, **static)
-    traces.append(jax.tree.map(np.asarray, outs))
+  chunk_fn = functools.partial(_chunk, mx, ep=ep, **static)
+  chunks = rollout.run_chunks(chunk_fn, carry, n_steps, chunk_steps)
+  for _, _, carry, outs in chunks:
+    traces.append(outs)
     if bar is not None:
       bar.update(chunk_steps * dt)
       bar.set_postfix(fallen=int(B - np.asarray(carry["alive"]).sum()))
@@ -310,72 +283,6 @@ def simulate(
   return tr
 
 
-# --- episode sampling and the initial batch ------------------------------------------
-
-
-def sample_episodes(cfg: EvalConfig) -> dict[str, np.ndarray]:
-  """Per-episode randomisation from ``cfg.seed`` (numpy; leading axis = episode)."""
-  rng = np.random.default_rng(cfg.seed)
-  n = cfg.episodes
-  ang = rng.uniform(-math.pi, math.pi, n)
-  mag = rng.uniform(cfg.push_min_n, cfg.push_max_n, n)
-  latest = max(cfg.push_earliest_s, cfg.seconds - 1.0)
-  return {
-    "command": np.stack(
-      [
-        rng.uniform(cfg.vx_min, cfg.vx_max, n),
-        rng.uniform(-cfg.vy_max, cfg.vy_max, n),
-        rng.uniform(-cfg.yaw_rate_max, cfg.yaw_rate_max, n),
-      ],
-      -1,
-    ),
-    "friction": rng.uniform(cfg.friction_min, cfg.friction_max, n),
-    "push_time_s": rng.uniform(cfg.push_earliest_s, latest, n),
-    "push_force_n": np.stack([mag * np.cos(ang), mag * np.sin(ang), np.zeros(n)], -1),
-    "joint_noise": cfg.init_joint_rad * rng.standard_normal((n, 6)),
-    "vel_noise": cfg.init_vel * rng.standard_normal((n, 9)),
-    "tilt_noise": cfg.init_tilt_rad * rng.standard_normal((n, 2)),
-  }
-
-
-def initial_data(mj_model, ep: dict[str, np.ndarray]):
-  """Batched MJX data of the perturbed starts (native ``mj_forward`` per episode).
-
-  The joints and the base roll/pitch are perturbed, the base is lowered or
-  raised until the lower foot rests on the floor, and the base and joints
-  get small random velocities.
-  """
-  import mujoco
-
-  n = ep["joint_noise"].shape[0]
-  m = mj_model
-  d = mujoco.MjData(m)
-  foot = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f) for f in bm.FEET]
-  qpos, qvel, sens = np.zeros((n, m.nq)), np.zeros((n, m.nv)), np.zeros((n, m.nsensordata))
-  for i in range(n):
-    mujoco.mj_resetData(m, d)
-    d.qpos[:] = bm.stand_qpos()
-    d.qpos[7:] += ep["joint_noise"][i]
-    r, p = ep["tilt_noise"][i]
-    quat = np.zeros(4)
-    mujoco.mju_euler2Quat(quat, np.array([r, p, 0.0]), "xyz")
-    d.qpos[3:7] = quat
-    mujoco.mj_kinematics(m, d)
-    d.qpos[2] -= min(d.site_xpos[foot, 2]) - bm.FOOT_RADIUS_M
-    d.qvel[0:3] = ep["vel_noise"][i, 0:3]
-    d.qvel[6:12] = ep["vel_noise"][i, 3:9]
-    mujoco.mj_forward(m, d)
-    qpos[i], qvel[i], sens[i] = d.qpos, d.qvel, d.sensordata
-  # Only the state and the sensors the first control call reads are per episode: mjx.step
-  # recomputes the rest (a jitted vmap(mjx.forward) here would be a second long compile).
-  mx = mjx.put_model(m)
-  d0 = mjx.make_data(mx)
-  batched = jax.tree.map(lambda x: jp.broadcast_to(x, (n,) + x.shape), d0)
-  return mx, batched.replace(
-    qpos=jp.asarray(qpos, jp.float32), qvel=jp.asarray(qvel, jp.float32), sensordata=jp.asarray(sens, jp.float32)
-  )
-
-
 # --- impure shell ------------------------------------------------------------------
 
 
@@ -386,7 +293,7 @@ def biased_velocity(vel_state, meas, d, key):
   stays "+b m/s forward" for the whole episode.)
   """
   del meas, key
-  R = ctl.quat_to_mat(d.qpos[3:7])
+  R = ctl.unit_quat_to_mat(d.qpos[3:7])
   yaw = jp.arctan2(R[1, 0], R[0, 0])
   c, s = jp.cos(yaw), jp.sin(yaw)
   b = jp.stack([c * vel_state[0] - s * vel_state[1], s * vel_state[0] + c * vel_state[1], vel_state[2]])
@@ -504,8 +411,6 @@ def plot_velocity(res: dict[str, Any], path: str, n_show: int = 6) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-  from toolkit import cli, io
-
   try:
     cfg = cli.parse(
       EvalConfig, EvalConfig(), argv, prog="python -m mjx_envs.biped.walk_eval", description=__doc__.split("\n\n")[0]
@@ -518,8 +423,6 @@ def main(argv: Sequence[str] | None = None) -> int:
   out = {k: v for k, v in res.items() if not k.startswith("_")}
   out["plot"] = plot_velocity(res, os.path.join(cfg.out, "velocity.png"))
   if cfg.video:
-    from toolkit import video
-
     why = video.render_available()
     if why is None:
       b = cfg.video_episode
@@ -542,7 +445,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     f"{cfg.episodes} episodes × {cfg.seconds:g} s: fell {out['fell']} "
     f"(fall rate {100 * out['fall_rate']:.1f} %); mean |vx − vx_cmd| {out['mean_abs_vx_err_mps']:.3f} m/s "
     f"(episode mean {out['mean_abs_stepavg_vx_err_mps']:.3f}), mean |vy − vy_cmd| "
-    f"{out['mean_abs_vy_err_mps']:.3f} m/s (episode mean {out['mean_abs_stepavg_vy_err_mps']:.3f}) after {cfg.settle_s:g} s; wall {out['wall_s']:.0f} s "
+    f"{out['mean_abs_vy_err_mps']:.3f} m/s (episode mean {out['mean_abs_stepavg_vy_err_mps']:.3f}) "
+    f"after {cfg.settle_s:g} s; wall {out['wall_s']:.0f} s "
     f"incl. compile; wrote {cfg.out}/walk_eval.json, {out['plot']}" + (f", {out['video']}" if out.get("video") else "")
   )
   return 0
