@@ -435,9 +435,15 @@ def from_meta(meta: dict | None) -> Robot:
   for k in ("base_frame", "foot_names"):
     if meta.get(k) is None:
       raise ValueError(f"dataset meta has model_xml but no {k!r}: name the robot's base frame and contact frames")
-  names = lambda v: None if v is None else tuple(str(x.decode() if isinstance(x, bytes) else x) for x in v)
+  s = lambda x: x.decode() if isinstance(x, bytes) else str(x)  # HDF5 attributes may come back as bytes
+  names = lambda v: None if v is None else tuple(s(x) for x in v)
+  fmt = meta.get("model_format")
   return _cached_from_xml(
-    text, str(meta["base_frame"]), names(meta["foot_names"]), names(meta.get("joint_names")), meta.get("model_format")
+    text,
+    s(meta["base_frame"]),
+    names(meta["foot_names"]),
+    names(meta.get("joint_names")),
+    None if fmt is None else s(fmt),
   )
 
 

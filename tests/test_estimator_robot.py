@@ -143,6 +143,8 @@ def test_from_meta_reads_the_dataset_fields_and_defaults_to_the_biped():
     }
   )
   assert rb.joint_names == joints
+  as_bytes = {"model_xml": text.encode(), "base_frame": b"imu", "foot_names": [f.encode() for f in QUAD_FEET]}
+  assert robot.from_meta({**as_bytes, "model_format": b"mjcf"}) == robot.from_file(QUAD, "imu", QUAD_FEET)
   _check_against_mujoco(mujoco.MjModel.from_xml_path(QUAD), rb, n=4, seed=4)
   hash(rb)  # a jit static argument
 
