@@ -11,6 +11,7 @@ import mjx_envs
 from models import dynamics as dyn
 from models import trajopt as to
 from train import pilco
+from train.pilco import loop as pilco_loop
 
 
 def test_model_fits_a_known_linear_system():
@@ -50,7 +51,7 @@ def test_fit_is_deterministic_and_weights_select_data():
   s2 = jnp.where(s < 0, s + 0.5, s - 0.5)
   w = jnp.where(s[:, 0] < 0, 1.0, 0.0)
   p1, l1 = dyn.fit(cfg, jax.random.PRNGKey(3), s, a, s2, weights=w)
-  p2, l2 = dyn.fit(cfg, jax.random.PRNGKey(3), s, a, s2, weights=w)
+  _p2, l2 = dyn.fit(cfg, jax.random.PRNGKey(3), s, a, s2, weights=w)
   np.testing.assert_array_equal(l1, l2)
   left = dyn.one_step_rmse(cfg, p1, s[:100], a[:100], s2[:100])
   right = dyn.one_step_rmse(cfg, p1, s[100:], a[100:], s2[100:])
@@ -169,7 +170,8 @@ TINY = dict(
   track_tail_steps=2,
   eval_episodes=3,
   hold_seconds=1.0,
-  eval_seconds=5.0,
+  # the hold test's episodes are hold_seconds + 10 s long: evaluating as long shares their program
+  eval_seconds=11.0,
   upper_bound=False,
   video=False,
 )
@@ -196,7 +198,7 @@ def loops(env):
 
   mp.setattr(pilco.Loop, "traj_search", counting)
   mp.setattr(pilco.Loop, "tracking", recording)
-  mp.setattr(pilco, "upright_at_end", lambda geom, S, dt, seconds=1.0: np.array([next(script["ups"])]))
+  mp.setattr(pilco_loop, "upright_at_end", lambda geom, S, dt, seconds=1.0: np.array([next(script["ups"])]))
 
   def run(ups, **over):
     calls.clear()
@@ -326,10 +328,9 @@ def test_run_folder_and_train_evaluate(tmp_path):
       "theta1_dot",
       "theta2_dot",
     }
-  again = ev.evaluate_run(res.run_dir, episodes=3, seconds=5.0, videos=False, out_name="eval2.json")
   # same checkpoint, same starts (seed) -> same scores as the run's own evaluation
-  assert again["algo"] == "pilco"
-  e2 = ev.evaluate_run(res.run_dir, episodes=3, seconds=5.0, seed=10_000, videos=False, out_name="eval3.json")
+  e2 = ev.evaluate_run(res.run_dir, episodes=3, seconds=11.0, seed=10_000, videos=False, out_name="eval2.json")
+  assert e2["algo"] == "pilco"
   assert e2["mean_return"] == pytest.approx(e["mean_return"], rel=1e-5)
 
 
