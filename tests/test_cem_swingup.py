@@ -98,7 +98,8 @@ TINY = dict(
   feedback_episode_seconds=2.0,
   eval_episodes=3,
   hold_seconds=1.0,
-  eval_seconds=5.0,
+  # the hold test's episodes are hold_seconds + 10 s long: evaluating as long shares their program
+  eval_seconds=11.0,
   video=False,
 )
 
@@ -156,7 +157,7 @@ def test_tiny_run_folder_evaluates_like_any_run(tmp_path):
   algo, cfg2, _env_name, _over, params, _ = evaluate.load_run(res.run_dir)
   assert algo == "cem_swingup" and cfg2 == res_cfg(res)
   assert params[0].shape == (10,) and params[1].shape == (10, 6) and params[2].shape == (10, 6)
-  again = evaluate.evaluate_run(res.run_dir, episodes=3, seconds=5.0, seed=10_000, videos=False, out_name="eval2.json")
+  again = evaluate.evaluate_run(res.run_dir, episodes=3, seconds=11.0, seed=10_000, videos=False, out_name="eval2.json")
   assert again["mean_return"] == pytest.approx(e["mean_return"], rel=1e-5)  # same starts, same actions
   # same seed, same search (CPU)
   from train import brax_ppo

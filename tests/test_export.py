@@ -1,5 +1,7 @@
 """train.export's ONNX graph equals its NumPy inference for every activation and output rule."""
 
+import itertools
+
 import numpy as np
 import onnxruntime as ort
 import pytest
@@ -16,7 +18,7 @@ def _mlp(act, rule, seed=0, sizes=(5, 16, 8, 4)):
     "obs_mean": rng.normal(size=sizes[0]),
     "obs_std": rng.uniform(0.5, 2.0, sizes[0]),
   }
-  for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+  for i, (a, b) in enumerate(itertools.pairwise(sizes)):
     out[f"W{i}"], out[f"b{i}"] = rng.normal(size=(a, b)) / np.sqrt(a), rng.normal(size=b) * 0.1
   if rule == "argmax_bins":
     out["bins"] = np.linspace(-1.0, 1.0, sizes[-1])

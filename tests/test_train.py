@@ -118,35 +118,24 @@ def test_resume_keeps_the_step_counter(tiny_run, tmp_path):
   assert r2.eval["checkpoint_step"] == best["step"]
 
 
+def _tiny_argv(**over):
+  """TINY as CLI flags: the CLI runs compile the fixture's programs (the persistent cache serves them)."""
+  argv = []
+  for k, v in {**TINY, **over}.items():
+    argv += ["--" + k.replace("_", "-"), ",".join(map(str, v)) if isinstance(v, tuple) else str(v)]
+  return argv
+
+
+# One of TINY's evaluation intervals, in env steps (Brax PPO runs whole epochs of
+# batch_size * num_minibatches * unroll_length steps).
+TINY_INTERVAL = TINY["num_timesteps"] // (TINY["num_evals"] - 1)
+
+
 def test_sigkill_loses_at_most_one_interval_and_no_half_checkpoint(tmp_path):
   out = tmp_path / "runs"
-  cmd = [
-    sys.executable,
-    "-m",
-    "train.ppo",
-    "--env",
-    "cartpole_balance",
-    "--out",
-    str(out),
-    "--num-timesteps",
-    str(10 * 40_960),
-    "--num-envs",
-    "64",
-    "--batch-size",
-    "64",
-    "--num-minibatches",
-    "4",
-    "--unroll-length",
-    "20",
-    "--num-updates-per-batch",
-    "2",
-    "--num-evals",
-    "11",
-    "--num-eval-envs",
-    "16",
-    "--video",
-    "false",
-  ]
+  # TINY's epoch (same shapes, same steps per evaluation), ten evaluation intervals long.
+  cmd = [sys.executable, "-m", "train.ppo", "--out", str(out)]
+  cmd += _tiny_argv(num_timesteps=10 * TINY_INTERVAL, num_evals=11)
   proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
   try:
     deadline = time.time() + 400
@@ -167,7 +156,7 @@ def test_sigkill_loses_at_most_one_interval_and_no_half_checkpoint(tmp_path):
   for _step, path in ckpts:  # every checkpoint in place is whole
     policies.restore_params(run_io.load_checkpoint(path))
   rows = run_io.read_jsonl(os.path.join(run_dir, "metrics.jsonl"))
-  assert rows and ckpts[-1][0] >= rows[-1]["step"] - 40_960  # at most one interval lost
+  assert rows and ckpts[-1][0] >= rows[-1]["step"] - TINY_INTERVAL  # at most one interval lost
 
 
 @pytest.mark.parametrize(
