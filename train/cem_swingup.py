@@ -53,7 +53,7 @@ import os
 import sys
 import time
 import types
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -299,6 +299,19 @@ def cem_update(
   return new_mean, new_std
 
 
+class CEMParams(NamedTuple):
+  """A CEM swing-up checkpoint: the thrower's nominal and gains (n knots' steps) and the frozen catcher's."""
+
+  U: Any
+  """Nominal actions ``(n,)``."""
+  K: Any
+  """Feedback gains ``(n, 6)``."""
+  S: Any
+  """Nominal states ``(n, 6)`` (x, θ1, θ2, ẋ, θ̇1, θ̇2)."""
+  catcher_normalizer: Any
+  catcher_policy: Any
+
+
 def _catcher_cfg(cfg):
   return types.SimpleNamespace(
     policy_hidden=tuple(cfg.catcher_policy_hidden),
@@ -321,8 +334,9 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
   Called plainly (no carry) it acts as after the manoeuvre (catcher or 0).
   """
   del deterministic  # the controller is deterministic; the catcher plays its mode
-  U, K, S = (jnp.asarray(p, jnp.float32) for p in params[:3])
-  catcher = brax_ppo.policy_of(_catcher_cfg(cfg), obs_size, act_size, params[3], params[4], True)
+  p = CEMParams(*params)
+  U, K, S = (jnp.asarray(x, jnp.float32) for x in (p.U, p.K, p.S))
+  catcher = brax_ppo.policy_of(_catcher_cfg(cfg), obs_size, act_size, p.catcher_normalizer, p.catcher_policy, True)
   n = U.shape[0]
 
   def call(obs, key):
@@ -544,8 +558,8 @@ def train_cem_swingup(cfg: CEMSwingupConfig, quiet: bool = False):
     _catcher_cfg(cfg),
     env.observation_size,
     env.action_size,
-    c_params[0],
-    c_params[1],
+    brax_ppo.PPOParams(*c_params).normalizer,
+    brax_ppo.PPOParams(*c_params).policy,
     True,
   )
   t0 = time.perf_counter()
@@ -563,8 +577,9 @@ def train_cem_swingup(cfg: CEMSwingupConfig, quiet: bool = False):
       print(f"[{row['wall_s']:6.0f} s] {row['stage']} it {row['iteration']}: {extra}", flush=True)
 
   out = search(cfg, catcher, log)
-  params = (out["U"], out["K"], out["S"], c_params[0], c_params[1])
-  run_io.save_checkpoint(run.run_dir, int(out["env_steps"]), params)
+  c = brax_ppo.PPOParams(*c_params)
+  params = CEMParams(out["U"], out["K"], out["S"], c.normalizer, c.policy)
+  run_io.save_checkpoint(run.run_dir, int(out["env_steps"]), tuple(params))  # orbax keeps tuples as tuples
   policy = make_policy(cfg, env.observation_size, env.action_size, params)
   t_eval = time.perf_counter()
   e = ev.evaluate_with_hold(cfg, policy, seed=cfg.seed + 10_000)

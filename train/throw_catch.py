@@ -326,7 +326,8 @@ def training_env(cfg: ThrowCatchConfig):
   limit.
 
   ``train_hold_after_s``: the double balance task's end rule (tip below
-  ``train_min_tip_m``), applied from that episode time on. Why: with no end rule, PPO from hanging and from ``reversed_fall``
+  ``train_min_tip_m``), applied from that episode time on. Why: with no end rule,
+  PPO from hanging and from ``reversed_fall``
   starts learned to swing *through* the top again and again (upright 2 s of
   every 15, from every start family, also from near-upright ones) and never to
   hold; falling cost only the difference of two bounded rewards.
@@ -433,18 +434,21 @@ def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
   env = run.env
   obs_size, act_size = env.observation_size, env.action_size
   if run.restore is not None:
-    catcher = tuple(run.restore[3:5])
-    thrower_restore = tuple(run.restore[:3])
+    r = ThrowCatchParams(*run.restore)
+    catcher = (r.catcher_normalizer, r.catcher_policy)
+    thrower_restore = brax_ppo.PPOParams(r.thrower_normalizer, r.thrower_policy, r.thrower_value)
     catcher_info = {"resumed": True}
   elif not cfg.has_catcher():
     catcher, thrower_restore, catcher_info = None, None, {"catcher": "none"}
   elif cfg.catcher_run is not None:
     _, _, _, _, c_params, c_step = ev.load_run(cfg.catcher_run, "best")
-    catcher, thrower_restore = (c_params[0], c_params[1]), None
+    c = brax_ppo.PPOParams(*c_params)
+    catcher, thrower_restore = (c.normalizer, c.policy), None
     catcher_info = {"catcher_run": cfg.catcher_run, "checkpoint_step": c_step}
   else:
     c_params, c_steps, c_wall = train_catcher(cfg, run.run_dir, quiet=quiet)
-    catcher = (c_params[0], c_params[1])
+    c = brax_ppo.PPOParams(*c_params)
+    catcher = (c.normalizer, c.policy)
     thrower_restore = None
     c_pol = brax_ppo.policy_of(cfg, obs_size, act_size, catcher[0], catcher[1], True)
     lvl = cfg.levels()[-1]
@@ -466,7 +470,7 @@ def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
       )
   if run.restore is None and cfg.thrower_init_run is not None:
     _, _, _, _, init_params, init_step = ev.load_run(cfg.thrower_init_run, "best")
-    thrower_restore = tuple(init_params[:3])
+    thrower_restore = brax_ppo.PPOParams(*init_params[:3])
     catcher_info["thrower_init"] = {"run": cfg.thrower_init_run, "checkpoint_step": init_step}
   train_env = training_env(cfg)
   if cfg.has_catcher():
