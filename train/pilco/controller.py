@@ -4,6 +4,7 @@ model (policy search, trajectory optimisation) and the true MJX dynamics they ar
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -22,9 +23,23 @@ from train.pilco.config import ANGLE_DIMS, N_STATE, PILCOConfig
 
 
 # ---- state <-> observation ----------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class _LinkGeometry(geometry.PoleGeometry):
+  """The env's :class:`~mjx_envs.geometry.PoleGeometry`, with the links' short names ``l1``, ``l2``
+  that notebooks read."""
+
+  @property
+  def l1(self) -> float:
+    return self.l1_m
+
+  @property
+  def l2(self) -> float:
+    return self.l2_m
+
+
 def Geometry(env) -> geometry.PoleGeometry:
   """The env's link geometry (from its MJCF), for the tip and the cost."""
-  return env.geometry
+  return _LinkGeometry(**dataclasses.asdict(env.geometry))
 
 
 wrap = geometry.wrap_angle
