@@ -8,7 +8,7 @@ Physics: the MJCF in ``assets/`` (written for this project, geometry after
 Gymnasium / DMC) is stepped by ``mjx.step`` ``n_substeps`` times per control
 step inside a ``lax.scan``; ``dt = physics_dt_s * n_substeps``.
 
-Trimming for speed (measured in ``bench/env_throughput.py``): contacts are off
+Trimming for speed (the figures: BENCHMARKS.md, from ``bench/env_throughput.py``): contacts are off
 in every model (nothing collides). When the episode ends at the rail
 (``end_at_rail``), the slider's joint limit can never act before the episode
 is over, so the whole constraint stage is switched off; otherwise the limit
@@ -203,20 +203,6 @@ class CartPole(MjxEnv):
   def reward_of(self, s: rw.PoleState) -> jax.Array:
     """The config's reward of a :class:`~mjx_envs.rewards.PoleState`: its terms combined."""
     return rw.combine(self.config.reward, self._reward_fn(s))
-
-  # Private aliases of ``geometry`` that callers outside the package still read; the public
-  # names are ``geometry.l1_m``, ``geometry.l2_m`` and ``hinge_height_m``.
-  @property
-  def _l1(self) -> float:
-    return self.geometry.l1_m
-
-  @property
-  def _l2(self) -> float:
-    return self.geometry.l2_m
-
-  @property
-  def _hinge_z(self) -> float:
-    return self.geometry.hinge_height_m
 
   # ---- sizes and rates -------------------------------------------------
   @property

@@ -98,8 +98,8 @@ class ReversedFallSpec(InitSpec):
   ``t`` are swing-up states at the upright energy. The coast itself does not
   get there: the upright is unstable, so the reversal's small errors (joint
   damping 0.05 N·m·s/rad, the Euler step, the perturbation) grow like
-  ``exp(λ t)`` on the way up (measured: 0.5 s back ends at tip 0.99 of 1.2 m,
-  1 s back below the hinge). So these are starts from which the upright is
+  ``exp(λ t)`` on the way up (a coast from 0.5 s back ends well short of the
+  top, one from 1 s back below the hinge). So these are starts from which the upright is
   *reachable with feedback*, the more so the smaller ``t``: the correction is
   what the learner has to learn. Hanging starts are not in the bank: mix it
   with them (``MixSpec``).
@@ -205,20 +205,19 @@ def simulate_falls(seconds, n_falls, perturb_rad, record_every, seed, drain_gain
     mujoco.mj_resetData(m, d)
     d.qpos[1:3] = rng.uniform(-perturb_rad, perturb_rad, 2)
     d.ctrl[:] = 0.0
-    for t in range(n_steps + 1):
-      if t % record_every == 0:
-        if abs(d.qpos[0]) > rail - 0.1:
-          break
-        if stop_energy_j is not None and geo.link_energy_of_state(geom, d.qpos, d.qvel) < stop_energy_j:
-          break
-        if drain_gain > 0:
-          q, v = d.qpos, d.qvel
-          p = mass * ((lc + l1) * np.cos(q[1]) * v[1] + lc * np.cos(q[1] + q[2]) * (v[1] + v[2]))
-          d.ctrl[0] = np.clip(drain_gain * p - 0.5 * q[0] - 0.3 * v[0], -1.0, 1.0)
-        th = geo.wrap_angle(d.qpos[1:3])
-        rows.append([d.qpos[0], th[0], th[1], -d.qvel[0], -d.qvel[1], -d.qvel[2]])
-        tips.append(geo.tip_height(d.qpos, geom))
-      mujoco.mj_step(m, d)
+    for t in range(0, n_steps + 1, record_every):  # a record, then the physics steps up to the next
+      if abs(d.qpos[0]) > rail - 0.1:
+        break
+      if stop_energy_j is not None and geo.link_energy_of_state(geom, d.qpos, d.qvel) < stop_energy_j:
+        break
+      if drain_gain > 0:
+        q, v = d.qpos, d.qvel
+        p = mass * ((lc + l1) * np.cos(q[1]) * v[1] + lc * np.cos(q[1] + q[2]) * (v[1] + v[2]))
+        d.ctrl[0] = np.clip(drain_gain * p - 0.5 * q[0] - 0.3 * v[0], -1.0, 1.0)
+      th = geo.wrap_angle(d.qpos[1:3])
+      rows.append([d.qpos[0], th[0], th[1], -d.qvel[0], -d.qvel[1], -d.qvel[2]])
+      tips.append(geo.tip_height(d.qpos, geom))
+      mujoco.mj_step(m, d, nstep=min(record_every, n_steps + 1 - t))
   return np.asarray(rows, np.float32), np.asarray(tips, np.float32)
 
 

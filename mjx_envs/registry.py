@@ -4,18 +4,17 @@ Each task has exactly one default config, here. Why each default:
 
 * ``cartpole_balance`` — Table 2 balance reward (positive per step, so ending
   early is always worse than surviving), Table 3 level (3) starts (the hardest
-  level; the training issue evaluates at it), angle rule 0.6 rad: it must
+  level, where the balance is evaluated), angle rule 0.6 rad: it must
   contain every level-(3) start (|θ| ≤ 0.3 rad, moving at up to 1.8 rad/s, which
   carries the pole to ≈ 0.35 rad before the cart can stop it); Table 2's own
   0.15 rad only contains level (1). 15 s episodes (§2.5.1).
 * ``cartpole_swingup`` — ``swingup_1_alive``: Table 2 swing-up (1),
   ``2·exp(cos θ) - θ^2``, plus 10 per step, with the rail as an end rule.
-  Measured with PPO (same settings, 6 M steps, 200 Table 1 starts): row (1)
-  as printed swings up in 100 % of episodes but, with the rail as a joint
-  limit, the learner bounces the cart off the stop to pump energy (71 % of
-  episodes touch it); row (2) learns slower (38 % upright) and bounces too
-  (71 %); rows (1) + 10 with the rail ending the episode: 100 % success, no
-  rail contact. The +10 keeps every step's reward positive, so ending at the
+  Trained with PPO (same settings; the runs: docs/cartpole_swingup_and_balance.md),
+  row (1) as printed swings up but, with the rail as a joint limit, the learner
+  bounces the cart off the stop to pump energy; row (2) learns slower and
+  bounces too; row (1) + 10 with the rail ending the episode succeeds without
+  touching the rail. The +10 keeps every step's reward positive, so ending at the
   rail is always a loss (row (1) is negative when hanging, which would make
   ending early attractive). Starts from Table 1's noise (any angle, moving)
   so that every part of the state space is seen from the first update. 10 s.

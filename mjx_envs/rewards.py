@@ -78,8 +78,8 @@ def swingup_1_rail(s: PoleState) -> Terms:
 
   Not a row of its own: row 2 alone says nothing about the cart, and PPO
   trained on it swings up every time but drives the cart into the rail in
-  most episodes (measured: 71 % of 200 Table 1 starts); row 3's -20 penalty
-  near the rail is the report's own remedy for that.
+  most episodes; row 3's -20 penalty near the rail is the report's own remedy
+  for that (the runs: docs/cartpole_swingup_and_balance.md).
   """
   return {
     "exp_cos": 2.0 * jnp.exp(jnp.cos(s.theta1)),
@@ -201,8 +201,8 @@ def double_swingup_still(s: PoleState) -> Terms:
   """``swingup_smooth`` plus a spin penalty, bounded in [-3.11, 1.5] per step.
 
   ``spin = -min(0.002 (θ̇1² + (θ̇1+θ̇2)²), 1)`` (both links' absolute angular
-  speeds). Measured with ``swingup_smooth`` alone (PPO, 8 M steps): the
-  learner spins both links (mean |θ̇1| 15 rad/s), which earns the upright
+  speeds). Why: trained on ``swingup_smooth`` alone, PPO's learner spins both
+  links (about 15 rad/s; docs/double_swingup.md), which earns the upright
   term's average and a share of ``top``; with this term spinning at 15 rad/s
   scores below hanging still, while a 1-2 s swing-up costs little.
   """
@@ -216,7 +216,7 @@ def double_swingup_still_alive(s: PoleState) -> Terms:
 
   For training with the rail as an end rule: ``swingup_still`` alone can be
   negative (spin, rail ramp), and PPO on it learned to end episodes at the
-  rail (measured: mean episode length 21 of 400 steps after 2 M steps); with
+  rail within a few steps (docs/double_swingup.md); with
   every step positive, ending early always loses reward (as ``swingup_1_alive``).
   """
   t = double_swingup_still(s)
@@ -264,8 +264,7 @@ def double_swingup_catch_alive(s: PoleState) -> Terms:
   ``swingup_smooth``'s terms with ``top`` weighted 3, plus ``energy`` (as in
   ``swingup_energy_alive``) and 4.2 per step. Why: with ``swingup_still_alive``
   and starts on the way up (``reversed_fall``), PPO learned to brake the links to
-  hanging still (measured, 10 M steps: ``top`` 1 of 300 steps, ``spin`` -22):
-  braking removed the spin penalty and the catch paid too little to be worth
+  hanging still (docs/double_swingup.md): braking removed the spin penalty and the catch paid too little to be worth
   learning. Here hanging still scores 4.2 - 1 (energy) and a swing on the
   upright energy level about 4.5, while upright and still scores 7.7, so
   catching is the one way up. Spinning faster than the upright energy allows is
@@ -323,7 +322,7 @@ def double_swingup_manifold_alive(s: PoleState) -> Terms:
   ``manifold = 2 exp(-d²/2) (1 + y/1.2)/2`` with ``d`` the scaled distance
   (:func:`manifold_distance2`) to the nearest of 2048 ``reversed_fall`` states
   and ``y`` the tip height: the states from which the unforced poles coast up
-  to the top, worth more the higher they are. Why (measured, sessions 6-7):
+  to the top, worth more the higher they are. Why (docs/double_swingup.md):
   with the energy and ``top`` terms alone, PPO's swing-up brings the links over
   the top nearly aligned and fast (|θ̇1| 3.6 rad/s at the 1.08 m pass) and a
   catcher holds none of those passes, while it holds 98 % of the
@@ -342,7 +341,7 @@ def double_swingup_top_alive(s: PoleState) -> Terms:
 
   No energy or height shaping. For a reverse curriculum (starts on the way up,
   ``reversed_fall``, ``reversed_swingdown``), where the starts, not the reward,
-  bring the learner near success. Why (measured, session 8): with
+  bring the learner near success. Why (docs/double_swingup.md): with
   ``swingup_catch_alive``'s dense terms a thrower from ``reversed_fall`` starts
   kept swinging through the top (composite held 26 % of them, 100 % of the
   ``arrival`` starts just above): the shaping paid for the swing, not the catch.
