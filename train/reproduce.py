@@ -91,6 +91,19 @@ class Ctx(NamedTuple):
     return os.path.join(self.cfg.out, name)
 
 
+# The --quick PPO runs: one small budget and batch for every task, so they compile in seconds.
+_QUICK_PPO = dict(
+  num_timesteps=8192,
+  num_envs=16,
+  batch_size=16,
+  num_minibatches=4,
+  unroll_length=16,
+  num_updates_per_batch=2,
+  num_evals=2,
+  num_eval_envs=8,
+  eval_episodes=8,
+)
+
 # Settings: QUICK only shows that every experiment runs end to end; FULL gives real numbers.
 QUICK = dict(
   ekf_max_steps=2000,
@@ -98,39 +111,9 @@ QUICK = dict(
   dh_n=100,
   episodes=20,
   protocol_episodes=20,
-  ppo_swingup=dict(
-    num_timesteps=8192,
-    num_envs=16,
-    batch_size=16,
-    num_minibatches=4,
-    unroll_length=16,
-    num_updates_per_batch=2,
-    num_evals=2,
-    num_eval_envs=8,
-    eval_episodes=8,
-  ),
-  ppo_double_balance=dict(
-    num_timesteps=8192,
-    num_envs=16,
-    batch_size=16,
-    num_minibatches=4,
-    unroll_length=16,
-    num_updates_per_batch=2,
-    num_evals=2,
-    num_eval_envs=8,
-    eval_episodes=8,
-  ),
-  ppo_balance=dict(
-    num_timesteps=8192,
-    num_envs=16,
-    batch_size=16,
-    num_minibatches=4,
-    unroll_length=16,
-    num_updates_per_batch=2,
-    num_evals=2,
-    num_eval_envs=8,
-    eval_episodes=8,
-  ),
+  ppo_swingup=_QUICK_PPO,
+  ppo_double_balance=_QUICK_PPO,
+  ppo_balance=_QUICK_PPO,
   offpolicy=dict(
     num_timesteps=2048, num_envs=16, min_replay_size=512, num_evals=2, num_eval_envs=8, eval_episodes=8, hidden=(32, 32)
   ),
