@@ -4,6 +4,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
@@ -11,25 +12,32 @@ import mjx_envs
 
 NAMES = mjx_envs.names()
 T = 12  # control steps per test rollout: enough to move, small to compile
+# Batch of resets: keys 0, 0 (same key -> same trajectory) and 1 (another key -> another start).
+KEYS = jax.random.split(jax.random.PRNGKey(0), 2)
+BATCH_KEYS = jnp.stack([KEYS[0], KEYS[0], KEYS[1]])
 
 
 @functools.cache
-def _env(name):
+def _rollout(name):
+  """One compile per env: Brax's training wrappers (vmap, time limit, auto-reset) around the
+  env, reset on ``BATCH_KEYS`` and ``T`` steps of random actions in one jitted scan."""
   env = mjx_envs.make(name)
+  wrapped = mjx_envs.wrap_for_training(env)
 
-  def rollout(key):
-    k_reset, k_act = jax.random.split(key)
-    s0 = env.reset(k_reset)
-    acts = jax.random.uniform(k_act, (T, 1), minval=-1.0, maxval=1.0)
+  def rollout(keys, k_act):
+    s0 = wrapped.reset(keys)
+    acts = jax.random.uniform(k_act, (T, keys.shape[0], 1), minval=-1.0, maxval=1.0)
 
     def body(s, a):
-      s = env.step(s, a)
+      s = wrapped.step(s, a)
       return s, (s.obs, s.reward, s.done)
 
-    _, out = jax.lax.scan(body, s0, acts)
-    return s0.obs, out
+    s, out = jax.lax.scan(body, s0, acts)
+    return s0.obs, out, s
 
-  return env, jax.jit(rollout)
+  run = jax.jit(rollout)
+  first = jax.tree.map(np.asarray, run(BATCH_KEYS, KEYS[1]))
+  return env, run, first
 
 
 def test_registry_lists_the_five_tasks():
@@ -46,42 +54,48 @@ def test_registry_lists_the_five_tasks():
 
 @pytest.mark.parametrize("name", NAMES)
 def test_contract(name):
-  env, rollout = _env(name)
-  obs0, (obs, rew, done) = rollout(jax.random.PRNGKey(0))
+  env, _, (obs0, (obs, rew, done), _) = _rollout(name)
+  B = BATCH_KEYS.shape[0]
   # Shapes and dtypes match the declared sizes.
-  assert obs0.shape == (env.observation_size,)
-  assert obs.shape == (T, env.observation_size)
+  assert obs0.shape == (B, env.observation_size)
+  assert obs.shape == (T, B, env.observation_size)
   assert obs.dtype == jnp.float32 and rew.dtype == jnp.float32
-  assert rew.shape == (T,) and done.shape == (T,)
+  assert rew.shape == (T, B) and done.shape == (T, B)
   assert env.action_size == 1
   assert env.dt == pytest.approx(env.config.physics_dt_s * env.config.n_substeps)
   # Finite everywhere.
   assert np.all(np.isfinite(obs)) and np.all(np.isfinite(rew))
   # No observation is constant over a random-action rollout.
-  assert np.all(np.ptp(np.asarray(obs), axis=0) > 0), "an observation never changes"
-  # Same key -> identical trajectory.
-  obs0b, (obsb, rewb, doneb) = rollout(jax.random.PRNGKey(0))
+  assert np.all(np.ptp(obs, axis=0) > 0), "an observation never changes"
+  # Same key -> identical trajectory (the same actions drive rows 0 and 1).
+  np.testing.assert_array_equal(obs0[0], obs0[1])
+  # Different keys -> different resets.
+  assert not np.array_equal(obs0[0], obs0[2])
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_same_key_same_trajectory_across_calls(name):
+  _, run, (obs0, (obs, rew, done), _) = _rollout(name)
+  obs0b, (obsb, rewb, doneb), _ = run(BATCH_KEYS, KEYS[1])  # the compiled program again
+  np.testing.assert_array_equal(obs0, obs0b)
   np.testing.assert_array_equal(obs, obsb)
   np.testing.assert_array_equal(rew, rewb)
-  # Different keys -> different resets.
-  obs0c, _ = rollout(jax.random.PRNGKey(1))
-  assert not np.array_equal(obs0, obs0c)
+  np.testing.assert_array_equal(done, doneb)
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_jit_vmap_step_and_brax_wrappers(name):
-  env = mjx_envs.make(name)
-  keys = jax.random.split(jax.random.PRNGKey(0), 4)
-  states = jax.jit(jax.vmap(env.reset))(keys)
-  states = jax.jit(jax.vmap(env.step))(states, jnp.zeros((4, 1)))
-  assert states.obs.shape == (4, env.observation_size)
-  # Brax's own training wrappers take the env as it is.
-  wrapped = mjx_envs.wrap_for_training(env)
-  ws = jax.jit(wrapped.reset)(keys)
-  ws = jax.jit(wrapped.step)(ws, jnp.zeros((4, 1)))
-  assert ws.obs.shape == (4, env.observation_size)
-  assert ws.pipeline_state.qpos.shape == (4, env.n_joints)
-  assert "truncation" in ws.info and "steps" in ws.info
+  """The env is a Brax env: Brax's own training wrappers (vmap, time limit, auto-reset) take it
+  as it is, and the vmapped state carries Brax's fields."""
+  env, _, (_, (obs, _, done), final) = _rollout(name)
+  B = BATCH_KEYS.shape[0]
+  assert obs.shape == (T, B, env.observation_size)
+  assert final.pipeline_state.qpos.shape == (B, env.n_joints)
+  assert "truncation" in final.info and "steps" in final.info
+  # the time-limit wrapper counts the steps of the running episode (the auto-reset restarts it)
+  ran_through = ~done[:-1].any(axis=0)
+  np.testing.assert_array_equal(final.info["steps"][ran_through], T)
+  assert np.all((final.info["steps"] >= 1) & (final.info["steps"] <= T))
 
 
 def test_observation_size_is_derived_not_typed():
@@ -90,13 +104,14 @@ def test_observation_size_is_derived_not_typed():
   # x, ẋ, θ, θ̇, sin θ, cos θ  /  x, ẋ, θ1, θ̇1, θ2, θ̇2, sin/cos of both, y
   assert single.observation_size == 6
   assert double.observation_size == 11
-  s = single.reset_to(jnp.array([0.3, 1.0]), jnp.array([-0.5, 2.0]))
+  # (jitted: an eager reset_to dispatches mjx.forward op by op, far slower than one compile)
+  s = jax.jit(single.reset_to)(jnp.array([0.3, 1.0]), jnp.array([-0.5, 2.0]))
   np.testing.assert_allclose(s.obs, [0.3, -0.5, 1.0, 2.0, np.sin(1.0), np.cos(1.0)], rtol=1e-6, atol=1e-7)
   # DMC observes as DeepMind Control does: sin/cos only, no wrapped angle (the
   # hanging start sits on the ±π wrap); x, ẋ, θ̇, sin θ, cos θ
   dmc = mjx_envs.make("cartpole_swingup_dmc")
   assert dmc.observation_size == 5
-  s = dmc.reset_to(jnp.array([0.3, 3.1]), jnp.array([-0.5, 2.0]))
+  s = jax.jit(dmc.reset_to)(jnp.array([0.3, 3.1]), jnp.array([-0.5, 2.0]))
   np.testing.assert_allclose(s.obs, [0.3, -0.5, 2.0, np.sin(3.1), np.cos(3.1)], rtol=1e-6, atol=1e-7)
   with pytest.raises(ValueError, match="observe_angles"):
     mjx_envs.make("cartpole_swingup_dmc", observe_angles=1)
@@ -104,12 +119,11 @@ def test_observation_size_is_derived_not_typed():
 
 def test_control_step_is_n_substeps_of_physics():
   """One control step of n substeps equals n native mj_step calls."""
-  import mujoco
-
   env = mjx_envs.make("cartpole_balance", n_substeps=3, physics_dt_s=0.005)
   assert env.dt == pytest.approx(0.015)
-  s = env.reset_to(jnp.array([0.1, 0.2]), jnp.array([0.0, -0.3]))
-  s = jax.jit(env.step)(s, jnp.array([0.5]))
+  s = jax.jit(lambda q, v, a: env.step(env.reset_to(q, v), a))(
+    jnp.array([0.1, 0.2]), jnp.array([0.0, -0.3]), jnp.array([0.5])
+  )
   m = env.mj_model
   d = mujoco.MjData(m)
   d.qpos[:] = [0.1, 0.2]
@@ -124,8 +138,6 @@ def test_control_step_is_n_substeps_of_physics():
 
 @pytest.mark.parametrize("name", ["double_cartpole_balance", "cartpole_swingup_dmc"])
 def test_tip_height_matches_mujoco_site(name):
-  import mujoco
-
   env = mjx_envs.make(name)
   m = env.mj_model
   d = mujoco.MjData(m)
