@@ -265,7 +265,7 @@ def test_delayed_tip_rule_ends_only_after_its_time_and_restarts_with_the_episode
   env = mjx_envs.make("double_cartpole_swingup", init="swingup", min_tip_height_m=1.02, tip_rule_after_s=0.5)
   n_free = int(round(0.5 / env.dt))  # 10 control steps of 50 ms
   w = mjx_envs.wrap_for_training(env)
-  s = w.reset(jax.random.split(jax.random.PRNGKey(0), 2))
+  s = jax.jit(w.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
   step = jax.jit(w.step)
   dones = []
   for _ in range(2 * n_free + 1):
@@ -288,7 +288,7 @@ def test_file_bank_init_draws_the_rows_and_bad_files_name_init(tmp_path):
   x0 = np.asarray(jax.vmap(env.sample_start)(jax.random.split(jax.random.PRNGKey(0), 64)))
   hit = (x0[:, None, :] == rows[None]).all(-1)
   assert hit.any(1).all() and hit.any(0).all()  # every draw is a row; both rows drawn
-  s = env.reset_to(jnp.asarray(rows[0, :3]), jnp.asarray(rows[0, 3:]))
+  s = jax.jit(env.reset_to)(jnp.asarray(rows[0, :3]), jnp.asarray(rows[0, 3:]))
   np.testing.assert_allclose(np.asarray(s.data.qvel), rows[0, 3:])
   np.save(str(tmp_path / "bad.npy"), rows[:, :4])
   for bad, msg in ((str(tmp_path / "bad.npy"), r"shape \(N >= 1, 6\)"), (str(tmp_path / "missing.npy"), "cannot read")):

@@ -1,5 +1,6 @@
 """Rewards against hand-computed Table 2 values; end rules; starts; bad input."""
 
+import functools
 import math
 
 import jax
@@ -8,6 +9,8 @@ import numpy as np
 import pytest
 
 import mjx_envs
+from mjx_envs import cartpole as cp
+from mjx_envs import geometry as geo
 from mjx_envs import initial_states as inits
 from mjx_envs import rewards as rw
 
@@ -15,13 +18,12 @@ from mjx_envs import rewards as rw
 def _ps(x=0.0, xd=0.0, t1=0.0, t1d=0.0, t2=0.0, t2d=0.0, y=0.0, u=0.0):
   f = lambda v: jnp.float32(v)
   return rw.PoleState(
-    f(x), f(xd), rw.wrap_angle(f(t1)), f(t1d), rw.wrap_angle(f(t2)), f(t2d), f(y), jnp.array([u], jnp.float32)
+    f(x), f(xd), geo.wrap_angle(f(t1)), f(t1d), geo.wrap_angle(f(t2)), f(t2d), f(y), jnp.array([u], jnp.float32)
   )
 
 
 def _r(name, fam, s):
-  table = {"single": rw.SINGLE, "double": rw.DOUBLE, "dmc": rw.DMC}[fam]
-  return float(rw.combine(name, table[name](s)))
+  return float(rw.combine(name, rw.BY_FAMILY[fam][name](s)))
 
 
 # Values computed by hand from the Table 2 formulas (see comments).
@@ -83,12 +85,15 @@ def test_dmc_smooth_by_hand():
 
 
 def test_env_reward_terms_are_logged_and_sum_to_reward():
-  env = mjx_envs.make("cartpole_swingup", reward="swingup_2", end_at_rail=False)
-  s = env.reset_to(jnp.array([0.2, 2.5]), jnp.array([0.1, 1.0]))
-  s = jax.jit(env.step)(s, jnp.array([0.3]))
+  s = _one_step("cartpole_swingup", [0.2, 2.5], [0.1, 1.0], [0.3], reward="swingup_2", end_at_rail=False)
   terms = {k: v for k, v in s.metrics.items() if k.startswith("reward/")}
   assert set(terms) == {"reward/x", "reward/theta", "reward/theta_dot", "reward/rail", "reward/upright"}
   assert float(sum(terms.values())) == pytest.approx(float(s.reward), abs=1e-5)
+  # The env's public reward of the state reached is the step's reward, term by term.
+  env, _ = _compiled("cartpole_swingup", reward="swingup_2", end_at_rail=False)
+  ps = env.pole_state(s.data.qpos, s.data.qvel, jnp.array([0.3]))
+  assert {f"reward/{k}" for k in env.reward_terms(ps)} == set(terms)
+  assert float(env.reward_of(ps)) == pytest.approx(float(s.reward), abs=1e-6)
   # And it is Table 2 row 3 of the state reached.
   q, v = np.asarray(s.data.qpos), np.asarray(s.data.qvel)
   th = math.atan2(math.sin(q[1]), math.cos(q[1]))
@@ -97,61 +102,71 @@ def test_env_reward_terms_are_logged_and_sum_to_reward():
 
 
 def test_full_turn_gives_same_obs_and_reward():
-  env = mjx_envs.make("cartpole_swingup")
-  step = jax.jit(env.step)
-  a = env.reset_to(jnp.array([0.1, 0.4]), jnp.array([0.0, 0.5]))
-  b = env.reset_to(jnp.array([0.1, 0.4 + 2 * math.pi]), jnp.array([0.0, 0.5]))
-  np.testing.assert_allclose(a.obs, b.obs, atol=1e-5)
-  a, b = step(a, jnp.array([0.2])), step(b, jnp.array([0.2]))
+  _, run = _compiled("cartpole_swingup")
+  a0, a = run(jnp.array([0.1, 0.4]), jnp.array([0.0, 0.5]), jnp.array([0.2]))
+  b0, b = run(jnp.array([0.1, 0.4 + 2 * math.pi]), jnp.array([0.0, 0.5]), jnp.array([0.2]))
+  np.testing.assert_allclose(a0.obs, b0.obs, atol=1e-5)
   assert float(a.reward) == pytest.approx(float(b.reward), abs=1e-4)
 
 
 # ---- end rules ----------------------------------------------------------
 
 
-def _one_step(env, qpos, qvel, action=(0.0,)):
-  s = env.reset_to(jnp.asarray(qpos), jnp.asarray(qvel))
-  return jax.jit(env.step)(s, jnp.asarray(action, jnp.float32))
+@functools.cache
+def _compiled(name, **overrides):
+  """``(env, start_and_step)`` for one env config, compiled once for every test that uses it:
+  ``start_and_step(qpos, qvel, action) -> (reset_to state, state after one step)``."""
+  env = mjx_envs.make(name, **overrides)
+
+  def start_and_step(qpos, qvel, action):
+    s0 = env.reset_to(qpos, qvel)
+    return s0, env.step(s0, action)
+
+  return env, jax.jit(start_and_step)
+
+
+def _one_step(name, qpos, qvel, action=(0.0,), **overrides):
+  """The state one control step after ``reset_to(qpos, qvel)``."""
+  _, run = _compiled(name, **overrides)
+  f = lambda v: jnp.asarray(v, jnp.float32)
+  return run(f(qpos), f(qvel), f(action))[1]
 
 
 def test_angle_rule():
-  env = mjx_envs.make("cartpole_balance")
+  env, _ = _compiled("cartpole_balance")
   assert env.config.angle_limit_rad == 0.6
-  s = _one_step(env, [0.0, 0.7], [0.0, 0.0])
+  s = _one_step("cartpole_balance", [0.0, 0.7], [0.0, 0.0])
   assert float(s.done) == 1.0 and float(s.metrics["end/angle"]) == 1.0
-  s = _one_step(env, [0.0, -0.7 + 2 * math.pi], [0.0, 0.0])  # wrapped: still -0.7
+  s = _one_step("cartpole_balance", [0.0, -0.7 + 2 * math.pi], [0.0, 0.0])  # wrapped: still -0.7
   assert float(s.done) == 1.0
-  s = _one_step(env, [0.0, 0.3], [0.0, 0.0])
+  s = _one_step("cartpole_balance", [0.0, 0.3], [0.0, 0.0])
   assert float(s.done) == 0.0 and float(s.metrics["end/angle"]) == 0.0
 
 
 def test_rail_rule():
-  env = mjx_envs.make("cartpole_balance")
-  s = _one_step(env, [1.02, 0.0], [0.5, 0.0])
+  s = _one_step("cartpole_balance", [1.02, 0.0], [0.5, 0.0])
   assert float(s.done) == 1.0 and float(s.metrics["end/rail"]) == 1.0
-  s = _one_step(env, [-0.5, 0.0], [0.0, 0.0])
+  s = _one_step("cartpole_balance", [-0.5, 0.0], [0.0, 0.0])
   assert float(s.done) == 0.0
   # Swing-up: the rail is a real joint limit, no end rule; the cart stays on it.
-  sw = mjx_envs.make("cartpole_swingup", reward="swingup_2", end_at_rail=False)
-  assert "end/rail" not in sw.reset(jax.random.PRNGKey(0)).metrics
-  s = sw.reset_to(jnp.array([0.9, 0.0]), jnp.array([3.0, 0.0]))
+  sw, run = _compiled("cartpole_swingup", reward="swingup_2", end_at_rail=False)
+  s0, s = run(jnp.array([0.9, 0.0]), jnp.array([3.0, 0.0]), jnp.array([1.0]))
+  assert "end/rail" not in s0.metrics and "end/rail" not in s.metrics
   step = jax.jit(sw.step)
-  for _ in range(25):
+  for _ in range(24):
     s = step(s, jnp.array([1.0]))
   assert float(s.done) == 0.0
   assert abs(float(s.data.qpos[0])) < 1.05
 
 
 def test_double_tip_height_and_goal_rules():
-  env = mjx_envs.make("double_cartpole_balance")
-  s = _one_step(env, [0.0, 0.6, 0.0], [0.0, 0.0, 0.0])  # y = 1.2 cos 0.6 = 0.99
+  s = _one_step("double_cartpole_balance", [0.0, 0.6, 0.0], [0.0, 0.0, 0.0])  # y = 1.2 cos 0.6 = 0.99
   assert float(s.metrics["end/tip_height"]) == 1.0 and float(s.done) == 1.0
-  s = _one_step(env, [0.0, 0.05, 0.0], [0.0, 0.0, 0.0])
+  s = _one_step("double_cartpole_balance", [0.0, 0.05, 0.0], [0.0, 0.0, 0.0])
   assert float(s.done) == 0.0
-  goal = mjx_envs.make("double_cartpole_swingup", reward="swingup_1")
-  s = _one_step(goal, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])  # y = 1.2 > 1.1
+  s = _one_step("double_cartpole_swingup", [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], reward="swingup_1")  # y = 1.2 > 1.1
   assert float(s.metrics["end/goal"]) == 1.0 and float(s.done) == 1.0
-  s = _one_step(goal, [0.0, -math.pi, 0.0], [0.0, 0.0, 0.0])
+  s = _one_step("double_cartpole_swingup", [0.0, -math.pi, 0.0], [0.0, 0.0, 0.0], reward="swingup_1")
   assert float(s.done) == 0.0
 
 
@@ -159,7 +174,7 @@ def test_time_limit_is_a_truncation():
   env = mjx_envs.make("cartpole_balance", episode_seconds=0.2)  # 5 control steps
   assert env.episode_length == 5
   w = mjx_envs.wrap_for_training(env)
-  s = w.reset(jax.random.split(jax.random.PRNGKey(0), 2))
+  s = jax.jit(w.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
   step = jax.jit(w.step)
   dones = []
   for _ in range(5):
@@ -174,8 +189,7 @@ def test_time_limit_is_a_truncation():
 
 
 def test_nan_action_ends_and_is_flagged():
-  env = mjx_envs.make("cartpole_balance")
-  s = _one_step(env, [0.0, 0.1], [0.0, 0.0], action=(float("nan"),))
+  s = _one_step("cartpole_balance", [0.0, 0.1], [0.0, 0.0], action=(float("nan"),))
   assert float(s.done) == 1.0 and float(s.metrics["end/nan"]) == 1.0
   assert np.all(np.isfinite(s.obs)) and np.isfinite(float(s.reward))
 
@@ -183,35 +197,32 @@ def test_nan_action_ends_and_is_flagged():
 def test_diverged_speed_ends_as_nan_and_keeps_the_last_state():
   # finite but diverged (|qvel| above MAX_SPEED): ended and flagged like a NaN,
   # the state falls back to the last good one; a fast but physical spin does not
-  from mjx_envs import cartpole as cp
-
-  env = mjx_envs.make("double_cartpole_swingup")
-  s = _one_step(env, [0.0, 3.0, 0.0], [0.0, 2 * cp.MAX_SPEED, 0.0])
+  s = _one_step("double_cartpole_swingup", [0.0, 3.0, 0.0], [0.0, 2 * cp.MAX_SPEED, 0.0])
   assert float(s.done) == 1.0 and float(s.metrics["end/nan"]) == 1.0
   np.testing.assert_allclose(np.asarray(s.data.qvel), [0.0, 2 * cp.MAX_SPEED, 0.0])  # not stepped on
   assert np.all(np.isfinite(s.obs))
-  s = _one_step(env, [0.0, 3.0, 0.0], [0.0, 30.0, 0.0])
+  s = _one_step("double_cartpole_swingup", [0.0, 3.0, 0.0], [0.0, 30.0, 0.0])
   assert float(s.metrics["end/nan"]) == 0.0
 
 
 def test_physics_nan_ends_and_training_wrapper_recovers():
-  env = mjx_envs.make("cartpole_swingup")
-  s = _one_step(env, [0.0, 0.1], [0.0, float("inf")])
+  env, _ = _compiled("cartpole_swingup")
+  s = _one_step("cartpole_swingup", [0.0, 0.1], [0.0, float("inf")])
   assert float(s.done) == 1.0 and float(s.metrics["end/nan"]) == 1.0
   assert np.all(np.isfinite(s.obs))
   # Under Brax's auto-reset a NaN action ends the episode and the env goes on.
   w = mjx_envs.wrap_for_training(env)
-  ws = w.reset(jax.random.split(jax.random.PRNGKey(0), 2))
+  ws = jax.jit(w.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
   ws = jax.jit(w.step)(ws, jnp.array([[float("nan")], [0.0]]))
   np.testing.assert_array_equal(ws.done, [1.0, 0.0])
   assert np.all(np.isfinite(ws.obs)) and np.all(np.isfinite(ws.reward))
 
 
 def test_wrong_action_shape_fails_at_trace_time():
-  env = mjx_envs.make("cartpole_balance")
-  s = env.reset(jax.random.PRNGKey(0))
+  env, _ = _compiled("cartpole_balance")
+  s = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
   with pytest.raises(ValueError, match=r"expected \(1,\)"):
-    jax.jit(env.step)(s, jnp.zeros((2,)))
+    jax.eval_shape(env.step, s, jax.ShapeDtypeStruct((2,), jnp.float32))
 
 
 def test_unknown_env_lists_names():
@@ -245,18 +256,16 @@ def test_bad_values_name_the_field(override, field):
 
 # ---- initial states -----------------------------------------------------
 
-_FAMILY_ENV = {"single": "cartpole_balance", "double": "double_cartpole_balance", "dmc": "cartpole_swingup_dmc"}
-
 
 def _all_inits():
-  for fam, table in (("single", inits.SINGLE), ("double", inits.DOUBLE), ("dmc", inits.DMC)):
+  for fam, table in inits.BY_FAMILY.items():
     for name in table:
       yield fam, name
 
 
 @pytest.mark.parametrize("fam, name", list(_all_inits()))
 def test_initial_states_inside_their_bounds(fam, name):
-  spec = {"single": inits.SINGLE, "double": inits.DOUBLE, "dmc": inits.DMC}[fam][name]
+  spec = inits.BY_FAMILY[fam][name]
   x = np.asarray(jax.jit(jax.vmap(spec.sample))(jax.random.split(jax.random.PRNGKey(3), 4000)))
   c, h, sd = (np.asarray(v) for v in (spec.center, spec.half, spec.std))
   lo, hi = c - h - 6 * sd, c + h + 6 * sd
