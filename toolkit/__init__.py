@@ -3,6 +3,8 @@
 - :mod:`toolkit.cli` — a frozen dataclass config parsed into a CLI whose ``--help`` is its documentation.
 - :mod:`toolkit.io` — atomic writes (temp path + rename), JSON lines, checkpoints.
 - :mod:`toolkit.video` — offscreen MuJoCo rendering to MP4.
+- :mod:`toolkit.rotations` — quaternion helpers (wxyz, world←body, Hamilton): jnp and float64 NumPy twins.
+- :mod:`toolkit.dataset` — the legged-robot log schema (HDF5) and its writer, shared by recorders and loaders.
 - :mod:`toolkit.gl` — the one choice of offscreen OpenGL backend (made when this package is imported).
 """
 
