@@ -126,7 +126,8 @@ def _f(x, fmt):
 
 def write_md(results, path: str) -> None:
   lines = [
-    "| task | algo | success | env steps | train wall (incl. compile) | compile ≈ | mean return | action jitter mean \\|Δu\\| (N) | load avg |",
+    "| task | algo | success | env steps | train wall (incl. compile) | compile ≈ | mean return "
+    "| action jitter mean \\|Δu\\| (N) | load avg |",
     "|---|---|---|---:|---:|---:|---:|---:|---:|",
   ]
   for env in ENVS:

@@ -67,7 +67,7 @@ def draw_starts(env, seed: int, episodes: int) -> np.ndarray:
   """(episodes, 4) starts (x, θ, ẋ, θ̇), exactly as train.evaluate.rollout draws them."""
   key = jax.random.PRNGKey(seed)
   k_start, _ = jax.random.split(key)
-  x0 = jax.vmap(env._init.sample)(jax.random.split(k_start, episodes))
+  x0 = jax.vmap(env.sample_start)(jax.random.split(k_start, episodes))
   return np.asarray(x0)
 
 
@@ -246,7 +246,7 @@ def optimise(model, K, starts, inits, kscales, n_ff, n_opt, iters, lr, tau0, tau
   rollout = make_rollout(model, K, n_ff, n_opt)
 
   def loss(u, s0, ks, tau):
-    traj, acts = rollout(s0, u, ks)
+    traj, _ = rollout(s0, u, ks)
     m = margins_of(model, traj)
     soft = -tau * jax.nn.logsumexp(-m / tau)
     # tiny regulariser: settle near the origin (ties between equally safe plans)

@@ -131,7 +131,7 @@ def main(argv=None):
       tm.append(best(run_mjx, 1))
       t1.append(best(nat1, 1))
       tc.append(best(natc, 1))
-    sps = lambda ts: n * a.steps / min(ts)
+    sps = lambda ts, n=n: n * a.steps / min(ts)
     print(
       f"{n:>6} {sps(tm):>12,.0f} {sps(t1):>13,.0f} {sps(tc):>13,.0f} {sps(tm) / sps(tc):>6.2f} {compile_s:>14.1f}",
       flush=True,

@@ -168,10 +168,10 @@ def bench_env(name: str, batches: list[int], steps: int, repeats: int, amplitude
     a = np.asarray(act_table(omega), np.float64)  # (batch, steps)
     ctrl = np.repeat(mid + half * a, nsub, axis=1)[..., None]  # (batch, steps*nsub, 1)
     out = np.empty((batch, steps * nsub, mujoco.mj_stateSize(m, spec)))
-    run_mjx = lambda: jax.block_until_ready(compiled(s0, omega))
-    run_native = lambda: rollout.rollout(m, datas, init, ctrl, state=out)
+    run_mjx = lambda compiled=compiled, s0=s0, omega=omega: jax.block_until_ready(compiled(s0, omega))
+    run_native = lambda init=init, ctrl=ctrl, out=out: rollout.rollout(m, datas, init, ctrl, state=out)
     (mjx_s, mjx_cpu), (nat_s, nat_cpu) = best_of_interleaved([run_mjx, run_native], repeats)
-    qpos_j, qvel_j, nan_j = (np.asarray(x) for x in compiled(s0, omega))
+    _, qvel_j, nan_j = (np.asarray(x) for x in compiled(s0, omega))
     ok = (
       np.all(np.isfinite(out))
       and np.abs(out[..., iv]).max() < BOUND
@@ -263,7 +263,8 @@ def main(argv=None) -> int:
   print(
     f"# {time.strftime('%Y-%m-%d %H:%M:%S')} | {platform.node()} | {n_cores()} cores "
     f"| {platform.processor() or platform.machine()} | jax {jax.__version__} "
-    f"({jax.default_backend()}, {jax.local_device_count()} device(s) for MJX) | mujoco {mujoco.__version__} | native threads "
+    f"({jax.default_backend()}, {jax.local_device_count()} device(s) for MJX) | mujoco {mujoco.__version__} "
+    "| native threads "
     f"{args.threads} | {steps} control steps | amplitude {args.amplitude} | load average "
     f"{os.getloadavg()[0]:.2f}",
     flush=True,

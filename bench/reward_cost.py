@@ -9,7 +9,7 @@ timings of ``--steps`` steps. Prints ms per batched step and the ratio to the ba
     python bench/reward_cost.py --reward swingup_manifold_alive --wrap atan2   # the first version's wrap
 
 ``--wrap atan2`` measures ``swingup_manifold_alive`` with the angle differences wrapped by
-``rewards.wrap_angle`` (atan2 of sin and cos over the whole bank) instead of the rounding it
+``mjx_envs.geometry.wrap_angle`` (atan2 of sin and cos over the whole bank) instead of the rounding it
 ships with: the reason it does not.
 """
 
@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 
 import mjx_envs
-from mjx_envs import _mjx  # noqa: F401  (silences MJX's warp notice)
+from mjx_envs import geometry
 from mjx_envs import rewards as rw
 
 
@@ -37,7 +37,7 @@ def _atan2_distance2(s, bank):
   for i, (v, sc) in enumerate(zip(own, rw.MANIFOLD_SCALE)):
     if sc:
       diff = b[:, i] - v
-      d2 = d2 + ((rw.wrap_angle(diff) if i in (1, 2) else diff) / sc) ** 2
+      d2 = d2 + ((geometry.wrap_angle(diff) if i in (1, 2) else diff) / sc) ** 2
   return jnp.min(d2)
 
 

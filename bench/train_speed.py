@@ -173,7 +173,7 @@ def main():
     # peer's clock also starts before its compile) at which each side's periodic eval first
     # reaches PEER_REWARD, the figure for the peer config.
     ours = {}
-    for (algo, env), (ev, _, run_dir) in results.items():
+    for (algo, env), (_, _, run_dir) in results.items():
       if env == "cartpole_swingup_dmc":
         ours[algo] = first_reach(run_dir, PEER_REWARD)
     if not ours:

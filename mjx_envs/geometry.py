@@ -18,16 +18,14 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from toolkit.rotations import wrap_angle
+
+__all__ = ["PoleGeometry", "link_energy", "link_energy_of_state", "tip_height", "wrap_angle"]
+
 
 def _xp(*values):
   """``jnp`` if any value is a JAX array (or tracer), else ``numpy``."""
   return jnp if any(isinstance(v, jax.Array) for v in values) else np
-
-
-def wrap_angle(theta):
-  """Wrap to (-π, π] through atan2(sin θ, cos θ) (report §2.4.5); NumPy in, NumPy out; JAX in, JAX out."""
-  xp = _xp(theta)
-  return xp.arctan2(xp.sin(theta), xp.cos(theta))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -7,6 +7,7 @@ Convention: unit quaternions ``wxyz`` (scalar first, MuJoCo's), ``q`` maps body 
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -158,6 +159,7 @@ def rpy_to_quat_np(rpy: np.ndarray) -> np.ndarray:
   )
 
 
-def wrap_angle(a):
-  """Angle(s) to [-pi, pi) (NumPy or JAX)."""
-  return (a + np.pi) % (2 * np.pi) - np.pi
+def wrap_angle(theta):
+  """Angle(s) to (-π, π] through atan2(sin θ, cos θ) (the report's §2.4.5); NumPy in, NumPy out; JAX in, JAX out."""
+  xp = jnp if isinstance(theta, jax.Array) else np
+  return xp.arctan2(xp.sin(theta), xp.cos(theta))
