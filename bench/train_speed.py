@@ -161,8 +161,9 @@ def main():
     ev, wall, peak_gb, run_dir = run_row(algo, env, extra, out_root)
     ok = check(ev) and (wall_target is None or ev["train_wall_s"] <= wall_target) and peak_gb <= 4.0
     results[(algo, env)] = (ev, wall, run_dir)
+    success = "    n/a " if ev["success_rate"] is None else f"{100 * ev['success_rate']:7.1f}%"  # DMC: no success rule
     print(
-      f"{algo:4} {env:24} {100 * ev['success_rate']:7.1f}% {ev['mean_return']:8.1f} "
+      f"{algo:4} {env:24} {success} {ev['mean_return']:8.1f} "
       f"{ev['train_wall_s']:7.1f} {ev['compile_s'] or float('nan'):9.1f} "
       f"{ev['checkpoint_step']:>10,d} {peak_gb:7.2f}  {target}: {'MET' if ok else 'NOT MET'} "
       f"(process wall incl. final eval {wall:.0f} s; {run_dir})",

@@ -27,6 +27,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from estimator import filter as F
+from mjx_envs.biped import model as bm
+from mjx_envs.biped import walk_eval as W
+from toolkit import rotations
+
 BASE_NOISE = {"acc": 0.1, "gyro": 0.005, "q": 2e-4, "qd": 0.02, "quat": 0.002}
 
 
@@ -44,7 +49,6 @@ class ClosedLoopConfig:
 
 
 def _param_sets(spec: str):
-  from estimator import filter as F
 
   out = {}
   for item in spec.split(","):
@@ -66,10 +70,6 @@ def make_velocity_source():
   """
   import jax
   import jax.numpy as jnp
-
-  from estimator import filter as F
-  from mjx_envs.biped import model as bm
-  from toolkit import rotations
 
   ids = bm.ids(bm.load_model())
   a0, a1 = ids["imu_acc"]
@@ -111,10 +111,6 @@ def make_velocity_source():
 def run(cfg: ClosedLoopConfig) -> dict:
   import jax
   import jax.numpy as jnp
-
-  from mjx_envs.biped import model as bm
-  from mjx_envs.biped import walk_eval as W
-  from toolkit import rotations
 
   sets = _param_sets(cfg.presets)
   scales = [float(s) for s in cfg.noise_scales.split(",")]

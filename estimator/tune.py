@@ -21,6 +21,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from estimator import data as D
+from estimator import filter as F
+from estimator import metrics as M
+
 # log-parameterised leaves (tied pairs share one value): positive by construction
 TUNED = {
   "q_pos": ("q_pos",),
@@ -76,8 +80,6 @@ def make_loss(base, batch, remat=True, robot=None):
   import jax
   import jax.numpy as jnp
 
-  from estimator import filter as F
-
   arrays = F.sensor_arrays(batch)
   true_v = jnp.asarray(batch.true_vel, jnp.float32)
   mask = jnp.asarray(batch.mask)
@@ -111,10 +113,6 @@ def make_loss(base, batch, remat=True, robot=None):
 def tune(cfg: TuneConfig) -> dict:
   import jax
   import optax
-
-  from estimator import data as D
-  from estimator import filter as F
-  from estimator import metrics as M
 
   batch = D.load(cfg.data)
   if not batch.has_truth:
@@ -196,7 +194,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     }.get(f.name, str)
     p.add_argument("--" + f.name.replace("_", "-"), type=typ, default=f.default)
   cfg = TuneConfig(**vars(p.parse_args(argv)))
-  from estimator import data as D
 
   try:
     tune(cfg)

@@ -41,12 +41,31 @@ def test_ruff_format_is_clean():
   assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
 
 
+def _guards_import_error(node: ast.Try) -> bool:
+  names = []
+  for h in node.handlers:
+    t = h.type
+    names += [e.id for e in (t.elts if isinstance(t, ast.Tuple) else [t]) if isinstance(e, ast.Name)]
+  return bool({"ImportError", "ModuleNotFoundError"} & set(names))
+
+
 def _local_first_party_imports(path: pathlib.Path):
+  """Function-local imports of our packages, except those guarded by ``except ImportError`` (a module
+  that wraps an optional dependency, imported where that dependency is needed)."""
   tree = ast.parse(path.read_text(), filename=str(path))
   for fn in ast.walk(tree):
     if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
       continue
+    guarded = {
+      id(n)
+      for t in ast.walk(fn)
+      if isinstance(t, ast.Try) and _guards_import_error(t)
+      for b in t.body
+      for n in ast.walk(b)
+    }
     for node in ast.walk(fn):
+      if id(node) in guarded:
+        continue
       if isinstance(node, ast.Import):
         names = [a.name for a in node.names]
       elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
@@ -65,7 +84,10 @@ def test_no_function_local_import_of_our_own_packages():
 
 def test_the_local_import_check_finds_one(tmp_path):
   bad = tmp_path / "m.py"
-  bad.write_text("def f():\n  from mjx_envs import rewards\n  import numpy\n")
+  bad.write_text(
+    "def f():\n  from mjx_envs import rewards\n  import numpy\n"
+    "def g():\n  try:\n    from estimator.importers import rosbag\n  except ImportError:\n    pass\n"
+  )
   global ROOT
   old, ROOT = ROOT, tmp_path
   try:

@@ -56,7 +56,7 @@ def test_each_experiment_gives_ours_report_and_plot(quick_subset):
 
 def test_failing_experiment_is_a_not_run_row(quick_subset):
   cfg, rows = quick_subset
-  r = [r for r in rows if r["name"] == "boom"][0]
+  r = next(r for r in rows if r["name"] == "boom")
   assert r["status"] == "not run: RuntimeError: component missing"
   md = open(cfg.md).read()
   assert "not run: RuntimeError: component missing" in md

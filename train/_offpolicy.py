@@ -28,6 +28,7 @@ import math
 from collections.abc import Callable
 from typing import NamedTuple
 
+import mjx_envs
 from train import common, run_config
 
 
@@ -116,8 +117,6 @@ def train(algo: str, cfg, agent: Agent, quiet: bool = False):
   import jax.numpy as jnp
   from brax.training import acting, replay_buffers, types
   from brax.training.acme import running_statistics, specs
-
-  import mjx_envs
 
   run = common.Run.start(algo, cfg, quiet=quiet)
   env = run.env

@@ -62,7 +62,8 @@ import numpy as np
 import mjx_envs
 from mjx_envs import geometry
 from toolkit import io as run_io
-from train import brax_ppo, handover, run_config
+from train import brax_ppo, common, handover, policies, run_config
+from train import evaluate as ev
 
 STATE_IDX = (0, 2, 4, 1, 3, 5)
 """(x, θ1, θ2, ẋ, θ̇1, θ̇2) from the double cart-pole's observation."""
@@ -352,7 +353,6 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
 
 def restore_params(raw):
   """The 5-tuple from a checkpoint, the catcher's normaliser as a running-statistics state."""
-  from train import policies
 
   raw = list(raw) if isinstance(raw, (list, tuple)) else [raw[k] for k in sorted(raw, key=int)]
   raw[3] = policies.as_normalizer(raw[3])
@@ -525,7 +525,6 @@ def search(cfg: CEMSwingupConfig, catcher, log=lambda row: None) -> dict[str, An
 
 # ---- the impure shell -----------------------------------------------------------
 def _with_catcher_fields(cfg: CEMSwingupConfig) -> CEMSwingupConfig:
-  from train import evaluate as ev
 
   if not cfg.catcher_run:
     raise ValueError("catcher_run: required (a PPO double_cartpole_balance run folder)")
@@ -547,8 +546,6 @@ def _with_catcher_fields(cfg: CEMSwingupConfig) -> CEMSwingupConfig:
 
 def train_cem_swingup(cfg: CEMSwingupConfig, quiet: bool = False):
   """Both searches, the run folder, train.evaluate's protocol and the hold test."""
-  from train import common
-  from train import evaluate as ev
 
   cfg = _with_catcher_fields(cfg.validate())
   _, _, _, _, c_params, c_step = ev.load_run(cfg.catcher_run, "best")
@@ -619,7 +616,6 @@ def train_cem_swingup(cfg: CEMSwingupConfig, quiet: bool = False):
 
 
 def main(argv=None) -> int:
-  from train import common
 
   cfg = common.parse_cli(
     CEMSwingupConfig, defaults_for, argv, prog="python -m train.cem_swingup", description=__doc__.split("\n\n")[0]

@@ -19,10 +19,10 @@ from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 import mjx_envs
-from toolkit import cli
+from toolkit import cli, video
 from toolkit import io as run_io
 from train import evaluate as ev
-from train import run_config
+from train import plots, policies, run_config
 
 EVAL_DEFAULTS = ev.EVAL_DEFAULTS
 
@@ -86,8 +86,6 @@ class Run:
   @classmethod
   def _resume(cls, algo: str, cfg, quiet: bool) -> Run:
     import json
-
-    from train import policies
 
     run_dir = os.path.abspath(cfg.resume)
     with open(os.path.join(run_dir, "config.json")) as f:
@@ -194,7 +192,6 @@ class Run:
 
   # ---- the end -------------------------------------------------------
   def finish(self, params) -> TrainResult:
-    from train import plots, policies
 
     if self._bar is not None:
       self._bar.close()
@@ -237,7 +234,6 @@ class Run:
         result.setdefault("report_protocol", {})[tag] = {**ev._public(protocol[tag]), "report_success_rate": rep}
     if cfg.video:
       result["videos"] = ev.write_videos(res, self.run_dir)
-      from toolkit import video
 
       if video.render_available() is None:
         import numpy as np

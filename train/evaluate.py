@@ -33,6 +33,7 @@ import numpy as np
 import mjx_envs
 import train  # noqa: F401  (picks the GL backend before mujoco is imported)
 from toolkit import io as run_io
+from toolkit import video
 from train import policies, run_config
 from train import rollout as rollout_lib
 
@@ -269,7 +270,6 @@ def _public(res: dict[str, Any]) -> dict[str, Any]:
 
 
 def write_videos(res: dict[str, Any], run_dir: str, prefix: str = "episode") -> dict[str, str]:
-  from toolkit import video
 
   why = video.render_available()
   if why:

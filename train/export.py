@@ -31,6 +31,10 @@ from typing import Any
 
 import numpy as np
 
+from toolkit.io import write_atomic
+from train import evaluate as ev
+from train import policies
+
 ACTIVATIONS = {
   "swish": lambda x: x / (1.0 + np.exp(-x)),
   "relu": lambda x: np.maximum(x, 0.0),
@@ -72,7 +76,6 @@ def brax_export(algo: str, cfg, params) -> dict[str, Any]:
 def export_params(algo: str, cfg, params) -> dict[str, Any]:
   if algo in ("ppo", "sac"):
     return brax_export(algo, cfg, params)
-  from train import policies
 
   mod = policies.algo_module(algo)
   if not hasattr(mod, "export_numpy"):
@@ -82,7 +85,6 @@ def export_params(algo: str, cfg, params) -> dict[str, Any]:
 
 def _write_atomic(path: str, suffix: str, write) -> str:
   """``write(binary file)`` into a temp file beside ``path``, then rename: never a half file."""
-  from toolkit.io import write_atomic
 
   return write_atomic(path, suffix, write)
 
@@ -196,7 +198,6 @@ def save_onnx(path: str, exported: dict[str, Any]) -> str:
 
 
 def export_run(run_dir: str, out: str | None = None, checkpoint: str = "best", onnx_out: str | None = None) -> str:
-  from train import evaluate as ev
 
   algo, cfg, env_name, _, params, step = ev.load_run(run_dir, checkpoint)
   arrays = export_params(algo, cfg, params)

@@ -56,9 +56,11 @@ import os
 import sys
 from typing import Any, NamedTuple
 
+import mjx_envs
 import train  # noqa: F401  (GL backend before mujoco)
+from toolkit import io as run_io
 from train import arrivals as arrivals_prog
-from train import brax_ppo, common, handover, run_config
+from train import brax_ppo, common, handover, policies, run_config
 from train import defaults as per_env
 from train import evaluate as ev
 from train import hold_test as hold_test_prog
@@ -173,7 +175,6 @@ class ThrowCatchConfig(brax_ppo.PPOTrainConfig):
     return self.catcher_curriculum.strip().lower() != "none"
 
   def validate(self) -> ThrowCatchConfig:
-    import mjx_envs
 
     c = self
     if c.env not in CATCHER_ENV:
@@ -302,7 +303,6 @@ def make_policy(cfg, obs_size: int, act_size: int, params, deterministic: bool =
 
 def restore_params(raw):
   """The 5-tuple from a checkpoint, both normalisers as running-statistics states."""
-  from train import policies
 
   raw = list(raw) if isinstance(raw, (list, tuple)) else [raw[k] for k in sorted(raw, key=int)]
   raw[0] = policies.as_normalizer(raw[0])
@@ -332,7 +332,6 @@ def training_env(cfg: ThrowCatchConfig):
   every 15, from every start family, also from near-upright ones) and never to
   hold; falling cost only the difference of two bounded rewards.
   """
-  import mjx_envs
 
   return mjx_envs.make(cfg.env, **_training_overrides(cfg))
 
@@ -348,7 +347,6 @@ def _training_overrides(cfg):
 
 def training_env_config(cfg):
   """The thrower's training env's config (no model build): see :func:`training_env`."""
-  import mjx_envs
 
   return dataclasses.replace(mjx_envs.default_config(cfg.env), **_training_overrides(cfg))
 
@@ -358,9 +356,6 @@ def train_catcher(cfg: ThrowCatchConfig, run_dir: str, quiet: bool = True):
   import time
 
   from brax.training.agents.ppo import train as ppo
-
-  import mjx_envs
-  from toolkit import io as run_io
 
   log = os.path.join(run_dir, "catcher_metrics.jsonl")
   params, done_steps, t0 = None, 0, time.perf_counter()
@@ -426,8 +421,6 @@ def hold_test(cfg: ThrowCatchConfig, policy, seed: int):
 def train_throw_catch(cfg: ThrowCatchConfig, quiet: bool = False):
   """Catcher curriculum, then the thrower with the catcher in the loop; returns a TrainResult."""
   from brax.training.agents.ppo import train as ppo
-
-  from toolkit import io as run_io
 
   run = common.Run.start("throw_catch", cfg, quiet=quiet)
   cfg = run.cfg

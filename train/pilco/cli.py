@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import train  # noqa: F401  (GL backend before mujoco)
+from train import common
 from train.pilco.config import PILCOConfig, defaults_for
 from train.pilco.report import train_pilco
 
@@ -10,7 +11,6 @@ DESCRIPTION = "Model-based double swing-up: ``python -m train.pilco --env double
 
 
 def main(argv=None) -> int:
-  from train import common
 
   cfg = common.parse_cli(PILCOConfig, defaults_for, argv, prog="python -m train.pilco", description=DESCRIPTION)
   train_pilco(cfg)

@@ -14,6 +14,9 @@ import mjx_envs
 import train  # noqa: F401  (GL backend before mujoco)
 from models import dynamics as dyn
 from toolkit import io as run_io
+from toolkit import video
+from train import common
+from train import evaluate as ev
 from train import rollout as rollout_lib
 from train.pilco.config import PILCOConfig
 from train.pilco.controller import controller_params, hanging_starts, init_swing, make_policy, rollout_real
@@ -26,7 +29,6 @@ hold_result = rollout_lib.hold_result
 def evaluate_controller(cfg: PILCOConfig, env, policy, seed: int) -> dict[str, Any]:
   """train.evaluate's protocol plus the hold test (:func:`train.evaluate.evaluate_with_hold`)."""
   del env
-  from train import evaluate as ev
 
   return ev.evaluate_with_hold(cfg, policy, seed)
 
@@ -131,9 +133,6 @@ def _ckpt_tree(params: dict, model: dict) -> dict:
 
 def train_pilco(cfg: PILCOConfig, quiet: bool = False):
   """Run the loop per ``cfg`` and write the run folder; returns common.TrainResult."""
-  from toolkit import video
-  from train import common
-  from train import evaluate as ev
 
   run = common.Run.start("pilco", cfg, quiet=quiet)
   env = mjx_envs.make(
