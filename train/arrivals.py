@@ -16,7 +16,6 @@ import jax.numpy as jnp
 import numpy as np
 
 import mjx_envs
-import train  # noqa: F401  (GL backend before mujoco)
 from mjx_envs import geometry
 from toolkit import io as run_io
 from train import evaluate as ev

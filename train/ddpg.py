@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 import sys
 
-import train  # noqa: F401  (GL backend before mujoco)
 from train import _offpolicy as op
 from train import common
 from train import defaults as per_env

@@ -31,7 +31,6 @@ import jax
 import numpy as np
 
 import mjx_envs
-import train  # noqa: F401  (picks the GL backend before mujoco is imported)
 from toolkit import io as run_io
 from toolkit import video
 from train import policies, run_config

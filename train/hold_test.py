@@ -16,7 +16,6 @@ import sys
 import jax.numpy as jnp
 
 import mjx_envs
-import train  # noqa: F401  (GL backend before mujoco)
 from toolkit import io as run_io
 from train import evaluate as ev
 from train import handover, policies

@@ -18,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 import sys
 
-import train  # noqa: F401  (GL backend before mujoco)
 from train import brax_ppo, common, run_config
 from train import defaults as per_env
 

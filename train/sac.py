@@ -18,7 +18,6 @@ import os
 import shutil
 import sys
 
-import train  # noqa: F401  (GL backend before mujoco)
 from toolkit import io as run_io
 from train import common, run_config
 from train import defaults as per_env

@@ -57,7 +57,6 @@ import sys
 from typing import Any, NamedTuple
 
 import mjx_envs
-import train  # noqa: F401  (GL backend before mujoco)
 from toolkit import io as run_io
 from train import arrivals as arrivals_prog
 from train import brax_ppo, common, handover, policies, run_config

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import train  # noqa: F401  (GL backend before mujoco)
 from train import common
 from train.pilco.config import PILCOConfig, defaults_for
 from train.pilco.report import train_pilco

@@ -7,7 +7,6 @@ import math
 from typing import ClassVar
 
 import mjx_envs
-import train  # noqa: F401  (GL backend before mujoco)
 from models import dynamics as dyn
 from train import run_config
 

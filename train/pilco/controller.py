@@ -15,7 +15,6 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-import train  # noqa: F401  (GL backend before mujoco)
 from mjx_envs import geometry
 from models import dynamics as dyn
 from models import trajopt as to

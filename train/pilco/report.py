@@ -11,7 +11,6 @@ import jax.numpy as jnp
 import numpy as np
 
 import mjx_envs
-import train  # noqa: F401  (GL backend before mujoco)
 from models import dynamics as dyn
 from toolkit import io as run_io
 from toolkit import video
