@@ -380,6 +380,7 @@ def plot_velocity(res: dict[str, Any], path: str, n_show: int = 6) -> str:
   order = np.argsort(ep["command"][:, 0])
   show = order[np.linspace(0, len(order) - 1, min(n_show, len(order))).astype(int)]
   k = max(1, int(round(0.5 / (t[1] - t[0])))) if len(t) > 1 else 1  # 0.5 s trailing mean
+  k = min(k, len(t))  # a run shorter than the window: the mean of what there is
   for i, b in enumerate(show):
     col = f"C{i}"
     a1.plot(t, vh[:, b, 0], color=col, alpha=0.25, lw=0.6)
