@@ -50,11 +50,11 @@ TINY: dict[str, str] = {
     "--episode-seconds 1 --eval-seconds 6 --policy-hidden 8 --value-hidden 8 --video false"
   ),
   "python -m train.throw_catch": _PPO
-  + " --catcher-steps-per-level 64 --hold-episodes 2 --hold-seconds 2 --hold-min-s 1",
+  + " --catcher-steps-per-level 64 --hold-episodes 2 --hold-seconds 6 --hold-min-s 1",
   "python -m train.evaluate": "--episodes 4 --seconds 6 --no-videos",
   "python -m train.export": "",
   "python -m train.cem_swingup": (
-    "--ff-population 4 --ff-elite 2 --ff-iterations 1 --ff-restarts 1 --ff-episode-seconds 1 --ff-min-upright-s 0 "
+    "--ff-population 4 --ff-elite 2 --ff-iterations 1 --ff-restarts 1 --ff-episode-seconds 1 --ff-min-upright-s 0.1 "
     "--feedback-population 4 --feedback-elite 2 --feedback-starts 2 --feedback-iterations 1 "
     "--feedback-episode-seconds 2 --eval-episodes 2 --eval-seconds 6 --hold-seconds 1 --video false"
   ),
