@@ -45,8 +45,15 @@ from estimator import metrics as M
 from estimator import smoother as S
 from toolkit import io
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
+
+def _pyplot():
+  """pyplot on the file-writing Agg backend, chosen when a plot is drawn (not at import: a notebook
+  that imports this module keeps its inline backend)."""
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+
+  return plt
+
 
 SWEEP_R = (0.01, 0.1, 1.0, 10.0, 100.0, 1000.0)
 SWEEP_Q = (0.1, 1.0, 10.0)
@@ -175,6 +182,7 @@ def _table(rows, overall, title):
 
 
 def _fig1(path, t, true_v, est_v, smooth_v, title):
+  plt = _pyplot()
   fig, ax = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
   for i, name in enumerate("xyz"):
     a = ax.flat[i]
@@ -199,6 +207,7 @@ def _fig1(path, t, true_v, est_v, smooth_v, title):
 
 
 def _path_plot(path, true_p, est_p, row, title):
+  plt = _pyplot()
   fig, ax = plt.subplots(figsize=(6.5, 6.0))
   ax.plot(true_p[:, 0], true_p[:, 1], color="orange", lw=1.5, label="truth")
   ax.plot(est_p[:, 0], est_p[:, 1], color="tab:blue", lw=1.0, label="filter")
@@ -241,6 +250,7 @@ def noise_sweep(params, batch, r_scales=SWEEP_R, q_scales=SWEEP_Q, dtype="float3
 
 
 def _sweep_plot(path, grid, title):
+  plt = _pyplot()
   fig, ax = plt.subplots(figsize=(6.5, 4.2))
   for qs in sorted({g["q_scale"] for g in grid}):
     pts = sorted((g["r_scale"], g["vel_rmse_mps"]) for g in grid if g["q_scale"] == qs)
