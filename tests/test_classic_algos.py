@@ -222,7 +222,7 @@ def _reload_same_actions(res, algo):
   algo2, cfg2, env_name, over, params, _ = evaluate.load_run(res.run_dir, res.eval["checkpoint_step"])
   assert algo2 == algo
   env = mjx_envs.make(env_name, **over)
-  obs = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(5), 64)).obs
+  obs = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(5), 64)).obs  # jitted: one compile
   p_mem = policies.make_policy(algo, cfg2, env.observation_size, 1, res.params)
   p_disk = policies.make_policy(algo, cfg2, env.observation_size, 1, params)
   a1, _ = jax.jit(p_mem)(obs, jax.random.PRNGKey(0))

@@ -151,7 +151,9 @@ def test_tiny_throw_catch_run_folder_evaluates_like_any_run(tmp_path):
     num_evals=2,
     num_eval_envs=16,
     eval_episodes=16,
-    hold_episodes=8,
+    # the hold test and the re-evaluation below have the final evaluation's batch and horizon, so the
+    # three share one compiled rollout (train.rollout.episodes_fn)
+    hold_episodes=16,
     hold_seconds=10.0,
     hold_min_s=5.0,
     video=False,
@@ -169,18 +171,18 @@ def test_tiny_throw_catch_run_folder_evaluates_like_any_run(tmp_path):
   levels = {r["level"] for r in run_io.read_jsonl(os.path.join(res.run_dir, "catcher_metrics.jsonl"))}
   assert levels == {"balance_1"}
   ev = json.load(open(os.path.join(res.run_dir, "eval.json")))
-  assert ev["algo"] == "throw_catch" and ev["hold_test"]["episodes"] == 8
+  assert ev["algo"] == "throw_catch" and ev["hold_test"]["episodes"] == 16
   assert ev["catcher"]["curriculum"] == ["balance_1"]
   # train.evaluate reloads the composite from the checkpoint to identical actions
   algo, cfg2, env_name, over, params, _ = evaluate.load_run(res.run_dir, res.eval["checkpoint_step"])
   assert algo == "throw_catch" and len(params) == 5
   env = mjx_envs.make(env_name, **over)
-  obs = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), 32)).obs
+  obs = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), 32)).obs  # jitted: one compile
   a1, _ = jax.jit(policies.make_policy(algo, cfg2, env.observation_size, 1, res.params))(obs, None)
   a2, _ = jax.jit(policies.make_policy(algo, cfg2, env.observation_size, 1, params))(obs, None)
   np.testing.assert_array_equal(np.asarray(a1), np.asarray(a2))
-  out = evaluate.evaluate_run(res.run_dir, episodes=8, videos=False, out_name="eval2.json")
-  assert out["episodes"] == 8 and 0.0 <= out["success_rate"] <= 1.0
+  out = evaluate.evaluate_run(res.run_dir, episodes=16, seconds=10.0, videos=False, out_name="eval2.json")
+  assert out["episodes"] == 16 and 0.0 <= out["success_rate"] <= 1.0
 
 
 # ---- hold scoring, thrower alone, training env ---------------------------------

@@ -85,7 +85,7 @@ def test_checkpoint_reloads_to_identical_actions(tiny_run):
   env = mjx_envs.make(env_name, **over)
   p_mem = policies.make_policy("ppo", cfg, env.observation_size, 1, res.params)
   p_disk = policies.make_policy(algo, cfg2, env.observation_size, 1, params)
-  obs = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(5), 64)).obs
+  obs = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(5), 64)).obs  # jitted: one compile
   a1, _ = jax.jit(p_mem)(obs, jax.random.PRNGKey(0))
   a2, _ = jax.jit(p_disk)(obs, jax.random.PRNGKey(0))
   np.testing.assert_array_equal(np.asarray(a1), np.asarray(a2))
@@ -322,7 +322,7 @@ def _assert_export_matches(run_dir, which):
   algo, cfg, env_name, over, params, _ = evaluate.load_run(run_dir, which)
   env = mjx_envs.make(env_name, **over)
   pol = policies.make_policy(algo, cfg, env.observation_size, env.action_size, params)
-  obs = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), 256)).obs
+  obs = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), 256)).obs  # jitted: one compile
   obs = obs * np.linspace(0.5, 3.0, 256)[:, None]  # also off the training distribution
   a_jax = np.asarray(jax.jit(pol)(obs, jax.random.PRNGKey(0))[0])
   path = export.export_run(run_dir, checkpoint=which)

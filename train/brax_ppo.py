@@ -8,6 +8,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, NamedTuple
 
+import numpy as np
+
 from train import run_config
 
 
@@ -91,6 +93,9 @@ class PPOTrainConfig(ActorCriticConfig):
       reward_scaling=self.reward_scaling,
       max_grad_norm=self.max_grad_norm,
       normalize_observations=self.normalize_observations,
+      # Brax stores the default (a Python float) weak-typed at step 0 and strong after the first
+      # pmapped update, so its evaluation program compiled twice per run; a float32 scalar keeps one.
+      normalize_observations_std_eps=np.float32(0.0),
       network_factory=network_factory(self.policy_hidden, self.value_hidden),
       num_eval_envs=self.num_eval_envs,
     )

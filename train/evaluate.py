@@ -111,8 +111,9 @@ initial_carry = rollout_lib.initial_carry
 _rollout_fn = rollout_lib.episodes_fn
 
 
-# (id(policy), env name, overrides without init, n_steps) -> (env, fn, policy)
-_CACHE: dict[Any, Any] = {}
+# (env name, overrides without init) -> env; the compiled rollouts live in train.rollout (one per policy
+# structure and horizon, whatever the weights).
+_ENVS: dict[Any, Any] = {}
 
 
 def rollout(
@@ -127,17 +128,17 @@ def rollout(
   """Episodes from ``init`` starts (default: the env's), one compiled program per horizon.
 
   Starts are drawn outside the compiled rollout, so tests that differ only
-  in their initial state (the report's still / noisy starts) share it.
+  in their initial state (the report's still / noisy starts) share it, and so do
+  all policies of one structure (:func:`train.rollout.episodes_fn`).
   Returns (env with that init, dict of arrays shaped (episodes, n_steps, ...)).
   """
   base = {k: v for k, v in overrides.items() if k != "init"}
   init_name = init or overrides.get("init")
   # Physics, rewards and end rules do not depend on the start distribution.
-  ck = (id(policy), env_name, tuple(sorted(base.items())), n_steps)
-  if ck not in _CACHE:
-    env0 = mjx_envs.make(env_name, **base)
-    _CACHE[ck] = (env0, _rollout_fn(env0, policy, n_steps), policy)
-  env0, fn, _ = _CACHE[ck]
+  ck = (env_name, tuple(sorted(base.items())))
+  if ck not in _ENVS:
+    _ENVS[ck] = mjx_envs.make(env_name, **base)
+  fn = _rollout_fn(_ENVS[ck], policy, n_steps)
   env = mjx_envs.make(env_name, **({**base, "init": init_name} if init_name else base))
   k_start, k_act = jax.random.split(key)
   x0 = jax.vmap(env.sample_start)(jax.random.split(k_start, episodes))

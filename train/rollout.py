@@ -40,20 +40,72 @@ def initial_carry(policy):
   return getattr(policy, "init_carry", jnp.int32(0))
 
 
+# (id(env), the policy step's jaxpr, n_steps) -> (env, jitted program); the env is kept so its id stays its own.
+_PROGRAMS: dict[Any, tuple[Any, Any]] = {}
+
+
+def hoisted_step(policy, obs_size: int):
+  """``(step_fn, consts, carry0)``: the policy's step with every array it closes over hoisted into ``consts``.
+
+  ``step_fn(consts, obs, key, carry) -> (action, carry)`` is one pure function per policy *structure*
+  (network shapes, controller layout), whatever the weights: a jitted rollout that takes ``consts``
+  as an argument compiles once for every policy of that structure, and the persistent compile cache
+  serves it across runs and processes. With the weights closed over instead, each policy's rollout
+  is a new XLA program (its weights are constants in it), compiled again for every checkpoint.
+
+  Written here rather than with ``jax.closure_convert``, which hoists only values under
+  differentiation and leaves concrete weights closed over.
+  """
+  carry0 = initial_carry(policy)
+
+  def step(obs, key, carry):
+    a, _, c = policy_step(policy, obs, key, carry)
+    return a, c
+
+  obs = jax.ShapeDtypeStruct((obs_size,), jnp.float32)
+  key = jax.ShapeDtypeStruct((2,), jnp.uint32)
+  closed = jax.make_jaxpr(step, return_shape=False)(obs, key, carry0)
+  consts = tuple(closed.consts)
+  in_tree = jax.tree.structure((obs, key, carry0))
+  out_tree = jax.tree.structure(jax.eval_shape(step, obs, key, carry0))
+  jaxpr = closed.jaxpr
+
+  def step_fn(consts, obs, key, carry):
+    flat = jax.tree.leaves((obs, key, carry))
+    out = jax.core.eval_jaxpr(jaxpr, list(consts), *flat)
+    return jax.tree.unflatten(out_tree, out)
+
+  # Equal text = the same computation on the hoisted arrays (their shapes are in the text).
+  step_fn.structure_key = (str(jaxpr), str(in_tree), str(out_tree))
+  return step_fn, consts, carry0
+
+
 def episodes_fn(env, policy, n_steps: int):
   """jit(vmap) of episodes of ``n_steps`` control steps: ``fn(qpos0 (B, nq), qvel0 (B, nv), keys (B,))``.
 
   Returns a dict of arrays ``(B, n_steps, ...)`` after each control step (``qpos``, ``qvel``,
   ``action``, ``reward``, ``done``, ``alive``) and ``qpos0 (B, nq)``. Actions are clipped to
   [-1, 1]; an episode that terminates is frozen there (``alive`` goes to 0, rewards stop).
-  """
 
-  def one(q0, v0, k):
+  The compiled program is shared by every policy of the same structure on this env and horizon
+  (:func:`hoisted_step`): evaluating another checkpoint, or another run of the same config,
+  does not compile again.
+  """
+  step_fn, consts, carry0 = hoisted_step(policy, env.observation_size)
+  ck = (id(env), step_fn.structure_key, int(n_steps))
+  if ck not in _PROGRAMS:
+    _PROGRAMS[ck] = (env, jax.jit(_episodes_program(env, step_fn, int(n_steps))))
+  prog = _PROGRAMS[ck][1]
+  return lambda qpos0, qvel0, keys: prog(consts, carry0, qpos0, qvel0, keys)
+
+
+def _episodes_program(env, step_fn, n_steps: int):
+  def one(consts, carry0, q0, v0, k):
     s = env.reset_to(q0, v0)
 
     def body(carry, kk):
       s, alive, c = carry
-      a, _, c = policy_step(policy, s.obs, kk, c)
+      a, c = step_fn(consts, s.obs, kk, c)
       a = jnp.clip(a, -1.0, 1.0)
       s2 = env.step(s, a)
       s2 = jax.tree.map(lambda new, old: jnp.where(alive > 0, new, old), s2, s)
@@ -67,11 +119,11 @@ def episodes_fn(env, policy, n_steps: int):
       )
       return (s2, alive * (1.0 - s2.done), c), out
 
-    _, out = jax.lax.scan(body, (s, jnp.float32(1.0), initial_carry(policy)), jax.random.split(k, n_steps))
+    _, out = jax.lax.scan(body, (s, jnp.float32(1.0), carry0), jax.random.split(k, n_steps))
     out["qpos0"] = s.data.qpos
     return out
 
-  return jax.jit(jax.vmap(one))
+  return jax.vmap(one, in_axes=(None, None, 0, 0, 0))
 
 
 def upright(env, qpos) -> np.ndarray:
