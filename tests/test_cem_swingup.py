@@ -9,7 +9,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import mjx_envs
 from mjx_envs import geometry
 from toolkit import io as run_io
 from train import cem_swingup as cs
@@ -60,16 +59,16 @@ def test_cem_update_finds_a_quadratic_optimum():
   np.testing.assert_allclose([m[0], s[0]], [0.25, 0.9])  # blended; the floor wins
 
 
-def _catcher_run(tmp_path):
-  """A PPO double-balance run folder with untrained 8-wide nets (what load_run needs)."""
+@pytest.fixture(scope="module")
+def catcher_run(tmp_path_factory):
+  """A PPO double-balance run folder with untrained 8-wide nets (what load_run needs), built once."""
   from brax.training.acme import running_statistics, specs
 
   cfg = dataclasses.replace(ppo.defaults_for("double_cartpole_balance"), policy_hidden=(8,), value_hidden=(8,))
   nets = policies.ppo_networks(cfg, 11, 1)
   k1, k2 = jax.random.split(jax.random.PRNGKey(0))
   norm = running_statistics.init_state(specs.Array((11,), jnp.float32))
-  run = tmp_path / "catcher"
-  run.mkdir()
+  run = tmp_path_factory.mktemp("catcher")
   from toolkit import cli
 
   run_io.write_json(
@@ -104,12 +103,12 @@ TINY = dict(
 )
 
 
-def test_policy_replays_the_search_episode_and_the_catcher_acts_in_its_region(tmp_path):
+def test_policy_replays_the_search_episode_and_the_catcher_acts_in_its_region(catcher_run):
   cfg = cs._with_catcher_fields(
-    dataclasses.replace(cs.defaults_for("double_cartpole_swingup"), catcher_run=_catcher_run(tmp_path), **TINY)
+    dataclasses.replace(cs.defaults_for("double_cartpole_swingup"), catcher_run=catcher_run, **TINY)
   )
   _, _, _, _, cp, _ = evaluate.load_run(cfg.catcher_run, "best")
-  n = 10
+  n = 10  # the tiny run's manoeuvre (ff_seconds / dt): this policy has the tiny run's structure
   rng = np.random.default_rng(0)
   U = jnp.asarray(rng.uniform(-0.05, 0.05, n), jnp.float32)  # the cart stays clear of the rail
   K = jnp.asarray(rng.normal(size=(n, 6)) * 0.1, jnp.float32)
@@ -125,28 +124,40 @@ def test_policy_replays_the_search_episode_and_the_catcher_acts_in_its_region(tm
   assert int(t1) == 5
   a_out, _, _ = pol.step(outside, None, jnp.int32(4))
   np.testing.assert_allclose(a_out, [cs.thrower_action(U, K, S, outside, 4)], atol=1e-6)
-  # train.evaluate's rollout of the policy (the task as registered) = the search's episode
+  # train.evaluate's rollout of the policy (the task as registered) = the search's episode, past the
+  # manoeuvre's n steps. The rollout is as long and as many episodes as the tiny run's evaluation, so
+  # the next test's evaluation reuses this compiled program (train.rollout: one per policy structure).
   sr = cs.Search(cfg, catcher)
-  q0 = jnp.array([0.0, -np.pi + 0.05, -0.03])
-  _up, y, alive, states = jax.jit(lambda: sr.episode(U, K, S, q0, 14))()
-  env = mjx_envs.make("double_cartpole_swingup")
-  r = evaluate._rollout_fn(env, pol, 14)(q0[None], jnp.zeros((1, 3)), jax.random.split(jax.random.PRNGKey(1), 1))
-  q = np.asarray(r["qpos"][0])
-  assert np.asarray(alive).all() and np.abs(q[:, 0]).max() < 0.9
-  d = np.asarray(states)[1:, :3] - q[:-1]
+  assert sr.n == n
+  n_eval = int(round(TINY["eval_seconds"] / sr.env.dt))
+  _, r = evaluate.rollout(
+    "double_cartpole_swingup",
+    {},
+    pol,
+    jax.random.PRNGKey(1),
+    TINY["eval_episodes"],
+    n_eval,
+    init="swingup_noise",  # hanging, still, θ1, θ2 each U(-0.1, 0.1)
+  )
+  T = 14
+  episode = jax.jit(lambda q0: sr.episode(U, K, S, q0, T))  # one start a call: traced once, not batched
+  _up, y, alive, states = (np.stack(v) for v in zip(*(episode(q0) for q0 in r["qpos0"])))
+  q = r["qpos"][:, :T]
+  assert alive.all() and np.abs(q[..., 0]).max() < 0.9
+  d = states[:, 1:, :3] - q[:, :-1]
   np.testing.assert_allclose(geometry.wrap_angle(d), 0.0, atol=1e-4)  # angles wrapped in obs
-  np.testing.assert_allclose(np.asarray(y), 0.6 * np.cos(q[:, 1]) + 0.6 * np.cos(q[:, 1] + q[:, 2]), atol=1e-4)
+  np.testing.assert_allclose(y, 0.6 * np.cos(q[..., 1]) + 0.6 * np.cos(q[..., 1] + q[..., 2]), atol=1e-4)
 
 
-def test_tiny_run_folder_evaluates_like_any_run(tmp_path):
+def test_tiny_run_folder_evaluates_like_any_run(tmp_path, catcher_run):
   cfg = dataclasses.replace(
-    cs.defaults_for("double_cartpole_swingup"), out=str(tmp_path / "runs"), catcher_run=_catcher_run(tmp_path), **TINY
+    cs.defaults_for("double_cartpole_swingup"), out=str(tmp_path / "runs"), catcher_run=catcher_run, **TINY
   )
   res = cs.train_cem_swingup(cfg, quiet=True)
   e = json.load(open(os.path.join(res.run_dir, "eval.json")))
   assert e["algo"] == "cem_swingup" and e["hold_test"]["episodes"] == 3
   assert [s["noise_rad"] for s in e["stages"]] == [0.01, 0.1]
-  # no 1-s nominal episode is upright 5 s, so both nominal searches run: 2 x 2 x 8
+  # no 1-s nominal episode is upright 7.5 s (ff_min_upright_s), so both nominal searches run: 2 x 2 x 8
   # episodes of 20 steps, the recorded nominal (10), 2 + 1 iterations x 6
   # candidates x 2 starts x 40 steps
   assert e["nominal_searches"] == 2
@@ -163,10 +174,19 @@ def test_tiny_run_folder_evaluates_like_any_run(tmp_path):
   from train import brax_ppo
 
   catcher = brax_ppo.policy_of(cs._catcher_cfg(cfg2), 11, 1, params[3], params[4], True)
+  traced = lambda: (len(cs._PROGRAMS), sum(f._cache_size() for f in cs._PROGRAMS.values()))
+  before = traced()
   out = cs.search(cfg2, catcher)
   np.testing.assert_array_equal(out["U"], np.asarray(params[0]))
   np.testing.assert_array_equal(out["K"], np.asarray(params[1]))
   assert out["env_steps"] == e["env_steps"]
+  # the search programs are shared by catcher structure (that search traced none), the weights are each
+  # search's own: from upright (the catcher acts from the first step) another catcher scores otherwise
+  other = brax_ppo.policy_of(cs._catcher_cfg(cfg2), 11, 1, params[3], jax.tree.map(lambda w: 2 * w, params[4]), True)
+  knots, upright = jnp.zeros((TINY["ff_population"], TINY["ff_knots"])), jnp.zeros(3)
+  mine = np.asarray(cs.Search(cfg2, catcher).nominal_scores(knots, upright)[0])
+  theirs = np.asarray(cs.Search(cfg2, other).nominal_scores(knots, upright)[0])
+  assert traced() == before and not np.array_equal(mine, theirs)
 
 
 def res_cfg(res):

@@ -62,7 +62,7 @@ import numpy as np
 import mjx_envs
 from mjx_envs import geometry
 from toolkit import io as run_io
-from train import brax_ppo, common, handover, policies, run_config
+from train import brax_ppo, common, handover, policies, rollout, run_config
 from train import evaluate as ev
 
 STATE_IDX = (0, 2, 4, 1, 3, 5)
@@ -360,69 +360,124 @@ def restore_params(raw):
 
 
 # ---- the searches -------------------------------------------------------------
+# Compiled search programs, shared by every Search of one structure: (tag, horizon, env key, hand-over
+# region, n, catcher step structure) -> jitted program (other shapes, as gain_knots', are jit's own key).
+# What varies between searches of one structure (the catcher's weights and normaliser, U, K, S, the
+# candidates, the starts) is an argument, not an XLA constant: a second search (another seed, the same
+# run's check) traces and compiles nothing, and the persistent cache serves the programs across processes.
+_PROGRAMS: dict[Any, Any] = {}
+# (env name, rail limit) -> (the search env (rail as end rule), its observation size), kept so programs
+# and their env stay one (and the size, which the env derives by tracing a reset, is read once).
+_ENVS: dict[Any, Any] = {}
+
+
+def search_env(cfg: CEMSwingupConfig):
+  """(the task with the rail as an end rule at ``train_rail_limit_m``, its observation size), one per such env."""
+  k = (cfg.env, float(cfg.train_rail_limit_m))
+  if k not in _ENVS:
+    env = mjx_envs.make(cfg.env, end_at_rail=True, rail_limit_m=k[1])
+    _ENVS[k] = (env, env.observation_size)
+  return _ENVS[k]
+
+
+def _episode(cfg, env, cstep, cargs, U, K, S, q0, n_steps: int):
+  """:meth:`Search.episode` with the catcher's step ``cstep`` on its hoisted ``cargs = (consts, carry0)``."""
+  s = env.reset_to(q0, jnp.zeros(3))
+  key = jax.random.PRNGKey(0)
+  L = env.geometry.max_tip_m
+
+  def catcher(obs, key):
+    return cstep(cargs[0], obs, key, cargs[1])[0], {}
+
+  def body(c, t):
+    s, alive = c
+    a = composite_action(cfg, catcher, U, K, S, s.obs, t, key)
+    s2 = env.step(s, a)
+    alive2 = alive * (1.0 - s2.done)
+    up = (s2.obs[10] > 0.95 * L).astype(jnp.float32) * alive2
+    return (s2, alive2), (up, s2.obs[10], alive2, state_of(s.obs))
+
+  _, out = jax.lax.scan(body, (s, jnp.float32(1.0)), jnp.arange(n_steps, dtype=jnp.int32))
+  return out
+
+
 class Search:
-  """Batches of episodes of the task (rail as end rule) with the catcher in the loop."""
+  """Batches of episodes of the task (rail as end rule) with the catcher in the loop.
+
+  The catcher is any policy ``catcher(obs, key) -> (action, extras)`` (played without its carry,
+  as :func:`make_policy` plays it); its arrays are hoisted (:func:`train.rollout.hoisted_step`) and
+  passed to the programs as arguments, so :data:`_PROGRAMS` serves every Search of the same env,
+  hand-over region, lengths and catcher structure.
+  """
 
   def __init__(self, cfg: CEMSwingupConfig, catcher):
     self.cfg = cfg
-    self.env = mjx_envs.make(cfg.env, end_at_rail=True, rail_limit_m=float(cfg.train_rail_limit_m))
-    self.catcher = catcher
+    self.env, obs_size = search_env(cfg)
     self.n = int(round(cfg.ff_seconds / self.env.dt))
     self.L = self.env.geometry.max_tip_m
-    self._fns = {}
+    cstep, consts, carry0 = rollout.hoisted_step(catcher, obs_size)
+    self._cstep, self._cargs = cstep, (consts, carry0)
+    self._key = (
+      (cfg.env, float(cfg.train_rail_limit_m)),
+      (handover.handover_limits(cfg), cfg.handover_min_tip_m),
+      self.n,
+      cstep.structure_key,
+    )
 
   def episode(self, U, K, S, q0, n_steps: int):
     """(upright (T,), tip (T,), alive (T,), states (T, 6)) of one episode from (q0, rest)."""
-    s = self.env.reset_to(q0, jnp.zeros(3))
-    key = jax.random.PRNGKey(0)
+    return _episode(self.cfg, self.env, self._cstep, self._cargs, U, K, S, q0, n_steps)
 
-    def body(c, t):
-      s, alive = c
-      a = composite_action(self.cfg, self.catcher, U, K, S, s.obs, t, key)
-      s2 = self.env.step(s, a)
-      alive2 = alive * (1.0 - s2.done)
-      up = (s2.obs[10] > 0.95 * self.L).astype(jnp.float32) * alive2
-      return (s2, alive2), (up, s2.obs[10], alive2, state_of(s.obs))
-
-    _, out = jax.lax.scan(body, (s, jnp.float32(1.0)), jnp.arange(n_steps, dtype=jnp.int32))
-    return out
-
-  def _batch(self, tag, n_steps, fn):
-    if (tag, n_steps) not in self._fns:
-      self._fns[(tag, n_steps)] = jax.jit(fn)
-    return self._fns[(tag, n_steps)]
+  def _program(self, tag: str, n_steps: int, fn):
+    """``jax.jit(fn)``, ``fn(cargs, *arrays)``, built once per process for this structure (``fn`` closes over
+    nothing but what :attr:`_key` names)."""
+    k = (tag, n_steps) + self._key
+    if k not in _PROGRAMS:
+      _PROGRAMS[k] = jax.jit(fn)
+    return _PROGRAMS[k]
 
   def nominal_scores(self, knots, q0):
     """Scores of open-loop candidates (P, k) from one start: upright steps + tip terms."""
     T = int(round(self.cfg.ff_episode_seconds / self.env.dt))
-    zK, zS = jnp.zeros((self.n, 6)), jnp.zeros((self.n, 6))
+    cfg, env, cstep, n, L = self.cfg, self.env, self._cstep, self.n, self.L
 
-    def one(kn):
-      up, y, alive, _ = self.episode(interp_knots(kn, self.n), zK, zS, q0, T)
-      lift = (y + self.L) * alive
-      return up.sum() + 0.01 * lift.sum() + 5.0 * lift.max() / (2 * self.L), up.sum()
+    def one(cargs, kn, q0):
+      z = jnp.zeros((n, 6))
+      up, y, alive, _ = _episode(cfg, env, cstep, cargs, interp_knots(kn, n), z, z, q0, T)
+      lift = (y + L) * alive
+      return up.sum() + 0.01 * lift.sum() + 5.0 * lift.max() / (2 * L), up.sum()
 
-    return self._batch("ff", T, jax.vmap(one))(knots)
+    return self._program("ff", T, jax.vmap(one, in_axes=(None, 0, None)))(self._cargs, knots, q0)
 
   def record(self, U, q0):
     """States S(t), t < n, of the open loop's own episode (K = 0)."""
-    z = jnp.zeros((self.n, 6))
-    _, _, _, S = self._batch("rec", self.n, lambda U, q: self.episode(U, z, z, q, self.n))(U, q0)
-    return S
+    cfg, env, cstep, n = self.cfg, self.env, self._cstep, self.n
+
+    def rec(cargs, U, q0):
+      z = jnp.zeros((n, 6))
+      return _episode(cfg, env, cstep, cargs, U, z, z, q0, n)[3]
+
+    return self._program("rec", n, rec)(self._cargs, U, q0)
 
   def feedback_scores(self, U, S, theta, q0s):
     """(score (P, B), held (P, B)) of gain candidates (P, gain_knots·6) on starts (B, 3)."""
     T = int(round(self.cfg.feedback_episode_seconds / self.env.dt))
     last = int(round(2.0 / self.env.dt))
-    scale = jnp.asarray(GAIN_SCALE, jnp.float32)
+    cfg, env, cstep, n, L = self.cfg, self.env, self._cstep, self.n, self.L
 
-    def one(th, q0):
-      K = interp_knots(th.reshape(self.cfg.gain_knots, 6), self.n) * scale
-      up, y, alive, _ = self.episode(U, K, S, q0, T)
-      return up.sum() + 0.01 * ((y + self.L) * alive).sum(), (up[-last:] > 0).all()
+    def one(cargs, U, S, th, q0):
+      K = interp_knots(th.reshape(th.shape[0] // 6, 6), n) * jnp.asarray(GAIN_SCALE, jnp.float32)
+      up, y, alive, _ = _episode(cfg, env, cstep, cargs, U, K, S, q0, T)
+      return up.sum() + 0.01 * ((y + L) * alive).sum(), (up[-last:] > 0).all()
 
-    f = jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, None))
-    return self._batch("fb", T, f)(theta, q0s)
+    def batch(cargs, U, S, theta, q0s):
+      # one vmap over the P x B (candidate, start) pairs: nested vmaps would batch the episode twice (tracing)
+      P, B = theta.shape[0], q0s.shape[0]
+      th, q = jnp.repeat(theta, B, axis=0), jnp.tile(q0s, (P, 1))
+      score, held = jax.vmap(one, in_axes=(None, None, None, 0, 0))(cargs, U, S, th, q)
+      return score.reshape(P, B), held.reshape(P, B)
+
+    return self._program("fb", T, batch)(self._cargs, U, S, theta, q0s)
 
 
 def hanging(q_noise: np.ndarray) -> np.ndarray:
@@ -550,15 +605,10 @@ def train_cem_swingup(cfg: CEMSwingupConfig, quiet: bool = False):
   cfg = _with_catcher_fields(cfg.validate())
   _, _, _, _, c_params, c_step = ev.load_run(cfg.catcher_run, "best")
   run = common.Run.start("cem_swingup", cfg, quiet=quiet)
-  env = run.env
-  catcher = brax_ppo.policy_of(
-    _catcher_cfg(cfg),
-    env.observation_size,
-    env.action_size,
-    brax_ppo.PPOParams(*c_params).normalizer,
-    brax_ppo.PPOParams(*c_params).policy,
-    True,
-  )
+  c = brax_ppo.PPOParams(*c_params)
+  # the task's observation size, read once per process (the env traces a reset for it)
+  obs_size, act_size = search_env(cfg)[1], run.env.action_size
+  catcher = brax_ppo.policy_of(_catcher_cfg(cfg), obs_size, act_size, c.normalizer, c.policy, True)
   t0 = time.perf_counter()
 
   def log(row):
@@ -574,10 +624,9 @@ def train_cem_swingup(cfg: CEMSwingupConfig, quiet: bool = False):
       print(f"[{row['wall_s']:6.0f} s] {row['stage']} it {row['iteration']}: {extra}", flush=True)
 
   out = search(cfg, catcher, log)
-  c = brax_ppo.PPOParams(*c_params)
   params = CEMParams(out["U"], out["K"], out["S"], c.normalizer, c.policy)
   run_io.save_checkpoint(run.run_dir, int(out["env_steps"]), tuple(params))  # orbax keeps tuples as tuples
-  policy = make_policy(cfg, env.observation_size, env.action_size, params)
+  policy = make_policy(cfg, obs_size, act_size, params)
   t_eval = time.perf_counter()
   e = ev.evaluate_with_hold(cfg, policy, seed=cfg.seed + 10_000)
   result = ev._public(e["res"])
