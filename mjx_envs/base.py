@@ -12,6 +12,7 @@ env from :func:`mjx_envs.make` directly, with no adapter.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import jax
@@ -63,9 +64,13 @@ State.replace = _replace
 class MjxEnv(brax_base.Env):
   """Base class: sizes derived from ``reset``, Brax-facing properties."""
 
-  @property
+  @functools.cached_property
   def observation_size(self) -> int:
-    """Length of ``State.obs``, derived from ``reset`` (never typed by hand)."""
+    """Length of ``State.obs``, derived from ``reset`` (never typed by hand).
+
+    Cached: deriving it traces ``reset`` (1-2 s for these models), and an env's
+    config is frozen at construction.
+    """
     shape = jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape
     return int(shape[-1])
 
