@@ -161,7 +161,7 @@ PILCO = [
   "Fit the report's MLP dynamics model (hidden 128 and 64) of the double cart-pole on random "
   "MJX-labelled transitions, measure its one-step and open-loop prediction error, and run a "
   "short collect → fit → improve loop. With `QUICK=1` every setting is tiny (the swing-up will "
-  "not succeed); `python -m train.pilco` runs the real one, whose default controller is a "
+  "not succeed); `python -m train.pilco` runs the real one, whose controller is a "
   "swing-up trajectory optimised through the model and tracked by a time-varying LQR "
   "(`models/trajopt.py`; 98 % of 100 hanging starts held on seed 0, see README). The cells "
   "below show the model and the balance hand-over.",
@@ -208,15 +208,16 @@ plt.title("open-loop model error"); plt.show()""",
   "md:## The controller on the real system\n\nThe controller is a swing-up part with an LQR "
   "hand-over at upright; here the LQR is designed on the *learned* model (linearised at "
   "upright). Without `QUICK`, a short collect → fit → improve loop (`pilco.run_loop` with the "
-  "default trajectory-optimisation controller, one real trial per iteration) builds the "
-  "swing-up first; with `QUICK` the swing-up part is an untrained MLP (the search's compile "
-  "alone exceeds CI's budget), so only the balance half is shown. Two starts: hanging, and "
-  "0.05 rad off upright.",
+  "trajectory-optimisation controller, one real trial per iteration) builds the "
+  "swing-up first; with `QUICK` the nominal is hanging rest, not optimised (the search's "
+  "compile alone exceeds CI's budget), so only the balance half is shown. Two starts: hanging, "
+  "and 0.05 rad off upright.",
   """\
 if QUICK:
     lp = pilco.Loop(cfg, env)
     lp.set_lqr(model, "learned")
-    params = lp.params(pilco.init_swing(cfg, jax.random.PRNGKey(5)))
+    T = lp.traj_steps  # a nominal that stays hanging: TVLQR along it, the LQR near upright
+    params = lp.tracking(model, jnp.tile(pilco.hanging_rest(), (T + 1, 1)), jnp.zeros((T, 1)))
     lcfg = cfg
 else:
     lcfg = dataclasses.replace(cfg, random_samples=50_000, iterations=3)  # hand-over: MJX LQR (default)

@@ -1,6 +1,8 @@
 """Model-based swing-up: the dynamics model, gradients through it, the loop, the run folder."""
 
 import dataclasses
+import json
+import os
 
 import jax
 import jax.numpy as jnp
@@ -10,7 +12,8 @@ import pytest
 import mjx_envs
 from models import dynamics as dyn
 from models import trajopt as to
-from train import pilco
+from train import pilco, run_config
+from train.pilco import controller as pilco_controller
 from train.pilco import loop as pilco_loop
 
 
@@ -80,7 +83,8 @@ def test_dynamics_config_errors_name_the_field():
 
 @pytest.fixture(scope="module")
 def env():
-  return mjx_envs.make("double_cartpole_swingup")
+  # as train_pilco builds it (same env config), so the run-folder test reuses the loops' programs
+  return mjx_envs.make("double_cartpole_swingup", init="swingup_noise")
 
 
 def test_obs_from_state_is_the_envs_observation(env):
@@ -91,31 +95,6 @@ def test_obs_from_state_is_the_envs_observation(env):
     np.testing.assert_allclose(pilco.obs_from_state(geom, s), st.obs, atol=1e-5)
     e = pilco.state_from_obs(st.obs)
     np.testing.assert_allclose(jnp.sin(e[1:3]), jnp.sin(s[1:3]), atol=1e-5)
-
-
-def test_gradient_through_model_rollout_matches_finite_differences(env):
-  cfg = pilco.PILCOConfig(model_hidden=(16,), policy_hidden=(8,), ensemble_size=2, lqr_switch=1e-6, cost_width_m=1.0)
-  geom = pilco.Geometry(env)
-  model = dyn.init(cfg.dynamics_config(), jax.random.PRNGKey(1), 6, 1)
-  swing = pilco.init_swing(cfg, jax.random.PRNGKey(2))
-  # larger output weights than the init so the action really varies with the params
-  swing = jax.tree.map(lambda x: x * 30.0 if x.ndim == 2 and x.shape[1] == 1 else x, swing)
-  K, P = jnp.zeros((1, 6)), jnp.eye(6)
-  s0 = pilco.hanging_starts(jax.random.PRNGKey(3), 4, 0.1)
-
-  def loss(sw):
-    return pilco.model_cost(cfg, geom, model, {"swing": sw, "K": K, "P": P}, s0, 10)
-
-  g = jax.grad(loss)(swing)
-  flat, unravel = jax.flatten_util.ravel_pytree(swing)
-  gflat = jax.flatten_util.ravel_pytree(g)[0]
-  v = jax.random.normal(jax.random.PRNGKey(4), flat.shape)
-  v = v / jnp.linalg.norm(v)
-  eps = 1e-2
-  fd = (loss(unravel(flat + eps * v)) - loss(unravel(flat - eps * v))) / (2 * eps)
-  an = jnp.dot(gflat, v)
-  assert abs(float(an)) > 1e-4  # the directional derivative is not trivially zero
-  np.testing.assert_allclose(float(an), float(fd), rtol=2e-2)
 
 
 def test_lqr_on_a_known_system():
@@ -153,21 +132,17 @@ TINY = dict(
   random_samples=4000,
   model_iterations=300,
   model_refit_iterations=50,
-  policy_first_steps=60,
-  policy_steps=0,
   iterations=1,
   trial_seconds=0.5,
-  policy_batch=8,
-  horizon_s=0.5,
-  policy_hidden=(16,),
   model_hidden=(32,),
   ensemble_size=2,
-  policy_lr=3e-3,
   traj_seconds=0.5,
   traj_restarts=2,
   traj_iterations=30,
   traj_reopt_iterations=10,
   track_tail_steps=2,
+  # the loops and the run folder track the same library controller, so they share its programs
+  track_library=True,
   eval_episodes=3,
   hold_seconds=1.0,
   # the hold test's episodes are hold_seconds + 10 s long: evaluating as long shares their program
@@ -181,8 +156,8 @@ TINY = dict(
 def loops(env):
   """The trajopt loop run once per scripted scenario (trial outcomes fixed), shared by the loop tests.
 
-  Each run compiles the loop's programs; the scenarios share their shapes, so after the first
-  the persistent compile cache serves them.
+  The scenarios differ only in loop-only fields (:attr:`PILCOConfig.LOOP_ONLY`), so the first run
+  builds the loop's programs and the others reuse them (``built``: programs each run added).
   """
   mp = pytest.MonkeyPatch()
   calls, made, script = [], [], {"ups": iter(())}
@@ -204,10 +179,13 @@ def loops(env):
     calls.clear()
     made.clear()
     script["ups"] = iter(ups)
-    cfg = pilco.PILCOConfig(**{**TINY, "track_library": True, "stop_after_successes": 3, **over})
+    cfg = pilco.PILCOConfig(**{**TINY, "stop_after_successes": 3, **over})
+    n = len(pilco_controller.PROGRAMS)
     out = pilco.run_loop(cfg, env, jax.random.PRNGKey(0))
+    built.append(len(pilco_controller.PROGRAMS) - n)
     return cfg, out, len(calls), list(made)
 
+  built = []
   try:
     return {
       # trial 0 fails (re-optimised after the refit), then one controller holds three starts: stop
@@ -216,6 +194,7 @@ def loops(env):
       "budget": run([True, True, False, False], iterations=4),
       # without the freeze it re-optimises after every trial, successful ones too
       "no_freeze": run([True, True], iterations=2, stop_after_successes=2, freeze_on_success=False),
+      "built": built,
     }
   finally:
     mp.undo()
@@ -243,6 +222,13 @@ def test_short_trajopt_loop_lowers_the_model_cost(env, loops):
     a = pilco.act(cfg, p, pilco.obs_from_state(geom, p["S"][i]))
     np.testing.assert_allclose(a, jnp.clip(p["U"][i], -1, 1), atol=1e-4)
   np.testing.assert_allclose(p["S"][8 * T], pilco.hanging_rest(), atol=1e-6)
+  # without the library (the default) it tracks the main nominal alone: its T steps + the tail
+  one = pilco.Loop(dataclasses.replace(cfg, track_library=False), env)
+  one.lqr_K, one.lqr_P = lp.lqr_K, lp.lqr_P
+  q = one.tracking(out["model"], p["S"][8 * T : 9 * T + 1], p["U"][8 * T : 9 * T], key=jax.random.PRNGKey(0))
+  assert q["S"].shape == (T + 3, 6) and q["U"].shape == (T + 2, 1) and q["Kt"].shape == (T + 2, 1, 6)
+  np.testing.assert_allclose(q["S"][: T + 1], p["S"][8 * T : 9 * T + 1])
+  np.testing.assert_allclose(q["Kt"][-1], p["K"])
 
 
 def test_freeze_on_success_keeps_the_controller_and_stops_on_its_streak(env, loops):
@@ -288,17 +274,11 @@ def test_budget_end_returns_the_controller_of_the_longest_streak(loops):
   assert out["params"] is made[0]
 
 
-def test_short_loop_lowers_the_model_cost(env):
-  cfg = pilco.PILCOConfig(**{**TINY, "iterations": 2, "policy_steps": 30, "controller": "policy"})
-  out = pilco.run_loop(cfg, env, jax.random.PRNGKey(0))
-  h = out["history"]
-  assert len(h) == 2 and h[-1]["interaction_s"] == pytest.approx(1.0)
-  # the policy search lowers the cost it optimises, from the untrained policy
-  # (measured with these tiny settings: 0.9430 -> 0.9410; the 0.5 s horizon
-  # barely leaves hanging, so the drop is small but deterministic)
-  before, after = h[0]["model_cost_before"], h[0]["model_cost_after"]
-  assert after < before - 1e-3 * before, h[0]
-  assert out["trials"][0][0].shape == (11, 6)
+def test_equal_runs_share_their_compiled_programs(loops):
+  # the scenarios differ in the stop rule, the freeze and the iteration count (loop-only fields):
+  # the second and third run build no program (so trace and compile nothing of the loop's)
+  first, *later = loops["built"]
+  assert first > 0 and later == [0, 0], loops["built"]
 
 
 def test_run_folder_and_train_evaluate(tmp_path):
@@ -328,10 +308,56 @@ def test_run_folder_and_train_evaluate(tmp_path):
       "theta1_dot",
       "theta2_dot",
     }
+  # a run folder saved before the policy search was removed names its fields: they are dropped on load
+  path = os.path.join(res.run_dir, "config.json")
+  with open(path) as f:
+    saved = json.load(f)
+  saved["config"].update(RETIRED_FIELDS)
+  with open(path, "w") as f:
+    json.dump(saved, f)
   # same checkpoint, same starts (seed) -> same scores as the run's own evaluation
   e2 = ev.evaluate_run(res.run_dir, episodes=3, seconds=11.0, seed=10_000, videos=False, out_name="eval2.json")
   assert e2["algo"] == "pilco"
   assert e2["mean_return"] == pytest.approx(e["mean_return"], rel=1e-5)
+
+
+# the MLP policy search's fields as an older run folder's config.json holds them (their defaults)
+RETIRED_FIELDS = dict(
+  controller="trajopt",
+  swing_max_action=0.3,
+  policy_hidden=[64, 64],
+  horizon_s=3.0,
+  policy_batch=96,
+  policy_steps=300,
+  policy_first_steps=1500,
+  policy_lr=1e-3,
+  grad_clip=1.0,
+  upper_bound_steps=1500,
+)
+
+
+def test_retired_fields_are_dropped_on_load_and_a_policy_checkpoint_is_refused_by_name():
+  cfg = pilco.PILCOConfig(**TINY)
+  saved = {**json.loads(json.dumps(dataclasses.asdict(cfg))), **RETIRED_FIELDS}
+  assert set(RETIRED_FIELDS) <= set(pilco.PILCOConfig.RETIRED)
+  assert run_config.from_saved(pilco.PILCOConfig, saved) == cfg
+  with pytest.raises(ValueError, match="policy_hiden"):  # a misspelt key is still an error
+    run_config.from_saved(pilco.PILCOConfig, {**saved, "policy_hiden": [8]})
+  # a controller='policy' checkpoint: its "swing" MLP has no controller left to run it
+  old = {"swing": {"params": {}}, "K": np.zeros((1, 6)), "P": np.eye(6)}
+  with pytest.raises(ValueError, match=r"swing.*policy search"):
+    pilco.make_policy(cfg, 11, 1, old)
+
+
+def test_program_config_blanks_only_what_no_program_reads():
+  fields = {f.name for f in dataclasses.fields(pilco.PILCOConfig)}
+  assert set(pilco.PILCOConfig.LOOP_ONLY) <= fields
+  a = pilco.PILCOConfig(**TINY)
+  b = dataclasses.replace(a, seed=3, iterations=7, stop_after_successes=2, track_library=True, out="elsewhere")
+  assert a.program_config() == b.program_config()
+  assert all(getattr(a.program_config(), k) is None for k in pilco.PILCOConfig.LOOP_ONLY)
+  # a field a program reads stays in the key
+  assert dataclasses.replace(a, lqr_switch=5.0).program_config() != a.program_config()
 
 
 def test_config_errors_name_the_field():
@@ -340,11 +366,9 @@ def test_config_errors_name_the_field():
     (dict(cost="nope"), "cost"),
     (dict(trial_weight=1.0), "trial_weight"),
     (dict(lqr_q=(1.0,)), "lqr_q"),
-    (dict(policy_batch=0), "policy_batch"),
-    (dict(horizon_s=-1.0), "horizon_s"),
+    (dict(traj_lr=-1.0), "traj_lr"),
     (dict(eval_init="nope"), "init"),
     (dict(rail_soft_m=1.5), "rail_soft_m"),
-    (dict(controller="mpc"), "controller"),
     (dict(track_scale=(1.0,)), "track_scale"),
     (dict(traj_max_action=2.0), "traj_max_action"),
     (dict(traj_restarts=0), "traj_restarts"),

@@ -122,17 +122,13 @@ QUICK = dict(
     model_iterations=50,
     model_refit_iterations=10,
     model_batch=256,
-    policy_first_steps=5,
-    policy_steps=2,
-    policy_batch=8,
-    horizon_s=0.5,
     iterations=1,
     trial_seconds=1.0,
     eval_episodes=7,
     hold_seconds=7.0,
     upper_bound=False,
     video=False,
-    # the default controller (trajopt): a tiny search
+    # the trajectory optimisation: a tiny search
     traj_restarts=2,
     traj_iterations=30,
     traj_reopt_iterations=10,
@@ -475,7 +471,7 @@ def exp_double_swingup(ctx: Ctx) -> Result:
   except Exception as e:
     details["model_free"] = {"error": f"{type(e).__name__}: {e}"}
     parts.append(f"model-free: not run: {type(e).__name__}: {e}")
-  # model-based: train.pilco (models.dynamics + policy search through the model)
+  # model-based: train.pilco (models.dynamics + a swing-up optimised through the model)
   try:
     over_p = dict(ctx.s["pilco"])
     if "eval_episodes" in over_p and not ctx.cfg.quick:

@@ -3,33 +3,23 @@
 The report's §2.7.1 route (Fig. 9), made to work: a Flax MLP dynamics model
 (:mod:`models.dynamics`, hidden 128 and 64, Adam 1e-3, 2000 iterations,
 2×10⁵ random state-action samples labelled by one vmapped MJX step) and a
-feedback controller optimised *through* it, PILCO-style (Deisenroth &
-Rasmussen 2011): the cost of a batch of model rollouts from hanging starts
-is differentiated with respect to the policy parameters (backpropagation
-through time), with a known cost (PILCO's saturating cost on the tip's
-distance from upright, or Table 2 row 6) instead of the report's learned
-reward. The loop is PILCO's: collect a trial on the real system → refit the
-model → improve the policy, counting the seconds of interaction data used
-beyond the initial random set.
+feedback controller optimised *through* it. The loop is PILCO's (Deisenroth &
+Rasmussen 2011): collect a trial on the real system → refit the model →
+improve the controller, counting the seconds of interaction data used beyond
+the initial random set; the cost is known (no learned reward).
 
-Default controller (``controller='trajopt'``, the one that works): an
-open-loop swing-up from hanging rest optimised through the learned model
-(:mod:`models.trajopt`: Adam on a squashed action sequence, vmapped restarts
-from random sine warm starts, smooth cost on the height deficit, final cost
-= the balancer's LQR cost-to-go), tracked by a time-varying LQR from the
-model's Jacobians along it. The tracker is time-free — it uses the nominal
-step whose state is nearest to the current one — so it is an observation
-policy; an LQR balancer takes over near upright. Each loop iteration
-re-optimises on the refit model, warm-started by the last nominal.
-
-The other controller (``controller='policy'``; it held no hanging start, see
-docs/pilco_model_based.md) is an observation policy that :mod:`train.evaluate` runs as
-it is: a small MLP on the observation swings the poles up, and a linear
-quadratic regulator (LQR), from the learned model linearised at upright,
-takes over inside its basin (``e' P e < lqr_switch``, ``P`` the Riccati
-solution). The hand-over is part of the optimised policy: model rollouts
-run the same switched controller, so the swing-up learns to deliver the
-poles into the LQR's basin.
+The controller: an open-loop swing-up from hanging rest optimised through the
+learned model (:mod:`models.trajopt`: Adam on a squashed action sequence,
+vmapped restarts from random sine warm starts, smooth cost on the height
+deficit, final cost = the balancer's LQR cost-to-go), tracked by a
+time-varying LQR from the model's Jacobians along it. The tracker uses the
+nominal step nearest to the current state (within a window of the steps it
+has counted), so it is an observation policy with a step count; a linear
+quadratic regulator (LQR) on MJX's linearisation at upright takes over inside
+its basin (``e' P e < lqr_switch``, ``P`` the Riccati solution). Each loop
+iteration re-optimises on the refit model, warm-started by the last nominal.
+A PILCO-style MLP policy search through the model held no hanging start and
+was removed (docs/pilco_model_based.md).
 
 State ``s = (x, θ1, θ2, ẋ, θ̇1, θ̇2)`` = ``concat(qpos, qvel)`` of the env
 (angles raw, 0 = upright, θ2 relative to link 1); the env's observation
@@ -43,10 +33,8 @@ from train.pilco.cli import main
 from train.pilco.config import ANGLE_DIMS, CONFIG_CLS, COST_NAMES, N_STATE, PILCOConfig, defaults_for
 from train.pilco.controller import (
   COSTS,
-  POLICY_KEYS,
   TRACK_KEYS,
   Geometry,
-  PolicyMLP,
   act,
   clip_state,
   controller_params,
@@ -54,28 +42,25 @@ from train.pilco.controller import (
   cost_table2_row6,
   hanging_rest,
   hanging_starts,
-  init_swing,
   library_params,
   library_starts,
   linearise,
   lqr,
   make_policy,
-  make_policy_search,
   make_traj_search,
+  mjx_linearisation,
+  mjx_step_batch,
   mjx_step_fn,
-  model_cost,
   model_step,
   obs_from_state,
   random_states,
   random_transitions,
   restore_params,
-  rollout_cost,
   rollout_real,
   sine_warm_starts,
   state_from_obs,
   state_limits,
   step_cost,
-  swing_action,
   tracking_params,
   traj_costs,
   uses_time,
@@ -97,12 +82,10 @@ __all__ = [
   "COSTS",
   "COST_NAMES",
   "N_STATE",
-  "POLICY_KEYS",
   "TRACK_KEYS",
   "Geometry",
   "Loop",
   "PILCOConfig",
-  "PolicyMLP",
   "act",
   "clip_state",
   "controller_params",
@@ -113,31 +96,28 @@ __all__ = [
   "hanging_rest",
   "hanging_starts",
   "hold_result",
-  "init_swing",
   "library_params",
   "library_starts",
   "linearise",
   "lqr",
   "main",
   "make_policy",
-  "make_policy_search",
   "make_traj_search",
+  "mjx_linearisation",
+  "mjx_step_batch",
   "mjx_step_fn",
-  "model_cost",
   "model_quality",
   "model_step",
   "obs_from_state",
   "random_states",
   "random_transitions",
   "restore_params",
-  "rollout_cost",
   "rollout_real",
   "run_loop",
   "sine_warm_starts",
   "state_from_obs",
   "state_limits",
   "step_cost",
-  "swing_action",
   "tracking_params",
   "train_pilco",
   "traj_costs",

@@ -20,7 +20,61 @@ COST_NAMES = ("saturating", "table2_row6")
 class PILCOConfig(run_config.RunConfig):
   """Model-based swing-up run (collect → fit → improve). Every field is a CLI flag."""
 
-  RETIRED: ClassVar[tuple[str, ...]] = ("resume", "episode_seconds")
+  # Dropped when an older run folder's config.json is read: ``resume`` and ``episode_seconds`` did
+  # nothing; ``controller`` and the rest set the MLP policy search (``controller='policy'``), which
+  # held no hanging start and was removed (docs/pilco_model_based.md). A trajopt run folder that
+  # saved them still evaluates; a policy run's checkpoint is refused by name.
+  RETIRED: ClassVar[tuple[str, ...]] = (
+    "resume",
+    "episode_seconds",
+    "controller",
+    "swing_max_action",
+    "policy_hidden",
+    "horizon_s",
+    "policy_batch",
+    "policy_steps",
+    "policy_first_steps",
+    "policy_lr",
+    "grad_clip",
+    "upper_bound_steps",
+  )
+  # Fields no jitted program reads (the env's name and overrides, which the env's own key covers;
+  # the data set's size and the fits; the loop's bookkeeping; the evaluation; the run folder), so
+  # runs that differ only there share their compiled programs (:meth:`program_config`).
+  LOOP_ONLY: ClassVar[tuple[str, ...]] = (
+    "env",
+    "seed",
+    "out",
+    "init",
+    "reward",
+    "eval_episodes",
+    "eval_init",
+    "eval_seconds",
+    "video",
+    "random_samples",
+    "random_x_m",
+    "model_lr",
+    "model_iterations",
+    "model_refit_iterations",
+    "model_batch",
+    "trial_weight",
+    "start_noise_rad",
+    "lqr_model",
+    "traj_restarts",
+    "traj_iterations",
+    "traj_lr",
+    "traj_bias_correction",
+    "track_library",
+    "track_tail_steps",
+    "iterations",
+    "trial_seconds",
+    "max_interaction_s",
+    "stop_after_successes",
+    "verify_starts",
+    "freeze_on_success",
+    "hold_seconds",
+    "upper_bound",
+  )
 
   env: str = run_config.default("env", "double_cartpole_swingup", note="only the double cart-pole swing-up")
   eval_episodes: int = run_config.default("eval_episodes", 100, note="hanging starts")
@@ -73,18 +127,11 @@ class PILCOConfig(run_config.RunConfig):
     metadata={"help": "share of each dynamics minibatch drawn from trial (on-policy) data, once there is some, [0, 1)"},
   )
   # --- the controller
-  swing_max_action: float = dataclasses.field(
-    default=0.3,
-    metadata={"help": "largest |action| of the swing-up MLP (1 = the motor's 500 N); the LQR may use the full range"},
-  )
-  policy_hidden: tuple[int, ...] = dataclasses.field(
-    default=(64, 64), metadata={"help": "swing-up policy MLP hidden widths"}
-  )
   cost: str = dataclasses.field(
     default="saturating",
     metadata={
-      "help": "'saturating' (PILCO: 1 - exp(-d²/2σ²), d the tip's distance from upright) or 'table2_row6' (θ1² + "
-      "(θ1+θ2)²)"
+      "help": "cost of the logged trial_cost: 'saturating' (PILCO: 1 - exp(-d²/2σ²), d the tip's distance from "
+      "upright) or 'table2_row6' (θ1² + (θ1+θ2)²)"
     },
   )
   cost_width_m: float = dataclasses.field(default=1.0, metadata={"help": "σ of the saturating cost, m"})
@@ -95,25 +142,18 @@ class PILCOConfig(run_config.RunConfig):
   rail_soft_m: float = dataclasses.field(
     default=0.5,
     metadata={
-      "help": "|x| beyond which the cost adds cost_rail·(1 - exp(-100·(|x| - r)²)) (keeps the cart off the rail stop "
-      "at 1 m)"
+      "help": "|x| beyond which the costs add a rail term (the nominal's 100·(|x| - r)², trial_cost's "
+      "cost_rail·(1 - exp(-100·(|x| - r)²))): keeps the cart off the rail stop at 1 m"
     },
   )
   cost_rail: float = dataclasses.field(
-    default=5.0, metadata={"help": "weight of the (saturating) rail term of the cost"}
+    default=5.0, metadata={"help": "weight of the (saturating) rail term of trial_cost"}
   )
-  horizon_s: float = dataclasses.field(default=3.0, metadata={"help": "model-rollout horizon of the policy search, s"})
-  policy_batch: int = dataclasses.field(
-    default=96, metadata={"help": "model rollouts per policy gradient step (split over ensemble members)"}
-  )
-  policy_steps: int = dataclasses.field(default=300, metadata={"help": "policy gradient steps per loop iteration"})
-  policy_first_steps: int = dataclasses.field(
-    default=1500, metadata={"help": "policy gradient steps of the first iteration"}
-  )
-  policy_lr: float = dataclasses.field(default=1e-3, metadata={"help": "policy Adam learning rate"})
-  grad_clip: float = dataclasses.field(default=1.0, metadata={"help": "global gradient-norm clip of the policy search"})
   start_noise_rad: float = dataclasses.field(
-    default=0.1, metadata={"help": "policy-search starts: hanging, θ1 and θ2 each U(-r, r) (the eval's swingup_noise)"}
+    default=0.1,
+    metadata={
+      "help": "trial starts: hanging, θ1 and θ2 each U(-r, r) (the eval's swingup_noise); the box re-tests' half-width"
+    },
   )
   lqr_model: str = dataclasses.field(
     default="mjx",
@@ -126,14 +166,7 @@ class PILCOConfig(run_config.RunConfig):
   lqr_switch: float = dataclasses.field(
     default=10.0, metadata={"help": "hand over to the LQR when e' P e < this (P: the LQR's Riccati matrix)"}
   )
-  # --- the trajectory-optimisation controller (controller='trajopt')
-  controller: str = dataclasses.field(
-    default="trajopt",
-    metadata={
-      "help": "'trajopt' (open-loop swing-up optimised through the model + TVLQR tracking, nearest-state indexed, + "
-      "LQR) or 'policy' (swing-up MLP by policy search)"
-    },
-  )
+  # --- the swing-up: a nominal optimised through the model, tracked by TVLQR
   traj_seconds: float = dataclasses.field(
     default=3.0, metadata={"help": "length of the optimised swing-up (nominal), s"}
   )
@@ -241,9 +274,6 @@ class PILCOConfig(run_config.RunConfig):
       "help": "also optimise the same controller through the true MJX dynamics and evaluate it (the upper bound)"
     },
   )
-  upper_bound_steps: int = dataclasses.field(
-    default=1500, metadata={"help": "policy gradient steps of the upper-bound search through MJX"}
-  )
 
   def validate(self) -> PILCOConfig:
     c = self
@@ -257,12 +287,9 @@ class PILCOConfig(run_config.RunConfig):
       "model_iterations",
       "model_batch",
       "ensemble_size",
-      "policy_batch",
-      "policy_first_steps",
       "iterations",
       "stop_after_successes",
       "eval_episodes",
-      "upper_bound_steps",
       "traj_restarts",
       "traj_iterations",
     )
@@ -270,7 +297,7 @@ class PILCOConfig(run_config.RunConfig):
       v = getattr(c, k)
       if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
         raise ValueError(f"{k}={v!r}: expected an integer >= 1")
-    for k in ("model_refit_iterations", "policy_steps", "traj_reopt_iterations", "track_tail_steps"):
+    for k in ("model_refit_iterations", "traj_reopt_iterations", "track_tail_steps"):
       v = getattr(c, k)
       if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
         raise ValueError(f"{k}={v!r}: expected an integer >= 0")
@@ -281,15 +308,11 @@ class PILCOConfig(run_config.RunConfig):
       "random_th2dot",
       "model_lr",
       "cost_width_m",
-      "horizon_s",
-      "policy_lr",
-      "grad_clip",
       "lqr_r",
       "lqr_switch",
       "trial_seconds",
       "max_interaction_s",
       "hold_seconds",
-      "swing_max_action",
       "traj_seconds",
       "traj_lr",
       "traj_reopt_lr",
@@ -315,8 +338,6 @@ class PILCOConfig(run_config.RunConfig):
       raise ValueError(f"track_window={c.track_window!r}: expected an integer >= 0, or -1 (time-free)")
     if c.verify_starts not in ("box", "random"):
       raise ValueError(f"verify_starts={c.verify_starts!r}: expected 'box' or 'random'")
-    if c.controller not in ("trajopt", "policy"):
-      raise ValueError(f"controller={c.controller!r}: expected 'trajopt' or 'policy'")
     if not c.traj_max_action <= 1:
       raise ValueError(f"traj_max_action={c.traj_max_action}: expected in (0, 1]")
     if c.traj_seconds < 0.05:
@@ -327,14 +348,11 @@ class PILCOConfig(run_config.RunConfig):
       raise ValueError(f"lqr_model={c.lqr_model!r}: expected 'learned' or 'mjx'")
     if len(c.lqr_q) != N_STATE or any(not q >= 0 for q in c.lqr_q):
       raise ValueError(f"lqr_q={c.lqr_q!r}: expected {N_STATE} weights >= 0")
-    for k in ("model_hidden", "policy_hidden"):
-      v = getattr(c, k)
-      if not (v and all(isinstance(h, int) and h >= 1 for h in v)):
-        raise ValueError(f"{k}={v!r}: expected comma-separated widths >= 1")
+    v = c.model_hidden
+    if not (v and all(isinstance(h, int) and h >= 1 for h in v)):
+      raise ValueError(f"model_hidden={v!r}: expected comma-separated widths >= 1")
     if c.eval_seconds is not None and not c.eval_seconds >= 5.0:
       raise ValueError(f"eval_seconds={c.eval_seconds}: expected >= 5 s (the final-5 s success rule)")
-    if c.horizon_s < 0.05:
-      raise ValueError(f"horizon_s={c.horizon_s}: expected at least one 0.05 s control step")
     try:
       over = {k: v for k, v in (("init", c.init), ("reward", c.reward)) if v is not None}
       dataclasses.replace(mjx_envs.default_config(c.env), **over).validate()
@@ -343,6 +361,12 @@ class PILCOConfig(run_config.RunConfig):
     except ValueError as e:
       raise ValueError(f"env overrides: {e}") from None
     return self
+
+  def program_config(self) -> PILCOConfig:
+    """This config with the :attr:`LOOP_ONLY` fields set to None: both the key and the config of
+    the loop's compiled programs (:func:`train.pilco.controller.cached_program`), so a program
+    is never reused for settings it did not see; one that read a blanked field would get None."""
+    return dataclasses.replace(self, **dict.fromkeys(self.LOOP_ONLY))
 
   def dynamics_config(self) -> dyn.DynamicsConfig:
     return dyn.DynamicsConfig(

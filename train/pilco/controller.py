@@ -1,6 +1,6 @@
-"""The controllers of the model-based swing-up and what they are optimised with: the state <-> observation map,
-the swing-up MLP + LQR and the TVLQR tracking of an optimised nominal, the costs, the searches through a
-model (policy search, trajectory optimisation) and the true MJX dynamics they are compared with."""
+"""The controller of the model-based swing-up and what it is optimised with: the state <-> observation map,
+the TVLQR tracking of a nominal optimised through the learned model with an LQR hand-over, the costs, the
+trajectory optimisation and the true MJX dynamics it is compared with."""
 
 from __future__ import annotations
 
@@ -9,11 +9,9 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from mjx_envs import geometry
 from models import dynamics as dyn
@@ -58,73 +56,56 @@ def state_from_obs(obs: jax.Array) -> jax.Array:
 
 
 # ---- the controller ------------------------------------------------------
-class PolicyMLP(nn.Module):
-  hidden: tuple[int, ...]
-
-  @nn.compact
-  def __call__(self, f):
-    for h in self.hidden:
-      f = nn.tanh(nn.Dense(h)(f))
-    return nn.Dense(1, kernel_init=nn.initializers.normal(1e-2))(f)
-
-
-# fixed input scaling of the policy features (obs units -> O(1))
-_OBS_SCALE = np.array([1.0, 3.0, 1.0, 10.0, 1.0, 15.0, 1.0, 1.0, 1.0, 1.0, 1.2], np.float32)
-
-
-def swing_action(cfg: PILCOConfig, p_swing, obs: jax.Array) -> jax.Array:
-  f = obs / _OBS_SCALE
-  return cfg.swing_max_action * jnp.tanh(PolicyMLP(tuple(cfg.policy_hidden)).apply(p_swing, f))
-
-
 TRACK_KEYS = ("S", "U", "Kt", "K", "P")
-POLICY_KEYS = ("swing", "K", "P")
 
 
 def controller_params(params: dict) -> dict:
-  """The controller's own arrays of a params/checkpoint dict (trajopt or policy).
+  """The controller's own arrays of a params/checkpoint dict: :data:`TRACK_KEYS`, and ``phase``
+  (each nominal row's step; checkpoints before the windowed lookup lack it and track time-free).
 
-  ``phase`` (each nominal row's step; checkpoints before the windowed lookup
-  lack it and track time-free)."""
-  keys = TRACK_KEYS + (("phase",) if "phase" in params else ()) if "U" in params else POLICY_KEYS
+  Raises ValueError for a checkpoint of the removed MLP policy search (``"swing"``, no ``"U"``).
+  """
+  if "U" not in params:
+    raise ValueError(
+      f"checkpoint keys {sorted(params)}: expected the tracking controller's {list(TRACK_KEYS)}; a 'swing' "
+      "entry is the MLP policy search (controller='policy'), which held no hanging start and was removed "
+      "(docs/pilco_model_based.md)"
+    )
+  keys = TRACK_KEYS + (("phase",) if "phase" in params else ())
   return {k: params[k] for k in keys}
 
 
 def uses_time(cfg: PILCOConfig, params: dict) -> bool:
   """The controller needs the control steps since the start (windowed tracking lookup)."""
-  return "U" in params and "phase" in params and cfg.track_window >= 0
+  return "phase" in params and cfg.track_window >= 0
 
 
 def act(cfg: PILCOConfig, params: dict, obs: jax.Array, t: jax.Array | None = None) -> jax.Array:
-  """Action in [-1, 1], shape (1,): LQR inside its basin; outside it the
-  swing-up MLP (``params`` with "swing") or TVLQR tracking of the nearest
-  nominal step (``params`` with "S", "U", "Kt": :func:`models.trajopt.tracking_action`),
-  searched within ±``track_window`` steps of ``t`` (control steps since the
-  start) when given, else over the whole nominal."""
+  """Action in [-1, 1], shape (1,): the LQR inside its basin (``e' P e < lqr_switch``); outside it
+  TVLQR tracking of the nearest nominal step (``params`` "S", "U", "Kt":
+  :func:`models.trajopt.tracking_action`), searched within ±``track_window`` steps of ``t``
+  (control steps since the start) when given, else over the whole nominal."""
   e = state_from_obs(obs)
   u_lqr = jnp.clip(-params["K"] @ e, -1.0, 1.0)
   near = e @ params["P"] @ e < cfg.lqr_switch
-  if "U" in params:
-    w = 1.0 / jnp.asarray(cfg.track_scale, jnp.float32) ** 2
-    timed = t is not None and uses_time(cfg, params)
-    u_far = jnp.clip(
-      to.tracking_action(
-        params["S"],
-        params["U"],
-        params["Kt"],
-        e,
-        w,
-        ANGLE_DIMS,
-        cfg.track_temperature,
-        phase=params.get("phase"),
-        t=t if timed else None,
-        window=cfg.track_window if timed else -1,
-      ),
-      -1.0,
-      1.0,
-    )
-  else:
-    u_far = swing_action(cfg, params["swing"], obs)
+  w = 1.0 / jnp.asarray(cfg.track_scale, jnp.float32) ** 2
+  timed = t is not None and uses_time(cfg, params)
+  u_far = jnp.clip(
+    to.tracking_action(
+      params["S"],
+      params["U"],
+      params["Kt"],
+      e,
+      w,
+      ANGLE_DIMS,
+      cfg.track_temperature,
+      phase=params.get("phase"),
+      t=t if timed else None,
+      window=cfg.track_window if timed else -1,
+    ),
+    -1.0,
+    1.0,
+  )
   return jnp.where(near, u_lqr, u_far)
 
 
@@ -162,8 +143,28 @@ def restore_params(raw: Any) -> dict:
   return jax.tree.map(jnp.asarray, dict(raw))
 
 
-def init_swing(cfg: PILCOConfig, key: jax.Array):
-  return PolicyMLP(tuple(cfg.policy_hidden)).init(key, jnp.zeros((11,), jnp.float32))
+# ---- compiled programs, shared by equal runs -------------------------------
+PROGRAMS: dict[Any, Any] = {}
+"""The programs :func:`cached_program` has built in this process, by key."""
+
+
+def cached_program(key: Any, build: Callable[[], Any]) -> Any:
+  """``build()``'s jitted program(s), built once per ``key`` in this process.
+
+  A key names what the program closes over: the env (:func:`env_key`), the
+  :meth:`PILCOConfig.program_config` and the Python ints/floats it was built with; the arrays
+  that vary between calls are its arguments, and jit itself keys their shapes. So a second run
+  whose settings differ only in :attr:`PILCOConfig.LOOP_ONLY` fields (seed, stop rule,
+  evaluation, ...) neither traces nor compiles them again.
+  """
+  if key not in PROGRAMS:
+    PROGRAMS[key] = build()
+  return PROGRAMS[key]
+
+
+def env_key(env) -> Any:
+  """What an env's step is a function of: its class and (frozen) config."""
+  return type(env), env.config
 
 
 # ---- LQR -----------------------------------------------------------------
@@ -179,10 +180,26 @@ def lqr(A: np.ndarray, B: np.ndarray, q, r: float) -> tuple[np.ndarray, np.ndarr
   return K.astype(np.float32), P.astype(np.float32)
 
 
+def _jacobians_at_upright(step_fn: Callable, n_state: int) -> tuple[jax.Array, jax.Array]:
+  s0, a0 = jnp.zeros((n_state,), jnp.float32), jnp.zeros((1,), jnp.float32)
+  return jax.jacobian(step_fn, argnums=(0, 1))(s0, a0)
+
+
 def linearise(step_fn: Callable, n_state: int = N_STATE) -> tuple[np.ndarray, np.ndarray]:
   """(A, B) = Jacobians of ``step_fn(s, a)`` at upright rest, s = 0, a = 0."""
-  s0, a0 = jnp.zeros((n_state,), jnp.float32), jnp.zeros((1,), jnp.float32)
-  A, B = jax.jacobian(step_fn, argnums=(0, 1))(s0, a0)
+  A, B = _jacobians_at_upright(step_fn, n_state)
+  return np.asarray(A), np.asarray(B)
+
+
+def mjx_linearisation(env) -> tuple[np.ndarray, np.ndarray]:
+  """:func:`linearise` of the env's MJX step (:func:`mjx_step_fn`), compiled once per env config.
+
+  Op by op, the Jacobian of an MJX step took over a minute the first time; compiled, it
+  agrees with that to float rounding (1e-7)."""
+  fn = cached_program(
+    ("mjx_linearisation", env_key(env)), lambda: jax.jit(lambda: _jacobians_at_upright(mjx_step_fn(env), N_STATE))
+  )
+  A, B = fn()
   return np.asarray(A), np.asarray(B)
 
 
@@ -206,11 +223,15 @@ def random_states(cfg: PILCOConfig, key: jax.Array, n: int) -> tuple[jax.Array, 
   return s, a
 
 
+def mjx_step_batch(env) -> Callable:
+  """Jitted ``(s (B, 6), a (B, 1)) -> s' (B, 6)``: :func:`mjx_step_fn` vmapped, one program per env config."""
+  return cached_program(("mjx_step_batch", env_key(env)), lambda: jax.jit(jax.vmap(mjx_step_fn(env))))
+
+
 def random_transitions(cfg: PILCOConfig, env, key: jax.Array, n: int):
   """(s, a, s') for n random (state, action) pairs, labelled by one vmapped MJX step."""
   s, a = random_states(cfg, key, n)
-  s2 = jax.jit(jax.vmap(mjx_step_fn(env)))(s, a)
-  return s, a, s2
+  return s, a, mjx_step_batch(env)(s, a)
 
 
 def rollout_real(env, cfg: PILCOConfig, params: dict, s0: jax.Array, n_steps: int):
@@ -218,6 +239,12 @@ def rollout_real(env, cfg: PILCOConfig, params: dict, s0: jax.Array, n_steps: in
 
   Returns states (B, n_steps + 1, 6) and actions (B, n_steps, 1).
   """
+  pcfg = cfg.program_config()
+  fn = cached_program(("rollout_real", env_key(env), pcfg, n_steps), lambda: _make_rollout_real(env, pcfg, n_steps))
+  return fn(controller_params(params), s0)
+
+
+def _make_rollout_real(env, cfg: PILCOConfig, n_steps: int) -> Callable:
   geom = Geometry(env)
 
   def one(pol, s):
@@ -231,17 +258,7 @@ def rollout_real(env, cfg: PILCOConfig, params: dict, s0: jax.Array, n_steps: in
     _, (S, A) = jax.lax.scan(body, st, jnp.arange(n_steps, dtype=jnp.int32))
     return jnp.concatenate([s[None], S]), A
 
-  fn = _jit_cache(("real", id(env), cfg, n_steps), lambda: jax.jit(jax.vmap(one, in_axes=(None, 0))))
-  return fn(controller_params(params), s0)
-
-
-_JITS: dict[Any, Any] = {}
-
-
-def _jit_cache(key, build):
-  if key not in _JITS:
-    _JITS[key] = build()
-  return _JITS[key]
+  return jax.jit(jax.vmap(one, in_axes=(None, 0)))
 
 
 def hanging_starts(key: jax.Array, n: int, noise_rad: float) -> jax.Array:
@@ -279,26 +296,11 @@ def step_cost(cfg: PILCOConfig, geom: Geometry, s, a):
   return c + cfg.cost_x * s[0] ** 2 + cfg.cost_action * jnp.sum(a**2) + rail + fast
 
 
-# ---- policy search through a model ---------------------------------------
-def rollout_cost(
-  cfg: PILCOConfig, geom: Geometry, step_fn: Callable, pol: dict, s0: jax.Array, n_steps: int
-) -> jax.Array:
-  """Mean cost per step of the controller on ``step_fn(s, a) -> s'`` from one start (6,)."""
-
-  def body(s, _):
-    a = act(cfg, pol, obs_from_state(geom, s))
-    s2 = step_fn(s, a)
-    return s2, step_cost(cfg, geom, s2, a)
-
-  _, c = jax.lax.scan(body, s0, None, length=n_steps)
-  return c.mean()
-
-
 def state_limits(cfg: PILCOConfig) -> jax.Array:
   """Box the model's rollouts stay in: x within the rail stop (1 m, as the
   real joint limit), velocities within 1.5 × the random data's range (the
-  model knows nothing beyond; without the box the policy search learns to
-  exploit the model's extrapolation)."""
+  model knows nothing beyond; without the box a search through the model
+  exploits its extrapolation)."""
   return jnp.array(
     [1.0, jnp.inf, jnp.inf, 1.5 * cfg.random_xdot, 1.5 * cfg.random_th1dot, 1.5 * cfg.random_th2dot], jnp.float32
   )
@@ -308,50 +310,7 @@ def clip_state(s: jax.Array, lim: jax.Array) -> jax.Array:
   return jnp.clip(s, -lim, lim)
 
 
-def model_cost(cfg: PILCOConfig, geom: Geometry, model: dict, pol: dict, s0: jax.Array, n_steps: int) -> jax.Array:
-  """Mean cost over starts ``s0`` (B, 6), start b rolled out on member b mod E (PETS TS-∞)."""
-  dcfg = cfg.dynamics_config()
-  E = cfg.ensemble_size
-  B = s0.shape[0]
-  s0 = s0.reshape(E, B // E, N_STATE)
-
-  lim = state_limits(cfg)
-
-  def per_member(i, s0_i):
-    m = dyn.member(model, i)
-    f = lambda s, a: clip_state(dyn.predict_member(dcfg, m, s, a), lim)
-    return jax.vmap(lambda s: rollout_cost(cfg, geom, f, pol, s, n_steps))(s0_i)
-
-  return jax.vmap(per_member)(jnp.arange(E), s0).mean()
-
-
-def make_policy_search(cfg: PILCOConfig, geom: Geometry, cost_fn: Callable, n_grad_steps: int):
-  """Jitted ``(swing, lqr, model, key) -> (swing, losses)``: Adam over ``cost_fn``.
-
-  ``cost_fn(model, pol, s0) -> scalar`` with ``pol = {"swing", "K", "P"}``.
-  """
-  tx = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.policy_lr))
-  B = cfg.policy_batch
-
-  def search(swing, K, P, model, key):
-    def loss(sw, s0):
-      return cost_fn(model, {"swing": sw, "K": K, "P": P}, s0)
-
-    def body(carry, k):
-      sw, opt = carry
-      s0 = hanging_starts(k, B, cfg.start_noise_rad)
-      l, g = jax.value_and_grad(loss)(sw, s0)
-      g = jax.tree.map(lambda x: jnp.nan_to_num(x), g)
-      upd, opt = tx.update(g, opt, sw)
-      return (optax.apply_updates(sw, upd), opt), l
-
-    (swing, _), losses = jax.lax.scan(body, (swing, tx.init(swing)), jax.random.split(key, n_grad_steps))
-    return swing, losses
-
-  return jax.jit(search)
-
-
-# ---- trajectory optimisation through a model (controller='trajopt') ------
+# ---- trajectory optimisation through a model -----------------------------
 def traj_costs(cfg: PILCOConfig, T: int, P: jax.Array) -> tuple[Callable, Callable]:
   """(stage(t, s, a), final(s)) of the swing-up trajectory optimisation.
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections.abc import Callable
 from typing import Any
@@ -17,21 +16,20 @@ from models import trajopt as to
 from train.pilco.config import N_STATE, PILCOConfig
 from train.pilco.controller import (
   Geometry,
+  cached_program,
   clip_state,
+  env_key,
   hanging_rest,
   hanging_starts,
-  init_swing,
   library_params,
   library_starts,
   linearise,
   lqr,
-  make_policy_search,
   make_traj_search,
+  mjx_linearisation,
   mjx_step_fn,
-  model_cost,
   model_step,
   random_transitions,
-  rollout_cost,
   rollout_real,
   sine_warm_starts,
   state_limits,
@@ -52,45 +50,39 @@ def upright_at_end(geom: Geometry, S: np.ndarray, dt: float, seconds: float = 1.
 
 
 class Loop:
-  """PILCO's collect → fit → improve loop; pure pieces above, bookkeeping here."""
+  """PILCO's collect → fit → improve loop; pure pieces above, bookkeeping here.
+
+  The jitted programs (trajectory search, its cost, the tracking gains, the library) are built once
+  per process for each :meth:`PILCOConfig.program_config`, env config and shape
+  (:func:`~train.pilco.controller.cached_program`): every array that varies between calls (the
+  model, P, starts, warm starts, bias) is an argument, so equal runs reuse them.
+  """
 
   def __init__(self, cfg: PILCOConfig, env, log: Callable[[str], None] = lambda s: None):
     self.cfg, self.env, self.log = cfg, env, log
     self.geom = Geometry(env)
     self.dcfg = cfg.dynamics_config()
-    self.H = max(1, int(round(cfg.horizon_s / env.dt)))
     self.trial_steps = max(1, int(round(cfg.trial_seconds / env.dt)))
-    self.true_step = mjx_step_fn(env)
-    geom, H = self.geom, self.H
-    self.model_cost = lambda m, pol, s0: model_cost(cfg, geom, m, pol, s0, H)
-    B = cfg.policy_batch - cfg.policy_batch % cfg.ensemble_size or cfg.ensemble_size
-    self._cfg_b = dataclasses.replace(cfg, policy_batch=B)
-    self._search = {}
     self.lqr_K = self.lqr_P = None
 
-  def search(self, swing, model, key, n_steps: int, true_dynamics: bool = False):
-    """``n_steps`` policy gradient steps through the model (or the true MJX step)."""
-    if (n_steps, true_dynamics) not in self._search:
-      if true_dynamics:
-        lim = state_limits(self.cfg)
-        f = lambda s, a: clip_state(self.true_step(s, a), lim)
-        cost = lambda m, pol, s0: jax.vmap(lambda s: rollout_cost(self.cfg, self.geom, f, pol, s, self.H))(s0).mean()
-      else:
-        cost = self.model_cost
-      self._search[(n_steps, true_dynamics)] = make_policy_search(self._cfg_b, self.geom, cost, n_steps)
-    return self._search[(n_steps, true_dynamics)](swing, self.lqr_K, self.lqr_P, model, key)
+  def _program(self, name: str, *key, build: Callable[[PILCOConfig], Any]):
+    pcfg = self.cfg.program_config()
+    return cached_program((name, env_key(self.env), pcfg, *key), lambda: build(pcfg))
+
+  def _step_of(self, pcfg: PILCOConfig, true_dynamics: bool) -> Callable:
+    """model -> (s, a -> s'): the learned model's boxed step, or MJX's (same box)."""
+    if true_dynamics:
+      lim, f = state_limits(pcfg), mjx_step_fn(self.env)
+      return lambda m: lambda s, a: clip_state(f(s, a), lim)
+    return lambda m: model_step(pcfg, m)
 
   def set_lqr(self, model: dict | None, source: str) -> None:
     if source == "mjx":
-      fn = self.true_step
+      A, B = mjx_linearisation(self.env)
     else:
-      fn = lambda s, a: dyn.predict(self.dcfg, model, s, a)
-    A, B = linearise(fn)
+      A, B = linearise(lambda s, a: dyn.predict(self.dcfg, model, s, a))
     K, P = lqr(A, B, self.cfg.lqr_q, self.cfg.lqr_r)
     self.lqr_K, self.lqr_P = jnp.asarray(K), jnp.asarray(P)
-
-  def params(self, swing) -> dict:
-    return {"swing": swing, "K": self.lqr_K, "P": self.lqr_P}
 
   @property
   def traj_steps(self) -> int:
@@ -120,14 +112,14 @@ class Loop:
     cfg = self.cfg
     T = self.traj_steps
     lr = cfg.traj_lr if lr is None else lr
-    ck = ("traj", n_iter, true_dynamics, lr)
-    if ck not in self._search:
-      if true_dynamics:
-        lim = state_limits(cfg)
-        step_of = lambda m: lambda s, a: clip_state(self.true_step(s, a), lim)
-      else:
-        step_of = lambda m: model_step(cfg, m)
-      self._search[ck] = make_traj_search(cfg, step_of, T, n_iter, lr)
+    search = self._program(
+      "traj",
+      T,
+      n_iter,
+      true_dynamics,
+      lr,
+      build=lambda pcfg: make_traj_search(pcfg, self._step_of(pcfg, true_dynamics), T, n_iter, lr),
+    )
     k1, k2 = jax.random.split(key)
     R = cfg.traj_restarts
     U0 = sine_warm_starts(k1, R, T, cfg.traj_max_action, self.env.dt)
@@ -140,7 +132,7 @@ class Loop:
       U0 = U0.at[0].set(U_prev)
     s0 = hanging_rest() if s0 is None else jnp.asarray(s0, jnp.float32)
     bias = jnp.zeros((T, N_STATE), jnp.float32) if bias is None else jnp.asarray(bias, jnp.float32)
-    U, S, c = self._search[ck](model, s0, U0, self.lqr_P, bias)
+    U, S, c = search(model, s0, U0, self.lqr_P, bias)
     c = jnp.where(jnp.isfinite(c), c, jnp.inf)
     b = int(jnp.argmin(c))
     return U[b], S[b], float(c[b]), np.asarray(c)
@@ -148,18 +140,18 @@ class Loop:
   def traj_cost(self, model, U, s0=None, bias=None) -> float:
     """Cost of the action sequence U on the model (+ bias) from ``s0`` (default hanging rest)."""
     T = U.shape[0]
-    ck = ("traj_cost", T)
-    if ck not in self._search:
-      cfg = self.cfg
 
+    def build(pcfg):
       def f(m, U, P, s0, bias):
-        stage, final = traj_costs(cfg, T, P)
-        return to.trajectory_cost(model_step(cfg, m), stage, final, s0, U, bias)
+        stage, final = traj_costs(pcfg, T, P)
+        return to.trajectory_cost(model_step(pcfg, m), stage, final, s0, U, bias)
 
-      self._search[ck] = jax.jit(f)
+      return jax.jit(f)
+
+    cost = self._program("traj_cost", T, build=build)
     s0 = hanging_rest() if s0 is None else jnp.asarray(s0, jnp.float32)
     bias = jnp.zeros((T, N_STATE), jnp.float32) if bias is None else jnp.asarray(bias, jnp.float32)
-    return float(self._search[ck](model, jnp.asarray(U, jnp.float32), self.lqr_P, s0, bias))
+    return float(cost(model, jnp.asarray(U, jnp.float32), self.lqr_P, s0, bias))
 
   def trial_bias(self, model, S: np.ndarray, A: np.ndarray, U_prev) -> tuple[jax.Array, jax.Array]:
     """(bias (T, 6), actions (T, 1)) of a real trial for the bias-corrected re-optimisation.
@@ -182,18 +174,17 @@ class Loop:
     cfg = self.cfg
     true_dynamics = true_dynamics or model is None
     T = self.traj_steps
-    ck = ("tracking", true_dynamics)
-    if ck not in self._search:
-      lim = state_limits(cfg)
-      Q = jnp.diag(jnp.asarray(cfg.lqr_q, jnp.float32))
-      Rm = cfg.lqr_r * jnp.eye(1, dtype=jnp.float32)
+
+    def build(pcfg):
+      Q = jnp.diag(jnp.asarray(pcfg.lqr_q, jnp.float32))
+      Rm = pcfg.lqr_r * jnp.eye(1, dtype=jnp.float32)
+      step_of = self._step_of(pcfg, true_dynamics)
       if true_dynamics:
-        lin_of = lambda m: self.true_step
-        step_of = lambda m: lambda s, a: clip_state(self.true_step(s, a), lim)
+        f_true = mjx_step_fn(self.env)
+        lin_of = lambda m: f_true
       else:
-        lin_of = lambda m: model_step(cfg, m, clip=False)
-        step_of = lambda m: model_step(cfg, m)
-      n_it, lr = cfg.traj_reopt_iterations, cfg.traj_reopt_lr
+        lin_of = lambda m: model_step(pcfg, m, clip=False)
+      n_it, lr = pcfg.traj_reopt_iterations, pcfg.traj_reopt_lr
 
       def gains(model, S, U, P):
         A, B = to.linearise_along(lin_of(model), S, U)
@@ -206,19 +197,20 @@ class Loop:
 
       def lib(model, starts, U, P):
         f = step_of(model)
-        stage, final = traj_costs(cfg, T, P)
+        stage, final = traj_costs(pcfg, T, P)
         Us = over(
-          lambda s0: to.optimise_actions(f, stage, final, s0, U, n_it, lr, cfg.traj_max_action, lr_final_fraction=0.05)[
-            0
-          ],
+          lambda s0: to.optimise_actions(
+            f, stage, final, s0, U, n_it, lr, pcfg.traj_max_action, lr_final_fraction=0.05
+          )[0],
           starts,
         )
         Ss = jax.vmap(lambda s0, u: to.rollout(f, s0, u))(starts, Us)
         Ks = jax.vmap(lambda S, U: gains(model, S, U, P))(Ss, Us)
         return Us, Ss, Ks
 
-      self._search[ck] = (jax.jit(gains), jax.jit(lib))
-    gains_fn, lib_fn = self._search[ck]
+      return jax.jit(gains), jax.jit(lib)
+
+    gains_fn, lib_fn = self._program("tracking", T, true_dynamics, build=build)
     Kt = gains_fn(model, S, U, self.lqr_P)
     n = cfg.track_tail_steps
     main = with_upright_tail(S, U, Kt, self.lqr_K, self.lqr_P, n)
@@ -228,21 +220,10 @@ class Loop:
     return library_params(main, [(Ss[i], Us[i], Ks[i]) for i in range(Us.shape[0])], n)
 
   def trial_of(self, params: dict, key, start: jax.Array | None = None):
-    """One real trial of any controller from a hanging start (random, or ``start`` (6,)):
+    """One real trial of the controller from a hanging start (random, or ``start`` (6,)):
     (S (T+1, 6), A (T, 1))."""
     s0 = hanging_starts(key, 1, self.cfg.start_noise_rad) if start is None else start[None]
     S, A = rollout_real(self.env, self.cfg, params, s0, self.trial_steps)
-    return np.asarray(S[0]), np.asarray(A[0])
-
-  def eval_model_cost(self, swing, model, key, n: int = 96) -> float:
-    n -= n % self.cfg.ensemble_size
-    s0 = hanging_starts(key, n, self.cfg.start_noise_rad)
-    return float(jax.jit(self.model_cost)(model, self.params(swing), s0))
-
-  def trial(self, swing, key):
-    """One real trial from a hanging start: (S (T+1, 6), A (T, 1))."""
-    s0 = hanging_starts(key, 1, self.cfg.start_noise_rad)
-    S, A = rollout_real(self.env, self.cfg, self.params(swing), s0, self.trial_steps)
     return np.asarray(S[0]), np.asarray(A[0])
 
   def real_cost(self, S: np.ndarray, A: np.ndarray) -> float:
@@ -279,13 +260,15 @@ def run_loop(
   """The whole model-based loop. Returns a dict with the final model, controller and history.
 
   History rows: iteration, interaction_s (real seconds beyond the random set,
-  cumulative), model cost before/after the policy search, the trial's real
+  cumulative), the nominal's model cost before (the warm start) / after the
+  trajectory optimisation (NaN when the controller was kept), the trial's real
   cost, return (env reward) and whether it ended upright.
   """
   cfg = cfg.validate()
   t0 = time.perf_counter()
   lp = Loop(cfg, env, log)
-  k_data, k_fit, k_pol, k_loop = jax.random.split(key, 4)
+  # the third key is unused (it seeded the MLP policy search); four keep each seed's streams
+  k_data, k_fit, _, k_loop = jax.random.split(key, 4)
   rand = random_transitions(cfg, env, k_data, cfg.random_samples)
   # 5 % of the random set is held out to measure the model (never trained on)
   n_hold = max(1, cfg.random_samples // 20)
@@ -297,7 +280,6 @@ def run_loop(
   fit_s = time.perf_counter() - t0 - gen_s
   log(f"model fit: {cfg.model_iterations} iterations in {fit_s:.1f} s, loss {float(fit_losses[-1]):.4f}")
   lp.set_lqr(model, cfg.lqr_model)
-  swing = init_swing(cfg, k_pol)
   trials, history = [], []
   interaction_s, streak = 0.0, 0
   U_nom, ctrl = None, None
@@ -309,7 +291,7 @@ def run_loop(
     if frozen:
       # the last trial ended upright: test the same controller from a new start
       before = after = float("nan")
-    elif cfg.controller == "trajopt":
+    else:
       # optimise the swing-up through the model (warm start: the last nominal)
       if U_nom is None:
         before = float("nan")
@@ -328,13 +310,6 @@ def run_loop(
           model, k_s, cfg.traj_reopt_iterations, U_prev=U_nom, lr=cfg.traj_reopt_lr
         )
       ctrl = lp.tracking(model, S_nom, U_nom, key=k_e)
-    else:
-      before = lp.eval_model_cost(swing, model, k_e)
-      n = cfg.policy_first_steps if it == 0 else cfg.policy_steps
-      if n:
-        swing, _losses = lp.search(swing, model, k_s, n)
-      after = lp.eval_model_cost(swing, model, k_e)
-      ctrl = lp.params(swing)
     search_s = time.perf_counter() - t_it
     if interaction_s + cfg.trial_seconds > cfg.max_interaction_s + 1e-9:
       log(f"iteration {it}: interaction budget {cfg.max_interaction_s} s reached")
@@ -391,8 +366,6 @@ def run_loop(
       f"of the longest streak ({best[0]})"
     )
     ctrl = best[1]
-  if ctrl is None:
-    ctrl = lp.params(swing)
   return dict(
     model=model,
     params=ctrl,

@@ -18,7 +18,7 @@ from train import common
 from train import evaluate as ev
 from train import rollout as rollout_lib
 from train.pilco.config import PILCOConfig
-from train.pilco.controller import controller_params, hanging_starts, init_swing, make_policy, rollout_real
+from train.pilco.controller import controller_params, hanging_starts, make_policy, mjx_step_batch, rollout_real
 from train.pilco.loop import Loop, run_loop
 
 # ---- evaluation and the run folder ----------------------------------------
@@ -56,17 +56,16 @@ def model_quality(
   k1, k2, _k3 = jax.random.split(key, 3)
   s0 = hanging_starts(k1, n, cfg.start_noise_rad)
   S, A = rollout_real(loop.env, cfg, params, s0, 100)
-  step = jax.jit(jax.vmap(loop.true_step))
+  step = mjx_step_batch(loop.env)
   A_rand = jax.random.uniform(k2, (n, 100, 1), jnp.float32, -0.3, 0.3)
 
-  def real_open_loop(s0, acts):
-    def body(s, a):
-      s2 = step(s, a)
-      return s2, s2
-
-    return jnp.swapaxes(jax.lax.scan(body, s0, jnp.swapaxes(acts, 0, 1))[1], 0, 1)
-
-  S_rand = real_open_loop(s0, A_rand)
+  # the truth of (b) one jitted MJX step per call: compiling the step alone costs about half a
+  # scan over it, and running it 100 times from Python little
+  s, S_rand = s0, []
+  for k in range(A_rand.shape[1]):
+    s = step(s, A_rand[:, k])
+    S_rand.append(s)
+  S_rand = jnp.stack(S_rand, axis=1)
   curves = {}
   for tag, (acts, truth) in {"controller": (A, S[:, 1:]), "random_actions": (A_rand, S_rand)}.items():
     err = dyn.open_loop_errors(dcfg, model, s0, acts, truth)  # (100, 6)
@@ -191,20 +190,15 @@ def train_pilco(cfg: PILCOConfig, quiet: bool = False):
     cpu_count=os.cpu_count(),
   )
   if cfg.upper_bound:
-    # The same controller (same policy class, cost, LQR hand-over, search
-    # settings) optimised through the true MJX step: what a perfect model gives.
+    # The same controller (same cost, search settings, TVLQR tracking, LQR hand-over)
+    # optimised through the true MJX step: what a perfect model gives.
     t_ub = time.perf_counter()
     lp = out["loop"]
     lp.set_lqr(None, "mjx")
-    if cfg.controller == "trajopt":
-      U_ub, S_ub, c_ub, _ = lp.traj_search(
-        None, jax.random.PRNGKey(cfg.seed + 40_000), cfg.traj_iterations, true_dynamics=True
-      )
-      ub_params = lp.tracking(None, S_ub, U_ub, key=jax.random.PRNGKey(cfg.seed + 50_000), true_dynamics=True)
-    else:
-      sw0 = init_swing(cfg, jax.random.split(jax.random.PRNGKey(cfg.seed), 4)[2])
-      sw_ub, _ = lp.search(sw0, None, jax.random.PRNGKey(cfg.seed + 40_000), cfg.upper_bound_steps, true_dynamics=True)
-      ub_params = lp.params(sw_ub)
+    U_ub, S_ub, c_ub, _ = lp.traj_search(
+      None, jax.random.PRNGKey(cfg.seed + 40_000), cfg.traj_iterations, true_dynamics=True
+    )
+    ub_params = lp.tracking(None, S_ub, U_ub, key=jax.random.PRNGKey(cfg.seed + 50_000), true_dynamics=True)
     ub_search_s = time.perf_counter() - t_ub
     eu = evaluate_controller(cfg, env, make_policy(cfg, 11, 1, ub_params), seed=cfg.seed + 10_000)
     result["upper_bound_true_dynamics"] = {
@@ -223,17 +217,11 @@ def train_pilco(cfg: PILCOConfig, quiet: bool = False):
       },
       "hold_test": eu["hold"],
       "search_wall_s": ub_search_s,
-      **(
-        {"traj_iterations": cfg.traj_iterations, "traj_restarts": cfg.traj_restarts, "nominal_cost": c_ub}
-        if cfg.controller == "trajopt"
-        else {"policy_steps": cfg.upper_bound_steps}
-      ),
+      "traj_iterations": cfg.traj_iterations,
+      "traj_restarts": cfg.traj_restarts,
+      "nominal_cost": c_ub,
     }
-    run_io.save_checkpoint(
-      os.path.join(run.run_dir, "upper_bound"),
-      cfg.traj_iterations if cfg.controller == "trajopt" else cfg.upper_bound_steps,
-      _ckpt_tree(ub_params, model),
-    )
+    run_io.save_checkpoint(os.path.join(run.run_dir, "upper_bound"), cfg.traj_iterations, _ckpt_tree(ub_params, model))
   if cfg.video:
     result["videos"] = ev.write_videos(e["res"], run.run_dir)
     if video.render_available() is None:
