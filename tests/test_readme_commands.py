@@ -55,7 +55,8 @@ TINY: dict[str, str] = {
   "python -m train.export": "",
   "python -m train.cem_swingup": (
     "--ff-population 4 --ff-elite 2 --ff-iterations 1 --ff-restarts 1 --ff-episode-seconds 1 --ff-min-upright-s 0.1 "
-    "--feedback-population 4 --feedback-elite 2 --feedback-starts 2 --feedback-iterations 1 "
+    "--feedback-population 4 --feedback-elite 2 --feedback-starts 2 --noise-schedule 0.1 --feedback-iterations 1 "
+    "--feedback-std 0.4 "
     "--feedback-episode-seconds 2 --eval-episodes 2 --eval-seconds 6 --hold-seconds 1 --video false"
   ),
   "python -m train.pilco": (
@@ -187,9 +188,15 @@ def _write_biped_csvs(folder: str, steps: int = 300) -> None:
     np.savetxt(path, rows, delimiter=",", header=",".join(D.CSV_COLUMNS), comments="")
 
 
-@pytest.mark.skipif(os.environ.get("README_COMMANDS") != "1", reason="opt-in (about 20 min): README_COMMANDS=1")
+@pytest.mark.skipif(
+  os.environ.get("README_COMMANDS") != "1", reason="opt-in (about 20 min, serially): README_COMMANDS=1"
+)
 @pytest.mark.parametrize("cmd", _commands_in_order())
 def test_readme_command_runs_as_typed(cmd, project_dir):
+  # Later commands read the run folders and data earlier ones write, in README order: one process.
+  assert "PYTEST_XDIST_WORKER" not in os.environ, (
+    "run these serially: README_COMMANDS=1 python -m pytest -q tests/test_readme_commands.py (no -n)"
+  )
   if cmd.startswith("python -m estimator.data import-csv"):
     # The README's `logs/*.csv` are a user's own logs: two short ones cut from the example dataset stand in.
     _write_biped_csvs(os.path.join(project_dir, "logs"))
