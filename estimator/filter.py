@@ -615,51 +615,35 @@ def _initial_state_bl(params: FilterParams, z_pos0, trust0, dtype):
   return x, P
 
 
-def _scan_bl(
-  params: FilterParams,
-  tm: dict,
-  x0,
-  P0,
-  gmap,
-  return_cov: bool,
-  unroll: int = 1,
-  remat: bool = False,
-  direct_out: bool = False,
-  dt_s: float = DEFAULT_DT_S,
-) -> Estimates:
-  """The filter over time-major batch-last inputs ``tm`` (entries (T, B), or None) from x0
-  (S, 3, B) and P0 (G, S, S, B), S = 2 + N. Returns Estimates shaped (B, T, ...).
-
-  Each step's inputs, a (K, B) row gathered from the K (T, B) input arrays, are fetched one step
-  ahead into the carry: XLA CPU then runs the step's kernels on plain buffers (``scan`` over
-  ``xs`` fuses a dynamic slice into every kernel: measured ~1.6x slower). The inputs are not
-  stacked into one (K, T, B) array first: that concatenation alone cost more than the scan.
-  Up to ``_SLAB_MAX_B`` trajectories the inputs are first copied into one (K, T, B) array so
-  that the fetch is one kernel per step (the step's fixed cost dominates there: B = 1 measured
-  1.7 us/step against 6.7 with a kernel per input array); above, that copy costs more than it
-  saves. Both give the same numbers (only the data movement differs).
-  ``direct_out`` (forward only: not for gradients) writes each step's estimates straight into
-  (B, T, ...) buffers carried by the scan instead of stacking (T, ..., B) and transposing."""
-  step = functools.partial(_bl_step, params, tuple(gmap), bool(params.joseph))
-  leaves, tree = jax.tree_util.tree_flatten(tm)
-  dtype = x0.dtype
-  n_state = x0.shape[0]
-  n_feet = n_state - 2
-  T, B = leaves[0].shape
-  is_bool = [a.dtype == bool for a in leaves]
-  gm = np.asarray(gmap)
-
-  if B <= _SLAB_MAX_B:  # one (K, T, B) array, one fetch kernel per step (latency for small B)
-    X = jnp.zeros((len(leaves), T, B), dtype)
+def _fetcher(leaves, dtype, slab: bool):
+  """Row t of the K input arrays (T, B) as one (K, B) array: ``slab`` copies them into one
+  (K, T, B) array first (one fetch kernel per step), else one small kernel per array and step."""
+  T = leaves[0].shape[0]
+  if slab:
+    X = jnp.zeros((len(leaves), T, leaves[0].shape[1]), dtype)
     for k, a in enumerate(leaves):  # slab by slab (a concatenate compiles to scalar code)
       X = X.at[k].set(a.astype(dtype))
-    fetch = lambda t: jax.lax.dynamic_index_in_dim(X, t, 1, keepdims=False)
-  else:  # one small kernel per input array and step, but no (K, T, B) copy of the inputs
-    fetch = lambda t: jnp.stack([jax.lax.dynamic_index_in_dim(a, t, 0, keepdims=False).astype(dtype) for a in leaves])
+    return lambda t: jax.lax.dynamic_index_in_dim(X, jnp.minimum(t, T - 1), 1, keepdims=False)
+  return lambda t: jnp.stack(
+    [jax.lax.dynamic_index_in_dim(a, jnp.minimum(t, T - 1), 0, keepdims=False).astype(dtype) for a in leaves]
+  )
+
+
+def _steps(params, gmap, tree, is_bool, fetch, n_steps, carry, t0, return_cov, unroll, remat, direct_out, dt_s):
+  """``n_steps`` of :func:`_bl_step` over the inputs ``fetch`` gives (local row j -> (K, B)),
+  local step j being global step ``t0 + j`` (where ``direct_out`` writes its estimates).
+  carry: (xP, j, row j, bufs, last_off). Returns the carry and, without ``direct_out``, the
+  stacked per-step outputs."""
+  step = functools.partial(_bl_step, params, tuple(gmap), bool(params.joseph))
+  gm = np.asarray(gmap)
+  dtype = carry[0][0].dtype
+  n_state = carry[0][0].shape[0]
+  n_feet = n_state - 2
 
   def body(carry, _):
-    xP, t, cur, bufs, last_off = carry
-    nxt = fetch(jnp.minimum(t + 1, T - 1))
+    xP, j, cur, bufs, last_off = carry
+    t = t0 + j
+    nxt = fetch(j + 1)
     inp = jax.tree_util.tree_unflatten(tree, [cur[k] > 0.5 if b else cur[k] for k, b in enumerate(is_bool)])
     if inp.get("trust") is None:  # steps since touch-down = t - last step off contact
       c = jnp.stack(inp["contact"])
@@ -677,31 +661,126 @@ def _scan_bl(
         jax.lax.dynamic_update_index_in_dim(bs, jnp.stack([nis, dof, ll]), t, 2),
         None if bp is None else put(bp, jnp.moveaxis(P[gm], -1, 0)),
       )
-      return (xP, t + 1, nxt, bufs, last_off), None
+      return (xP, j + 1, nxt, bufs, last_off), None
     out = jnp.concatenate([x, jnp.stack([nis, dof, ll])])
-    return (xP, t + 1, nxt, bufs, last_off), (out, P if return_cov else None)
+    return (xP, j + 1, nxt, bufs, last_off), (out, P if return_cov else None)
 
   if remat:
     body = jax.checkpoint(body)
-  bufs = None
-  if direct_out:
-    bufs = (
-      jnp.zeros((B, T, 3 * n_state), dtype),
-      jnp.zeros((3, B, T), dtype),
-      jnp.zeros((B, T, 3, n_state, n_state), dtype) if return_cov else None,
-    )
+  return jax.lax.scan(body, carry, None, length=n_steps, unroll=unroll)
+
+
+def _out_buffers(B, T, n_state, dtype, return_cov):
+  """The (B, T, ...) estimate buffers ``direct_out`` writes into: x, (nis, dof, loglik), P."""
+  return (
+    jnp.zeros((B, T, 3 * n_state), dtype),
+    jnp.zeros((3, B, T), dtype),
+    jnp.zeros((B, T, 3, n_state, n_state), dtype) if return_cov else None,
+  )
+
+
+def _estimates(bufs) -> Estimates:
+  bx, bs, bp = bufs
+  return Estimates(x=bx, P_axes=bp, nis=bs[0], nis_dof=bs[1], loglik=bs[2])
+
+
+def _scan_bl(
+  params: FilterParams,
+  tm: dict,
+  x0,
+  P0,
+  gmap,
+  return_cov: bool,
+  unroll: int = 1,
+  remat: bool = False,
+  direct_out: bool = False,
+  dt_s: float = DEFAULT_DT_S,
+) -> Estimates:
+  """The filter over time-major batch-last inputs ``tm`` (entries (T, B), or None) from x0
+  (S, 3, B) and P0 (G, S, S, B), S = 2 + N. Returns Estimates shaped (B, T, ...).
+
+  Each step's inputs, a (K, B) row gathered from the K (T, B) input arrays, are fetched one step
+  ahead into the carry: XLA CPU then runs the step's kernels on plain buffers (``scan`` over
+  ``xs`` fuses a dynamic slice into every kernel: measured ~1.6x slower). Up to ``_SLAB_MAX_B``
+  trajectories the inputs are first copied into one (K, T, B) array so that the fetch is one
+  kernel per step (the step's fixed cost dominates there); above, that copy of whole sequences
+  costs more than it saves. Both give the same numbers (only the data movement differs).
+  ``direct_out`` (forward only: not for gradients) writes each step's estimates straight into
+  (B, T, ...) buffers carried by the scan instead of stacking (T, ..., B) and transposing."""
+  leaves, tree = jax.tree_util.tree_flatten(tm)
+  dtype = x0.dtype
+  n_state = x0.shape[0]
+  n_feet = n_state - 2
+  T, B = leaves[0].shape
+  is_bool = [a.dtype == bool for a in leaves]
+  fetch = _fetcher(leaves, dtype, B <= _SLAB_MAX_B)
+  bufs = _out_buffers(B, T, n_state, dtype, return_cov) if direct_out else None
   carry = ((x0, P0), jnp.zeros((), jnp.int32), fetch(0), bufs, jnp.full((n_feet, B), -(10**7), jnp.int32))
-  carry, ys = jax.lax.scan(body, carry, None, length=T, unroll=unroll)
+  t0 = jnp.zeros((), jnp.int32)
+  carry, ys = _steps(params, gmap, tree, is_bool, fetch, T, carry, t0, return_cov, unroll, remat, direct_out, dt_s)
   if direct_out:
-    bx, bs, bp = carry[3]
-    return Estimates(x=bx, P_axes=bp, nis=bs[0], nis_dof=bs[1], loglik=bs[2])
+    return _estimates(carry[3])
   out, P = ys
   out = jnp.transpose(out, (2, 0, 1))  # (T, 3S + 3, B) -> (B, T, 3S + 3)
   P_axes = None
   if return_cov:  # (T, G, S, S, B) -> (B, T, 3, S, S)
-    P_axes = jnp.transpose(jnp.take(P, gm, axis=1), (4, 0, 1, 2, 3))
+    P_axes = jnp.transpose(jnp.take(P, np.asarray(gmap), axis=1), (4, 0, 1, 2, 3))
   n = 3 * n_state
   return Estimates(x=out[..., :n], P_axes=P_axes, nis=out[..., n], nis_dof=out[..., n + 1], loglik=out[..., n + 2])
+
+
+def _scan_chunked(
+  params: FilterParams, arrays: dict, dt: float, dtype, robot, return_cov: bool, unroll: int, chunk: int
+):
+  """:func:`_bl_from_sensors` and :func:`_scan_bl` (``direct_out``) interleaved over time chunks
+  of ``chunk`` steps: the measurement model of one chunk, then its steps, chunk after chunk.
+
+  Whole-sequence inputs are 25 (T, B) arrays written once, to freshly mapped memory (a page fault
+  per 4 KiB, every call), and read back once from RAM. A chunk's inputs stay in cache and are
+  rewritten in place chunk after chunk; they are copied into one (K, C, B) slab, so that each
+  step fetches its inputs with one kernel. The equations are those of the whole-sequence form
+  (float64 equal to 1e-12, float32 to rounding: XLA fuses the kernels differently).
+
+  The first chunk runs only its first ``r = T - (n - 1) chunk`` steps (the rest masked: no
+  prediction, no update, no touch-down), the later ones are whole; the masked steps' estimate
+  slots are overwritten by the next chunk."""
+  B, T = arrays["mask"].shape
+  C = min(chunk, T)
+  n = -(-T // C)
+  r = T - (n - 1) * C
+  S = 2 + robot.n_feet
+  starts = jnp.maximum(0, jnp.arange(n, dtype=jnp.int32) * C - (C - r))
+  sl = lambda a, s: jax.lax.dynamic_slice_in_dim(a, s, C, axis=1)
+
+  def chunk_inputs(c, s, held):
+    # copied into buffers of C + 1 steps carried by the loop: the measurement model then reads
+    # plain buffers, not dynamic slices of the whole sequences fused into each of its kernels
+    held = {k: jax.lax.dynamic_update_slice_in_dim(held[k], sl(v, s), 0, axis=1) for k, v in arrays.items()}
+    ch = {k: v[:, :C] for k, v in held.items()}
+    live = (c > 0) | (jnp.arange(C) < r)  # (C,): the first chunk's tail is masked
+    ch["mask"] = ch["mask"] & live
+    ch["contact"] = jnp.where(live[:, None], ch["contact"], jnp.ones((), ch["contact"].dtype))
+    return held, _bl_from_sensors(params, SensorBatch(**ch, meta={"dt_s": dt}), dt, dtype, robot, s)
+
+  def outer(carry, cs):
+    c, s = cs
+    xP, bufs, last_off, held = carry
+    held, (tm, x0, P0) = chunk_inputs(c, s, held)
+    first = c == 0
+    xP = (jnp.where(first, x0, xP[0]), jnp.where(first, jnp.stack([P0, P0]), xP[1]))
+    leaves, tree = jax.tree_util.tree_flatten(tm)
+    fetch = _fetcher(leaves, dtype, True)
+    is_bool = [a.dtype == bool for a in leaves]
+    inner = (xP, jnp.zeros((), jnp.int32), fetch(0), bufs, last_off)
+    inner, _ = _steps(params, _XY_SHARED, tree, is_bool, fetch, C, inner, s, return_cov, unroll, False, True, dt)
+    return (inner[0], inner[3], inner[4], held), None
+
+  xP = (jnp.zeros((S, 3, B), dtype), jnp.zeros((2, S, S, B), dtype))
+  bufs = _out_buffers(B, T, S, dtype, return_cov)
+  held = {k: jnp.zeros((B, C + 1) + v.shape[2:], v.dtype) for k, v in arrays.items()}
+  carry = (xP, bufs, jnp.full((robot.n_feet, B), -(10**7), jnp.int32), held)
+  carry, _ = jax.lax.scan(outer, carry, (jnp.arange(n, dtype=jnp.int32), starts))
+  return _estimates(carry[1])
 
 
 def _inputs_to_bl(inputs: Inputs) -> dict:
@@ -821,12 +900,12 @@ class SensorBatch(NamedTuple):
   meta: dict
 
 
-def _bl_from_sensors(params: FilterParams, b, dt: float, dtype, robot=None):
+def _bl_from_sensors(params: FilterParams, b, dt: float, dtype, robot=None, t0=0):
   """Sensors (B, T, ...) -> the time-major batch-last inputs (T, B) and initial state of
-  :func:`_scan_bl`."""
+  :func:`_scan_bl`; ``t0``: the global index of the first step (for the decimation grid)."""
   s = _sensor_components(b, dtype)
   T = s["mask"].shape[-1]
-  on_grid = (jnp.arange(T) % params.decimation) == 0
+  on_grid = ((t0 + jnp.arange(T)) % params.decimation) == 0
   m = _measurement(params, s, dt, dtype, None, on_grid, robot=robot)  # trust: counted in the scan
   m.update(contact=s["contact"], force=s["force"])
   # computed in the sensors' (B, T) layout (contiguous reads), then each component transposed
@@ -849,9 +928,18 @@ def _bl_from_sensors(params: FilterParams, b, dt: float, dtype, robot=None):
   return tm, x0, P0
 
 
+def _chunk_steps(B: int) -> int:
+  """Time steps per chunk of :func:`_scan_chunked` for B trajectories: a chunk's (K, C, B)
+  inputs of ~16 k trajectory-steps (1.6 MB for the biped) stay in L2 / L3 cache."""
+  return max(16, min(256, 16384 // B))
+
+
 @functools.partial(jax.jit, static_argnames=("meta_dt", "return_cov", "dtype", "unroll", "robot"))
 def _run(params, batch_arrays, meta_dt, return_cov, dtype, unroll, robot):
   p = params.astype(dtype)
+  B = batch_arrays["mask"].shape[0]
+  if B > _SLAB_MAX_B:
+    return _scan_chunked(p, batch_arrays, meta_dt, dtype, robot, return_cov, unroll, _chunk_steps(B))
   b = SensorBatch(**batch_arrays, meta={"dt_s": meta_dt})
   tm, x0, P0 = _bl_from_sensors(p, b, meta_dt, dtype, robot)
   return _scan_bl(p, tm, x0, jnp.stack([P0, P0]), _XY_SHARED, return_cov, unroll, direct_out=True, dt_s=meta_dt)

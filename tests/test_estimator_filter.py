@@ -240,6 +240,25 @@ def test_batch_last_scan_equals_the_per_axis_step():
       )
 
 
+def test_time_chunked_run_equals_the_per_axis_step():
+  """Above 8 trajectories run_filter interleaves the measurement model and the scan over time
+  chunks (the first one partly masked): the same estimates as vmap of the literal per-axis step
+  on whole sequences, with the touch-down ramp and decimation grid running across chunks."""
+  b = nr.synthetic_batch(9, 0.7, seed=4, noise=nr.DEFAULT_NOISE, lengths=[700, 650] + [700] * 7, dtype=np.float64)
+  assert b.mask.shape[1] % F._chunk_steps(16) != 0  # B = 9 pads to 16 lanes
+  with jax.enable_x64(True):
+    for p in (F.cheetah_defaults(force_full_n=60.0, roll_radius_m=0.03), F.report_defaults(decimation=3)):
+      p64 = p.astype(jnp.float64)
+      ref = jax.jit(jax.vmap(lambda i, p64=p64: F.filter_trajectory_axes(p64, i, return_cov=True)))(
+        F.make_inputs(p64, b, jnp.float64)
+      )
+      est = F.run_filter(p, b, dtype=jnp.float64, return_cov=True)
+      for field in F.Estimates._fields:
+        np.testing.assert_allclose(
+          np.asarray(getattr(est, field)), np.asarray(getattr(ref, field)), rtol=0, atol=1e-12, err_msg=field
+        )
+
+
 def test_a_trajectory_gives_the_same_bits_in_any_batch():
   """run_filter pads B (masked copies) so that its batch-last kernels run the same loops for any
   B: a trajectory's estimates do not depend on the batch it is in (nor, so, on the sharding)."""
