@@ -75,6 +75,32 @@ def mat_to_quat_np(R: np.ndarray) -> np.ndarray:
   return out.reshape(R.shape[:-2] + (4,))
 
 
+def mat_to_quat(R):
+  """(..., 3, 3) -> (..., 4) wxyz with w >= 0, in JAX: :func:`mat_to_quat_np`'s Shepperd method with
+  its four branches (largest of w, x, y, z) selected elementwise."""
+  m00, m01, m02 = R[..., 0, 0], R[..., 0, 1], R[..., 0, 2]
+  m10, m11, m12 = R[..., 1, 0], R[..., 1, 1], R[..., 1, 2]
+  m20, m21, m22 = R[..., 2, 0], R[..., 2, 1], R[..., 2, 2]
+  tr = m00 + m11 + m22
+  safe = lambda a: jnp.sqrt(jnp.maximum(a, 1e-12))
+  s0 = 2 * safe(1 + tr)
+  s1 = 2 * safe(1 + m00 - m11 - m22)
+  s2 = 2 * safe(1 - m00 + m11 - m22)
+  s3 = 2 * safe(1 - m00 - m11 + m22)
+  cands = [
+    jnp.stack([0.25 * s0, (m21 - m12) / s0, (m02 - m20) / s0, (m10 - m01) / s0], -1),
+    jnp.stack([(m21 - m12) / s1, 0.25 * s1, (m01 + m10) / s1, (m02 + m20) / s1], -1),
+    jnp.stack([(m02 - m20) / s2, (m01 + m10) / s2, 0.25 * s2, (m12 + m21) / s2], -1),
+    jnp.stack([(m10 - m01) / s3, (m02 + m20) / s3, (m12 + m21) / s3, 0.25 * s3], -1),
+  ]
+  diag_max = jnp.argmax(jnp.stack([m00, m11, m22], -1), -1) + 1
+  pick = jnp.where(tr > 0, 0, diag_max)
+  q = cands[0]
+  for k in (1, 2, 3):
+    q = jnp.where((pick == k)[..., None], cands[k], q)
+  return q * jnp.where(q[..., :1] < 0, -1.0, 1.0)
+
+
 def _mul_entries(a, b):
   aw, ax, ay, az = a
   bw, bx, by, bz = b
