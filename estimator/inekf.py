@@ -75,6 +75,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from estimator import attitude
 from estimator import filter as kf
 from estimator import robot as robot_lib
 from toolkit import rotations
@@ -531,8 +532,6 @@ def initial_state(params: InEKFParams, inputs: InEKFInputs, quat0=None) -> State
   dtype = inputs.gyro.dtype
   Bn, n = inputs.contact.shape[0], inputs.contact.shape[-1]
   if quat0 is None:
-    from estimator import attitude
-
     quat0 = attitude.tilt_quat(inputs.acc[:, 0])
   R = rotations.quat_to_mat(jnp.asarray(quat0, dtype), normalize=True)  # (B, 3, 3)
   c = inputs.contact[:, 0].astype(dtype)  # (B, N)
