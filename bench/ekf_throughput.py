@@ -18,7 +18,16 @@ numbers are noisy, ratios less so) and a Markdown table for BENCHMARKS.md:
 * the 4-leg figure: the same filter for N = 4 feet (18 states, 28 rows) on a quadruped, the Go1
   URDF of ``--go1-urdf`` if present (else ``estimator/assets/quadruped_test.xml``), trotting from
   its own kinematics (:func:`estimator.numpy_ref.synthetic_legged_batch`, 4 x 5 s tiled to the
-  batch), with its own NumPy-reference ratio (the literal 18-state / 28-row loop).
+  batch), with its own NumPy-reference ratio (the literal 18-state / 28-row loop);
+* the batch sweep (``--sweep``, 256 ... 4,096 trajectories at the same B x T): for each filter of
+  ``FILTERS`` (one row each, one table) its steps/s against the memory bound of this machine,
+  measured in the same run: the bytes a call must move per trajectory-step (sensor arrays read,
+  estimates written) at the bandwidth of a NumPy copy of a 256 MB array (read + write), and the
+  memory it page-faults per call (``getrusage`` minor faults: buffers written to fresh pages);
+  beside it the arithmetic of one trajectory-step (elementwise operations of its jaxpr) against
+  the rate XLA runs a fused elementwise loop of 64 FMAs per element.
+
+Compiles are cold (``MJX_COMPILE_CACHE=off`` unless set): the compile figure is what a first run pays.
 """
 
 from __future__ import annotations
@@ -33,6 +42,7 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+os.environ.setdefault("MJX_COMPILE_CACHE", "off")  # read when toolkit is first imported
 
 
 def _data(path, B, T):
@@ -89,15 +99,13 @@ def _jax_batch(batch, resident=True, robot=None):
   once, outside the timing (else NumPy arrays, copied host -> device on every call)."""
   import jax
 
-  from estimator import filter as F
-
-  p = F.cheetah_defaults(roll_radius_m=0.03)
   if resident:
     batch = _resident(batch)
+  f = kf_fn(batch, robot)
   t0 = time.perf_counter()
-  jax.block_until_ready(F.run_filter(p, batch, robot=robot).x)
+  jax.block_until_ready(f().x)
   first = time.perf_counter() - t0
-  run = _best(lambda: jax.block_until_ready(F.run_filter(p, batch, robot=robot).x))
+  run = _best(lambda: jax.block_until_ready(f().x))
   return first - run, run
 
 
@@ -219,6 +227,153 @@ def _filterpy(traj, n):
   return _best(loop, reps=2) / n
 
 
+def kf_fn(batch, robot=None):
+  """The report's KF (:func:`estimator.filter.run_filter`, Cheetah preset with rolling feet) on
+  ``batch``: a function of nothing that runs it and returns the estimates."""
+  from estimator import filter as F
+
+  p = F.cheetah_defaults(roll_radius_m=0.03)
+  return lambda: F.run_filter(p, batch, robot=robot)
+
+
+def kf_ops_per_step(robot=None) -> dict:
+  """Elementwise operations per trajectory-step of the KF: its measurement model (one sample)
+  and one batch-last step, counted in their jaxprs (each op weighted by its size per trajectory)."""
+  import jax
+  import jax.numpy as jnp
+
+  from estimator import filter as F
+  from estimator import numpy_ref as nr
+
+  p = F.cheetah_defaults(roll_radius_m=0.03)
+  b = nr.synthetic_batch(1, 0.002, seed=0)
+  robot = robot or F.batch_robot(b)
+  arrays = {k: jnp.asarray(v[:, :1]) for k, v in F.sensor_arrays(b).items()}
+  sens = lambda a: F._bl_from_sensors(p, F.SensorBatch(**a, meta={}), 1e-3, jnp.float32, robot)
+  tm, x0, P0 = jax.eval_shape(sens, arrays)
+  row = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape[1:], a.dtype), tm)
+  row["trust"] = [jnp.ones((1,), jnp.float32)] * robot.n_feet
+  carry = (jnp.zeros(x0.shape, x0.dtype), jnp.zeros((2,) + P0.shape, P0.dtype))
+  step = lambda c, i: F._bl_step(p, F._XY_SHARED, False, c, i)
+  return {
+    "measurement": _count_ops(jax.make_jaxpr(sens)(arrays)),
+    "scan step": _count_ops(jax.make_jaxpr(step)(carry, row)),
+  }
+
+
+FILTERS = {"KF (estimator.filter)": (kf_fn, kf_ops_per_step)}
+
+_ARITH = {
+  "add", "sub", "mul", "div", "neg", "max", "min", "abs", "sqrt", "rsqrt", "log", "exp", "sin", "cos", "atan2",
+  "integer_pow", "pow", "select_n", "and", "or", "not", "gt", "ge", "lt", "le", "eq", "ne", "clamp", "sign",
+  "reduce_sum", "reduce_max", "floor", "round", "rem", "square", "tanh", "log1p", "expm1",
+}  # fmt: skip
+
+
+def _count_ops(closed) -> int:
+  """Elementwise arithmetic in a jaxpr (sub-jaxprs included), each op counted once per output
+  element: for a one-trajectory (B = 1) trace, the operations per trajectory-step."""
+  import numpy as np
+
+  n = 0
+  for eqn in closed.jaxpr.eqns:
+    for sub in eqn.params.values():
+      for j in sub if isinstance(sub, (list, tuple)) else [sub]:
+        if hasattr(j, "jaxpr") and hasattr(j, "consts"):
+          n += _count_ops(j)
+    if eqn.primitive.name in _ARITH:
+      n += sum(int(np.prod(v.aval.shape)) for v in eqn.outvars)
+  return n
+
+
+def copy_bandwidth_gbs(n_bytes=256 * 2**20, reps=5) -> float:
+  """Read + write bandwidth of a NumPy copy of an ``n_bytes`` float32 array into a warm buffer
+  (best of ``reps``), GB/s: the memory bound this machine offers a streaming kernel."""
+  src = np.ones(n_bytes // 4, np.float32)
+  dst = np.empty_like(src)
+  np.copyto(dst, src)
+  return 2 * n_bytes / _best(lambda: np.copyto(dst, src), reps) / 1e9
+
+
+def fused_flop_rate(n=1 << 22, depth=64) -> float:
+  """Operations/s of one fused XLA loop of ``depth`` FMAs per float32 element (2 ops each) on
+  ``n`` elements, best of 3: what XLA CPU reaches when a whole computation is one kernel."""
+  import jax
+  import jax.numpy as jnp
+
+  def f(x):
+    y = x
+    for k in range(depth):
+      y = y * 0.999 + (1e-3 * k)
+    return y
+
+  g = jax.jit(f)
+  x = jnp.ones((n,), jnp.float32)
+  jax.block_until_ready(g(x))
+  return 2 * depth * n / _best(lambda: jax.block_until_ready(g(x)))
+
+
+def _bytes_per_step(batch, est) -> tuple[float, float]:
+  """(bytes read, bytes written) per trajectory-step by one call: the sensor arrays in, the
+  estimates out."""
+  from estimator import filter as F
+
+  n = np.prod(np.shape(batch.mask))
+  read = sum(np.dtype(v.dtype).itemsize * int(np.prod(v.shape)) for v in F.sensor_arrays(batch).values())
+  written = sum(np.dtype(a.dtype).itemsize * int(np.prod(a.shape)) for a in est if a is not None)
+  return read / n, written / n
+
+
+def _faulted_bytes(f) -> float:
+  """Bytes of memory page-faulted (minor faults x page size) by one call of ``f``."""
+  import resource
+
+  r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+  f()
+  return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0) * resource.getpagesize()
+
+
+def sweep(data, batches, total_steps, bandwidth_gbs, fn) -> list[dict]:
+  """``fn`` (a FILTERS function) at each batch size, T = total_steps / B, arrays resident:
+  steps/s, compile, bytes moved and page-faulted per step, and the copy-bandwidth bound."""
+  import jax
+
+  rows = []
+  for B in batches:
+    T = max(16, int(total_steps // B))
+    batch = _resident(_data(data, B, T)[0])
+    run = fn(batch)
+    t0 = time.perf_counter()
+    est = jax.block_until_ready(run())
+    first = time.perf_counter() - t0
+    run_s = _best(lambda run=run: jax.block_until_ready(run().x))
+    faulted = _faulted_bytes(lambda run=run: jax.block_until_ready(run().x))
+    rd, wr = _bytes_per_step(batch, est)
+    sps = B * T / run_s
+    bound = bandwidth_gbs * 1e9 / (rd + wr)
+    rows.append(
+      dict(
+        batch=B,
+        steps=T,
+        steps_per_s=sps,
+        compile_s=first - run_s,
+        bytes_read_per_step=rd,
+        bytes_written_per_step=wr,
+        faulted_bytes_per_step=faulted / (B * T),
+        achieved_gbs=sps * (rd + wr) / 1e9,
+        bound_steps_per_s=bound,
+      )
+    )
+    r = rows[-1]
+    print(
+      f"  B={B:5d} T={T}: {sps / 1e6:.2f} M steps/s ({1e9 / sps:.0f} ns/step), compile {r['compile_s']:.1f} s; "
+      f"{rd:.0f} B read + {wr:.0f} B written per step -> {r['achieved_gbs']:.2f} GB/s, "
+      f"page-faulted {r['faulted_bytes_per_step']:.0f} B/step; copy bound {bound / 1e6:.0f} M steps/s"
+    )
+    del batch, est
+  return rows
+
+
 _TWO_DEV = """
 import sys, json, numpy as np
 sys.path.insert(0, {root!r})
@@ -240,6 +395,9 @@ def main(argv=None):
   ap.add_argument("--numpy-steps", type=int, default=1000)
   ap.add_argument(
     "--go1-urdf", default="../shared/realdata/go1/go1.urdf", help="4-leg robot (absent: the test quadruped)"
+  )
+  ap.add_argument(
+    "--sweep", default="256,512,1024,2048,4096", help="batch sizes of the sweep, at --batch x --seconds steps in all"
   )
   ap.add_argument("--json", default=None)
   ap.add_argument("--hlo-out", default=None, help="write the biped batch program's optimised XLA text here and exit")
@@ -304,7 +462,19 @@ def main(argv=None):
     if two
     else f"2-device run failed: {r.stderr[-500:]}"
   )
+  bw = copy_bandwidth_gbs()
+  flop_rate = fused_flop_rate()
+  print(f"NumPy copy of 256 MB: {bw:.1f} GB/s (read + write); fused XLA FMA loop: {flop_rate / 1e9:.1f} G ops/s")
+  sweeps = {}
+  for name, (fn, ops_fn) in FILTERS.items():
+    ops = ops_fn()
+    print(f"{name}: {sum(ops.values())} elementwise ops per trajectory-step ({ops})")
+    rows = sweep(a.data, [int(b) for b in a.sweep.split(",")], n_steps, bw, fn)
+    sweeps[name] = dict(ops_per_step=ops, rows=rows)
   res = {
+    "copy_bandwidth_gbs": bw,
+    "fused_ops_per_s": flop_rate,
+    "sweep": sweeps,
     "batch": a.batch,
     "steps_per_traj": T,
     "data": src,
@@ -331,12 +501,12 @@ def main(argv=None):
   print("\n| measure | value | target |\n|---|---|---|")
   print(
     f"| batch replay, f32, {a.batch} x {a.seconds:g} s, 1 device, arrays resident "
-    f"| {jax_sps / 1e6:.2f} M steps/s | >= 2 M |"
+    f"| {jax_sps / 1e6:.2f} M steps/s | >= 4 M |"
   )
   print(f"| same, NumPy arrays in (host -> device copy per call) | {copy_sps / 1e6:.2f} M steps/s | |")
   print(
     f"| batch sharded on 2 XLA host devices, resident / with copy "
-    f"| {two_sps / 1e6:.2f} M ({res['ratio_2dev_vs_1dev']:.2f}x) / {two_copy_sps / 1e6:.2f} M | |"
+    f"| {two_sps / 1e6:.2f} M ({res['ratio_2dev_vs_1dev']:.2f}x) / {two_copy_sps / 1e6:.2f} M | >= 8 M (resident) |"
   )
   print(
     f"| vs NumPy literal loop (float64, 14x14 solve; 1 device, resident) "
@@ -353,6 +523,26 @@ def main(argv=None):
   )
   print(f"| compile (batch program) | {compile_s:.1f} s | <= 5 s |")
   print(f"| per-step latency, one trajectory | {lat_us:.2f} us | <= 5 us |")
+  print(
+    f"\nBatch sweep, 1 device, arrays resident, {n_steps / 1e6:.2f} M trajectory-steps per call; copy bandwidth "
+    f"{bw:.1f} GB/s, fused FMA loop {flop_rate / 1e9:.1f} G ops/s (both measured in this run)\n"
+  )
+  print(
+    "| filter | batch | steps/s | ns/step | bytes moved/step (read + written) | bandwidth used | "
+    "copy bound | of bound | page-faulted/step | ops/step | ops/s | of fused rate | compile |"
+  )
+  print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+  for name, sw in sweeps.items():
+    ops = sum(sw["ops_per_step"].values())
+    for r in sw["rows"]:
+      print(
+        f"| {name} | {r['batch']} | {r['steps_per_s'] / 1e6:.2f} M | {1e9 / r['steps_per_s']:.0f} "
+        f"| {r['bytes_read_per_step'] + r['bytes_written_per_step']:.0f} B "
+        f"({r['bytes_read_per_step']:.0f} + {r['bytes_written_per_step']:.0f}) | {r['achieved_gbs']:.2f} GB/s "
+        f"| {r['bound_steps_per_s'] / 1e6:.0f} M | {r['steps_per_s'] / r['bound_steps_per_s']:.1%} "
+        f"| {r['faulted_bytes_per_step']:.0f} B | {ops} | {ops * r['steps_per_s'] / 1e9:.1f} G "
+        f"| {ops * r['steps_per_s'] / flop_rate:.1%} | {r['compile_s']:.1f} s |"
+      )
   if a.json:
     with open(a.json, "w") as fh:
       json.dump(res, fh, indent=1)

@@ -73,7 +73,7 @@ TINY: dict[str, str] = {
   "python -m estimator.tune": "--steps 2 --max-steps 200",
   "python -m estimator.closed_loop": "--episodes-per-setting 1 --seconds 0.2 --noise-scales 1 --presets report",
   "python -m estimator.kinematics": "",
-  "python bench/ekf_throughput.py": "--batch 2 --seconds 0.2 --numpy-steps 50",
+  "python bench/ekf_throughput.py": "--batch 2 --seconds 0.2 --numpy-steps 50 --sweep 16",
   "python bench/algorithms.py": "--help",
   "python -m train.reproduce": "--help",
 }
