@@ -24,11 +24,14 @@ Time limit: ``step`` never ends an episode on time. The limit is
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
+from flax import struct
 
 from mjx_envs import assets
 from mjx_envs import geometry as geo
@@ -38,7 +41,7 @@ from mjx_envs._mjx import mjx
 from mjx_envs.assets import ASSETS, MODELS
 from mjx_envs.base import MjxEnv, State
 
-__all__ = ["ASSETS", "MAX_SPEED", "MODELS", "CartPole", "CartPoleConfig", "load_mj_model"]
+__all__ = ["ASSETS", "MAX_SPEED", "MODELS", "CartPole", "CartPoleConfig", "Perturbation", "load_mj_model"]
 _REWARDS = rw.BY_FAMILY
 _INITS = inits.BY_FAMILY
 _N_JOINTS = {"single": 2, "double": 3, "dmc": 2}
@@ -79,6 +82,37 @@ class CartPoleConfig:
   """Put the wrapped angles θ_i themselves in the observation (besides sin/cos).
   False = sin/cos only, as DeepMind Control's cart-pole observes: a start hanging
   at θ = π sits on the wrap, where θ flips between +π and −π."""
+  max_latency_steps: int = 0
+  """Length of the action queue in the state, control steps: the longest action latency an
+  episode can have (0: no queue, every action is applied in the step it is decided)."""
+  action_latency_steps: int = 0
+  """Action latency of the nominal plant, control steps (<= max_latency_steps): the motor applies
+  the action decided this many control steps earlier (nothing, 0 N, before the first ones)."""
+  observed_actions: int = 0
+  """Append the last this many decided actions, newest first, to the observation
+  (<= max_latency_steps): with latency, the actions still queued are part of the state."""
+  obs_noise_std: tuple[float, ...] | None = None
+  """Sensor noise: σ per state channel ``(x, θ1[, θ2], ẋ, θ̇1[, θ̇2])`` (m, rad, m/s, rad/s),
+  Gaussian, drawn at every control step and added to the state the observation is made of
+  (the reward and end rules see the true state). None: no noise."""
+  perturbed: bool = False
+  """Simulate the per-episode :class:`Perturbation` in ``State.info`` even without a dr_* field
+  (an evaluator sets the plant of each episode through ``reset_to``). Implied by every field
+  above it and every dr_* field; off with all of them: the nominal program, no info."""
+  dr_mass_scale: tuple[float, float] | None = None
+  """Domain randomisation: per episode, each body's mass and inertia (cart, each link) times a
+  factor drawn log-uniform in this range. None: the MJCF's."""
+  dr_damping_scale: tuple[float, float] | None = None
+  """Domain randomisation: per episode, each joint's damping times a factor drawn log-uniform in
+  this range. None: the MJCF's."""
+  dr_gain_scale: tuple[float, float] | None = None
+  """Domain randomisation: per episode, the motor's gain (N per unit ctrl) times a factor drawn
+  log-uniform in this range. None: the MJCF's."""
+  dr_latency: bool = False
+  """Domain randomisation: per episode, the action latency drawn uniform in {0, ..., max_latency_steps}."""
+  dr_push_force_n: float | None = None
+  """Domain randomisation: per episode, one horizontal push on link 1's centre of mass, force
+  uniform in ±this, N, for ``DR_PUSH_SECONDS`` at a uniform time of the episode. None: no push."""
 
   def family(self) -> str:
     return MODELS[self.model][1]
@@ -136,10 +170,45 @@ class CartPoleConfig:
           f"tip_rule_after_s={self.tip_rule_after_s!r}: expected a number in "
           f"[0, episode_seconds={self.episode_seconds})"
         )
-    for name in ("end_at_rail", "observe_angles"):
+    for name in ("end_at_rail", "observe_angles", "perturbed", "dr_latency"):
       if not isinstance(getattr(self, name), bool):
         raise ValueError(f"{name}={getattr(self, name)!r}: expected True or False")
+    self._validate_perturbations(fam)
     return self
+
+  def _validate_perturbations(self, fam: str) -> None:
+    for name in ("max_latency_steps", "action_latency_steps", "observed_actions"):
+      v = getattr(self, name)
+      if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
+        raise ValueError(f"{name}={v!r}: expected an integer >= 0")
+      if name != "max_latency_steps" and v > self.max_latency_steps:
+        raise ValueError(f"{name}={v}: expected <= max_latency_steps={self.max_latency_steps} (the queue's length)")
+    if self.dr_latency and self.max_latency_steps == 0:
+      raise ValueError("dr_latency: needs max_latency_steps >= 1 (the longest latency drawn)")
+    if self.obs_noise_std is not None:
+      n = 2 * _N_JOINTS[fam]
+      v = tuple(self.obs_noise_std)
+      if len(v) != n or any(not (isinstance(x, (int, float)) and x >= 0) for x in v):
+        raise ValueError(f"obs_noise_std={self.obs_noise_std!r}: expected {n} numbers >= 0 (one per state channel)")
+    for name in ("dr_mass_scale", "dr_damping_scale", "dr_gain_scale"):
+      v = getattr(self, name)
+      if v is None:
+        continue
+      if not (len(v) == 2 and all(isinstance(x, (int, float)) for x in v) and 0 < v[0] <= v[1]):
+        raise ValueError(f"{name}={v!r}: expected (low, high) with 0 < low <= high")
+    if self.dr_push_force_n is not None and not (
+      isinstance(self.dr_push_force_n, (int, float)) and self.dr_push_force_n >= 0
+    ):
+      raise ValueError(f"dr_push_force_n={self.dr_push_force_n!r}: expected a number >= 0 or None")
+
+  def randomised(self) -> bool:
+    """Whether any dr_* field draws a plant per episode."""
+    dr = (self.dr_mass_scale, self.dr_damping_scale, self.dr_gain_scale, self.dr_push_force_n)
+    return self.dr_latency or any(v is not None for v in dr)
+
+  def has_perturbations(self) -> bool:
+    """Whether the state carries a :class:`Perturbation` (see ``perturbed``)."""
+    return self.perturbed or self.randomised() or self.max_latency_steps > 0 or self.obs_noise_std is not None
 
 
 def load_mj_model(config: CartPoleConfig) -> mujoco.MjModel:
@@ -155,6 +224,36 @@ def load_mj_model(config: CartPoleConfig) -> mujoco.MjModel:
 
 # m/s or rad/s: a faster state is a diverged integration (ends the episode as end/nan).
 MAX_SPEED = 1e3
+# Duration of the push ``dr_push_force_n`` draws, seconds.
+DR_PUSH_SECONDS = 0.1
+
+
+@struct.dataclass
+class Perturbation:
+  """One episode's plant, relative to the MJCF: what ``reset`` draws (dr_* fields) or
+  ``reset_to`` is given, held in ``State.info["perturbation"]`` for the episode.
+
+  Shapes are per episode (a batch adds a leading axis). ``nbody`` counts MuJoCo's world body
+  (index 0, never scaled), ``nv`` the joints.
+  """
+
+  mass_scale: jax.Array
+  """``(nbody,)`` factors on each body's mass and inertia (a density change: the shape stays)."""
+  damping_scale: jax.Array
+  """``(nv,)`` factors on each joint's damping."""
+  gain_scale: jax.Array
+  """``()`` factor on the motor's gain (force per unit ctrl; the ctrl range stays)."""
+  latency_steps: jax.Array
+  """``()`` int32: the motor applies the action decided this many control steps earlier."""
+  obs_noise_scale: jax.Array
+  """``()`` factor on the config's ``obs_noise_std`` (0: no noise)."""
+  push_force_n: jax.Array
+  """``()`` horizontal force on link 1's centre of mass, N (world x; 0: no push)."""
+  push_start_s: jax.Array
+  """``()`` episode time the push starts, s: it acts over every control step starting in
+  ``[push_start_s, push_start_s + push_seconds)``."""
+  push_seconds: jax.Array
+  """``()`` duration of the push, s."""
 
 
 class CartPole(MjxEnv):
@@ -185,6 +284,10 @@ class CartPole(MjxEnv):
     self.geometry = geo.PoleGeometry.from_model(self.mj_model)
     """The links as the MJCF defines them (lengths, mass, inertia, gravity, hinge height)."""
     self._goal_tip = rw.GOAL_TIP_HEIGHT_M.get((self.family, config.reward))
+    self.perturbable = config.has_perturbations()
+    """Whether the state carries a :class:`Perturbation` (``CartPoleConfig.perturbed``)."""
+    self.push_body = int(self.mj_model.jnt_bodyid[1])
+    """MuJoCo body id of link 1, where a push acts."""
 
   # ---- the env's parts, public: starts, rewards, geometry ---------------
   @property
@@ -203,6 +306,108 @@ class CartPole(MjxEnv):
   def reward_of(self, s: rw.PoleState) -> jax.Array:
     """The config's reward of a :class:`~mjx_envs.rewards.PoleState`: its terms combined."""
     return rw.combine(self.config.reward, self._reward_fn(s))
+
+  # ---- perturbations: one home for what each one changes, in MJX and in native MuJoCo ----
+  def nominal_perturbation(self) -> Perturbation:
+    """The MJCF's plant with the config's nominal latency and its sensor noise (if any), no push."""
+    m = self.mj_model
+    f = lambda v: jnp.asarray(v, jnp.float32)
+    return Perturbation(
+      mass_scale=jnp.ones((m.nbody,), jnp.float32),
+      damping_scale=jnp.ones((m.nv,), jnp.float32),
+      gain_scale=f(1.0),
+      latency_steps=jnp.int32(self.config.action_latency_steps),
+      obs_noise_scale=f(1.0),
+      push_force_n=f(0.0),
+      push_start_s=f(0.0),
+      push_seconds=f(0.0),
+    )
+
+  def draw_perturbation(self, key: jax.Array) -> Perturbation:
+    """One episode's plant as the dr_* fields draw it (the nominal one where a field is None)."""
+    c, p = self.config, self.nominal_perturbation()
+    k = jax.random.split(key, 6)
+
+    def log_uniform(kk, lo_hi, shape):
+      lo, hi = (float(v) for v in lo_hi)
+      return jnp.exp(jax.random.uniform(kk, shape, jnp.float32, np.log(lo), np.log(hi)))
+
+    rep = {}
+    nb, nv = p.mass_scale.shape[0], p.damping_scale.shape[0]
+    if c.dr_mass_scale is not None:
+      rep["mass_scale"] = jnp.concatenate([jnp.ones((1,)), log_uniform(k[0], c.dr_mass_scale, (nb - 1,))])
+    if c.dr_damping_scale is not None:
+      rep["damping_scale"] = log_uniform(k[1], c.dr_damping_scale, (nv,))
+    if c.dr_gain_scale is not None:
+      rep["gain_scale"] = log_uniform(k[2], c.dr_gain_scale, ())
+    if c.dr_latency:
+      rep["latency_steps"] = jax.random.randint(k[3], (), 0, c.max_latency_steps + 1, jnp.int32)
+    if c.dr_push_force_n is not None:
+      f = float(c.dr_push_force_n)
+      rep["push_force_n"] = jax.random.uniform(k[4], (), jnp.float32, -f, f)
+      rep["push_start_s"] = jax.random.uniform(k[5], (), jnp.float32, 0.0, c.episode_seconds - DR_PUSH_SECONDS)
+      rep["push_seconds"] = jnp.float32(DR_PUSH_SECONDS)
+    return p.replace(**rep)
+
+  def perturbed_model(self, p: Perturbation):
+    """The MJX model of the plant ``p`` (traced: one program for every plant)."""
+    m = self.mjx_model
+    return m.replace(
+      body_mass=m.body_mass * p.mass_scale,
+      body_inertia=m.body_inertia * p.mass_scale[:, None],
+      dof_damping=m.dof_damping * p.damping_scale,
+      actuator_gainprm=m.actuator_gainprm.at[:, 0].multiply(p.gain_scale),
+    )
+
+  def perturbed_mj_model(self, p: Perturbation) -> mujoco.MjModel:
+    """A native MuJoCo copy of the model with the plant ``p`` (NumPy fields of one episode)."""
+    m = copy.copy(self.mj_model)  # a full copy (mj_copyModel)
+    scale = np.asarray(p.mass_scale, np.float64)
+    m.body_mass[:] = m.body_mass * scale
+    m.body_inertia[:] = m.body_inertia * scale[:, None]
+    m.dof_damping[:] = m.dof_damping * np.asarray(p.damping_scale, np.float64)
+    m.actuator_gainprm[:, 0] = m.actuator_gainprm[:, 0] * float(p.gain_scale)
+    mujoco.mj_setConst(m, mujoco.MjData(m))  # subtree masses and the other derived constants
+    return m
+
+  def push_force(self, p: Perturbation, time_s):
+    """The push's force on link 1 during the physics step starting at episode time ``time_s``, N
+    (on over the physics steps that start in ``[push_start_s, push_start_s + push_seconds)``)."""
+    xp = np if isinstance(time_s, (float, np.floating, np.ndarray)) else jnp
+    half = 0.5 * self.config.physics_dt_s  # float32 time drifts; steps are this far apart
+    on = (time_s >= p.push_start_s - half) & (time_s < p.push_start_s + p.push_seconds - half)
+    return xp.where(on, p.push_force_n, 0.0)
+
+  def applied_action(self, action, queue, latency_steps):
+    """``(motor action, queue after)`` of the decided ``action (act,)`` and the queue ``(K, act)``
+    (newest first): the motor applies the action decided ``latency_steps`` steps ago."""
+    xp = np if isinstance(action, np.ndarray) else jnp
+    hist = xp.concatenate([action[None], queue], axis=0)
+    return hist[latency_steps], hist[: queue.shape[0]]
+
+  def observation(self, qpos, qvel, queue=None):
+    """The observation of one state ``qpos, qvel (nq,)`` (NumPy or JAX): see the class doc; with
+    ``observed_actions`` the newest that many actions of ``queue (K, act)`` follow."""
+    xp = np if isinstance(qpos, np.ndarray) else jnp
+    th = geo.wrap_angle(qpos[1:])
+    parts = [qpos[:1], qvel[:1]]
+    for i in range(th.shape[0]):
+      if self.config.observe_angles:
+        parts.append(th[i : i + 1])
+      parts.append(qvel[1 + i : 2 + i])
+    parts += [xp.stack([xp.sin(t), xp.cos(t)]) for t in th]
+    if self.family == "double":
+      parts.append(self.tip_height(qpos)[None])
+    n = self.config.observed_actions
+    if n:
+      parts.append(queue[:n].reshape(-1).astype(parts[0].dtype))
+    return xp.concatenate(parts)
+
+  def transition(self, qpos, qvel, ctrl, time_s):
+    """``(reward, done)`` of arriving at ``qpos, qvel`` with the motor action ``ctrl (act,)`` at
+    episode time ``time_s`` (as ``step`` scores it; jittable)."""
+    reward, done, _ = self._evaluate(qpos, qvel, ctrl, jnp.bool_(False), time_s)
+    return reward, done
 
   # ---- sizes and rates -------------------------------------------------
   @property
@@ -250,16 +455,7 @@ class CartPole(MjxEnv):
     )
 
   def _obs(self, qpos, qvel) -> jax.Array:
-    th = geo.wrap_angle(qpos[1:])
-    parts = [qpos[:1], qvel[:1]]
-    for i in range(th.shape[0]):
-      if self.config.observe_angles:
-        parts.append(th[i : i + 1])
-      parts.append(qvel[1 + i : 2 + i])
-    parts += [jnp.stack([jnp.sin(t), jnp.cos(t)]) for t in th]
-    if self.family == "double":
-      parts.append(self.tip_height(qpos)[None])
-    return jnp.concatenate(parts)
+    return self.observation(qpos, qvel)
 
   def _ends(self, s: rw.PoleState, time_s) -> dict[str, jax.Array]:
     c = self.config
@@ -292,13 +488,26 @@ class CartPole(MjxEnv):
     return reward, done, metrics
 
   def reset(self, rng: jax.Array) -> State:
-    """A start drawn from the config's initial-state distribution."""
-    x0 = self.sample_start(rng)
+    """A start drawn from the config's initial-state distribution (and, with dr_* fields, a plant)."""
     n = self.n_joints
-    return self.reset_to(x0[:n], x0[n:])
+    if not self.perturbable:
+      x0 = self.sample_start(rng)
+      return self.reset_to(x0[:n], x0[n:])
+    k_start, k_plant = jax.random.split(rng)
+    x0 = self.sample_start(k_start)
+    return self.reset_to(x0[:n], x0[n:], key=k_plant, redraw=True)
 
-  def reset_to(self, qpos: jax.Array, qvel: jax.Array) -> State:
-    """A start at a given state: qpos = (x, θ1[, θ2]), qvel likewise (SI units)."""
+  def reset_to(
+    self, qpos: jax.Array, qvel: jax.Array, perturbation: Perturbation | None = None, key=None, redraw: bool = False
+  ) -> State:
+    """A start at a given state: qpos = (x, θ1[, θ2]), qvel likewise (SI units).
+
+    Where the env is :attr:`perturbable`, the episode runs the plant ``perturbation`` (default:
+    :meth:`nominal_perturbation`) with sensor noise from ``key`` (default: key 0). ``redraw``
+    (what ``reset`` passes, with ``perturbation`` None): the plant is drawn from the dr_* fields,
+    and again at the first step of every later episode, since Brax's auto-reset restores only the
+    first state's ``data`` and ``obs`` (the first episode's draw is the same at both).
+    """
     qpos = jnp.asarray(qpos, jnp.float32)
     qvel = jnp.asarray(qvel, jnp.float32)
     if qpos.shape != (self.n_joints,) or qvel.shape != (self.n_joints,):
@@ -309,7 +518,30 @@ class CartPole(MjxEnv):
     reward, done, metrics = self._evaluate(data.qpos, data.qvel, ctrl, jnp.bool_(False), data.time)
     del reward, done  # a start is not a transition
     zero = jnp.zeros((), jnp.float32)
-    return State(data, self._obs(data.qpos, data.qvel), zero, zero, metrics, {})
+    if not self.perturbable:
+      return State(data, self._obs(data.qpos, data.qvel), zero, zero, metrics, {})
+    key = jax.random.PRNGKey(0) if key is None else key
+    k_episode, k_rng, k_noise = jax.random.split(key, 3)
+    if perturbation is None:
+      drawn = redraw and self.config.randomised()
+      perturbation = self.draw_perturbation(k_episode) if drawn else self.nominal_perturbation()
+    info = {
+      "perturbation": perturbation,
+      "action_queue": jnp.zeros((self.config.max_latency_steps, self.action_size), jnp.float32),
+      "rng": k_rng,
+      "episode_key": k_episode,
+      "redraw": jnp.bool_(redraw),
+    }
+    obs = self._noisy_obs(data.qpos, data.qvel, info["action_queue"], info["perturbation"], k_noise)
+    return State(data, obs, zero, zero, metrics, info)
+
+  def _noisy_obs(self, qpos, qvel, queue, p: Perturbation, key):
+    std = self.config.obs_noise_std
+    if std is not None:
+      n = self.n_joints
+      e = jnp.asarray(std, jnp.float32) * p.obs_noise_scale * jax.random.normal(key, (2 * n,), jnp.float32)
+      qpos, qvel = qpos + e[:n], qvel + e[n:]
+    return self.observation(qpos, qvel, queue)
 
   def step(self, state: State, action: jax.Array) -> State:
     action = jnp.asarray(action)
@@ -319,12 +551,43 @@ class CartPole(MjxEnv):
       )
     bad_action = ~jnp.all(jnp.isfinite(action))
     a = jnp.where(bad_action, 0.0, jnp.clip(action, -1.0, 1.0))
+    if self.perturbable:
+      return self._step_perturbed(state, a, bad_action)
     data = state.data.replace(ctrl=self._ctrl_mid + self._ctrl_half * a)
+    data = self._physics(self.mjx_model, data)
+    return self._finish(state, data, a, bad_action, lambda q, v: self._obs(q, v), {})
 
+  def _step_perturbed(self, state: State, a, bad_action) -> State:
+    info = state.info
+    p, queue = info["perturbation"], info["action_queue"]
+    rng, k_next, k_noise = jax.random.split(info["rng"], 3)
+    first = state.data.time == 0.0  # an episode's first step (reset_to and Brax's auto-reset start at 0)
+    episode_key = info["episode_key"]
+    if self.config.randomised():
+      fresh = first & info["redraw"]
+      p = jax.tree.map(lambda new, old: jnp.where(fresh, new, old), self.draw_perturbation(episode_key), p)
+      episode_key = jnp.where(fresh, k_next, episode_key)
+    queue = jnp.where(first, 0.0, queue)
+    motor = a
+    if self.config.max_latency_steps:
+      motor, queue = self.applied_action(a, queue, p.latency_steps)
+    data = state.data.replace(ctrl=self._ctrl_mid + self._ctrl_half * motor)
+    data = self._physics(self.perturbed_model(p), data, p)
+    new_info = {**info, "perturbation": p, "action_queue": queue, "rng": rng, "episode_key": episode_key}
+    obs_fn = lambda q, v: self._noisy_obs(q, v, queue, p, k_noise)
+    return self._finish(state, data, motor, bad_action, obs_fn, new_info)
+
+  def _physics(self, model, data, p: Perturbation | None = None):
     def substep(d, _):
-      return mjx.step(self.mjx_model, d), None
+      if p is not None:
+        xfrc = jnp.zeros_like(d.xfrc_applied).at[self.push_body, 0].set(self.push_force(p, d.time))
+        d = d.replace(xfrc_applied=xfrc)
+      return mjx.step(model, d), None
 
     data, _ = jax.lax.scan(substep, data, None, length=self.config.n_substeps)
+    return data
+
+  def _finish(self, state: State, data, a, bad_action, obs_fn, info) -> State:
     # A diverged integration counts as NaN before it overflows: bang-bang forces
     # pump the double pendulum to 85-110 rad/s, where the 10 ms Euler step is
     # unstable (native MuJoCo too: "huge value in QACC") and the next control
@@ -345,4 +608,5 @@ class CartPole(MjxEnv):
     reward = jnp.where(nan, 0.0, reward)
     # Keep keys that wrappers put into metrics (Brax's EvalWrapper adds one).
     metrics = {**state.metrics, **metrics}
-    return state.replace(data=data, obs=self._obs(qpos, qvel), reward=reward, done=done, metrics=metrics)
+    out = state.replace(data=data, obs=obs_fn(qpos, qvel), reward=reward, done=done, metrics=metrics)
+    return out.replace(info=info) if info else out

@@ -40,11 +40,12 @@ def _rollout(name):
   return env, run, first
 
 
-def test_registry_lists_the_five_tasks():
+def test_registry_lists_the_six_tasks():
   assert NAMES == sorted(
     [
       "cartpole_balance",
       "cartpole_swingup",
+      "cartpole_swingup_robust",
       "cartpole_swingup_dmc",
       "double_cartpole_balance",
       "double_cartpole_swingup",

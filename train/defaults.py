@@ -10,6 +10,7 @@ PPO = {
   "cartpole_balance": dict(num_timesteps=600_000),
   # 100 % of 200 Table 1 starts at 3.3 M steps (eval reward saturates ~1 M).
   "cartpole_swingup": dict(num_timesteps=3_000_000),
+  "cartpole_swingup_robust": dict(num_timesteps=3_000_000),
   # lr 1e-3 collapsed mid-run (eval reward 1070 -> 33); 3e-4 with gamma 0.99 is stable.
   # Training episodes as long as the 30 s test: with the env's 15 s episodes a slow cart
   # drift is never penalised and 1 % of the 30 s tests ran into the rail (99.0-99.5 %);
