@@ -15,13 +15,22 @@ episode in one vmapped, jitted rollout:
 ``--protocol report`` runs the report's three swing-up tests (20 still
 starts over 10 s; 20 Table 1 noise starts over 10 s; the same over 30 s;
 the report: 100 % / 90 % / 100 %) with ``--episodes`` each.
+
+``--backend mujoco`` re-simulates the run's exported policy (``RUN_DIR/policy.npz``, exported from
+``--checkpoint`` when absent; and ``policy.onnx`` through onnxruntime when both are there) in plain
+MuJoCo from the same MJCF, with no JAX in the control loop (:mod:`train.native_eval`): the same
+starts (the same seed draws the same states), the same success rule and the same fields, written
+to ``eval_mujoco.json`` (``eval.json`` stays the MJX evaluation's).
+
+``--perturb [ROWS]`` adds the perturbation table (:mod:`train.perturb`: masses, damping, motor
+gain, latency, sensor noise, a push, all at once; every row by default) on the same starts, one
+row per perturbation under ``perturbations`` in the evaluation's file, and a bar plot
+``perturbations_<backend>.png`` in the run folder.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import os
 import sys
 import time
@@ -33,7 +42,8 @@ import numpy as np
 import mjx_envs
 from toolkit import io as run_io
 from toolkit import video
-from train import policies, run_config
+from train import export, native_eval, policies, run_folder
+from train import perturb as perturb_lib
 from train import rollout as rollout_lib
 
 UPRIGHT_RAD = rollout_lib.UPRIGHT_RAD
@@ -46,6 +56,7 @@ HOLD_S = 5.0
 EVAL_DEFAULTS: dict[str, tuple[str | None, float | None]] = {
   "cartpole_balance": ("balance_3", 15.0),
   "cartpole_swingup": ("swingup_noise", 10.0),
+  "cartpole_swingup_robust": ("swingup_noise", 10.0),
   "double_cartpole_balance": ("balance", 30.0),
   "double_cartpole_swingup": ("swingup_noise", 25.0),
   "cartpole_swingup_dmc": ("dmc", 10.0),
@@ -61,49 +72,8 @@ def has_success_rule(env) -> bool:
   return env.family in ("single", "double")
 
 
-def pick_checkpoint(run_dir: str, which="best"):
-  """(step, path) of a run's checkpoint: 'last', 'best' (highest periodic eval
-  reward in metrics.jsonl among the checkpoints present, skipping evaluations
-  with NaN-ended episodes) or a step number."""
-  ckpts = dict(run_io.list_checkpoints(run_dir))
-  if not ckpts:
-    raise FileNotFoundError(f"{run_dir}: no complete checkpoint under {run_io.CKPT_DIR}/")
-  if which == "last":
-    step = max(ckpts)
-  elif which == "best":
-    # An evaluation in which any episode ended on a NaN state is never "best":
-    # such an episode ends at once with reward 0, which beats every real
-    # policy on an all-negative reward (seen with DDPG on the double swing-up).
-    rows = [
-      r
-      for r in run_io.read_jsonl(os.path.join(run_dir, "metrics.jsonl"))
-      if r.get("step") in ckpts
-      and r.get("eval_reward") is not None
-      and math.isfinite(r["eval_reward"])
-      and not (r.get("eval/episode_end/nan") or 0) > 0
-    ]
-    # ties go to the later checkpoint
-    step = max(rows, key=lambda r: (r["eval_reward"], r["step"]))["step"] if rows else max(ckpts)
-  else:
-    step = int(which)
-    if step not in ckpts:
-      raise ValueError(f"checkpoint={which!r}: no such step; have {sorted(ckpts)}")
-  return step, ckpts[step]
-
-
-def load_run(run_dir: str, which="last"):
-  """(algo, algo config, env name, env overrides, params, step) of a run folder."""
-  path = os.path.join(run_dir, "config.json")
-  if not os.path.exists(path):
-    raise FileNotFoundError(f"{run_dir}: no config.json; expected a run folder written by a train.<algo> entry point")
-  with open(path) as f:
-    saved = json.load(f)
-  algo = saved.get("algo")
-  mod = policies.algo_module(algo, where=path)
-  cfg = run_config.from_saved(mod.CONFIG_CLS, saved["config"])
-  step, ck_path = pick_checkpoint(run_dir, which)
-  params = policies.restore_for(algo, run_io.load_checkpoint(ck_path))
-  return algo, cfg, saved["env"], saved["env_overrides"], params, step
+pick_checkpoint = run_folder.pick_checkpoint
+load_run = run_folder.load_run
 
 
 policy_step = rollout_lib.policy_step
@@ -116,6 +86,27 @@ _rollout_fn = rollout_lib.episodes_fn
 _ENVS: dict[Any, Any] = {}
 
 
+def draw_starts(env, key: jax.Array, episodes: int):
+  """``(qpos0 (B, nq), qvel0 (B, nq), per-episode action keys (B,))`` of an evaluation: the starts
+  a seed gives, the same for every backend."""
+  k_start, k_act = jax.random.split(key)
+  x0 = np.asarray(jax.vmap(env.sample_start)(jax.random.split(k_start, episodes)))
+  n = env.n_joints
+  return x0[:, :n], x0[:, n:], jax.random.split(k_act, episodes)
+
+
+def _env_for(env_name: str, overrides: dict[str, Any], init: str | None):
+  """(env with the overrides but the default init, env with ``init``): physics, rewards and end
+  rules do not depend on the start distribution, so the first is shared by every init."""
+  base = {k: v for k, v in overrides.items() if k != "init"}
+  init_name = init or overrides.get("init")
+  ck = (env_name, tuple(sorted(base.items())))
+  if ck not in _ENVS:
+    _ENVS[ck] = mjx_envs.make(env_name, **base)
+  env = mjx_envs.make(env_name, **({**base, "init": init_name} if init_name else base))
+  return _ENVS[ck], env
+
+
 def rollout(
   env_name: str,
   overrides: dict[str, Any],
@@ -124,26 +115,21 @@ def rollout(
   episodes: int,
   n_steps: int,
   init: str | None = None,
+  perturbation=None,
 ):
   """Episodes from ``init`` starts (default: the env's), one compiled program per horizon.
 
   Starts are drawn outside the compiled rollout, so tests that differ only
   in their initial state (the report's still / noisy starts) share it, and so do
   all policies of one structure (:func:`train.rollout.episodes_fn`).
+  ``perturbation``: one plant per episode (the env must be perturbable); every plant shares
+  the program.
   Returns (env with that init, dict of arrays shaped (episodes, n_steps, ...)).
   """
-  base = {k: v for k, v in overrides.items() if k != "init"}
-  init_name = init or overrides.get("init")
-  # Physics, rewards and end rules do not depend on the start distribution.
-  ck = (env_name, tuple(sorted(base.items())))
-  if ck not in _ENVS:
-    _ENVS[ck] = mjx_envs.make(env_name, **base)
-  fn = _rollout_fn(_ENVS[ck], policy, n_steps)
-  env = mjx_envs.make(env_name, **({**base, "init": init_name} if init_name else base))
-  k_start, k_act = jax.random.split(key)
-  x0 = jax.vmap(env.sample_start)(jax.random.split(k_start, episodes))
-  n = env.n_joints
-  out = fn(x0[:, :n], x0[:, n:], jax.random.split(k_act, episodes))
+  shared, env = _env_for(env_name, overrides, init)
+  fn = _rollout_fn(shared, policy, n_steps, perturbed=perturbation is not None)
+  q0, v0, keys = draw_starts(env, key, episodes)
+  out = fn(q0, v0, keys) if perturbation is None else fn(q0, v0, keys, perturbation)
   return env, jax.tree.map(np.asarray, out)
 
 
@@ -194,6 +180,15 @@ def score(env_name: str, env, traj: dict[str, np.ndarray]) -> dict[str, Any]:
   }
 
 
+def _horizon(env_name: str, env_overrides: dict[str, Any], init, seconds) -> tuple[int, float]:
+  over = dict(env_overrides)
+  if init is not None:
+    over["init"] = init
+  env = mjx_envs.make(env_name, **over)  # validates init and overrides
+  seconds = env.config.episode_seconds if seconds is None else float(seconds)
+  return int(round(seconds / env.dt)), seconds
+
+
 def evaluate_policy(
   env_name: str,
   env_overrides: dict[str, Any],
@@ -203,20 +198,85 @@ def evaluate_policy(
   init: str | None = None,
   seconds: float | None = None,
   seed: int = 0,
+  perturbation=None,
 ) -> dict[str, Any]:
-  over = dict(env_overrides)
-  if init is not None:
-    over["init"] = init
-  env = mjx_envs.make(env_name, **over)  # validates init and overrides
-  seconds = env.config.episode_seconds if seconds is None else float(seconds)
-  n_steps = int(round(seconds / env.dt))
+  """The protocol's scores of ``policy`` (JAX) in MJX; ``perturbation`` as :func:`rollout`'s."""
+  n_steps, _ = _horizon(env_name, env_overrides, init, seconds)
   t0 = time.perf_counter()
-  env, traj = rollout(env_name, env_overrides, policy, jax.random.PRNGKey(seed), episodes, n_steps, init=init)
+  env, traj = rollout(
+    env_name, env_overrides, policy, jax.random.PRNGKey(seed), episodes, n_steps, init=init, perturbation=perturbation
+  )
   res = score(env_name, env, traj)
   res.update(init=env.config.init, seed=seed, eval_wall_s=time.perf_counter() - t0)
   res["_traj"] = traj
   res["_env"] = env
   return res
+
+
+def evaluate_exported(
+  env_name: str,
+  env_overrides: dict[str, Any],
+  exported: dict[str, Any],
+  *,
+  episodes: int = 200,
+  init: str | None = None,
+  seconds: float | None = None,
+  seed: int = 0,
+  perturbation=None,
+  onnx_path: str | None = None,
+) -> dict[str, Any]:
+  """:func:`evaluate_policy`'s scores of an exported policy (:mod:`train.export`) in native MuJoCo,
+  from the same starts (same seed), with the same success rule and fields."""
+  n_steps, _ = _horizon(env_name, env_overrides, init, seconds)
+  t0 = time.perf_counter()
+  shared, env = _env_for(env_name, env_overrides, init)
+  native_eval.check_exported(exported, shared)
+  q0, v0, _ = draw_starts(env, jax.random.PRNGKey(seed), episodes)
+  act = native_eval.policy_fn(exported, onnx_path)
+  traj = native_eval.episodes(
+    shared,
+    act,
+    q0,
+    v0,
+    n_steps,
+    action_repeat=int(exported.get("action_repeat", 1)),
+    perturbation=perturbation,
+    seed=seed,
+  )
+  res = score(env_name, env, traj)
+  res.update(init=env.config.init, seed=seed, eval_wall_s=time.perf_counter() - t0)
+  res["_traj"] = traj
+  res["_env"] = env
+  return res
+
+
+def perturbation_table(
+  env_name: str,
+  env_overrides: dict[str, Any],
+  policy,
+  *,
+  backend: str = "mjx",
+  rows=None,
+  episodes: int = 200,
+  init: str | None = None,
+  seconds: float | None = None,
+  seed: int = 0,
+) -> dict[str, dict[str, Any]]:
+  """One :func:`evaluate_policy` (``backend`` "mjx", ``policy`` a JAX policy) or
+  :func:`evaluate_exported` ("mujoco", ``policy`` an export) per row of :mod:`train.perturb`, on
+  the same starts; rows keyed by name (public fields only)."""
+  names = perturb_lib.check_rows(rows)
+  _, secs = _horizon(env_name, env_overrides, init, seconds)
+  config = mjx_envs.make(env_name, **env_overrides).config
+  over = {**env_overrides, **perturb_lib.table_overrides(config)}
+  shared, _ = _env_for(env_name, over, init)
+  plants = perturb_lib.rows(shared, episodes, secs, seed, names)
+  run = evaluate_policy if backend == "mjx" else evaluate_exported
+  table = {}
+  for name in names:
+    r = run(env_name, over, policy, episodes=episodes, init=init, seconds=secs, seed=seed, perturbation=plants[name])
+    table[name] = _public(r)
+  return table
 
 
 def evaluate_with_hold(cfg, policy, seed: int) -> dict[str, Any]:
@@ -287,6 +347,17 @@ def write_videos(res: dict[str, Any], run_dir: str, prefix: str = "episode") -> 
   return out
 
 
+BACKENDS = ("mjx", "mujoco")
+
+
+def exported_policy(run_dir: str, checkpoint: str = "best") -> tuple[dict[str, Any], str]:
+  """``(arrays, path)`` of ``RUN_DIR/policy.npz``, exported from ``checkpoint`` first when absent."""
+  path = os.path.join(run_dir, "policy.npz")
+  if not os.path.exists(path):
+    export.export_run(run_dir, path, checkpoint)
+  return export.load(path), path
+
+
 def evaluate_run(
   run_dir: str,
   *,
@@ -296,26 +367,70 @@ def evaluate_run(
   seed: int = 0,
   protocol: bool = False,
   videos: bool = True,
-  out_name: str = "eval.json",
+  out_name: str | None = None,
   checkpoint: str = "best",
+  backend: str = "mjx",
+  perturb=None,
 ) -> dict[str, Any]:
+  """Evaluate a run folder and write ``out_name`` (default ``eval.json``, ``eval_mujoco.json`` for
+  the native backend). ``perturb``: row names of the perturbation table (``()``: every row;
+  None: no table)."""
+  if backend not in BACKENDS:
+    raise ValueError(f"backend={backend!r}: expected one of {', '.join(BACKENDS)}")
+  rows = None if perturb is None else perturb_lib.check_rows(perturb or None)
   algo, cfg, env_name, overrides, params, step = load_run(run_dir, checkpoint)
   env = mjx_envs.make(env_name, **overrides)
-  policy = policies.make_policy(algo, cfg, env.observation_size, env.action_size, params)
-  res = evaluate_policy(env_name, overrides, policy, episodes=episodes, init=init, seconds=seconds, seed=seed)
+  if backend == "mjx":
+    policy = policies.make_policy(algo, cfg, env.observation_size, env.action_size, params)
+    run = evaluate_policy
+    extra: dict[str, Any] = {}
+  else:
+    policy, path = exported_policy(run_dir, checkpoint)
+    native_eval.check_exported(policy, env, where=path)
+    run = evaluate_exported
+    step = int(policy.get("checkpoint_step", step))
+    extra = {"policy": os.path.basename(path)}
+  res = run(env_name, overrides, policy, episodes=episodes, init=init, seconds=seconds, seed=seed)
   result = _public(res)
-  result.update(env=env_name, algo=algo, checkpoint_step=step)
+  result.update(env=env_name, algo=algo, checkpoint_step=step, backend=backend, **extra)
+  if backend == "mujoco":
+    onnx_path = os.path.join(run_dir, "policy.onnx")
+    if os.path.exists(onnx_path) and _has_onnxruntime():
+      r = evaluate_exported(
+        env_name, overrides, policy, episodes=episodes, init=init, seconds=seconds, seed=seed, onnx_path=onnx_path
+      )
+      result["onnx"] = {k: _public(r)[k] for k in ("success_rate", "mean_return", "episodes")}
   if protocol:
     if env.family != "single" or is_balance(env_name):
       raise ValueError(f"--protocol report is the single-pole swing-up protocol; {env_name} is not one")
     result["report_protocol"] = {}
     for tag, ini, secs, report in REPORT_PROTOCOL:
-      r = evaluate_policy(env_name, overrides, policy, episodes=episodes, init=ini, seconds=secs, seed=seed)
+      r = run(env_name, overrides, policy, episodes=episodes, init=ini, seconds=secs, seed=seed)
       result["report_protocol"][tag] = {**_public(r), "report_success_rate": report}
+  if rows is not None:
+    table = perturbation_table(
+      env_name, overrides, policy, backend=backend, rows=rows, episodes=episodes, init=init, seconds=seconds, seed=seed
+    )
+    result["perturbations"] = table
+    plot = perturb_lib.bar_plot(
+      table,
+      os.path.join(run_dir, f"perturbations_{backend}.png"),
+      f"{env_name} ({algo}, {backend}): success over {episodes} starts per perturbation",
+    )
+    result["perturbation_plot"] = os.path.basename(plot)
   if videos:
-    result["videos"] = write_videos(res, run_dir)
-  run_io.write_json(os.path.join(run_dir, out_name), result)
+    result["videos"] = write_videos(res, run_dir, "episode" if backend == "mjx" else f"episode_{backend}")
+  out = out_name or ("eval.json" if backend == "mjx" else f"eval_{backend}.json")
+  run_io.write_json(os.path.join(run_dir, out), result)
   return result
+
+
+def _has_onnxruntime() -> bool:
+  try:
+    import onnxruntime  # noqa: F401
+  except ImportError:
+    return False
+  return True
 
 
 def main(argv=None) -> int:
@@ -337,6 +452,22 @@ def main(argv=None) -> int:
   )
   p.add_argument("--no-videos", action="store_true", help="skip the median/worst episode videos")
   p.add_argument("--checkpoint", default="best", help="'best' (highest periodic eval reward), 'last', or a step number")
+  p.add_argument(
+    "--backend",
+    choices=BACKENDS,
+    default="mjx",
+    help="'mjx': the JAX policy in MJX (eval.json); 'mujoco': the exported policy (policy.npz) in native "
+    "MuJoCo, no JAX in the control loop (eval_mujoco.json)",
+  )
+  p.add_argument(
+    "--perturb",
+    nargs="?",
+    const="",
+    default=None,
+    metavar="ROWS",
+    help="also score the perturbation table (train/perturb.py): every row, or a comma list of "
+    + ", ".join(perturb_lib.ROWS),
+  )
   a = p.parse_args(argv)
   if a.episodes < 1:
     p.error(f"--episodes {a.episodes}: expected >= 1")
@@ -344,6 +475,12 @@ def main(argv=None) -> int:
     p.error(f"--seconds {a.seconds}: expected > 0")
   if not os.path.isdir(a.run_dir):
     p.error(f"{a.run_dir}: not a folder")
+  perturb = None
+  if a.perturb is not None:
+    try:
+      perturb = perturb_lib.check_rows([r for r in a.perturb.split(",") if r] or None)
+    except ValueError as e:
+      p.error(f"--perturb: {e}")
   res = evaluate_run(
     a.run_dir,
     episodes=a.episodes,
@@ -353,13 +490,16 @@ def main(argv=None) -> int:
     protocol=a.protocol == "report",
     videos=not a.no_videos,
     checkpoint=a.checkpoint,
+    backend=a.backend,
+    perturb=perturb,
   )
   print(format_result(res))
   return 0
 
 
 def format_result(res: dict[str, Any]) -> str:
-  head = f"{res['env']} ({res['algo']}, checkpoint at {res['checkpoint_step']:,} steps): "
+  backend = f", {res['backend']}" if res.get("backend", "mjx") != "mjx" else ""
+  head = f"{res['env']} ({res['algo']}{backend}, checkpoint at {res['checkpoint_step']:,} steps): "
   starts = f"{res['episodes']} episodes ({res['init']} starts, {res['seconds']:.0f} s)"
   if res["success_rate"] is None:
     # No success rule for this task: the return is what is measured.
@@ -377,7 +517,20 @@ def format_result(res: dict[str, Any]) -> str:
     lines.append(
       f"  report test {tag}: success {100 * r['success_rate']:.1f} % (report: {100 * r['report_success_rate']:.0f} %)"
     )
+  if "onnx" in res:
+    lines.append(f"  ONNX (onnxruntime): success {100 * (res['onnx']['success_rate'] or 0):.1f} %")
+  if "perturbations" in res:
+    lines.append(format_table(res["perturbations"]))
   return "\n".join(lines)
+
+
+def format_table(table: dict[str, dict[str, Any]]) -> str:
+  """The perturbation table as text: a row per perturbation."""
+  out = [f"  {'perturbation':<16} {'success':>8} {'rail':>6} {'mean return':>12}"]
+  for name, r in table.items():
+    succ = "n/a" if r["success_rate"] is None else f"{100 * r['success_rate']:.1f} %"
+    out.append(f"  {name:<16} {succ:>8} {100 * r['rail_rate']:>5.1f}% {r['mean_return']:>12.1f}")
+  return "\n".join(out)
 
 
 if __name__ == "__main__":

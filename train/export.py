@@ -32,8 +32,7 @@ from typing import Any
 import numpy as np
 
 from toolkit.io import write_atomic
-from train import evaluate as ev
-from train import policies
+from train import policies, run_folder
 
 ACTIVATIONS = {
   "swish": lambda x: x / (1.0 + np.exp(-x)),
@@ -199,7 +198,7 @@ def save_onnx(path: str, exported: dict[str, Any]) -> str:
 
 def export_run(run_dir: str, out: str | None = None, checkpoint: str = "best", onnx_out: str | None = None) -> str:
 
-  algo, cfg, env_name, _, params, step = ev.load_run(run_dir, checkpoint)
+  algo, cfg, env_name, _, params, step = run_folder.load_run(run_dir, checkpoint)
   arrays = export_params(algo, cfg, params)
   if onnx_out:
     save_onnx(onnx_out, arrays)

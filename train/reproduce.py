@@ -20,8 +20,9 @@ Experiments (report section → ours):
 * ``dh_tables``      §1.3.2 / App. B: the report's DH tables vs the model's kinematics
   (agreement, and speed: report "time-consuming").
 * ``swingup``        §2.5.1: 20 still starts / 20 Table 1 noise starts at 10 s / at 30 s
-  (report 100 % / 90 % / 100 %).
-* ``double_balance`` §2.6: double pendulum balance (report: A2C, stabilised; Fig. 8 e-g).
+  (report 100 % / 90 % / 100 %); and the policy's perturbation table (train/perturb.py).
+* ``double_balance`` §2.6: double pendulum balance (report: A2C, stabilised; Fig. 8 e-g); and its
+  perturbation table.
 * ``double_swingup`` §2.6-2.7: double swing-up model-free (report: DDPG failed) and model-based
   (report: 1 of 7 runs, held ~7 s).
 * ``dqn_jitter``     §2.5: DQN's discretised actions jitter vs a continuous-action policy.
@@ -55,6 +56,7 @@ from mjx_envs.biped import model as bm
 from toolkit import io as run_io
 from train import common, pilco, policies
 from train import evaluate as ev
+from train import perturb as perturb_lib
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -80,6 +82,7 @@ class Result(NamedTuple):
   plot: str | None = None  # PNG path (inside cfg.out)
   details: dict[str, Any] | None = None  # numbers for results.json
   notes: str = ""  # settings / caveats
+  table_md: str = ""  # a markdown table shown below the row's section (the perturbation table)
 
 
 class Ctx(NamedTuple):
@@ -391,6 +394,33 @@ def _load_policy(run_dir: str):
   return algo, env_name, over, policies.make_policy(algo, cfg, env.observation_size, env.action_size, params), step
 
 
+def _perturbation_table(ctx: Ctx, key: str, env_name: str, over, policy, algo: str) -> tuple[dict[str, Any], str]:
+  """The perturbation table (train/perturb.py, MJX) of a policy on its task's evaluation starts:
+  (rows, markdown with the bar plot)."""
+  init, secs = common.EVAL_DEFAULTS[env_name]
+  n = ctx.s["episodes"]
+  table = ev.perturbation_table(env_name, over, policy, episodes=n, init=init, seconds=secs, seed=ctx.cfg.seed)
+  plot = perturb_lib.bar_plot(
+    table, ctx.path(f"{key}_perturbations.png"), f"{env_name} ({algo.upper()}): success per perturbation, {n} starts"
+  )
+  md_dir = os.path.dirname(os.path.abspath(ctx.cfg.md))
+  lines = [
+    f"Perturbation table (`python -m train.evaluate RUN_DIR --perturb`, MJX; {n} {init} starts, {secs:g} s; "
+    "rows: train/perturb.py):",
+    "",
+    "| perturbation | success | rail | mean return |",
+    "|---|---:|---:|---:|",
+  ]
+  for name, r in table.items():
+    lines.append(
+      f"| {name} | {100 * r['success_rate']:.1f} % | {100 * r['rail_rate']:.1f} % | {r['mean_return']:.1f} |"
+    )
+  lines += ["", f"![{key} perturbations]({os.path.relpath(os.path.abspath(plot), md_dir)})"]
+  return {k: {"success_rate": r["success_rate"], "rail_rate": r["rail_rate"]} for k, r in table.items()}, "\n".join(
+    lines
+  )
+
+
 def exp_swingup(ctx: Ctx) -> Result:
   """Report §2.5.1: single swing-up, 20 still starts (10 s), 20 Table 1 starts at 10 s and 30 s."""
   run_dir = _train_or_reuse(ctx, "swingup", "ppo", "cartpole_swingup", ctx.s["ppo_swingup"])
@@ -418,7 +448,14 @@ def exp_swingup(ctx: Ctx) -> Result:
   ours = " / ".join(f"{100 * r['success_rate']:.0f} %" for r in rows) + (
     f" ({algo.upper()}, {step:,} env steps, {n} starts each)"
   )
-  return Result(ours, "100 % / 90 % / 100 % (20 starts each)", plot, {"rows": rows, "run_dir": run_dir, "step": step})
+  table, table_md = _perturbation_table(ctx, "swingup", env_name, over, policy, algo)
+  return Result(
+    ours,
+    "100 % / 90 % / 100 % (20 starts each)",
+    plot,
+    {"rows": rows, "run_dir": run_dir, "step": step, "perturbations": table},
+    table_md=table_md,
+  )
 
 
 def exp_double_balance(ctx: Ctx) -> Result:
@@ -441,11 +478,13 @@ def exp_double_balance(ctx: Ctx) -> Result:
     f"{100 * r['success_rate']:.0f} % of {n} Table 3 starts balanced for {secs:g} s "
     f"({algo.upper()}, {step:,} env steps)"
   )
+  table, table_md = _perturbation_table(ctx, "double_balance", env_name, over, policy, algo)
   return Result(
     ours,
     "stabilised with A2C (reward curve rises and settles, Fig. 8 e-g; no success rate given)",
     plot,
-    {"success_rate": r["success_rate"], "run_dir": run_dir},
+    {"success_rate": r["success_rate"], "run_dir": run_dir, "perturbations": table},
+    table_md=table_md,
   )
 
 
@@ -664,6 +703,8 @@ def write_markdown(cfg: ReproduceConfig, rows: list[dict[str, Any]], wall_s: flo
     if r["plot"]:
       rel = os.path.relpath(os.path.abspath(r["plot"]), md_dir)
       lines += [f"![{r['name']}]({rel})", ""]
+    if r.get("table_md"):
+      lines += [r["table_md"], ""]
   text = "\n".join(lines)
   _write_text(cfg.md, text)
   return text

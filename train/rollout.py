@@ -80,8 +80,12 @@ def hoisted_step(policy, obs_size: int):
   return step_fn, consts, carry0
 
 
-def episodes_fn(env, policy, n_steps: int):
+def episodes_fn(env, policy, n_steps: int, perturbed: bool = False):
   """jit(vmap) of episodes of ``n_steps`` control steps: ``fn(qpos0 (B, nq), qvel0 (B, nv), keys (B,))``.
+
+  ``perturbed`` (an env whose state carries a :class:`mjx_envs.cartpole.Perturbation`):
+  ``fn(qpos0, qvel0, keys, perturbation)`` with one plant per episode (leading axis B), traced, so
+  one program serves every plant (the perturbation table's rows).
 
   Returns a dict of arrays ``(B, n_steps, ...)`` after each control step (``qpos``, ``qvel``,
   ``action``, ``reward``, ``done``, ``alive``) and ``qpos0 (B, nq)``. Actions are clipped to
@@ -92,16 +96,21 @@ def episodes_fn(env, policy, n_steps: int):
   does not compile again.
   """
   step_fn, consts, carry0 = hoisted_step(policy, env.observation_size)
-  ck = (id(env), step_fn.structure_key, int(n_steps))
+  ck = (id(env), step_fn.structure_key, int(n_steps), bool(perturbed))
   if ck not in _PROGRAMS:
-    _PROGRAMS[ck] = (env, jax.jit(_episodes_program(env, step_fn, int(n_steps))))
+    _PROGRAMS[ck] = (env, jax.jit(_episodes_program(env, step_fn, int(n_steps), perturbed)))
   prog = _PROGRAMS[ck][1]
+  if perturbed:
+    return lambda qpos0, qvel0, keys, perturbation: prog(consts, carry0, qpos0, qvel0, keys, perturbation)
   return lambda qpos0, qvel0, keys: prog(consts, carry0, qpos0, qvel0, keys)
 
 
-def _episodes_program(env, step_fn, n_steps: int):
-  def one(consts, carry0, q0, v0, k):
-    s = env.reset_to(q0, v0)
+def _episodes_program(env, step_fn, n_steps: int, perturbed: bool = False):
+  def one(consts, carry0, q0, v0, k, plant=None):
+    if plant is None:
+      s = env.reset_to(q0, v0)
+    else:  # the env's own key (sensor noise) apart from the policy's
+      s = env.reset_to(q0, v0, perturbation=plant, key=jax.random.fold_in(k, 1))
 
     def body(carry, kk):
       s, alive, c = carry
@@ -123,6 +132,8 @@ def _episodes_program(env, step_fn, n_steps: int):
     out["qpos0"] = s.data.qpos
     return out
 
+  if perturbed:
+    return jax.vmap(one, in_axes=(None, None, 0, 0, 0, 0))
   return jax.vmap(one, in_axes=(None, None, 0, 0, 0))
 
 
