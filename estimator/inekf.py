@@ -525,14 +525,15 @@ def inekf_step(params: InEKFParams, st: State, inp):
   )
 
 
-def initial_state(params: InEKFParams, inputs: InEKFInputs, quat0=None) -> State:
+def initial_state(params: InEKFParams, inputs: InEKFInputs, quat0=None, n_init: int = 1) -> State:
   """The state before the first sample (no foot yet: the first step augments the feet in contact),
   for a batch of trajectories (inputs (B, T, ...)); returns it batch-last. ``quat0`` (B, 4) wxyz:
-  default the tilt of the first specific-force sample, yaw 0."""
+  default the tilt of the mean specific force over the first ``n_init`` valid samples, yaw 0
+  (:func:`estimator.attitude.initial_tilt`)."""
   dtype = inputs.gyro.dtype
   Bn, n = inputs.contact.shape[0], inputs.contact.shape[-1]
   if quat0 is None:
-    quat0 = attitude.tilt_quat(inputs.acc[:, 0])
+    quat0 = jax.vmap(lambda a, m: attitude.initial_tilt(a, m, n_init))(inputs.acc, inputs.valid)
   R = rotations.quat_to_mat(jnp.asarray(quat0, dtype), normalize=True)  # (B, 3, 3)
   c = inputs.contact[:, 0].astype(dtype)  # (B, N)
   wsum = jnp.sum(c, -1, keepdims=True)
@@ -557,14 +558,20 @@ def initial_state(params: InEKFParams, inputs: InEKFInputs, quat0=None) -> State
 
 
 def filter_batch(
-  params: InEKFParams, inputs: InEKFInputs, init: State | None = None, quat0=None, return_cov=True, remat=False
+  params: InEKFParams,
+  inputs: InEKFInputs,
+  init: State | None = None,
+  quat0=None,
+  return_cov=True,
+  remat=False,
+  n_init: int = 1,
 ) -> InEKFEstimates:
   """The filter over a batch (inputs (B, T, ...)): one ``lax.scan`` over time of :func:`inekf_step`
   with the batch as every array's trailing axis; outputs (B, T, ...). ``init``: a batch-last
   :class:`State` (default :func:`initial_state`)."""
   dtype = inputs.gyro.dtype
   params = params.astype(dtype)
-  st0 = initial_state(params, inputs, quat0) if init is None else init
+  st0 = initial_state(params, inputs, quat0, n_init) if init is None else init
   Bn, T = inputs.valid.shape
   n = inputs.contact.shape[-1]
   bl = lambda a, k: jnp.moveaxis(a, (0, 1), (-1, 0)) if k else jnp.moveaxis(a, 0, -1)  # (B, T, ...) -> (T, ..., B)
@@ -620,10 +627,14 @@ def _first_quat(batch, dtype):
   return None if not np.all(np.isfinite(q)) else jnp.asarray(q, dtype)
 
 
+INIT_TILT_S = 0.25  # s of specific force averaged for the initial tilt when the log has no orientation
+
+
 @functools.partial(jax.jit, static_argnames=("robot", "dt_s", "dtype", "return_cov"))
 def _run(params, arrays, quat0, robot, dt_s, dtype, return_cov):
   b = kf.SensorBatch(**arrays, meta={"dt_s": dt_s})
-  return filter_batch(params, make_inputs(params, b, dtype, robot), quat0=quat0, return_cov=return_cov)
+  n_init = max(1, int(round(INIT_TILT_S / dt_s)))
+  return filter_batch(params, make_inputs(params, b, dtype, robot), quat0=quat0, return_cov=return_cov, n_init=n_init)
 
 
 def sensor_arrays(batch) -> dict:
@@ -637,8 +648,8 @@ def run_filter(
   """The InEKF over a padded Batch (B, T, ...), jitted.
 
   The orientation at the first sample comes from the log's orientation stream when it has one,
-  else from the accelerometer's tilt (yaw 0); after that the filter uses only gyro, accelerometer,
-  joint encoders and contact flags. float64 needs ``with jax.enable_x64(True):``."""
+  else from the accelerometer's tilt over the first ``INIT_TILT_S`` (yaw 0); after that the filter
+  uses only gyro, accelerometer, joint encoders and contact flags. float64 needs ``with jax.enable_x64(True):``."""
   dtype = jnp.dtype(dtype)
   if dtype == jnp.float64 and not jax.config.jax_enable_x64:
     raise ValueError("run_filter(dtype=float64) needs 64-bit JAX: call it inside `with jax.enable_x64(True):`")

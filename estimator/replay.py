@@ -1,6 +1,11 @@
 """Replay a dataset through the filter in batch: the estimates, metrics, plots.
 
-    python -m estimator.replay DATA.h5 [--preset report|cheetah | --params FILE] [--out DIR]
+    python -m estimator.replay DATA.h5 [--filter kf|inekf] [--preset report|cheetah | --params FILE] [--out DIR]
+
+``--filter kf`` (default) is the report's Kalman filter (:mod:`estimator.filter`), which takes the
+orientation from the log's stream or from :mod:`estimator.attitude`; ``--filter inekf`` is the
+contact-aided invariant EKF (:mod:`estimator.inekf`), which estimates the orientation itself from
+the gyro (the stream, when there is one, only sets its first sample).
 
 Any robot: the legs' kinematics come from the robot file the dataset embeds
 (:func:`estimator.robot.from_meta`); a log without an orientation stream gets one from gyro +
@@ -41,9 +46,10 @@ from tqdm import tqdm
 from estimator import attitude as A
 from estimator import data as D
 from estimator import filter as F
+from estimator import inekf as IE
 from estimator import metrics as M
 from estimator import smoother as S
-from toolkit import io
+from toolkit import io, rotations
 
 
 def _pyplot():
@@ -65,13 +71,17 @@ def _f(default, help_, shown=None):
 
 @dataclasses.dataclass(frozen=True)
 class ReplayConfig:
-  """Replay a dataset through the report's Kalman filter (any robot, N feet)."""
+  """Replay a dataset through the report's Kalman filter or the invariant EKF (any robot, N feet)."""
 
   data: str = _f("", "HDF5 dataset (estimator.data schema; import real logs with python -m estimator.importers)")
+  filter: str = _f("kf", "kf (the report's Kalman filter) | inekf (the contact-aided invariant EKF)")
   params: str | None = _f(
-    None, "JSON of filter parameters ({'base': 'report'|'cheetah', field: value, ...}); overrides --preset", "none"
+    None,
+    "JSON of filter parameters (kf: {'base': 'report'|'cheetah', field: value, ...}; inekf: {field: value, ...}); "
+    "overrides --preset",
+    "none",
   )
-  preset: str = _f("cheetah", "filter parameters when --params is not given: report | cheetah")
+  preset: str = _f("cheetah", "kf parameters when --params is not given: report | cheetah (inekf: its defaults)")
   out: str | None = _f(None, "output folder", "runs/replay/<data stem>")
   names: str | None = _f(None, "comma-separated trajectory names to replay", "all")
   chunk: int = _f(64, "trajectories per chunk (bounds memory)")
@@ -137,15 +147,55 @@ def _pad_batch(batch, B: int, T: int):
 
 
 def load_params(cfg: ReplayConfig):
+  """The filter's parameters: ``--params`` JSON (a ``params`` key is unwrapped, as tune writes it),
+  else ``--preset`` (kf) or the InEKF's defaults."""
+  if cfg.filter not in ("kf", "inekf"):
+    raise ValueError(f"--filter {cfg.filter!r}: expected kf or inekf")
   if cfg.params:
     with open(cfg.params) as fh:
       d = json.load(fh)
     d = d.get("params", d)
   else:
-    d = {"base": cfg.preset}
+    d = {} if cfg.filter == "inekf" else {"base": cfg.preset}
+  if cfg.filter == "inekf":
+    if d.get("filter", "inekf") != "inekf":
+      raise ValueError(f"--params {cfg.params}: parameters of the {d['filter']!r} filter, not the InEKF's")
+    if cfg.decimation != 1 or cfg.decimation_mode != "update":
+      raise ValueError("--decimation: the report's decimation experiment applies to --filter kf only")
+    return IE.params_from_dict(d)
+  if d.get("filter", "kf") != "kf":
+    raise ValueError(f"--params {cfg.params}: parameters of the {d['filter']!r} filter; add --filter {d['filter']}")
+  d = {k: v for k, v in d.items() if k != "filter"}
   if cfg.decimation != 1 or cfg.decimation_mode != "update":
     d = {**d, "decimation": cfg.decimation, "decimation_mode": cfg.decimation_mode}
   return F.params_from_dict(d)
+
+
+def params_dict(params) -> dict:
+  """JSON-able parameters of either filter."""
+  return IE.params_to_dict(params) if isinstance(params, IE.InEKFParams) else F.params_to_dict(params)
+
+
+def inekf_nees_rows(rows, batch, est, n: int, T: int) -> None:
+  """Add the InEKF's NEES of (orientation, velocity, position) (9 dof, right-invariant error
+  against ``P_base``) to each metrics row, where the truth has an orientation in the filter's world."""
+  meta = batch.meta
+  if not (
+    bool(meta.get("truth_world_aligned", True)) and "truth/base_quat" in meta.get("truth_channels", ["truth/base_quat"])
+  ):
+    return
+  Rt = rotations.quat_to_mat_np(np.asarray(batch.true_quat[:n, :T], np.float64))
+  Re = rotations.quat_to_mat_np(np.asarray(est.quat[:n, :T], np.float64))
+  xt = M.truth_state(batch)
+  x = np.asarray(est.x[:n, :T], np.float64)
+  P = np.asarray(est.P_base[:n, :T], np.float64)
+  for b in range(n):
+    m = np.asarray(batch.mask[b])
+    err = IE.se3_error(Rt[b, m], xt[b, m, 3:6], xt[b, m, 0:3], Re[b, m], x[b, m, 3:6], x[b, m, 0:3])
+    if not np.all(np.isfinite(err)):
+      continue
+    nees = np.einsum("ti,ti->t", err, np.linalg.solve(P[b, m], err[..., None])[..., 0])
+    rows[b].update(nees_sum=float(nees.sum()), nees_mean=float(nees.mean()), nees_dof=9)
 
 
 def _attitude_params(cfg: ReplayConfig):
@@ -266,6 +316,13 @@ def _sweep_plot(path, grid, title):
   plt.close(fig)
 
 
+def _inekf_var(var: np.ndarray, n_feet: int) -> np.ndarray:
+  """(B, T, D) InEKF covariance diagonal (phi, v, p, d_1..N, ...) -> (B, T, 2 + N, 3) as :func:`_diag`
+  (position, velocity, feet; the right-invariant error's components, world axes)."""
+  feet = var[..., 9 : 9 + 3 * n_feet].reshape(var.shape[:-1] + (n_feet, 3))
+  return np.concatenate([var[..., None, 6:9], var[..., None, 3:6], feet], axis=-2)
+
+
 def _diag(P_axes: np.ndarray) -> np.ndarray:
   """(B, T, 3, K, K) per-axis blocks -> (B, T, K, 3) variances of (p, v, foot_1..N) per axis."""
   return np.swapaxes(np.diagonal(P_axes, axis1=-2, axis2=-1), -1, -2)
@@ -333,6 +390,9 @@ def replay(cfg: ReplayConfig) -> dict:
   if cfg.dtype == "float64":
     jax.config.update("jax_enable_x64", True)
   params = load_params(cfg)
+  inekf = cfg.filter == "inekf"
+  if inekf and (cfg.smoother or cfg.sweep):
+    raise ValueError("--smoother and --sweep are the report's Kalman filter's (--filter kf)")
   out = cfg.out or os.path.join("runs", "replay", os.path.splitext(os.path.basename(cfg.data))[0])
   os.makedirs(out, exist_ok=True)
   names = D.trajectory_names(cfg.data)
@@ -351,13 +411,19 @@ def replay(cfg: ReplayConfig) -> dict:
   writer = None
   try:
     for names_c in tqdm(chunks, desc="replay", unit="chunk", disable=len(chunks) <= 1):
-      batch = with_orientation(cfg, D.load(cfg.data, names_c, max_steps=cfg.max_steps))
+      batch = D.load(cfg.data, names_c, max_steps=cfg.max_steps)
+      if inekf:
+        has = bool(batch.meta.get("has_orientation", True))
+        src_ = "inekf (initial: " + ("the orientation stream" if has else "accelerometer tilt, yaw 0") + ")"
+        batch = batch._replace(meta={**batch.meta, "orientation_source": src_})
+      else:
+        batch = with_orientation(cfg, batch)
       if writer is None and cfg.estimates:
         writer = EstimatesWriter(
           os.path.join(out, "estimates.h5"),
           {
             "data": cfg.data,
-            "params": F.params_to_dict(params),
+            "params": params_dict(params),
             "foot_names": list(batch.meta["foot_names"]),
             "base_frame": batch.meta["base_frame"],
             "orientation_source": batch.meta["orientation_source"],
@@ -367,22 +433,30 @@ def replay(cfg: ReplayConfig) -> dict:
       T = batch.mask.shape[1]
       T_grid = max(T_grid or 0, int(np.ceil(T / 1000.0) * 1000))
       padded = _pad_batch(batch, B, T_grid)
+      run = IE.run_filter if inekf else F.run_filter
       if compile_s is None:
         t0 = time.perf_counter()
-        jax.block_until_ready(F.run_filter(params, padded, dtype=cfg.dtype, return_cov=True).x)
+        jax.block_until_ready(run(params, padded, dtype=cfg.dtype, return_cov=True).x)
         compile_s = time.perf_counter() - t0
       t0 = time.perf_counter()
-      est = F.run_filter(params, padded, dtype=cfg.dtype, return_cov=True)
+      est = run(params, padded, dtype=cfg.dtype, return_cov=True)
       jax.block_until_ready(est.x)
       t_filter += time.perf_counter() - t0
       steps_total += int(batch.mask.sum())
       n = len(names_c)
       cut = lambda a, n=n, T=T: np.asarray(a)[:n, :T]
-      x, P, nis, dof = cut(est.x), cut(est.P_axes), cut(est.nis), cut(est.nis_dof)
-      quat = np.asarray(batch.imu_quat)
-      rows += M.per_trajectory(batch, x, P, nis, dof, quat=quat, rpe_delta_m=cfg.rpe_delta_m)
+      x, nis, dof = cut(est.x), cut(est.nis), cut(est.nis_dof)
+      if inekf:
+        quat = cut(est.quat)
+        rows_c = M.per_trajectory(batch, x, None, nis, dof, quat=quat, rpe_delta_m=cfg.rpe_delta_m)
+        inekf_nees_rows(rows_c, batch, est, n, T)
+        rows += rows_c
+      else:
+        P = cut(est.P_axes)
+        quat = np.asarray(batch.imu_quat)
+        rows += M.per_trajectory(batch, x, P, nis, dof, quat=quat, rpe_delta_m=cfg.rpe_delta_m)
       if writer is not None:
-        var = _diag(P)
+        var = _inekf_var(cut(est.var), batch.n_feet) if inekf else _diag(P)
         for b in range(n):
           m = np.asarray(batch.mask[b])
           writer.add(batch.names[b], batch.t[b, m], x[b, m], quat[b, m], var[b, m], nis[b, m], dof[b, m], batch.n_feet)
@@ -392,7 +466,7 @@ def replay(cfg: ReplayConfig) -> dict:
         xs = cut(sm.x)
         rows_s += M.per_trajectory(batch, xs, cut(sm.P_axes), quat=quat, rpe_delta_m=cfg.rpe_delta_m)
       if first is None:
-        first = (batch, x, xs)
+        first = (batch, x, xs, quat)
   except BaseException:
     if writer is not None:
       writer.abort()
@@ -408,11 +482,12 @@ def replay(cfg: ReplayConfig) -> dict:
     f"{os.cpu_count()} cores (shared: noisy)"
   )
   overall["compile_plus_first_run_s"] = compile_s
-  batch0, x0, xs0 = first
+  batch0, x0, xs0, quat0 = first
   result = {
     "data": cfg.data,
     "config": dataclasses.asdict(cfg),
-    "params": F.params_to_dict(params),
+    "filter": cfg.filter,
+    "params": params_dict(params),
     "attitude": {
       "source": batch0.meta["orientation_source"],
       "params": {k: float(np.asarray(v)) for k, v in dataclasses.asdict(_attitude_params(cfg)).items()},
@@ -421,7 +496,7 @@ def replay(cfg: ReplayConfig) -> dict:
     "overall": overall,
     "trajectories": rows,
   }
-  label = cfg.params or cfg.preset
+  label = cfg.params or ("inekf" if inekf else cfg.preset)
   print(
     _table(rows, overall, f"filter ({label}, {cfg.dtype}, attitude {batch0.meta['orientation_source']}) on {cfg.data}")
   )
@@ -442,7 +517,7 @@ def replay(cfg: ReplayConfig) -> dict:
     t = np.asarray(batch0.t[0, :L]) - float(batch0.t[0, 0])
     _, _, Rz = M.in_truth_frame(
       x0[0, :L, :3],
-      batch0.imu_quat[0, :L],
+      quat0[0, :L],
       batch0.true_pos[0, :L],
       batch0.true_quat[0, :L],
       bool(batch0.meta.get("truth_world_aligned", True)),
@@ -460,7 +535,7 @@ def replay(cfg: ReplayConfig) -> dict:
       tq = batch0.true_quat[0, :L] if "truth/base_quat" in batch0.meta.get("truth_channels", []) else None
       est_p, _, _ = M.in_truth_frame(
         x0[0, :L, :3],
-        np.asarray(batch0.imu_quat[0, :L], np.float64),
+        np.asarray(quat0[0, :L], np.float64),
         true_p,
         tq,
         bool(batch0.meta.get("truth_world_aligned", True)),

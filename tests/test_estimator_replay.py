@@ -10,6 +10,7 @@ import pytest
 
 from estimator import data, replay, tune
 from estimator import filter as F
+from estimator import inekf as IE
 from estimator.importers import column_map
 
 DATA = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "examples", "biped_small.h5")
@@ -69,6 +70,39 @@ def test_replay_writes_the_estimates_the_filter_computes(tmp_path):
     np.testing.assert_allclose(g["time"][()], b.t[1])
 
 
+@needs_data
+def test_replay_runs_the_invariant_ekf_and_writes_what_it_computes(tmp_path):
+  assert replay.main([DATA, "--filter", "inekf", "--out", str(tmp_path), "--max-steps", "1200", "--no-plots"]) == 0
+  m = json.load(open(tmp_path / "metrics.json"))
+  assert m["filter"] == "inekf" and m["params"]["filter"] == "inekf"
+  o = m["overall"]
+  assert o["nees_dof"] == 9 and np.isfinite(o["nees_mean"]) and 0 < o["ate_m"] < 0.5
+  b = data.load(DATA, max_steps=1200)
+  est = IE.run_filter(IE.default_params(), b, return_cov=True)
+  with h5py.File(tmp_path / "estimates.h5") as f:
+    assert f.attrs["orientation_source"] == "inekf (initial: the orientation stream)"
+    g = f["trajectories"][b.names[1]]
+    np.testing.assert_allclose(g["base_vel"][()], np.asarray(est.x)[1, :, 3:6], atol=1e-5)
+    np.testing.assert_allclose(g["base_quat"][()], np.asarray(est.quat)[1], atol=1e-6)
+    np.testing.assert_allclose(g["var/base_pos"][()], np.asarray(est.var)[1, :, 6:9], rtol=1e-5)
+    np.testing.assert_allclose(g["var/foot_pos"][()][:, 1], np.asarray(est.var)[1, :, 12:15], rtol=1e-5)
+
+
+@needs_data
+def test_replay_refuses_parameters_of_the_other_filter(tmp_path, capsys):
+  kf_params = tmp_path / "kf.json"
+  kf_params.write_text(json.dumps({"base": "report", "r_vel": 0.2}))
+  assert replay.main([DATA, "--filter", "inekf", "--params", str(kf_params), "--out", str(tmp_path)]) == 2
+  assert "unknown InEKF parameter(s) ['r_vel']" in capsys.readouterr().err
+  ie_params = tmp_path / "ie.json"
+  ie_params.write_text(json.dumps(IE.params_to_dict(IE.default_params())))
+  assert replay.main([DATA, "--params", str(ie_params), "--out", str(tmp_path)]) == 2
+  assert "add --filter inekf" in capsys.readouterr().err
+  assert replay.main([DATA, "--filter", "ukf", "--out", str(tmp_path)]) == 2
+  assert "expected kf or inekf" in capsys.readouterr().err
+  assert replay.main([DATA, "--filter", "inekf", "--smoother", "--out", str(tmp_path)]) == 2
+
+
 def test_every_replay_option_says_what_it_does_and_its_default():
   text = replay.build_parser().format_help()
   opts = re.findall(r"^  (--[a-z-]+)", text, flags=re.M)
@@ -121,3 +155,10 @@ def test_replay_on_the_imported_go1_log(tmp_path):
     assert f.attrs["orientation_source"] == "mahony"
   assert (out / "path.png").stat().st_size > 0
   assert replay.main([h5, "--out", str(out), "--attitude", "stream"]) == 2  # no stream in this log
+  ie = tmp_path / "inekf"
+  assert replay.main([h5, "--filter", "inekf", "--out", str(ie), "--max-steps", "4000", "--no-plots"]) == 0
+  m = json.load(open(ie / "metrics.json"))
+  assert 0 < m["overall"]["ate_m"] < 1.0 and np.isfinite(m["overall"]["yaw_drift_deg"])
+  assert "nees_mean" not in m["overall"]  # mocap truth in its own world: no NEES
+  with h5py.File(ie / "estimates.h5") as f:
+    assert f.attrs["orientation_source"] == "inekf (initial: accelerometer tilt, yaw 0)"
