@@ -13,8 +13,8 @@ The ratio warm / cold is measured in the same run, so it holds on a loaded machi
 process a listener on ``jax.monitoring``'s time spans sums, as the union of their intervals
 (nested traces are counted once): **compile** = tracing to a jaxpr + lowering to MLIR + the
 backend compile (XLA; on a cache hit, the time to fetch the executable from the cache), and
-counts the compile requests and cache hits. **Wall** is the whole process (interpreter start and
-imports included) as the parent times it.
+counts the compile requests and cache hits; the slowest spans are printed with their function.
+**Wall** is the whole process (interpreter start and imports included) as the parent times it.
 
 Jobs (the shapes of the defaults, so the programs are the main job's; tiny step counts so that
 compile dominates):
@@ -57,9 +57,11 @@ COUNT = {
   "/jax/compilation_cache/cache_hits": "cache_hits",
   "/jax/compilation_cache/cache_misses": "cache_misses",
 }
+named = []
 def on_span(event, start, end, **kw):
   if event in KIND:
     spans[KIND[event]].append((start, end))
+    named.append((end - start, KIND[event], str(kw.get("fun_name", "?"))))
 def on_event(event, **kw):
   if event in COUNT:
     counts[COUNT[event]] += 1
@@ -77,6 +79,7 @@ def dump():
   res["compile_s"] = union([s for v in spans.values() for s in v])
   res["n_backend_compiles"] = len(spans["backend"])
   res.update(counts)
+  res["slowest"] = sorted(named, reverse=True)[:6]
   with open(out_path, "w") as fh:
     json.dump(res, fh)
 atexit.register(dump)
@@ -168,6 +171,8 @@ def main(argv=None):
             f"backend {r.get('backend_s', float('nan')):.1f}; {r.get('n_backend_compiles', 0)} programs, "
             f"{r.get('cache_hits', 0)} cache hits); {status}"
           )
+          slow = ", ".join(f"{k} {f} {d:.1f} s" for d, k, f in r.get("slowest", []))
+          print(f"  slowest spans: {slow}")
         results.setdefault(name, []).append(row)
     finally:
       shutil.rmtree(work, ignore_errors=True)

@@ -44,3 +44,14 @@ def test_an_explicit_folder_and_jaxs_own_setting_win(tmp_path):
 def test_off_means_no_cache(tmp_path):
   assert _run(tmp_path, MJX_COMPILE_CACHE="off") == "None"
   assert not _entries(str(tmp_path / "xdg" / "mjx-pipeline" / "jax"))
+
+
+def test_a_program_that_compiles_fast_is_stored_too(tmp_path):
+  """JAX's default stores only programs that took 1 s to compile; ours stores every one."""
+  code = CODE.replace('jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)\n', "")
+  assert code != CODE
+  env = {k: v for k, v in os.environ.items() if not k.startswith(("JAX_", "MJX_COMPILE_CACHE"))}
+  env.update(XDG_CACHE_HOME=str(tmp_path / "xdg"))
+  p = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+  assert p.returncode == 0, p.stderr[-2000:]
+  assert _entries(str(tmp_path / "xdg" / "mjx-pipeline" / "jax")), "the sub-second program was not stored"

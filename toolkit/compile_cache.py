@@ -12,9 +12,11 @@ Where it lives, first match wins:
 - ``MJX_COMPILE_CACHE=PATH``: that folder;
 - else ``$XDG_CACHE_HOME/mjx-pipeline/jax`` (``~/.cache/mjx-pipeline/jax``).
 
-Programs that compile in under a second are not stored (JAX's
-``jax_persistent_cache_min_compile_time_secs``, left at its default unless set); the folder is capped
-at 2 GiB, least recently used first (``jax_compilation_cache_max_size``, unless set).
+Every program is stored, however short its compile (JAX's ``jax_persistent_cache_min_compile_time_secs``
+set to 0 unless set otherwise; JAX's default of 1 s leaves the many small programs of a training
+run, 83 of PPO's 90, to be compiled again by every process); the folder is capped at 2 GiB, least
+recently used first (``jax_compilation_cache_max_size``, unless set). What no persistent cache
+saves is the tracing and lowering to MLIR that every process repeats (``bench/compile_time.py``).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import os
 
 _OFF = {"off", "0", "false", "no"}
 MAX_BYTES = 2 * 1024**3
+_JAX_MIN_COMPILE_S = 1.0  # JAX's default jax_persistent_cache_min_compile_time_secs
 
 
 def default_dir() -> str:
@@ -42,6 +45,10 @@ def enable() -> str | None:
     return current
   path = choice or default_dir()
   jax.config.update("jax_compilation_cache_dir", path)
+  if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ and (
+    jax.config.jax_persistent_cache_min_compile_time_secs == _JAX_MIN_COMPILE_S
+  ):
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
   if jax.config.jax_compilation_cache_max_size in (None, -1) and "JAX_COMPILATION_CACHE_MAX_SIZE" not in os.environ:
     import importlib.util
 
