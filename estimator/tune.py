@@ -1,6 +1,9 @@
 """Gradient-based tuning of the filter's noise parameters (beyond the report).
 
-    python -m estimator.tune DATA.h5 [--steps 60] [--test-fraction 0.25] [--out DIR]
+    python -m estimator.tune DATA.h5 [--filter kf|inekf] [--steps 60] [--test-fraction 0.25] [--out DIR]
+
+``--filter inekf`` tunes the invariant EKF's (:mod:`estimator.inekf`) gyro, accelerometer,
+contact, encoder and kinematic noise the same way, through its scan.
 
 The loss is the mean squared velocity error against the ground truth over the valid steps of
 the *training* trajectories; ``jax.grad`` goes through the measurement model and the whole
@@ -14,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 from collections.abc import Sequence
@@ -23,7 +25,9 @@ import numpy as np
 
 from estimator import data as D
 from estimator import filter as F
+from estimator import inekf as IE
 from estimator import metrics as M
+from toolkit import io
 
 # log-parameterised leaves (tied pairs share one value): positive by construction
 TUNED = {
@@ -35,6 +39,7 @@ TUNED = {
   "r_height": ("r_height_l", "r_height_r"),
   "swing_scale": ("swing_scale",),
 }
+TUNED_INEKF = ("gyro_var", "acc_var", "contact_var", "encoder_var", "kin_var")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,7 +47,8 @@ class TuneConfig:
   """Tune the filter's noise variances by gradient descent on a training split."""
 
   data: str  # HDF5 dataset with ground truth
-  init: str = "cheetah"  # starting preset: report | cheetah
+  filter: str = "kf"  # kf (the report's Kalman filter) | inekf (the invariant EKF)
+  init: str = "cheetah"  # starting preset (kf): report | cheetah; the InEKF starts from its defaults
   roll_radius_m: float = 0.03  # rolling-foot correction used while tuning (0: the report's point foot)
   steps: int = 60  # Adam steps
   lr: float = 0.1  # Adam learning rate on log-variances
@@ -110,6 +116,33 @@ def make_loss(base, batch, remat=True, robot=None):
   return jax.jit(jax.value_and_grad(loss)), theta0, params_of, arrays
 
 
+def make_inekf_loss(base, batch, remat=True, robot=None):
+  """:func:`make_loss` for the InEKF: loss(log_theta) = mean |v_est - v_true|^2 over the valid steps
+  (the filter's world is the truth's: the orientation stream's first sample sets its yaw)."""
+  import jax
+  import jax.numpy as jnp
+
+  arrays = F.sensor_arrays(batch)
+  true_v = jnp.asarray(batch.true_vel, jnp.float32)
+  mask = jnp.asarray(batch.mask)
+  dt = F.batch_dt(batch)
+  robot = robot or F.batch_robot(batch)
+  q0 = IE._first_quat(batch, jnp.float32)
+
+  def params_of(theta):
+    return base.replace(**{k: jnp.exp(theta[k]) for k in TUNED_INEKF})
+
+  def loss(theta, arrays):
+    p = params_of(theta)
+    b = F.SensorBatch(**arrays, meta={"dt_s": dt})
+    est = IE.filter_batch(p, IE.make_inputs(p, b, jnp.float32, robot), quat0=q0, return_cov=False, remat=remat)
+    e = jnp.sum((est.x[..., 3:6] - true_v) ** 2, -1)
+    return jnp.sum(jnp.where(mask, e, 0.0)) / jnp.sum(mask)
+
+  theta0 = {k: jnp.log(jnp.asarray(getattr(base, k), jnp.float32)) for k in TUNED_INEKF}
+  return jax.jit(jax.value_and_grad(loss)), theta0, params_of, arrays
+
+
 def tune(cfg: TuneConfig) -> dict:
   import jax
   import optax
@@ -119,8 +152,15 @@ def tune(cfg: TuneConfig) -> dict:
     raise ValueError(f"{cfg.data}: no ground truth; tuning needs truth/base_vel")
   tr, te = _split(len(batch.names), cfg.test_fraction, cfg.seed)
   train, test = _sub(batch, tr, cfg.max_steps), _sub(batch, te)
-  base = F.PRESETS[cfg.init](roll_radius_m=cfg.roll_radius_m)
-  vg, theta, params_of, arrays = make_loss(base, train)
+  if cfg.filter not in ("kf", "inekf"):
+    raise ValueError(f"--filter {cfg.filter!r}: expected kf or inekf")
+  inekf = cfg.filter == "inekf"
+  if inekf:
+    base = IE.default_params(roll_radius_m=cfg.roll_radius_m)
+    vg, theta, params_of, arrays = make_inekf_loss(base, train)
+  else:
+    base = F.PRESETS[cfg.init](roll_radius_m=cfg.roll_radius_m)
+    vg, theta, params_of, arrays = make_loss(base, train)
   opt = optax.adam(cfg.lr)
   state = opt.init(theta)
   history = []
@@ -138,14 +178,20 @@ def tune(cfg: TuneConfig) -> dict:
     "report+roll": F.report_defaults(roll_radius_m=0.03),
     "cheetah": F.cheetah_defaults(),
     "cheetah+roll": F.cheetah_defaults(roll_radius_m=0.03),
-    "tuned": tuned,
   }
+  if inekf:
+    candidates.update({"inekf": IE.default_params(), "inekf+roll": IE.default_params(roll_radius_m=0.03)})
+  candidates["tuned"] = tuned
   rows = {}
   for name, p in candidates.items():
     r = {}
     for split, b in (("train", train), ("test", test)):
-      est = F.run_filter(p, b)
-      o = M.combine(M.per_trajectory(b, np.asarray(est.x), None, np.asarray(est.nis), np.asarray(est.nis_dof)))
+      is_ie = isinstance(p, IE.InEKFParams)
+      est = (IE if is_ie else F).run_filter(p, b)
+      quat = np.asarray(est.quat) if is_ie else None
+      o = M.combine(
+        M.per_trajectory(b, np.asarray(est.x), None, np.asarray(est.nis), np.asarray(est.nis_dof), quat=quat)
+      )
       r[split] = {
         "vel_rmse_mps": o["vel_rmse_mps"],
         "drift_pct": o["drift_pct"],
@@ -161,9 +207,8 @@ def tune(cfg: TuneConfig) -> dict:
     )
   out = cfg.out or os.path.join("runs", "tune", os.path.splitext(os.path.basename(cfg.data))[0])
   os.makedirs(out, exist_ok=True)
-  pd = F.params_to_dict(tuned)
-  with open(os.path.join(out, "tuned_params.json"), "w") as fh:
-    json.dump({"base": cfg.init, **pd}, fh, indent=1)
+  pd = IE.params_to_dict(tuned) if inekf else F.params_to_dict(tuned)
+  io.write_json(os.path.join(out, "tuned_params.json"), pd if inekf else {"base": cfg.init, **pd})
   result = {
     "config": dataclasses.asdict(cfg),
     "train": [batch.names[i] for i in tr],
@@ -172,8 +217,7 @@ def tune(cfg: TuneConfig) -> dict:
     "tuned": pd,
     "comparison": rows,
   }
-  with open(os.path.join(out, "tune.json"), "w") as fh:
-    json.dump(result, fh, indent=1)
+  io.write_json(os.path.join(out, "tune.json"), result)
   print(f"wrote {out}/tuned_params.json, tune.json")
   return result
 

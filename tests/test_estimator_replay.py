@@ -133,6 +133,19 @@ def test_tuning_lowers_the_training_loss_and_writes_loadable_params(tmp_path):
   assert abs(float(params.r_vel) - p["r_vel"]) < 1e-6 * max(1.0, p["r_vel"])
 
 
+@needs_data
+def test_tuning_the_invariant_ekf_lowers_its_loss_and_replays(tmp_path):
+  res = tune.tune(tune.TuneConfig(data=DATA, filter="inekf", steps=4, lr=0.3, max_steps=600, out=str(tmp_path)))
+  h = res["loss_history"]
+  assert h[-1] < h[0] and set(res["comparison"]) >= {"inekf", "inekf+roll", "tuned", "report"}
+  p = json.load(open(tmp_path / "tuned_params.json"))
+  assert p["filter"] == "inekf" and p["kin_var"] != IE.default_params().kin_var
+  params = replay.load_params(
+    replay.ReplayConfig(data=DATA, filter="inekf", params=str(tmp_path / "tuned_params.json"))
+  )
+  assert abs(float(params.gyro_var) - p["gyro_var"]) < 1e-6 * p["gyro_var"]
+
+
 GO1 = os.environ.get("GO1_DATA", os.path.join(os.path.dirname(__file__), "..", "..", "shared", "realdata", "go1"))
 GO1_MAP = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "examples", "go1_columns.toml")
 
