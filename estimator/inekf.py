@@ -416,12 +416,13 @@ def _update(st: State, use, h, C):
     Sinv, det = _inv3_sym(S)
     u = use[i]
     K = mm(PHt, Sinv * u.astype(dtype))  # zero gain for a foot not used
+    # materialise the gain: fused into the (D, D) downdate below, XLA recomputes it per element
+    K, y, PHt = jax.lax.optimization_barrier((K, y, PHt))
     delta = delta + mv(K, y)
     P = P - mm(K, tr(PHt))
     q = jnp.sum(y * mv(Sinv, y), 0)
     nis = nis + jnp.where(u, q, 0.0)
     ll = ll + jnp.where(u, -0.5 * (q + jnp.log(jnp.abs(det)) + 3 * np.log(2 * np.pi)), 0.0)
-  P = 0.5 * (P + tr(P))
   # retraction X+ = exp(delta) X (SE_{2+N}(3) exponential: Exp(phi) and its left Jacobian G1)
   E, G1, _ = so3_exp_gammas(delta[0:3])
   st = st._replace(
@@ -502,7 +503,17 @@ def _propagate(params: InEKFParams, st: State, gyro, acc, shank_rate, dt):
     top = jnp.concatenate([Y[0:3], Yv, Yp, Y[9:k]], 0) + mm(Phi_b, Y[k:])
     return jnp.concatenate([top, Y[k:]], 0)
 
-  P = tr(rows(tr(rows(X))))
+  def cols(Y):  # Y @ Phi^T, on the column axis (no transposed copies of P)
+    gz = G_WORLD[2]
+    gphi = jnp.stack([-gz * Y[:, 1], gz * Y[:, 0], jnp.zeros_like(Y[:, 0])], 1)
+    Yv = Y[:, 3:6] + dt * gphi
+    Yp = Y[:, 6:9] + dt * Y[:, 3:6] + (0.5 * dt * dt) * gphi
+    if Phi_b is None:
+      return jnp.concatenate([Y[:, 0:3], Yv, Yp, Y[:, 9:]], 1)
+    left = jnp.concatenate([Y[:, 0:3], Yv, Yp, Y[:, 9:k]], 1) + mm(Y[:, k:], tr(Phi_b))
+    return jnp.concatenate([left, Y[:, k:]], 1)
+
+  P = cols(rows(X))
   return new._replace(P=0.5 * (P + tr(P)))
 
 
@@ -588,6 +599,9 @@ def filter_batch(
   )
 
   def body(st, inp):
+    # the step's inputs copied out of the (T, ...) arrays once: read as fused slices of the whole
+    # sequence by every kernel that uses them, the step ran 3x slower (measured)
+    inp = jax.lax.optimization_barrier(inp)
     st_next, (out, nis, dof, ll) = inekf_step(params, st, inp)
     foot = inp[3]
     feet = [jnp.where(out.active[i], out.d[i], out.p + mv(out.R, foot[i])) for i in range(n)]
@@ -630,11 +644,42 @@ def _first_quat(batch, dtype):
 INIT_TILT_S = 0.25  # s of specific force averaged for the initial tilt when the log has no orientation
 
 
-@functools.partial(jax.jit, static_argnames=("robot", "dt_s", "dtype", "return_cov"))
-def _run(params, arrays, quat0, robot, dt_s, dtype, return_cov):
-  b = kf.SensorBatch(**arrays, meta={"dt_s": dt_s})
+GROUP = 64  # trajectories per scan: the step's working set (~20 (D, D, GROUP) temporaries) stays in cache
+
+
+@functools.partial(jax.jit, static_argnames=("robot", "dt_s", "dtype", "return_cov", "n_dev", "group"))
+def _run(params, arrays, quat0, robot, dt_s, dtype, return_cov, n_dev=1, group=64):
+  """:func:`_run_local` on each of ``n_dev`` devices' share of the batch (trajectories are
+  independent: no communication)."""
+  f = functools.partial(_run_local, robot=robot, dt_s=dt_s, dtype=dtype, return_cov=return_cov, group=group)
+  if n_dev == 1:
+    return f(params, arrays, quat0)
+  mesh = jax.sharding.Mesh(np.array(jax.devices()[:n_dev]), ("batch",))
+  spec = jax.sharding.PartitionSpec("batch")
+  rep = jax.sharding.PartitionSpec()
+  return jax.shard_map(f, mesh=mesh, in_specs=(rep, spec, spec), out_specs=spec, check_vma=False)(params, arrays, quat0)
+
+
+def _run_local(params, arrays, quat0, robot, dt_s, dtype, return_cov, group):
+  """Groups of ``GROUP`` trajectories one after another (``lax.map``), each one batch-last scan:
+  measured per trajectory-step, B = 128 cost 0.8x B = 64 and B = 512 2.8x (the covariance
+  temporaries of a larger batch leave the cache)."""
   n_init = max(1, int(round(INIT_TILT_S / dt_s)))
-  return filter_batch(params, make_inputs(params, b, dtype, robot), quat0=quat0, return_cov=return_cov, n_init=n_init)
+  B = arrays["mask"].shape[0]
+
+  def one(arr, q0):
+    b = kf.SensorBatch(**arr, meta={"dt_s": dt_s})
+    inputs = make_inputs(params, b, dtype, robot)
+    tilt = jax.vmap(lambda a, m: attitude.initial_tilt(a, m, n_init))(inputs.acc, inputs.valid)
+    q0 = jnp.where(jnp.isnan(q0[:, :1]), tilt, q0)  # NaN: no orientation stream
+    return filter_batch(params, inputs, quat0=q0, return_cov=return_cov, n_init=n_init)
+
+  if B <= group or B % group:
+    return one(arrays, quat0)
+  G = B // group
+  split = lambda a: a.reshape((G, group) + a.shape[1:])
+  out = jax.lax.map(lambda xs: one(*xs), (jax.tree_util.tree_map(split, arrays), split(quat0)))
+  return jax.tree_util.tree_map(lambda a: a.reshape((B,) + a.shape[2:]), out)
 
 
 def sensor_arrays(batch) -> dict:
@@ -643,20 +688,40 @@ def sensor_arrays(batch) -> dict:
 
 
 def run_filter(
-  params: InEKFParams, batch, dtype=jnp.float32, return_cov: bool = False, robot: robot_lib.Robot | None = None
+  params: InEKFParams,
+  batch,
+  dtype=jnp.float32,
+  return_cov: bool = False,
+  robot: robot_lib.Robot | None = None,
+  shard: bool | None = None,
 ) -> InEKFEstimates:
   """The InEKF over a padded Batch (B, T, ...), jitted.
 
   The orientation at the first sample comes from the log's orientation stream when it has one,
   else from the accelerometer's tilt over the first ``INIT_TILT_S`` (yaw 0); after that the filter
-  uses only gyro, accelerometer, joint encoders and contact flags. float64 needs ``with jax.enable_x64(True):``."""
+  uses only gyro, accelerometer, joint encoders and contact flags. float64 needs ``with jax.enable_x64(True):``.
+  ``shard`` (default: when there are several devices) splits the batch over ``jax.devices()``
+  (:func:`jax.shard_map`), B padded with masked copies to a multiple of the device count (times
+  ``GROUP`` above ``GROUP`` trajectories per device); the padding is dropped from the result."""
   dtype = jnp.dtype(dtype)
   if dtype == jnp.float64 and not jax.config.jax_enable_x64:
     raise ValueError("run_filter(dtype=float64) needs 64-bit JAX: call it inside `with jax.enable_x64(True):`")
   robot = robot or kf.batch_robot(batch)
   kf.check_robot(robot, int(np.shape(batch.q)[-1]), int(np.shape(batch.contact)[-1]))
   q0 = _first_quat(batch, dtype)
-  return _run(params, sensor_arrays(batch), q0, robot, kf.batch_dt(batch), dtype, return_cov)
+  arrays = sensor_arrays(batch)
+  B = int(np.shape(arrays["mask"])[0])
+  n_dev = len(jax.devices()) if shard is None or shard else 1
+  per = -(-B // n_dev)
+  pad = (-B) % (n_dev * (GROUP if per > GROUP else 1))  # masked copies of the last trajectory, dropped below
+  if pad:
+    arrays = {k: np.concatenate([np.asarray(v), np.repeat(np.asarray(v)[-1:], pad, 0)]) for k, v in arrays.items()}
+    arrays["mask"][B:] = False
+    q0 = None if q0 is None else jnp.concatenate([q0, jnp.repeat(q0[-1:], pad, 0)])
+  if q0 is None:  # the same program with or without a stream: a flag instead of None
+    q0 = jnp.full((B + pad, 4), jnp.nan, dtype)
+  est = _run(params, arrays, q0, robot, kf.batch_dt(batch), dtype, return_cov, n_dev, GROUP)
+  return jax.tree_util.tree_map(lambda a: a[:B], est) if pad else est
 
 
 # ---- consistency ---------------------------------------------------------------------------------

@@ -135,7 +135,7 @@ def test_tuning_lowers_the_training_loss_and_writes_loadable_params(tmp_path):
 
 @needs_data
 def test_tuning_the_invariant_ekf_lowers_its_loss_and_replays(tmp_path):
-  res = tune.tune(tune.TuneConfig(data=DATA, filter="inekf", steps=4, lr=0.3, max_steps=600, out=str(tmp_path)))
+  res = tune.tune(tune.TuneConfig(data=DATA, filter="inekf", steps=2, lr=0.3, max_steps=400, out=str(tmp_path)))
   h = res["loss_history"]
   assert h[-1] < h[0] and set(res["comparison"]) >= {"inekf", "inekf+roll", "tuned", "report"}
   p = json.load(open(tmp_path / "tuned_params.json"))

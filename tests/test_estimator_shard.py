@@ -18,6 +18,18 @@ _SCRIPT = textwrap.dedent("""
       if a is not None:
         np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
     print("OK", two.x.shape)
+    # the invariant EKF: one scan, groups of trajectories one after another, two devices
+    from estimator import inekf as IE
+    b5 = nr.synthetic_batch(5, 0.5, seed=9, noise=nr.DEFAULT_NOISE, lengths=[500, 300, 400, 500, 250])
+    q = IE.default_params(roll_radius_m=0.02)
+    ref = IE.run_filter(q, b5, shard=False, return_cov=True)  # B = 5 <= GROUP: one scan
+    IE.GROUP = 2
+    grouped = IE.run_filter(q, b5, shard=False, return_cov=True)  # 3 groups of 2 (one padded)
+    sharded = IE.run_filter(q, b5, shard=True, return_cov=True)  # 2 devices x 2 groups of 2
+    for a, g, s in zip(ref, grouped, sharded):
+      np.testing.assert_allclose(np.asarray(g), np.asarray(a), rtol=1e-5, atol=1e-6)
+      np.testing.assert_allclose(np.asarray(s), np.asarray(a), rtol=1e-5, atol=1e-6)
+    print("OK inekf", sharded.x.shape)
 """)
 
 
@@ -33,3 +45,4 @@ def test_two_host_devices_give_the_one_device_result():
   )
   assert r.returncode == 0, r.stderr[-3000:]
   assert "OK (3, 1000, 12)" in r.stdout
+  assert "OK inekf (5, 500, 12)" in r.stdout
