@@ -1,4 +1,4 @@
-"""Throughput of the batched JAX filter against a NumPy loop and filterpy, in one run.
+"""Throughput of the batched JAX filters (the report's KF, the InEKF) against NumPy loops and filterpy.
 
     python bench/ekf_throughput.py [--data examples/biped_small.h5] [--batch 256] [--seconds 20]
 
@@ -15,6 +15,9 @@ numbers are noisy, ratios less so) and a Markdown table for BENCHMARKS.md:
 * NumPy: :func:`estimator.numpy_ref.filter_reference` (literal 12-state/14-row filter, one
   trajectory, float64) and a filterpy ``KalmanFilter`` loop with the same A, B, H, Q, R;
 * compile time of the batch program; per-step latency of one trajectory (B = 1);
+* the invariant EKF (:mod:`estimator.inekf`) on the same batch: 1 device and 2 host devices,
+  compile, one trajectory's per-step latency, and its float64 NumPy reference
+  (:mod:`estimator.inekf_numpy_ref`, one trajectory, the state grown and shrunk as in the paper);
 * the 4-leg figure: the same filter for N = 4 feet (18 states, 28 rows) on a quadruped, the Go1
   URDF of ``--go1-urdf`` if present (else ``estimator/assets/quadruped_test.xml``), trotting from
   its own kinematics (:func:`estimator.numpy_ref.synthetic_legged_batch`, 4 x 5 s tiled to the
@@ -94,14 +97,15 @@ def _resident(batch):
   return batch._replace(**arrays)
 
 
-def _jax_batch(batch, resident=True, robot=None):
-  """(compile s, best run s) of run_filter on ``batch``; ``resident``: arrays put on the device
-  once, outside the timing (else NumPy arrays, copied host -> device on every call)."""
+def _jax_batch(batch, resident=True, robot=None, fn=None):
+  """(compile s, best run s) of run_filter on ``batch`` (``fn``: a FILTERS function, default the
+  KF); ``resident``: arrays put on the device once, outside the timing (else NumPy arrays, copied
+  host -> device on every call)."""
   import jax
 
   if resident:
     batch = _resident(batch)
-  f = kf_fn(batch, robot)
+  f = (fn or kf_fn)(batch, robot)
   t0 = time.perf_counter()
   jax.block_until_ready(f().x)
   first = time.perf_counter() - t0
@@ -134,6 +138,23 @@ def _numpy_ref(traj, n, robot=None):
 
 
 GO1_STANCE_RAD = (0.0, 0.9, -1.8)  # hip, thigh, calf of each Go1 leg: a standing pose
+
+
+def _inekf_numpy_ref(small, n):
+  """Seconds per step of :func:`estimator.inekf_numpy_ref.inekf_reference` on one trajectory."""
+  from estimator import filter as F
+  from estimator import inekf as IE
+  from estimator import inekf_numpy_ref as IR
+
+  p = IE.default_params(roll_radius_m=0.03)
+  pd = {k: float(np.asarray(getattr(p, k))) for k in IE.FLOAT_FIELDS}
+  rb = F.batch_robot(small)
+  q, qd = np.asarray(small.q[0, :n], np.float64), np.asarray(small.qd[0, :n], np.float64)
+  foot, cov, w = IR.kinematics(q, rb, pd["encoder_var"], pd["kin_var"], qd)
+  g = np.asarray(small.gyro[0, :n], np.float64)
+  args = (pd, g, np.asarray(small.acc[0, :n], np.float64), foot, cov, small.contact[0, :n], g[:, None] + w)
+  run = lambda: IR.inekf_reference(*args, small.mask[0, :n], 1e-3, np.asarray(small.imu_quat[0, 0], np.float64))
+  return _best(run, reps=2) / n
 
 
 def _data4(go1_urdf, B, T):
@@ -261,7 +282,44 @@ def kf_ops_per_step(robot=None) -> dict:
   }
 
 
-FILTERS = {"KF (estimator.filter)": (kf_fn, kf_ops_per_step)}
+def inekf_fn(batch, robot=None):
+  """The contact-aided invariant EKF (:func:`estimator.inekf.run_filter`, defaults with rolling
+  feet, no bias states) on ``batch``: a function of nothing that runs it and returns the estimates."""
+  from estimator import inekf as IE
+
+  p = IE.default_params(roll_radius_m=0.03)
+  return lambda: IE.run_filter(p, batch, robot=robot)
+
+
+def inekf_ops_per_step(robot=None) -> dict:
+  """Elementwise operations per trajectory-step of the InEKF: its kinematics (one sample) and one
+  batch-last step (B = 1), counted in their jaxprs."""
+  import jax
+  import jax.numpy as jnp
+
+  from estimator import filter as F
+  from estimator import inekf as IE
+  from estimator import numpy_ref as nr
+
+  p = IE.default_params(roll_radius_m=0.03).astype(jnp.float32)
+  b = nr.synthetic_batch(1, 0.002, seed=0)
+  robot = robot or F.batch_robot(b)
+  arrays = {k: jnp.asarray(v[:, :1]) for k, v in F.sensor_arrays(b).items()}
+  kin = lambda a: IE.make_inputs(p, F.SensorBatch(**a, meta={"dt_s": 1e-3}), jnp.float32, robot)
+  inputs = kin(arrays)
+  st = IE.initial_state(p, inputs)
+  bl = lambda a: jnp.moveaxis(a[:, 0], 0, -1)
+  row = (
+    bl(inputs.valid), bl(inputs.gyro), bl(inputs.acc), bl(inputs.foot), bl(inputs.foot_cov), bl(inputs.contact),
+    bl(inputs.shank_rate), jnp.full((1,), 1e-3, jnp.float32),
+  )  # fmt: skip
+  return {
+    "kinematics": _count_ops(jax.make_jaxpr(kin)(arrays)),
+    "scan step": _count_ops(jax.make_jaxpr(lambda s, r: IE.inekf_step(p, s, r))(st, row)),
+  }
+
+
+FILTERS = {"KF (estimator.filter)": (kf_fn, kf_ops_per_step), "InEKF (estimator.inekf)": (inekf_fn, inekf_ops_per_step)}
 
 _ARITH = {
   "add", "sub", "mul", "div", "neg", "max", "min", "abs", "sqrt", "rsqrt", "log", "exp", "sin", "cos", "atan2",
@@ -383,7 +441,8 @@ import jax
 batch, _, _ = E._data({data!r}, {B}, {T})
 c, r = E._jax_batch(batch)
 _, rc = E._jax_batch(batch, resident=False)
-print(json.dumps({{'devices': jax.device_count(), 'run_s': r, 'run_copy_s': rc}}))
+_, ri = E._jax_batch(batch, fn=E.inekf_fn)
+print(json.dumps({{'devices': jax.device_count(), 'run_s': r, 'run_copy_s': rc, 'inekf_run_s': ri}}))
 """
 
 
@@ -445,6 +504,16 @@ def main(argv=None):
     f"4 legs, {label4}: JAX {run4_s:.2f} s -> {sps4 / 1e6:.2f} M steps/s (compile {compile4_s:.2f} s); "
     f"NumPy reference {np4_step * 1e6:.1f} us/step"
   )
+  ie_compile_s, ie_run_s = _jax_batch(batch, fn=inekf_fn)
+  ie_sps = n_steps / ie_run_s
+  _, ie_run1 = _jax_batch(one, fn=inekf_fn)
+  ie_lat_us = ie_run1 / T * 1e6
+  ie_np_step = _inekf_numpy_ref(small, a.numpy_steps)
+  print(
+    f"InEKF batch (1 device, resident): {ie_run_s:.2f} s -> {ie_sps / 1e6:.2f} M steps/s; "
+    f"compile {ie_compile_s:.2f} s; "
+    f"one trajectory {ie_lat_us:.2f} us/step; NumPy reference {ie_np_step * 1e6:.0f} us/step"
+  )
   env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
   root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
   r = subprocess.run(
@@ -462,6 +531,8 @@ def main(argv=None):
     if two
     else f"2-device run failed: {r.stderr[-500:]}"
   )
+  ie_two_sps = n_steps / two["inekf_run_s"] if two else float("nan")
+  print(f"InEKF batch (2 host devices): {ie_two_sps / 1e6:.2f} M steps/s resident")
   bw = copy_bandwidth_gbs()
   flop_rate = fused_flop_rate()
   print(f"NumPy copy of 256 MB: {bw:.1f} GB/s (read + write); fused XLA FMA loop: {flop_rate / 1e9:.1f} G ops/s")
@@ -497,6 +568,13 @@ def main(argv=None):
     "legs4_numpy_ref_steps_per_s": 1 / np4_step,
     "legs4_ratio_jax_vs_numpy_ref": sps4 * np4_step,
     "legs4_vs_biped": sps4 / jax_sps,
+    "inekf_steps_per_s": ie_sps,
+    "inekf_2dev_steps_per_s": ie_two_sps,
+    "inekf_compile_s": ie_compile_s,
+    "inekf_single_traj_us_per_step": ie_lat_us,
+    "inekf_numpy_ref_steps_per_s": 1 / ie_np_step,
+    "inekf_ratio_vs_numpy_ref": ie_sps * ie_np_step,
+    "inekf_vs_kf": ie_sps / jax_sps,
   }
   print("\n| measure | value | target |\n|---|---|---|")
   print(
@@ -521,6 +599,16 @@ def main(argv=None):
   print(
     f"| 4 legs vs NumPy literal loop (float64, 28x28 solve) | {res['legs4_ratio_jax_vs_numpy_ref']:.0f}x | >= 100x |"
   )
+  print(
+    f"| InEKF (contact-aided, SE_4(3)), f32, {a.batch} x {a.seconds:g} s, 1 device / 2 host devices, resident "
+    f"| {ie_sps / 1e6:.3f} M / {ie_two_sps / 1e6:.3f} M steps/s ({res['inekf_vs_kf']:.2f}x the KF) "
+    "| >= 0.5 M (2 cores) |"
+  )
+  print(
+    f"| InEKF vs its NumPy reference (float64, growing state, expm; one trajectory) "
+    f"| {res['inekf_ratio_vs_numpy_ref']:.0f}x | |"
+  )
+  print(f"| InEKF compile / per-step latency, one trajectory | {ie_compile_s:.1f} s / {ie_lat_us:.2f} us | |")
   print(f"| compile (batch program) | {compile_s:.1f} s | <= 5 s |")
   print(f"| per-step latency, one trajectory | {lat_us:.2f} us | <= 5 us |")
   print(

@@ -15,12 +15,14 @@ corrupt its consistency.
 
 **Fixed-size contact slots.** The paper augments the state when a foot touches down and
 marginalises the foot when it lifts off. Here every foot has a slot all the time and an ``active``
-flag; an inactive slot's rows and columns of P are zero with a unit diagonal and nothing couples
-into it (its rows of the process noise and of the bias Jacobian are zeroed), so the active part of
-P is exactly the paper's variable-size covariance (``tests/test_estimator_inekf.py`` checks it
-against a NumPy reference that really grows and shrinks its matrices). Per step, in this order:
+flag. A slot that is not in the state is left dormant: nothing measures it, no noise drives it
+and nothing couples it into the other states' dynamics (its rows of the process noise, of the bias
+Jacobian and of the roll term are masked), so the active states' joint covariance is exactly the
+paper's variable-size, marginalised one; a touch-down overwrites the slot's rows and columns.
+``tests/test_estimator_inekf.py`` checks this against a NumPy reference that really grows and
+shrinks its matrices. Per step, in this order:
 
-1. lift-off (``active & !contact``): marginalise the slot (drop its rows and columns);
+1. lift-off (``active & !contact``): the slot leaves the state (marginalised: left dormant);
 2. update with the feet that were already in the state and are still in contact;
 3. touch-down (``contact & !active``): augment, ``d_i = p + R h_i`` with
    ``P[d_i, :] = P[p, :]``, ``P[d_i, d_i] = P[p, p] + R C_i R^T`` (the right-invariant error of
@@ -370,16 +372,6 @@ def _slot(i: int) -> slice:
   return slice(9 + 3 * i, 12 + 3 * i)
 
 
-def _marginalise(P, keep):
-  """Zero the rows and columns of the slots not in ``keep`` (N, B) and put 1 on their diagonal."""
-  n = keep.shape[0]
-  D = P.shape[0]
-  m = jnp.concatenate([jnp.ones((9,) + keep.shape[1:], bool), jnp.repeat(keep, 3, axis=0)])
-  if D > 9 + 3 * n:
-    m = jnp.concatenate([m, jnp.ones((D - 9 - 3 * n,) + keep.shape[1:], bool)])
-  return jnp.where(m[:, None] & m[None, :], P, _eye(D, P[0]) * 1.0)
-
-
 def _augment(st: State, new, h, C):
   """Touch-down of the feet in ``new`` (N, B): d_i = p + R h_i; slot i's rows and columns of P
   copied from p's (so the new-new blocks are P_pp), plus R C_i R^T on its diagonal block."""
@@ -460,18 +452,31 @@ def _propagate(params: InEKFParams, st: State, gyro, acc, shank_rate, dt):
   )
   # M = Ad_X Q Ad_X^T for isotropic Q (no rotation needed): q_gyro S S^T + diag(...)
   act = st.active.astype(dtype)
-  S = jnp.concatenate([_eye(3, v) + 0 * v[None], skew(v), skew(p)] + [skew(d[i]) * act[i] for i in range(n)], 0)
+  cs = [None, v, p] + [d[i] * act[i] for i in range(n)]
   zeros3 = jnp.zeros((3,) + lead, dtype)
   full3 = lambda val: jnp.broadcast_to(jnp.asarray(val, dtype), (3,) + lead)
   diag = [zeros3, full3(params.acc_var), zeros3] + [
     params.contact_var * jnp.broadcast_to(act[i], (3,) + lead) for i in range(n)
   ]
   if params.bias:
-    S = jnp.concatenate([S, jnp.zeros((6, 3) + lead, dtype)], 0)
     diag += [full3(params.gyro_bias_walk), full3(params.acc_bias_walk)]
   diag = jnp.concatenate(diag, 0)
   D = P.shape[0]
-  X = P + dt * (params.gyro_var * mm(S, tr(S)) + _eye(D, diag) * diag[None])
+  # S S^T block by block, S = (I, v^, p^, d_i^): I, -b^ and a^ beside the identity, and
+  # a^ (b^)^T = (a . b) I - b a^T (20 operations a block instead of 45 for the 3x3 product)
+  eye3 = _eye(3, v)
+
+  def blk(a, b):
+    if a is None:
+      return eye3 + 0 * v[None] if b is None else -skew(b)
+    if b is None:
+      return skew(a)
+    return jnp.sum(a * b, 0) * eye3 - b[:, None] * a[None, :]
+
+  SS = jnp.concatenate([jnp.concatenate([blk(a, b) for b in cs], 1) for a in cs], 0)
+  if params.bias:
+    SS = jnp.pad(SS, ((0, 6), (0, 6)) + ((0, 0),) * len(lead))
+  X = P + dt * (params.gyro_var * SS + _eye(D, diag) * diag[None])
   # Phi = expm(A dt), A frozen at the prior (exact without biases: A^3 = 0); applied as row and
   # column operations: Phi = I + (g^ dt at [v, phi], I dt at [p, v], g^ dt^2/2 at [p, phi]) + the
   # bias columns
@@ -522,7 +527,11 @@ def inekf_step(params: InEKFParams, st: State, inp):
   Returns (the prior for the next sample, (the posterior at this sample, nis, dof, loglik))."""
   valid, gyro, acc, foot, cov, contact, shank, dt = inp
   keep = st.active & contact
-  st1 = st._replace(P=_marginalise(st.P, keep), active=keep)
+  # lift-off: the slot leaves the state. Its rows and columns are left as they are: a slot that is
+  # not measured, not driven by noise and not coupled into the others' dynamics (its noise, bias
+  # and roll terms are masked) does not change the other states' marginal, which is the paper's
+  # marginalised covariance; a touch-down overwrites the slot's rows and columns (_augment).
+  st1 = st._replace(active=keep)
   st1, nis, dof, ll = _update(st1, keep, foot, cov)
   st1 = _augment(st1, contact & ~st1.active, foot, cov)
   st2 = _propagate(params, st1, gyro, acc, shank, dt)
@@ -610,7 +619,11 @@ def filter_batch(
     )
     if return_cov:
       y["P_base"] = out.P[:9, :9]
-      y["var"] = jnp.stack([out.P[i, i] for i in range(out.P.shape[0])])
+      dg = [out.P[i, i] for i in range(out.P.shape[0])]
+      for i in range(n):  # 1 for a slot not in the state (as the reference, whose state has none)
+        for j in range(9 + 3 * i, 12 + 3 * i):
+          dg[j] = jnp.where(out.active[i], dg[j], 1.0)
+      y["var"] = jnp.stack(dg)
     return st_next, y
 
   if remat:
