@@ -95,6 +95,10 @@ class CartPoleConfig:
   """Sensor noise: σ per state channel ``(x, θ1[, θ2], ẋ, θ̇1[, θ̇2])`` (m, rad, m/s, rad/s),
   Gaussian, drawn at every control step and added to the state the observation is made of
   (the reward and end rules see the true state). None: no noise."""
+  action_rate_cost: float = 0.0
+  """Reward penalty ``action_rate_cost · |a_t - a_{t-1}|²`` on successive decided actions (in
+  [-1, 1]; the first step's predecessor is 0), logged as ``reward/action_rate``: a policy that
+  chatters between full forces is no use on a motor. 0: off."""
   perturbed: bool = False
   """Simulate the per-episode :class:`Perturbation` in ``State.info`` even without a dr_* field
   (an evaluator sets the plant of each episode through ``reset_to``). Implied by every field
@@ -196,6 +200,8 @@ class CartPoleConfig:
         continue
       if not (len(v) == 2 and all(isinstance(x, (int, float)) for x in v) and 0 < v[0] <= v[1]):
         raise ValueError(f"{name}={v!r}: expected (low, high) with 0 < low <= high")
+    if not (isinstance(self.action_rate_cost, (int, float)) and self.action_rate_cost >= 0):
+      raise ValueError(f"action_rate_cost={self.action_rate_cost!r}: expected a number >= 0")
     if self.dr_push_force_n is not None and not (
       isinstance(self.dr_push_force_n, (int, float)) and self.dr_push_force_n >= 0
     ):
@@ -208,7 +214,13 @@ class CartPoleConfig:
 
   def has_perturbations(self) -> bool:
     """Whether the state carries a :class:`Perturbation` (see ``perturbed``)."""
-    return self.perturbed or self.randomised() or self.max_latency_steps > 0 or self.obs_noise_std is not None
+    return (
+      self.perturbed
+      or self.randomised()
+      or self.max_latency_steps > 0
+      or self.obs_noise_std is not None
+      or self.action_rate_cost > 0
+    )
 
 
 def load_mj_model(config: CartPoleConfig) -> mujoco.MjModel:
@@ -324,28 +336,33 @@ class CartPole(MjxEnv):
     )
 
   def draw_perturbation(self, key: jax.Array) -> Perturbation:
-    """One episode's plant as the dr_* fields draw it (the nominal one where a field is None)."""
-    c, p = self.config, self.nominal_perturbation()
-    k = jax.random.split(key, 6)
+    """One episode's plant as the dr_* fields draw it (the nominal one where a field is None).
 
-    def log_uniform(kk, lo_hi, shape):
-      lo, hi = (float(v) for v in lo_hi)
-      return jnp.exp(jax.random.uniform(kk, shape, jnp.float32, np.log(lo), np.log(hi)))
+    Every draw comes from one vector of uniforms (one random-bits call: drawn at every step, see
+    ``reset_to``, so its cost is in the training loop)."""
+    c, p = self.config, self.nominal_perturbation()
+    nb, nv = p.mass_scale.shape[0], p.damping_scale.shape[0]
+    u = jax.random.uniform(key, (nb - 1 + nv + 4,), jnp.float32)
+    um, ud, ug, ul, uf, ut = jnp.split(u, np.cumsum([nb - 1, nv, 1, 1, 1]))
+
+    def log_uniform(v, lo_hi):
+      lo, hi = (float(x) for x in lo_hi)
+      return jnp.exp(np.log(lo) + (np.log(hi) - np.log(lo)) * v)
 
     rep = {}
-    nb, nv = p.mass_scale.shape[0], p.damping_scale.shape[0]
     if c.dr_mass_scale is not None:
-      rep["mass_scale"] = jnp.concatenate([jnp.ones((1,)), log_uniform(k[0], c.dr_mass_scale, (nb - 1,))])
+      rep["mass_scale"] = jnp.concatenate([jnp.ones((1,)), log_uniform(um, c.dr_mass_scale)])
     if c.dr_damping_scale is not None:
-      rep["damping_scale"] = log_uniform(k[1], c.dr_damping_scale, (nv,))
+      rep["damping_scale"] = log_uniform(ud, c.dr_damping_scale)
     if c.dr_gain_scale is not None:
-      rep["gain_scale"] = log_uniform(k[2], c.dr_gain_scale, ())
+      rep["gain_scale"] = log_uniform(ug[0], c.dr_gain_scale)
     if c.dr_latency:
-      rep["latency_steps"] = jax.random.randint(k[3], (), 0, c.max_latency_steps + 1, jnp.int32)
+      k = c.max_latency_steps + 1
+      rep["latency_steps"] = jnp.minimum(jnp.floor(ul[0] * k), k - 1).astype(jnp.int32)
     if c.dr_push_force_n is not None:
       f = float(c.dr_push_force_n)
-      rep["push_force_n"] = jax.random.uniform(k[4], (), jnp.float32, -f, f)
-      rep["push_start_s"] = jax.random.uniform(k[5], (), jnp.float32, 0.0, c.episode_seconds - DR_PUSH_SECONDS)
+      rep["push_force_n"] = f * (2.0 * uf[0] - 1.0)
+      rep["push_start_s"] = (c.episode_seconds - DR_PUSH_SECONDS) * ut[0]
       rep["push_seconds"] = jnp.float32(DR_PUSH_SECONDS)
     return p.replace(**rep)
 
@@ -520,6 +537,8 @@ class CartPole(MjxEnv):
     zero = jnp.zeros((), jnp.float32)
     if not self.perturbable:
       return State(data, self._obs(data.qpos, data.qvel), zero, zero, metrics, {})
+    if self.config.action_rate_cost:
+      metrics["reward/action_rate"] = zero
     key = jax.random.PRNGKey(0) if key is None else key
     k_episode, k_rng, k_noise = jax.random.split(key, 3)
     if perturbation is None:
@@ -528,6 +547,7 @@ class CartPole(MjxEnv):
     info = {
       "perturbation": perturbation,
       "action_queue": jnp.zeros((self.config.max_latency_steps, self.action_size), jnp.float32),
+      "last_action": jnp.zeros((self.action_size,), jnp.float32),
       "rng": k_rng,
       "episode_key": k_episode,
       "redraw": jnp.bool_(redraw),
@@ -573,9 +593,23 @@ class CartPole(MjxEnv):
       motor, queue = self.applied_action(a, queue, p.latency_steps)
     data = state.data.replace(ctrl=self._ctrl_mid + self._ctrl_half * motor)
     data = self._physics(self.perturbed_model(p), data, p)
-    new_info = {**info, "perturbation": p, "action_queue": queue, "rng": rng, "episode_key": episode_key}
+    new_info = {
+      **info,
+      "perturbation": p,
+      "action_queue": queue,
+      "last_action": a,
+      "rng": rng,
+      "episode_key": episode_key,
+    }
     obs_fn = lambda q, v: self._noisy_obs(q, v, queue, p, k_noise)
-    return self._finish(state, data, motor, bad_action, obs_fn, new_info)
+    out = self._finish(state, data, motor, bad_action, obs_fn, new_info)
+    if not self.config.action_rate_cost:
+      return out
+    prev = jnp.where(first, 0.0, info["last_action"])
+    penalty = -self.config.action_rate_cost * jnp.sum((a - prev) ** 2)
+    penalty = jnp.where(out.metrics["end/nan"] > 0, 0.0, penalty)
+    metrics = {**out.metrics, "reward/action_rate": penalty}
+    return out.replace(reward=out.reward + penalty, metrics=metrics)
 
   def _physics(self, model, data, p: Perturbation | None = None):
     def substep(d, _):

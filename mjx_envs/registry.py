@@ -25,11 +25,13 @@ Each task has exactly one default config, here. Why each default:
   reach-the-top reward, kept selectable for a thrower), hanging starts with
   §2.4.3 thrower noise, rail as a joint limit. 15 s.
 * ``cartpole_swingup_robust`` — ``cartpole_swingup`` trained for a real cart: per episode,
-  the masses (×0.8–1.2 each body), joint damping (×0.5–2), motor gain (×0.85–1.15) and the
-  action latency (0, 1 or 2 control steps) are drawn, sensor noise is on (σ as the
-  perturbation table's, ``train/perturb.py``) and one push (up to ±25 N for 0.1 s on the pole)
-  comes at a random time; the two actions still queued are observed (8 inputs). The ranges are
-  those of the perturbation table, so its every row is inside training's distribution.
+  the masses (×0.8–1.2 each body), joint damping (×0.4–2.5, wider than the perturbation
+  table's ×0.5 / ×2 so that its rows are not at the edge), motor gain (×0.85–1.15) and the
+  action latency (0, 1 or 2 control steps) are drawn, sensor noise is on (σ as the table's,
+  ``train/perturb.py``) and one push (up to ±25 N for 0.1 s on the pole) comes at a random
+  time; the two actions still queued are observed (8 inputs); an action-rate penalty of 0.05
+  per unit² (without it the policy chatters between full forces when the latency is 0).
+  Variants tried and their tables: docs/robust_policies.md.
 * ``cartpole_swingup_dmc`` — DeepMind Control Suite's cartpole swing-up as
   it is there: ±1.8 m rail as a joint limit, smooth reward, 10 ms control
   step, 1000-step episodes, and DMC's observation: sin/cos of the angle, not
@@ -96,10 +98,11 @@ _DEFAULTS: dict[str, CartPoleConfig] = {
     observed_actions=2,
     obs_noise_std=(0.005, 0.005, 0.05, 0.1),
     dr_mass_scale=(0.8, 1.2),
-    dr_damping_scale=(0.5, 2.0),
+    dr_damping_scale=(0.4, 2.5),
     dr_gain_scale=(0.85, 1.15),
     dr_latency=True,
     dr_push_force_n=25.0,
+    action_rate_cost=0.05,
   ),
   "cartpole_swingup_dmc": CartPoleConfig(
     model="cartpole_dmc",

@@ -11,7 +11,6 @@ import json
 import os
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from brax.training.acme import running_statistics, specs
@@ -85,6 +84,8 @@ def test_native_mujoco_agrees_with_mjx_on_the_same_starts(which, request):
 
 
 def test_eval_json_and_the_perturbation_table_of_both_backends(ppo_run):
+  exported, path = evaluate.exported_policy(ppo_run, "best")
+  export.save_onnx(os.path.join(ppo_run, "policy.onnx"), exported)  # run by onnxruntime beside the npz
   for backend, name in (("mjx", "eval.json"), ("mujoco", "eval_mujoco.json")):
     evaluate.evaluate_run(
       ppo_run, episodes=TABLE_EPISODES, seconds=TABLE_SECONDS, videos=False, backend=backend, perturb=()
@@ -95,6 +96,8 @@ def test_eval_json_and_the_perturbation_table_of_both_backends(ppo_run):
     for row in saved["perturbations"].values():
       assert row["episodes"] == TABLE_EPISODES and 0.0 <= row["success_rate"] <= 1.0
     assert os.path.getsize(os.path.join(ppo_run, f"perturbations_{backend}.png")) > 1000
+  assert saved["policy"] == os.path.basename(path)
+  assert saved["onnx"]["success_rate"] == saved["success_rate"]
   text = evaluate.format_result(saved)
   assert "latency_2" in text and "mujoco" in text
 
@@ -200,20 +203,25 @@ def test_latency_observation_and_randomised_plants_in_the_env():
 
 def test_every_episode_draws_its_own_plant_under_brax_auto_reset():
   """Brax's auto-reset restores only the first state's data and obs; the plant is drawn again at
-  each episode's first step, and held for the episode."""
-  env = mjx_envs.make("cartpole_swingup_robust", episode_seconds=0.2)  # 5 control steps
+  each episode's first step, and held for the episode. The action-rate penalty sees the
+  previous decision of the same episode (0 at its start)."""
+  env = mjx_envs.make("cartpole_swingup_robust", episode_seconds=0.2, action_rate_cost=0.5)  # 5 control steps
   wrapped = mjx_envs.wrap_for_training(env)
 
-  def run(keys):
+  def run(keys, actions):
     s = wrapped.reset(keys)
 
-    def body(s, _):
-      s = wrapped.step(s, jnp.zeros((keys.shape[0], 1)))
-      return s, s.info["perturbation"].gain_scale
+    def body(s, a):
+      s = wrapped.step(s, a)
+      return s, (s.info["perturbation"].gain_scale, s.metrics["reward/action_rate"])
 
-    return jax.lax.scan(body, s, None, length=12)[1]
+    return jax.lax.scan(body, s, actions)[1]
 
-  gains = np.asarray(jax.jit(run)(jax.random.split(jax.random.PRNGKey(0), 2)))  # (12 steps, 2 envs)
+  signs = np.array([1.0, -1.0] * 6, np.float32)  # alternating full forces
+  acts = np.broadcast_to(signs[:, None, None], (12, 2, 1))
+  gains, rate = (np.asarray(v) for v in jax.jit(run)(jax.random.split(jax.random.PRNGKey(0), 2), acts))
   for ep in (gains[0:5], gains[5:10]):
     assert np.all(ep == ep[0])  # one plant per episode
   assert np.all(gains[0] != gains[5]) and np.all(gains[5] != gains[10])  # a new one per episode
+  want = -0.5 * np.array([1.0, 4, 4, 4, 4] * 2 + [1.0, 4])  # (a_t - a_{t-1})^2, 0 before an episode's start
+  np.testing.assert_allclose(rate[:, 0], want, rtol=1e-6)

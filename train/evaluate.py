@@ -224,15 +224,18 @@ def evaluate_exported(
   seed: int = 0,
   perturbation=None,
   onnx_path: str | None = None,
+  act=None,
 ) -> dict[str, Any]:
   """:func:`evaluate_policy`'s scores of an exported policy (:mod:`train.export`) in native MuJoCo,
-  from the same starts (same seed), with the same success rule and fields."""
+  from the same starts (same seed), with the same success rule and fields. ``act``: a NumPy
+  controller ``act(obs (B, obs)) -> (B, act)`` to run instead of the export's forward pass (the
+  export still fixes the sizes and the action repeat)."""
   n_steps, _ = _horizon(env_name, env_overrides, init, seconds)
   t0 = time.perf_counter()
   shared, env = _env_for(env_name, env_overrides, init)
   native_eval.check_exported(exported, shared)
   q0, v0, _ = draw_starts(env, jax.random.PRNGKey(seed), episodes)
-  act = native_eval.policy_fn(exported, onnx_path)
+  act = native_eval.policy_fn(exported, onnx_path) if act is None else act
   traj = native_eval.episodes(
     shared,
     act,

@@ -107,10 +107,12 @@ def episodes_fn(env, policy, n_steps: int, perturbed: bool = False):
 
 def _episodes_program(env, step_fn, n_steps: int, perturbed: bool = False):
   def one(consts, carry0, q0, v0, k, plant=None):
-    if plant is None:
-      s = env.reset_to(q0, v0)
-    else:  # the env's own key (sensor noise) apart from the policy's
+    if plant is not None:  # the env's own key (sensor noise) apart from the policy's
       s = env.reset_to(q0, v0, perturbation=plant, key=jax.random.fold_in(k, 1))
+    elif getattr(env, "perturbable", False):  # its nominal plant, each episode its own noise
+      s = env.reset_to(q0, v0, key=jax.random.fold_in(k, 1))
+    else:
+      s = env.reset_to(q0, v0)
 
     def body(carry, kk):
       s, alive, c = carry
