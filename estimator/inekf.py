@@ -99,6 +99,8 @@ class InEKFParams:
   kin_var: jax.Array  # m^2, isotropic foot-position noise beside the encoders (model error)
   foot_height_m: jax.Array  # height of the stance feet's kinematic points (initial height)
   roll_radius_m: jax.Array  # rolling foot-sphere radius (0: fixed contact points, the paper's model)
+  force_full_n: jax.Array  # contact force at full trust, N (0: off, binary contacts as in the paper)
+  trust_scale: jax.Array  # a foot's kinematic covariance x (1 + (1 - trust) * trust_scale)
   p0_rot: jax.Array  # rad^2, initial orientation variance (per axis)
   p0_vel: jax.Array  # (m/s)^2
   p0_pos: jax.Array  # m^2
@@ -120,6 +122,8 @@ FLOAT_FIELDS = (
   "kin_var",
   "foot_height_m",
   "roll_radius_m",
+  "force_full_n",
+  "trust_scale",
   "p0_rot",
   "p0_vel",
   "p0_pos",
@@ -144,6 +148,8 @@ def default_params(**overrides) -> InEKFParams:
     kin_var=1e-6,
     foot_height_m=0.03,
     roll_radius_m=0.0,
+    force_full_n=0.0,
+    trust_scale=1e4,
     p0_rot=2.5e-3,
     p0_vel=1e-2,
     p0_pos=1e-6,
@@ -315,6 +321,16 @@ class InEKFEstimates(NamedTuple):
   loglik: jax.Array
 
 
+def contact_trust_factor(params: InEKFParams, force):
+  """(..., N) multiplier of each foot's kinematic covariance from its normal force: trust
+  ``w = clip(force / force_full_n, 0, 1)`` (1 when ``force_full_n`` is 0), factor
+  ``1 + (1 - w) trust_scale`` -- the KF's contact-force ramp (:mod:`estimator.filter`), so that a foot
+  whose force fades at lift-off (and may slip) is distrusted before its flag drops."""
+  ffn = params.force_full_n
+  w = jnp.where(ffn > 0, jnp.clip(force / jnp.maximum(ffn, 1e-12), 0.0, 1.0), 1.0)
+  return 1.0 + (1.0 - w) * params.trust_scale
+
+
 def make_inputs(params: InEKFParams, batch, dtype=jnp.float32, robot=None) -> InEKFInputs:
   """Kinematics for every step at once: foot points, their Jacobian-mapped encoder covariance and
   the foot links' rates. ``batch``: the :class:`estimator.data.Batch` sensor fields, (B, T, ...)
@@ -335,6 +351,7 @@ def make_inputs(params: InEKFParams, batch, dtype=jnp.float32, robot=None) -> In
   )  # (..., N, 3)
   p = params.astype(dtype)
   cov = p.encoder_var * jnp.einsum("...ij,...kj->...ik", J, J) + p.kin_var * jnp.eye(3, dtype=dtype)
+  cov = cov * contact_trust_factor(p, jnp.asarray(batch.contact_force, dtype))[..., None, None]
   mask = jnp.asarray(batch.mask, bool)
   return InEKFInputs(
     dt_s=jnp.full(mask.shape[:-1], kf.batch_dt(batch), dtype),

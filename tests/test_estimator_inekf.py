@@ -43,6 +43,9 @@ def _compare(est, b, rb, params, tol=1e-9):
   for i in range(b.mask.shape[0]):
     q, qd = np.asarray(b.q[i], np.float64), np.asarray(b.qd[i], np.float64)
     foot, cov, w = IR.kinematics(q, rb, pd["encoder_var"], pd["kin_var"], qd)
+    if pd["force_full_n"] > 0:  # the contact-force trust, by hand
+      trust = np.clip(np.asarray(b.contact_force[i], np.float64) / pd["force_full_n"], 0, 1)
+      cov = cov * (1 + (1 - trust) * pd["trust_scale"])[..., None, None]
     g = np.asarray(b.gyro[i], np.float64)
     ref = IR.inekf_reference(
       pd,
@@ -83,7 +86,8 @@ def _compare(est, b, rb, params, tol=1e-9):
 def test_jax_scan_equals_the_numpy_reference_on_the_biped(bias):
   """Padding (three lengths), contact switches, rolling feet; with and without bias states."""
   b = nr.synthetic_batch(3, 0.7, seed=3, noise=nr.DEFAULT_NOISE, lengths=[700, 500, 650], dtype=np.float64)
-  params = I.default_params(bias=bias, roll_radius_m=0.02)
+  # contact-force trust on: the synthetic walk's force is 147 N in single and 73 N in double support
+  params = I.default_params(bias=bias, roll_radius_m=0.02, force_full_n=100.0, trust_scale=10.0)
   with jax.enable_x64(True):
     est = I.run_filter(params, b, dtype=jnp.float64, return_cov=True)
     switches = _compare(est, b, rl.biped(), params)
