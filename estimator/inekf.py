@@ -661,7 +661,7 @@ def filter_batch(
   )
 
 
-def _first_quat(batch, dtype):
+def first_quat(batch, dtype):
   """(B, 4) the orientation at each trajectory's first sample when the log has an orientation
   stream, else None (the accelerometer's tilt is used)."""
   meta = getattr(batch, "meta", None) or {}
@@ -738,7 +738,7 @@ def run_filter(
     raise ValueError("run_filter(dtype=float64) needs 64-bit JAX: call it inside `with jax.enable_x64(True):`")
   robot = robot or kf.batch_robot(batch)
   kf.check_robot(robot, int(np.shape(batch.q)[-1]), int(np.shape(batch.contact)[-1]))
-  q0 = _first_quat(batch, dtype)
+  q0 = first_quat(batch, dtype)
   arrays = sensor_arrays(batch)
   B = int(np.shape(arrays["mask"])[0])
   n_dev = len(jax.devices()) if shard is None or shard else 1

@@ -127,7 +127,7 @@ def make_inekf_loss(base, batch, remat=True, robot=None):
   mask = jnp.asarray(batch.mask)
   dt = F.batch_dt(batch)
   robot = robot or F.batch_robot(batch)
-  q0 = IE._first_quat(batch, jnp.float32)
+  q0 = IE.first_quat(batch, jnp.float32)
 
   def params_of(theta):
     return base.replace(**{k: jnp.exp(theta[k]) for k in TUNED_INEKF})

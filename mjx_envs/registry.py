@@ -45,6 +45,18 @@ import dataclasses
 
 from mjx_envs.cartpole import CartPole, CartPoleConfig
 
+# the single pole's swing-up (Table 1), also the base of its robust variant
+_SWINGUP = CartPoleConfig(
+  model="cartpole",
+  reward="swingup_1_alive",
+  init="swingup_noise",
+  physics_dt_s=0.01,
+  n_substeps=4,
+  episode_seconds=10.0,
+  angle_limit_rad=None,
+  end_at_rail=True,
+)
+
 _DEFAULTS: dict[str, CartPoleConfig] = {
   "cartpole_balance": CartPoleConfig(
     model="cartpole",
@@ -56,16 +68,7 @@ _DEFAULTS: dict[str, CartPoleConfig] = {
     angle_limit_rad=0.6,
     end_at_rail=True,
   ),
-  "cartpole_swingup": CartPoleConfig(
-    model="cartpole",
-    reward="swingup_1_alive",
-    init="swingup_noise",
-    physics_dt_s=0.01,
-    n_substeps=4,
-    episode_seconds=10.0,
-    angle_limit_rad=None,
-    end_at_rail=True,
-  ),
+  "cartpole_swingup": _SWINGUP,
   "double_cartpole_balance": CartPoleConfig(
     model="double_cartpole",
     reward="balance",
@@ -85,15 +88,9 @@ _DEFAULTS: dict[str, CartPoleConfig] = {
     episode_seconds=15.0,
     end_at_rail=False,
   ),
-  "cartpole_swingup_robust": CartPoleConfig(
-    model="cartpole",
-    reward="swingup_1_alive",
-    init="swingup_noise",
-    physics_dt_s=0.01,
-    n_substeps=4,
-    episode_seconds=10.0,
-    angle_limit_rad=None,
-    end_at_rail=True,
+  # the swing-up with domain randomisation, latency and an action-rate penalty (docs/robust_policies.md)
+  "cartpole_swingup_robust": dataclasses.replace(
+    _SWINGUP,
     max_latency_steps=2,
     observed_actions=2,
     obs_noise_std=(0.005, 0.005, 0.05, 0.1),

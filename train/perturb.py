@@ -32,12 +32,12 @@ suite's noise and no domain randomisation (:func:`table_overrides`).
 from __future__ import annotations
 
 import math
-import os
 from typing import Any
 
 import numpy as np
 
 from mjx_envs.cartpole import Perturbation
+from toolkit import io
 
 MAX_LATENCY_STEPS = 2
 # σ per state channel (x m, θ rad, ẋ m/s, θ̇ rad/s): a 2048-count encoder is 3 mrad, and a
@@ -198,8 +198,6 @@ def bar_plot(table: dict[str, dict[str, Any]], path: str, title: str) -> str:
   ax.set_xlabel("success rate [%]")
   ax.set_title(title, fontsize=9)
   fig.tight_layout()
-  tmp = path + ".tmp.png"
-  fig.savefig(tmp, dpi=110)
+  io.write_atomic(path, ".png", lambda fh: fig.savefig(fh, dpi=110, format="png"))
   plt.close(fig)
-  os.replace(tmp, path)
   return path
