@@ -60,9 +60,8 @@ import dataclasses
 from train import ppo
 tiny = dict(num_timesteps=245_760, num_envs=64, batch_size=64, num_minibatches=4, unroll_length=20,
             num_updates_per_batch=4, num_evals=3, num_eval_envs=32, eval_episodes=64)
-if QUICK:
-    tiny.update(num_timesteps=20_480, num_envs=32, batch_size=32, num_evals=2, num_eval_envs=16,
-                eval_episodes=16)
+if QUICK:  # one training epoch of the same length: the same compiled programs as the tiny run
+    tiny.update(num_timesteps=122_880, num_evals=2)
 out = tempfile.mkdtemp(prefix="nb01-")
 cfg = dataclasses.replace(ppo.defaults_for("cartpole_balance"), out=out, init="balance_1", video=False,
                           seed=0, **tiny)
