@@ -42,6 +42,7 @@ runs seed 10000 unless ``--only-seed`` is given.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -58,17 +59,18 @@ import scipy.optimize
 import scipy.sparse as sp
 
 import mjx_envs
+from toolkit import io as run_io
+from train import evaluate as ev
+from train import policies, run_config
 
 ENV = "cartpole_balance"
 
 
 # ---------------------------------------------------------------- starts
 def draw_starts(env, seed: int, episodes: int) -> np.ndarray:
-  """(episodes, 4) starts (x, θ, ẋ, θ̇), exactly as train.evaluate.rollout draws them."""
-  key = jax.random.PRNGKey(seed)
-  k_start, _ = jax.random.split(key)
-  x0 = jax.vmap(env.sample_start)(jax.random.split(k_start, episodes))
-  return np.asarray(x0)
+  """(episodes, 4) starts (x, θ, ẋ, θ̇): train.evaluate's own draw for this seed."""
+  q0, v0, _ = ev.draw_starts(env, jax.random.PRNGKey(seed), episodes)
+  return np.concatenate([q0, v0], axis=1)
 
 
 # ---------------------------------------------------------------- model
@@ -490,8 +492,19 @@ def analyse(env, model, K, A, B, seed, a):
     + (f", their best margins {worst}" if k else "")
     + f"; linear LP infeasible for {int(np.sum(lp_m < 0))}; wall {time.perf_counter() - t0:.0f} s"
   )
+  margin = np.asarray(lqr["m"], np.float64).copy()
+  margin[hard] = np.maximum(margin[hard], best_m)
   return dict(
-    seed=seed, n=n, saved=int(saved.sum()), lqr=int(lqr["ok"].sum()), lp_infeasible=int(np.sum(lp_m < 0)), worst=worst
+    seed=seed,
+    n=n,
+    saved=int(saved.sum()),
+    lqr=int(lqr["ok"].sum()),
+    lp_infeasible=int(np.sum(lp_m < 0)),
+    worst=worst,
+    saved_mask=saved.tolist(),
+    lqr_mask=np.asarray(lqr["ok"]).tolist(),
+    margin=margin.tolist(),
+    starts=starts.tolist(),
   )
 
 
@@ -518,6 +531,104 @@ def replay_bb(env, K, starts, plans, n_steps):
   )
 
 
+# ---------------------------------------------------------------- a policy against the oracle
+# The search options that change the oracle's verdicts: a cached result is reused only if they match.
+ORACLE_OPTIONS = ("ff_s", "opt_s", "lp_s", "iters", "lr", "random_restarts", "bb_max", "bb_stride", "oracle_all")
+# train.common.Run.finish scores a run on the starts of seed cfg.seed + 10 000.
+FINAL_EVAL_SEED_OFFSET = 10_000
+
+
+def oracle_key(a, seed: int) -> dict:
+  return {"seed": int(seed), "episodes": int(a.episodes), **{k: getattr(a, k) for k in ORACLE_OPTIONS}}
+
+
+def cached_oracle(env, model, K, A, B, seed, a) -> dict:
+  """:func:`analyse` for ``seed``, read from ``--oracle-cache`` when it holds this seed's result under
+  the same options, else computed (and written there)."""
+  key = oracle_key(a, seed)
+  entries = []
+  if a.oracle_cache and os.path.exists(a.oracle_cache):
+    with open(a.oracle_cache) as f:
+      entries = json.load(f)["entries"]
+    for e in entries:
+      if e["key"] == key:
+        print(f"\noracle for seed {seed}: read from {a.oracle_cache}")
+        return e["result"]
+  res = analyse(env, model, K, A, B, seed, a)
+  if a.oracle_cache:
+    run_io.write_json(
+      a.oracle_cache, {"entries": [e for e in entries if e["key"] != key] + [{"key": key, "result": res}]}
+    )
+  return res
+
+
+def policy_outcome(run_dir: str, checkpoint: str, seed: int, episodes: int) -> dict:
+  """Per start of the run's final-evaluation protocol (``train.evaluate``, in MJX, the deterministic
+  policy): saved (never terminated in 15 s), the end step, and whether it ended at the rail."""
+  algo, cfg, env_name, overrides, params, step = ev.load_run(run_dir, checkpoint)
+  if env_name != ENV:
+    raise ValueError(f"{run_dir}: env={env_name!r}; the feasibility oracle is for {ENV}")
+  init, secs = ev.EVAL_DEFAULTS[ENV]
+  if getattr(cfg, "eval_init", None) not in (None, init):
+    raise ValueError(f"{run_dir}: eval_init={cfg.eval_init!r}; the oracle's starts are {init!r}")
+  env = mjx_envs.make(env_name, **run_config.env_overrides(cfg))
+  policy = policies.make_policy(algo, cfg, env.observation_size, env.action_size, params)
+  res = ev.evaluate_policy(env_name, overrides, policy, episodes=episodes, init=init, seconds=secs, seed=seed)
+  tr = res["_traj"]
+  done = tr["done"] > 0
+  end = np.where(done.any(1), done.argmax(1), -1)
+  x_end = tr["qpos"][np.arange(len(end)), np.maximum(end, 0), 0]
+  return dict(
+    algo=algo,
+    step=step,
+    saved=np.asarray(res["_success"], bool),
+    end_step=end,
+    rail=(end >= 0) & (np.abs(x_end) > env.config.rail_limit_m),
+    qpos0=np.asarray(tr["qpos0"]),
+    dt=env.dt,
+  )
+
+
+def compare(oracle: dict, pol: dict, run_dir: str) -> dict:
+  """Print the oracle's saved set beside the policy's; returns the counts and the lost starts."""
+  o = np.asarray(oracle["saved_mask"], bool)
+  lqr = np.asarray(oracle["lqr_mask"], bool)
+  m = np.asarray(oracle["margin"])
+  st = np.asarray(oracle["starts"])
+  p = pol["saved"]
+  n = len(o)
+  if not np.allclose(pol["qpos0"], st[:, :2], atol=1e-6):
+    raise RuntimeError("the policy's evaluation starts differ from the oracle's: the start draws disagree")
+  print(
+    f"\n=== {run_dir} ({pol['algo']}, checkpoint {pol['step']:,}) against the oracle, seed {oracle['seed']} ===\n"
+    "per start index: # both save it, o the oracle saves it and the policy loses it, "
+    "p the policy saves what no search saved, . neither"
+  )
+  sym = np.where(o & p, "#", np.where(o, "o", np.where(p, "p", ".")))
+  for i0 in range(0, n, 50):
+    row = " ".join("".join(sym[j : j + 10]) for j in range(i0, min(i0 + 50, n), 10))
+    print(f"  {i0:3d}-{min(i0 + 50, n) - 1:3d}  {row}")
+  lost = np.where(o & ~p)[0]
+  extra = np.where(p & ~o)[0]
+  target = int(o.sum()) - 2
+  print(
+    f"oracle saves {o.sum()}/{n} (saturated LQR {lqr.sum()}), policy {p.sum()}/{n}; "
+    f"target oracle - 2 = {target}: {'MET' if p.sum() >= target else 'not met'}; "
+    f"of the oracle's saved set the policy loses {len(lost)}"
+    + (f", of them {int(lqr[lost].sum())} the saturated LQR saves" if len(lost) else "")
+    + (f"; the policy saves {len(extra)} no search saved: {extra.tolist()}" if len(extra) else "")
+  )
+  if len(lost):
+    print(
+      f"\nfeasible starts the policy loses:\n{'#':>4} {'x':>6} {'θ':>6} {'ẋ':>6} {'θ̇':>6} | LQR | oracle m | policy end"
+    )
+    for i in lost:
+      x, th, xd, thd = st[i]
+      end = f"{pol['end_step'][i] * pol['dt']:5.2f} s, {'rail' if pol['rail'][i] else 'angle'}"
+      print(f"{i:4d} {x:6.3f} {th:6.3f} {xd:6.3f} {thd:6.3f} | {'yes' if lqr[i] else ' no'} | {m[i]:8.3f} | {end}")
+  return dict(oracle=int(o.sum()), policy=int(p.sum()), lost=lost.tolist(), extra=extra.tolist())
+
+
 def main(argv=None):
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--episodes", type=int, default=200)
@@ -535,7 +646,23 @@ def main(argv=None):
   p.add_argument(
     "--oracle-all", action="store_true", help="run the oracle on every start, not only those the saturated LQR loses"
   )
+  p.add_argument(
+    "--run",
+    metavar="RUN_DIR",
+    help="compare this cartpole_balance run folder's policy with the oracle on the starts of its final "
+    "evaluation (seed cfg.seed + 10000; overrides --seed): per start, oracle saved / policy saved, and "
+    "the feasible starts the policy loses",
+  )
+  p.add_argument("--checkpoint", default="best", help="with --run: 'best', 'last' or a step (train.evaluate's)")
+  p.add_argument(
+    "--oracle-cache",
+    metavar="PATH.json",
+    help="read the oracle's per-start result from this file when it was made for the same seed and "
+    "options, else compute it and write it there",
+  )
   a = p.parse_args(argv)
+  if a.episodes < 1:
+    p.error(f"--episodes {a.episodes}: expected >= 1")
 
   env = mjx_envs.make(ENV)
   model = Model(env)
@@ -551,8 +678,18 @@ def main(argv=None):
     f"discrete LQR gain (action units per state unit): {np.round(K, 3).tolist()}; "
     f"open-loop eigenvalues |λ| {np.round(np.abs(np.linalg.eigvals(A)), 3).tolist()}"
   )
-  seeds = [a.seed] if a.only_seed else [a.seed, a.seed + 10_000]
-  out = [analyse(env, model, K, A, B, s, a) for s in seeds]
+  if a.run:
+    cfg_path = os.path.join(a.run, "config.json")
+    if not os.path.exists(cfg_path):
+      p.error(f"--run {a.run!r}: not a run folder (no config.json)")
+    with open(cfg_path) as f:
+      seed = int(json.load(f)["config"]["seed"]) + FINAL_EVAL_SEED_OFFSET
+    pol = policy_outcome(a.run, a.checkpoint, seed, a.episodes)
+    oracle = cached_oracle(env, model, K, A, B, seed, a)
+    compare(oracle, pol, a.run)
+    return 0
+  seeds = [a.seed] if a.only_seed else [a.seed, a.seed + FINAL_EVAL_SEED_OFFSET]
+  out = [cached_oracle(env, model, K, A, B, s, a) for s in seeds]
   print("\nsummary:")
   for r in out:
     print(
