@@ -24,6 +24,11 @@ Writes, in ``--out`` (each file atomically: temp path + rename):
 - ``fig1.png`` (the report's Fig. 1: true vs estimated vx, vy, vz and the error), ``path.png``
   (the estimated and true paths seen from above, the estimate put in the truth's frame by its start
   pose) and, with ``--sweep``, ``sweep.png``/``sweep.json`` (the report's noise-level experiment).
+
+Several processes (``--coordinator-address``, ``--num-processes``, ``--process-id``, or their
+``JAX_*`` variables, or a SLURM step: :mod:`toolkit.distributed`) split the trajectories into
+contiguous shards; each process reads only its shard, and process 0 writes the same files as one
+process would, with the same metrics (docs/distributed.md).
 """
 
 from __future__ import annotations
@@ -49,6 +54,7 @@ from estimator import filter as F
 from estimator import inekf as IE
 from estimator import metrics as M
 from estimator import smoother as S
+from toolkit import distributed as dist
 from toolkit import io, rotations
 
 
@@ -70,7 +76,7 @@ def _f(default, help_, shown=None):
 
 
 @dataclasses.dataclass(frozen=True)
-class ReplayConfig:
+class ReplayConfig(dist.LaunchConfig):
   """Replay a dataset through the report's Kalman filter or the invariant EKF (any robot, N feet)."""
 
   data: str = _f("", "HDF5 dataset (estimator.data schema; import real logs with python -m estimator.importers)")
@@ -106,7 +112,7 @@ _TYPES = {"int": int, "float": float, "str": str, "int | None": int, "float | No
 
 def build_parser() -> argparse.ArgumentParser:
   p = argparse.ArgumentParser(prog="python -m estimator.replay", description=__doc__.split("\n\n")[0])
-  for f in dataclasses.fields(ReplayConfig):
+  for f in sorted(dataclasses.fields(ReplayConfig), key=lambda f: f.name in dist.LAUNCH_FIELDS):  # launch last
     h = f.metadata["help"]
     if f.name == "data":
       p.add_argument("data", help=h)
@@ -279,9 +285,10 @@ def _path_plot(path, true_p, est_p, row, title):
   plt.close(fig)
 
 
-def noise_sweep(params, batch, r_scales=SWEEP_R, q_scales=SWEEP_Q, dtype="float32"):
+def noise_sweep(params, batch, r_scales=SWEEP_R, q_scales=SWEEP_Q, dtype="float32", shard=None):
   """The report's noise-level experiment: velocity RMSE (m/s) with R (all rows) and Q (the IMU
-  velocity and foot blocks) scaled. Params are traced leaves: one compile for the whole grid."""
+  velocity and foot blocks) scaled. Params are traced leaves: one compile for the whole grid.
+  ``shard``: as :func:`estimator.filter.run_filter`'s."""
   grid = []
   for qs in q_scales:
     for rs in r_scales:
@@ -294,7 +301,7 @@ def noise_sweep(params, batch, r_scales=SWEEP_R, q_scales=SWEEP_Q, dtype="float3
         q_foot_l=params.q_foot_l * qs,
         q_foot_r=params.q_foot_r * qs,
       )
-      est = F.run_filter(p, batch, dtype=dtype)
+      est = F.run_filter(p, batch, dtype=dtype, shard=shard)
       grid.append({"r_scale": rs, "q_scale": qs, "vel_rmse_mps": M.vel_rmse(batch, est.x)})
   return grid
 
@@ -384,7 +391,112 @@ ESTIMATES_DOC = {
 }
 
 
+def _replay_chunk(cfg: ReplayConfig, params, names_c, B: int, T_grid: int | None, shard, warm_up: bool):
+  """Filter, metrics and estimates of one chunk of trajectories, padded to (B, T grid).
+
+  Returns (part, first, T_grid): ``part`` what the writer needs of the chunk (metrics rows, the
+  smoother's, estimates per trajectory, steps, filter seconds, and with ``warm_up`` the seconds of
+  a first run, compile included, that the filter time leaves out), ``first`` (batch, x,
+  x smoothed, quat) for the plots and the file attributes."""
+  inekf = cfg.filter == "inekf"
+  batch = D.load(cfg.data, names_c, max_steps=cfg.max_steps)
+  if inekf:
+    has = bool(batch.meta.get("has_orientation", True))
+    src_ = "inekf (initial: " + ("the orientation stream" if has else "accelerometer tilt, yaw 0") + ")"
+    batch = batch._replace(meta={**batch.meta, "orientation_source": src_})
+  else:
+    batch = with_orientation(cfg, batch)
+  T = batch.mask.shape[1]
+  T_grid = max(T_grid or 0, int(np.ceil(T / 1000.0) * 1000))
+  padded = _pad_batch(batch, B, T_grid)
+  run = IE.run_filter if inekf else F.run_filter
+  compile_s = None
+  if warm_up:
+    t0 = time.perf_counter()
+    jax.block_until_ready(run(params, padded, dtype=cfg.dtype, return_cov=True, shard=shard).x)
+    compile_s = time.perf_counter() - t0
+  t0 = time.perf_counter()
+  est = run(params, padded, dtype=cfg.dtype, return_cov=True, shard=shard)
+  jax.block_until_ready(est.x)
+  t_filter = time.perf_counter() - t0
+  n = len(names_c)
+  cut = lambda a, n=n, T=T: np.asarray(a)[:n, :T]
+  x, nis, dof = cut(est.x), cut(est.nis), cut(est.nis_dof)
+  if inekf:
+    quat = cut(est.quat)
+    rows = M.per_trajectory(batch, x, None, nis, dof, quat=quat, rpe_delta_m=cfg.rpe_delta_m)
+    inekf_nees_rows(rows, batch, est, n, T)
+  else:
+    P = cut(est.P_axes)
+    quat = np.asarray(batch.imu_quat)
+    rows = M.per_trajectory(batch, x, P, nis, dof, quat=quat, rpe_delta_m=cfg.rpe_delta_m)
+  estimates = []
+  if cfg.estimates:
+    var = _inekf_var(cut(est.var), batch.n_feet) if inekf else _diag(P)
+    for b in range(n):
+      m = np.asarray(batch.mask[b])
+      estimates.append((batch.names[b], batch.t[b, m], x[b, m], quat[b, m], var[b, m], nis[b, m], dof[b, m]))
+  xs, rows_s = None, []
+  if cfg.smoother:
+    _, sm = S.run_smoother(params, padded, dtype=cfg.dtype)
+    xs = cut(sm.x)
+    rows_s = M.per_trajectory(batch, xs, cut(sm.P_axes), quat=quat, rpe_delta_m=cfg.rpe_delta_m)
+  part = {
+    "rows": rows,
+    "rows_s": rows_s,
+    "estimates": estimates,
+    "steps": int(batch.mask.sum()),
+    "t_filter": t_filter,
+    "compile_s": compile_s,
+    "n_feet": batch.n_feet,
+  }
+  return part, (batch, x, xs, quat), T_grid
+
+
+def _names(cfg: ReplayConfig) -> list[str]:
+  """The trajectories to replay (the file's, or ``--names``), in name order."""
+  names = D.trajectory_names(cfg.data)
+  if cfg.names:
+    want = [n.strip() for n in cfg.names.split(",") if n.strip()]
+    unknown = [n for n in want if n not in names]
+    if unknown:
+      raise ValueError(f"--names: no trajectory {unknown[0]!r} in {cfg.data} (have {names[:5]})")
+    names = want
+  return names
+
+
+def _check_split(n: int, n_proc: int) -> None:
+  if n < n_proc:
+    raise ValueError(
+      f"{n} trajectories cannot be split over {n_proc} processes (each needs at least one): "
+      f"run with at most {n} processes"
+    )
+
+
+def _estimates_writer(cfg: ReplayConfig, params, batch0, out: str) -> EstimatesWriter:
+  return EstimatesWriter(
+    os.path.join(out, "estimates.h5"),
+    {
+      "data": cfg.data,
+      "params": params_dict(params),
+      "foot_names": list(batch0.meta["foot_names"]),
+      "base_frame": batch0.meta["base_frame"],
+      "orientation_source": batch0.meta["orientation_source"],
+      "datasets": ESTIMATES_DOC,
+    },
+  )
+
+
 def replay(cfg: ReplayConfig) -> dict:
+  """Replay ``cfg.data``; with several processes (:mod:`toolkit.distributed`) each filters its
+  contiguous shard of the trajectories, chunk by chunk, every chunk padded to the one-process
+  shape (min(chunk, all trajectories), the T grid); after each round of chunks the parts travel
+  to every process (all-gather) and process 0 writes the estimates of the round, then the
+  metrics of every trajectory in the one-process order, combined by :func:`estimator.metrics.combine`."""
+  settings = dist.resolve(cfg)
+  if settings is not None and settings.num_processes:  # refused before any process waits for the others
+    _check_split(len(_names(cfg)), settings.num_processes)
+  dist.initialize(settings)  # before any other JAX call
   if cfg.dtype not in ("float32", "float64"):
     raise ValueError(f"--dtype {cfg.dtype!r}: expected float32 or float64")
   if cfg.dtype == "float64":
@@ -393,99 +505,81 @@ def replay(cfg: ReplayConfig) -> dict:
   inekf = cfg.filter == "inekf"
   if inekf and (cfg.smoother or cfg.sweep):
     raise ValueError("--smoother and --sweep are the report's Kalman filter's (--filter kf)")
+  n_proc, writes = dist.process_count(), dist.is_writer()
+  shard = None if n_proc == 1 else False  # the filters' own split is over jax.devices(): every process's, once started
   out = cfg.out or os.path.join("runs", "replay", os.path.splitext(os.path.basename(cfg.data))[0])
-  os.makedirs(out, exist_ok=True)
-  names = D.trajectory_names(cfg.data)
-  if cfg.names:
-    want = [n.strip() for n in cfg.names.split(",") if n.strip()]
-    unknown = [n for n in want if n not in names]
-    if unknown:
-      raise ValueError(f"--names: no trajectory {unknown[0]!r} in {cfg.data} (have {names[:5]})")
-    names = want
-  chunks = [names[i : i + cfg.chunk] for i in range(0, len(names), cfg.chunk)]
-  B = min(cfg.chunk, len(names))
-  rows, rows_s = [], []
-  t_filter, steps_total, compile_s = 0.0, 0, None
-  first = None
-  T_grid = None
-  writer = None
+  err = None
   try:
-    for names_c in tqdm(chunks, desc="replay", unit="chunk", disable=len(chunks) <= 1):
-      batch = D.load(cfg.data, names_c, max_steps=cfg.max_steps)
-      if inekf:
-        has = bool(batch.meta.get("has_orientation", True))
-        src_ = "inekf (initial: " + ("the orientation stream" if has else "accelerometer tilt, yaw 0") + ")"
-        batch = batch._replace(meta={**batch.meta, "orientation_source": src_})
-      else:
-        batch = with_orientation(cfg, batch)
-      if writer is None and cfg.estimates:
-        writer = EstimatesWriter(
-          os.path.join(out, "estimates.h5"),
-          {
-            "data": cfg.data,
-            "params": params_dict(params),
-            "foot_names": list(batch.meta["foot_names"]),
-            "base_frame": batch.meta["base_frame"],
-            "orientation_source": batch.meta["orientation_source"],
-            "datasets": ESTIMATES_DOC,
-          },
-        )
-      T = batch.mask.shape[1]
-      T_grid = max(T_grid or 0, int(np.ceil(T / 1000.0) * 1000))
-      padded = _pad_batch(batch, B, T_grid)
-      run = IE.run_filter if inekf else F.run_filter
-      if compile_s is None:
-        t0 = time.perf_counter()
-        jax.block_until_ready(run(params, padded, dtype=cfg.dtype, return_cov=True).x)
-        compile_s = time.perf_counter() - t0
-      t0 = time.perf_counter()
-      est = run(params, padded, dtype=cfg.dtype, return_cov=True)
-      jax.block_until_ready(est.x)
-      t_filter += time.perf_counter() - t0
-      steps_total += int(batch.mask.sum())
-      n = len(names_c)
-      cut = lambda a, n=n, T=T: np.asarray(a)[:n, :T]
-      x, nis, dof = cut(est.x), cut(est.nis), cut(est.nis_dof)
-      if inekf:
-        quat = cut(est.quat)
-        rows_c = M.per_trajectory(batch, x, None, nis, dof, quat=quat, rpe_delta_m=cfg.rpe_delta_m)
-        inekf_nees_rows(rows_c, batch, est, n, T)
-        rows += rows_c
-      else:
-        P = cut(est.P_axes)
-        quat = np.asarray(batch.imu_quat)
-        rows += M.per_trajectory(batch, x, P, nis, dof, quat=quat, rpe_delta_m=cfg.rpe_delta_m)
-      if writer is not None:
-        var = _inekf_var(cut(est.var), batch.n_feet) if inekf else _diag(P)
-        for b in range(n):
-          m = np.asarray(batch.mask[b])
-          writer.add(batch.names[b], batch.t[b, m], x[b, m], quat[b, m], var[b, m], nis[b, m], dof[b, m], batch.n_feet)
-      xs = None
-      if cfg.smoother:
-        _, sm = S.run_smoother(params, padded, dtype=cfg.dtype)
-        xs = cut(sm.x)
-        rows_s += M.per_trajectory(batch, xs, cut(sm.P_axes), quat=quat, rpe_delta_m=cfg.rpe_delta_m)
-      if first is None:
-        first = (batch, x, xs, quat)
+    names = _names(cfg)
+    _check_split(len(names), n_proc)
+    if writes:
+      os.makedirs(out, exist_ok=True)
+  except Exception as e:
+    err = e
+  dist.raise_if_any(err)
+  mine = dist.shard(len(names)).take(names)
+  chunks = [mine[i : i + cfg.chunk] for i in range(0, len(mine), cfg.chunk)]
+  n_rounds = dist.rounds(len(names), cfg.chunk)
+  B = min(cfg.chunk, len(names))
+  rows = [[] for _ in range(n_proc)]
+  rows_s = [[] for _ in range(n_proc)]
+  t_filter, steps, compile_s = 0.0, 0, None
+  first, T_grid, writer, write_err = None, None, None, None
+  try:
+    for r in tqdm(range(n_rounds), desc="replay", unit="chunk", disable=n_rounds <= 1 or not writes):
+      part, err = None, write_err  # a failed write of the last round stops every process here
+      if err is None and r < len(chunks):
+        try:
+          part, first_c, T_grid = _replay_chunk(cfg, params, chunks[r], B, T_grid, shard, warm_up=first is None)
+          first = first or first_c
+          t_filter += part["t_filter"]
+          steps += part["steps"]
+          compile_s = compile_s if compile_s is not None else part["compile_s"]
+        except Exception as e:
+          err = e
+      dist.raise_if_any(err)
+      parts = dist.allgather_object(part) if n_proc > 1 else [part]
+      for p, pa in enumerate(parts):
+        if pa is not None:
+          rows[p] += pa["rows"]
+          rows_s[p] += pa["rows_s"]
+      if writes and cfg.estimates:
+        try:
+          writer = writer or _estimates_writer(cfg, params, first[0], out)
+          for pa in parts:
+            for e in pa["estimates"] if pa is not None else ():
+              writer.add(*e, pa["n_feet"])
+        except Exception as e:
+          write_err = e
+    if writer is not None and write_err is None:
+      try:
+        writer.close()
+      except Exception as e:
+        write_err = e
+    dist.raise_if_any(write_err)
   except BaseException:
     if writer is not None:
       writer.abort()
     raise
-  if writer is not None:
-    writer.close()
+  rows = [r for rs in rows for r in rs]
+  rows_s = [r for rs in rows_s for r in rs]
+  steps_total = int(dist.all_sum(np.array(steps, np.int64)))
+  t_filter = dist.all_max(t_filter)
   overall = M.combine(rows)
   overall["filter_steps_per_s"] = steps_total / max(t_filter, 1e-12)
   overall["filter_steps_per_s_note"] = (
     "valid steps / wall time of the jitted filter incl. "
     "measurement model and covariance output, compile excluded, "
-    f"{jax.device_count()} {jax.default_backend()} device(s), "
+    + (f"{n_proc} processes (the slowest one's filter time), " if n_proc > 1 else "")
+    + f"{jax.local_device_count()} {jax.default_backend()} device(s){' each' if n_proc > 1 else ''}, "
     f"{os.cpu_count()} cores (shared: noisy)"
   )
   overall["compile_plus_first_run_s"] = compile_s
-  batch0, x0, xs0, quat0 = first
+  batch0 = first[0]
   result = {
     "data": cfg.data,
-    "config": dataclasses.asdict(cfg),
+    "config": {k: v for k, v in dataclasses.asdict(cfg).items() if k not in dist.LAUNCH_FIELDS},
+    "processes": n_proc,
     "filter": cfg.filter,
     "params": params_dict(params),
     "attitude": {
@@ -496,6 +590,24 @@ def replay(cfg: ReplayConfig) -> dict:
     "overall": overall,
     "trajectories": rows,
   }
+  if cfg.smoother:
+    result["smoother"] = {"overall": M.combine(rows_s), "trajectories": rows_s}
+  err = None
+  if writes:  # the others wait in the collective below, so no process leaves while process 0 writes
+    try:
+      _write_outputs(cfg, params, result, first, names, B, T_grid, shard, out)
+    except Exception as e:
+      err = e
+  dist.raise_if_any(err)
+  return result
+
+
+def _write_outputs(cfg: ReplayConfig, params, result: dict, first, names: list, B: int, T_grid: int, shard, out: str):
+  """What process 0 prints and writes once every trajectory is in ``result``: the tables, the
+  plots, the sweep, metrics.json (estimates.h5 is written round by round)."""
+  inekf = cfg.filter == "inekf"
+  rows, overall = result["trajectories"], result["overall"]
+  batch0, x0, xs0, quat0 = first
   label = cfg.params or ("inekf" if inekf else cfg.preset)
   print(
     _table(rows, overall, f"filter ({label}, {cfg.dtype}, attitude {batch0.meta['orientation_source']}) on {cfg.data}")
@@ -509,9 +621,7 @@ def replay(cfg: ReplayConfig) -> dict:
     )
   )
   if cfg.smoother:
-    so = M.combine(rows_s)
-    result["smoother"] = {"overall": so, "trajectories": rows_s}
-    print(_table(rows_s, so, "RTS smoother"))
+    print(_table(result["smoother"]["trajectories"], result["smoother"]["overall"], "RTS smoother"))
   if cfg.plots:
     L = int(batch0.lengths[0]) if cfg.max_steps is None else min(int(batch0.lengths[0]), cfg.max_steps)
     t = np.asarray(batch0.t[0, :L]) - float(batch0.t[0, 0])
@@ -542,9 +652,11 @@ def replay(cfg: ReplayConfig) -> dict:
       )
       _path_plot(os.path.join(out, "path.png"), true_p, est_p, rows[0], f"{batch0.names[0]} ({label})")
   if cfg.sweep:
-    b_sw = _pad_batch(batch0, B, T_grid)
+    if batch0.names != names[:B]:  # the one-process first chunk: process 0 reads the rest of it
+      batch0 = with_orientation(cfg, D.load(cfg.data, names[:B], max_steps=cfg.max_steps))
+    b_sw = _pad_batch(batch0, B, max(T_grid, int(np.ceil(batch0.mask.shape[1] / 1000.0) * 1000)))
     b_sw = b_sw._replace(mask=b_sw.mask.copy())
-    grid = noise_sweep(params, b_sw, dtype=cfg.dtype)
+    grid = noise_sweep(params, b_sw, dtype=cfg.dtype, shard=shard)
     result["sweep"] = grid
     io.write_json(os.path.join(out, "sweep.json"), grid)
     if cfg.plots:
@@ -563,15 +675,15 @@ def replay(cfg: ReplayConfig) -> dict:
   written = ["metrics.json"] + (["estimates.h5"] if cfg.estimates else [])
   written += (["fig1.png"] + (["path.png"] if batch0.has_truth else [])) if cfg.plots else []
   written += (["sweep.json"] + (["sweep.png"] if cfg.plots else [])) if cfg.sweep else []
-  print(f"wrote {out}/: {', '.join(written)}")
-  return result
+  n_proc = result["processes"]
+  print(f"wrote {out}/: {', '.join(written)}" + (f" (process 0 of {n_proc})" if n_proc > 1 else ""))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
   cfg = _parse(argv)
   try:
     replay(cfg)
-  except (D.DatasetError, FileNotFoundError, ValueError) as e:
+  except (D.DatasetError, FileNotFoundError, ValueError, dist.DistributedError) as e:
     print(f"python -m estimator.replay: error: {e}", file=sys.stderr)
     return 2
   return 0

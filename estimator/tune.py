@@ -11,6 +11,14 @@ the *training* trajectories; ``jax.grad`` goes through the measurement model and
 log-variances. The held-out trajectories then compare the tuned values with the report's
 hand-set ones and MIT Cheetah's defaults. Writes ``tuned_params.json`` (loadable by
 ``estimator.replay --params``) and ``tune.json``.
+
+Several processes (``--coordinator-address``, ``--num-processes``, ``--process-id``, their
+``JAX_*`` variables, or a SLURM step: :mod:`toolkit.distributed`): the split is drawn from the
+trajectory names alone, each process reads only its contiguous shard of the training and of the
+held-out trajectories, and each step's loss and gradient are the sums over processes of every
+shard's squared errors divided by the valid steps of *all* training trajectories (the all-process
+mean, weighted by steps: the one-process gradient), so every process takes the same Adam step;
+process 0 writes the files.
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ from estimator import data as D
 from estimator import filter as F
 from estimator import inekf as IE
 from estimator import metrics as M
+from toolkit import distributed as dist
 from toolkit import io
 
 # log-parameterised leaves (tied pairs share one value): positive by construction
@@ -43,7 +52,7 @@ TUNED_INEKF = ("gyro_var", "acc_var", "contact_var", "encoder_var", "kin_var")
 
 
 @dataclasses.dataclass(frozen=True)
-class TuneConfig:
+class TuneConfig(dist.LaunchConfig):
   """Tune the filter's noise variances by gradient descent on a training split."""
 
   data: str  # HDF5 dataset with ground truth
@@ -81,8 +90,10 @@ def _sub(batch, idx, max_steps=None):
 
 
 def make_loss(base, batch, remat=True, robot=None):
-  """loss(log_theta) = mean |v_est - v_true|^2 over the valid steps; pure and jittable.
-  ``robot``: default the batch's (:func:`estimator.filter.batch_robot`: its robot file, or the biped)."""
+  """loss(log_theta, arrays, n_valid=None) = sum |v_est - v_true|^2 over the valid steps / n_valid
+  (default: the batch's valid steps, the mean); pure and jittable. Returns (value_and_grad of it,
+  jitted; theta0; params_of; arrays). ``robot``: default the batch's
+  (:func:`estimator.filter.batch_robot`: its robot file, or the biped)."""
   import jax
   import jax.numpy as jnp
 
@@ -102,7 +113,7 @@ def make_loss(base, batch, remat=True, robot=None):
         kw[leaf] = jnp.exp(theta[k])
     return base.replace(**kw)
 
-  def loss(theta, arrays):
+  def loss(theta, arrays, n_valid=None):
     b = _B()
     for k, v in arrays.items():
       setattr(b, k, v)
@@ -110,15 +121,16 @@ def make_loss(base, batch, remat=True, robot=None):
     p = params_of(theta)
     est = F.filter_inputs(p, F.make_inputs(p, b, robot=robot), remat=remat)
     e = jnp.sum((est.x[..., 3:6] - true_v) ** 2, -1)
-    return jnp.sum(jnp.where(mask, e, 0.0)) / jnp.sum(mask)
+    return jnp.sum(jnp.where(mask, e, 0.0)) / (jnp.sum(mask) if n_valid is None else n_valid)
 
   theta0 = {k: jnp.log(jnp.asarray(getattr(base, leaves[0]), jnp.float32)) for k, leaves in TUNED.items()}
   return jax.jit(jax.value_and_grad(loss)), theta0, params_of, arrays
 
 
 def make_inekf_loss(base, batch, remat=True, robot=None):
-  """:func:`make_loss` for the InEKF: loss(log_theta) = mean |v_est - v_true|^2 over the valid steps
-  (the filter's world is the truth's: the orientation stream's first sample sets its yaw)."""
+  """:func:`make_loss` for the InEKF: loss(log_theta, arrays, n_valid=None) = sum |v_est - v_true|^2
+  over the valid steps / n_valid (the filter's world is the truth's: the orientation stream's first
+  sample sets its yaw)."""
   import jax
   import jax.numpy as jnp
 
@@ -132,28 +144,63 @@ def make_inekf_loss(base, batch, remat=True, robot=None):
   def params_of(theta):
     return base.replace(**{k: jnp.exp(theta[k]) for k in TUNED_INEKF})
 
-  def loss(theta, arrays):
+  def loss(theta, arrays, n_valid=None):
     p = params_of(theta)
     b = F.SensorBatch(**arrays, meta={"dt_s": dt})
     est = IE.filter_batch(p, IE.make_inputs(p, b, jnp.float32, robot), quat0=q0, return_cov=False, remat=remat)
     e = jnp.sum((est.x[..., 3:6] - true_v) ** 2, -1)
-    return jnp.sum(jnp.where(mask, e, 0.0)) / jnp.sum(mask)
+    return jnp.sum(jnp.where(mask, e, 0.0)) / (jnp.sum(mask) if n_valid is None else n_valid)
 
   theta0 = {k: jnp.log(jnp.asarray(getattr(base, k), jnp.float32)) for k in TUNED_INEKF}
   return jax.jit(jax.value_and_grad(loss)), theta0, params_of, arrays
 
 
+def _check_split(n_train: int, n_proc: int) -> None:
+  if n_train < n_proc:
+    raise ValueError(
+      f"{n_train} training trajectories cannot be split over {n_proc} processes (each needs at least one): "
+      f"run with at most {n_train} processes, or lower --test-fraction"
+    )
+
+
+def _rows(p, b, shard):
+  """Metrics rows of parameters ``p`` on this process's batch ``b`` (none for an empty shard)."""
+  if b is None:
+    return []
+  is_ie = isinstance(p, IE.InEKFParams)
+  est = (IE if is_ie else F).run_filter(p, b, shard=shard)
+  quat = np.asarray(est.quat) if is_ie else None
+  return M.per_trajectory(b, np.asarray(est.x), None, np.asarray(est.nis), np.asarray(est.nis_dof), quat=quat)
+
+
 def tune(cfg: TuneConfig) -> dict:
+  settings = dist.resolve(cfg)
+  if settings is not None and settings.num_processes:  # refused before any process waits for the others
+    _check_split(len(_split(len(D.trajectory_names(cfg.data)), cfg.test_fraction, cfg.seed)[0]), settings.num_processes)
+  dist.initialize(settings)  # before any other JAX call
   import jax
   import optax
 
-  batch = D.load(cfg.data)
-  if not batch.has_truth:
-    raise ValueError(f"{cfg.data}: no ground truth; tuning needs truth/base_vel")
-  tr, te = _split(len(batch.names), cfg.test_fraction, cfg.seed)
-  train, test = _sub(batch, tr, cfg.max_steps), _sub(batch, te)
   if cfg.filter not in ("kf", "inekf"):
     raise ValueError(f"--filter {cfg.filter!r}: expected kf or inekf")
+  n_proc, writes = dist.process_count(), dist.is_writer()
+  shard = None if n_proc == 1 else False  # the filters' own split is over jax.devices(): every process's, once started
+  err = None
+  try:
+    names = D.trajectory_names(cfg.data)
+    tr, te = _split(len(names), cfg.test_fraction, cfg.seed)
+    _check_split(len(tr), n_proc)
+    my_tr, my_te = dist.shard(len(tr)).take(list(tr)), dist.shard(len(te)).take(list(te))
+    mine = sorted({*my_tr, *my_te})  # one process: every trajectory, as one load
+    batch = D.load(cfg.data, [names[i] for i in mine])
+    if not batch.has_truth:
+      raise ValueError(f"{cfg.data}: no ground truth; tuning needs truth/base_vel")
+    at = {i: k for k, i in enumerate(mine)}
+    train = _sub(batch, [at[i] for i in my_tr], cfg.max_steps)
+    test = _sub(batch, [at[i] for i in my_te]) if my_te else None
+  except Exception as e:
+    err = e
+  dist.raise_if_any(err)
   inekf = cfg.filter == "inekf"
   if inekf:
     base = IE.default_params(roll_radius_m=cfg.roll_radius_m)
@@ -161,15 +208,21 @@ def tune(cfg: TuneConfig) -> dict:
   else:
     base = F.PRESETS[cfg.init](roll_radius_m=cfg.roll_radius_m)
     vg, theta, params_of, arrays = make_loss(base, train)
+  # every process's training steps (one process: the batch's own count, in the jitted loss)
+  n_valid = None if n_proc == 1 else np.float32(dist.all_sum(np.asarray(train.mask, np.int64).sum()))
   opt = optax.adam(cfg.lr)
   state = opt.init(theta)
   history = []
   for i in range(cfg.steps):
-    loss, g = vg(theta, arrays)
+    if n_proc == 1:
+      loss, g = vg(theta, arrays, n_valid)
+    else:  # each shard's sum over the global step count: summed, the one-process loss and gradient
+      parts = dist.gather_checked(lambda th=theta: jax.tree_util.tree_map(np.asarray, vg(th, arrays, n_valid)))
+      loss, g = dist.sum_in_order(parts)
     upd, state = opt.update(g, state)
     theta = optax.apply_updates(theta, upd)
     history.append(float(loss))
-    if i % 10 == 0 or i == cfg.steps - 1:
+    if writes and (i % 10 == 0 or i == cfg.steps - 1):
       print(f"step {i:3d}  train velocity RMSE {np.sqrt(float(loss)):.4f} m/s")
   tuned = params_of(theta)
   tuned = jax.tree_util.tree_map(lambda a: np.float32(a), tuned)
@@ -186,12 +239,8 @@ def tune(cfg: TuneConfig) -> dict:
   for name, p in candidates.items():
     r = {}
     for split, b in (("train", train), ("test", test)):
-      is_ie = isinstance(p, IE.InEKFParams)
-      est = (IE if is_ie else F).run_filter(p, b)
-      quat = np.asarray(est.quat) if is_ie else None
-      o = M.combine(
-        M.per_trajectory(b, np.asarray(est.x), None, np.asarray(est.nis), np.asarray(est.nis_dof), quat=quat)
-      )
+      rows_all = [row for part in dist.gather_checked(lambda p=p, b=b: _rows(p, b, shard)) for row in part]
+      o = M.combine(rows_all)
       r[split] = {
         "vel_rmse_mps": o["vel_rmse_mps"],
         "drift_pct": o["drift_pct"],
@@ -199,32 +248,46 @@ def tune(cfg: TuneConfig) -> dict:
         "nis_mean": o["nis_mean"],
       }
     rows[name] = r
+  pd = IE.params_to_dict(tuned) if inekf else F.params_to_dict(tuned)
+  result = {
+    "config": {k: v for k, v in dataclasses.asdict(cfg).items() if k not in dist.LAUNCH_FIELDS},
+    "processes": n_proc,
+    "train": [names[i] for i in tr],
+    "test": [names[i] for i in te],
+    "loss_history": history,
+    "tuned": pd,
+    "comparison": rows,
+  }
+  err = None
+  if writes:  # the others wait in the collective below, so no process leaves while process 0 writes
+    try:
+      _write_outputs(cfg, result)
+    except Exception as e:
+      err = e
+  dist.raise_if_any(err)
+  return result
+
+
+def _write_outputs(cfg: TuneConfig, result: dict) -> None:
+  """What process 0 prints and writes: the comparison table, tuned_params.json, tune.json."""
   print(f"{'params':<14}{'train |v| m/s':>15}{'test |v| m/s':>14}{'test drift %':>14}{'test NIS/dof':>14}")
-  for name, r in rows.items():
+  for name, r in result["comparison"].items():
     print(
       f"{name:<14}{r['train']['vel_rmse_mps']['norm']:>15.4f}{r['test']['vel_rmse_mps']['norm']:>14.4f}"
       f"{r['test']['drift_pct']:>14.2f}{r['test']['nis_mean']:>14.3f}"
     )
   out = cfg.out or os.path.join("runs", "tune", os.path.splitext(os.path.basename(cfg.data))[0])
   os.makedirs(out, exist_ok=True)
-  pd = IE.params_to_dict(tuned) if inekf else F.params_to_dict(tuned)
-  io.write_json(os.path.join(out, "tuned_params.json"), pd if inekf else {"base": cfg.init, **pd})
-  result = {
-    "config": dataclasses.asdict(cfg),
-    "train": [batch.names[i] for i in tr],
-    "test": [batch.names[i] for i in te],
-    "loss_history": history,
-    "tuned": pd,
-    "comparison": rows,
-  }
+  pd = result["tuned"]
+  io.write_json(os.path.join(out, "tuned_params.json"), pd if cfg.filter == "inekf" else {"base": cfg.init, **pd})
   io.write_json(os.path.join(out, "tune.json"), result)
-  print(f"wrote {out}/tuned_params.json, tune.json")
-  return result
+  n_proc = result["processes"]
+  print(f"wrote {out}/tuned_params.json, tune.json" + (f" (process 0 of {n_proc})" if n_proc > 1 else ""))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
   p = argparse.ArgumentParser(prog="python -m estimator.tune", description=__doc__.split("\n\n")[0])
-  for f in dataclasses.fields(TuneConfig):
+  for f in sorted(dataclasses.fields(TuneConfig), key=lambda f: f.name in dist.LAUNCH_FIELDS):  # launch last
     if f.name == "data":
       p.add_argument("data")
       continue
@@ -235,13 +298,18 @@ def main(argv: Sequence[str] | None = None) -> int:
       "lr": float,
       "test_fraction": float,
       "roll_radius_m": float,
+      "num_processes": int,
+      "process_id": int,
+      "coordinator_timeout_s": int,
     }.get(f.name, str)
-    p.add_argument("--" + f.name.replace("_", "-"), type=typ, default=f.default)
+    h = f.metadata.get("help")
+    h = h and f"{h} [default: {f.metadata.get('shown') or f.default}]"
+    p.add_argument("--" + f.name.replace("_", "-"), type=typ, default=f.default, help=h)
   cfg = TuneConfig(**vars(p.parse_args(argv)))
 
   try:
     tune(cfg)
-  except (D.DatasetError, FileNotFoundError, ValueError) as e:
+  except (D.DatasetError, FileNotFoundError, ValueError, dist.DistributedError) as e:
     print(f"python -m estimator.tune: error: {e}", file=sys.stderr)
     return 2
   return 0
