@@ -1,6 +1,7 @@
-"""Record walking datasets: every episode in one vmapped MJX batch, streamed to HDF5.
+"""Record walking datasets: a batch of randomised walking episodes, streamed to HDF5.
 
     python -m mjx_envs.biped.record --episodes 256 --seconds 20 --out data/biped_walk.h5
+    python -m mjx_envs.biped.record --backend mjx ...      # the same file from MJX
 
 Each episode draws a command (forward speed, optional lateral speed and yaw
 rate), a floor friction, a perturbed initial state and one push; the walking
@@ -8,11 +9,20 @@ controller (:mod:`mjx_envs.biped.controller`) runs on the sensors it would
 have on the robot (noisy IMU, encoders, contact flags, with one physics step
 of latency) and on the true body velocity. The episodes are those
 :func:`mjx_envs.biped.rollout.sample_episodes` draws (``walk_eval`` draws the
-same ones from the same seed). The batch is advanced in chunks of
-``--chunk-seconds`` by a jitted ``lax.scan`` of ``vmap(step)``; each chunk is
-copied to the host and appended to the file, so memory stays bounded by one
-chunk. An episode whose robot falls (:func:`mjx_envs.biped.rollout.fallen`:
-base below 0.35 m or tilted past 45°) is cut at the fall.
+same ones from the same seed). An episode whose robot falls
+(:func:`mjx_envs.biped.rollout.fallen`: base below 0.35 m or tilted past 45°)
+is cut at the fall.
+
+Two physics backends, one schema: ``--backend mujoco`` (default) steps native
+MuJoCo, one ``mujoco.rollout`` call over the batch per physics step on
+``--threads`` threads (:mod:`mjx_envs.biped.native`), with the controller and
+the sensor model as one jitted JAX call in between; ``--backend mjx`` runs the
+same controller and sensor model inside a jitted ``lax.scan`` of
+``vmap(mjx.step)``. Either way the batch advances in chunks of
+``--chunk-seconds``; each chunk is copied to the host and appended to the
+file, so memory stays bounded by one chunk. The two agree to solver and
+float32 precision over the first steps and part ways later as any two
+simulators of a walking robot do (docs/biped/recording_backends.md).
 
 Timing convention (see DATASET.md): row k holds the state at t_k = k·dt —
 joint positions/velocities and truth — and the sensors computed from that
@@ -32,13 +42,16 @@ from typing import Any
 
 import jax
 import jax.numpy as jp
+import mujoco
 import numpy as np
 
 from mjx_envs._mjx import mjx
 from mjx_envs.biped import controller as default_controller
 from mjx_envs.biped import model as bm
-from mjx_envs.biped import rollout, sensors
+from mjx_envs.biped import native, rollout, sensors
 from toolkit import cli, dataset
+
+BACKENDS = ("mujoco", "mjx")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,6 +71,12 @@ class RecordConfig(rollout.EpisodeConfig):
   controller_sensors: str = rollout.field("noisy", "what the controller reads: 'noisy' (as recorded) or 'clean'")
   joint_rate_hz: float = rollout.field(1000.0, "joint/contact stream rate, Hz (must divide the 1000 Hz physics rate)")
   compression: str = rollout.field("gzip", "HDF5 compression: 'gzip' or 'none'")
+  backend: str = rollout.field(
+    "mujoco",
+    "physics: 'mujoco' (native MuJoCo, mujoco.rollout over the batch, one call per physics step) or 'mjx' "
+    "(jit + vmap + lax.scan of mjx.step); both run the same jitted controller and sensor model",
+  )
+  threads: int = rollout.field(0, "threads of the 'mujoco' backend (0 = every core)")
 
   def validate(self) -> RecordConfig:
     super().validate()
@@ -72,6 +91,8 @@ class RecordConfig(rollout.EpisodeConfig):
       "a rate that divides 1000 Hz (1000, 500, 250, 200, 100, ...)",
     )
     need(self.compression in ("gzip", "none"), "compression", "'gzip' or 'none'")
+    need(self.backend in BACKENDS, "backend", "one of " + ", ".join(repr(b) for b in BACKENDS))
+    need(isinstance(self.threads, int) and self.threads >= 0, "threads", "an integer >= 0 (0 = every core)")
     return self
 
   def init_sigmas(self) -> tuple[float, float, float]:
@@ -93,7 +114,12 @@ fallen = rollout.fallen
 
 
 class Recorder:
-  """Builds the batched, chunked rollout once; :meth:`run` streams it to a file."""
+  """Builds the batched rollout of the config's backend once; :meth:`run` streams it to a file.
+
+  Both backends run the same jitted controller and sensor model (:meth:`_control`,
+  :meth:`_observe`): inside one ``lax.scan`` with ``mjx.step`` (``mjx``), or once per physics
+  step between ``mujoco.rollout`` calls of :class:`~mjx_envs.biped.native.NativeBatch` (``mujoco``).
+  """
 
   def __init__(self, cfg: RecordConfig, controller=None, walker_cfg=None):
     self.cfg = cfg.validate()
@@ -103,13 +129,19 @@ class Recorder:
     self.wcfg = walker_cfg if walker_cfg is not None else controller.WalkerConfig()
     self.noise = sensors.NoiseConfig().scaled(cfg.noise_scale).validate()
     self.mj_model = bm.load_model()
-    self.mx = mjx.put_model(self.mj_model)
+    self.base_body = mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_BODY, "base")
     self.chunk = cfg.chunk_steps
     self.n_steps = cfg.n_steps
-    self._chunk_fn = jax.jit(self._make_chunk())
-    self._init_fn = jax.jit(self._make_init())
+    if cfg.backend == "mjx":
+      self.mx = mjx.put_model(self.mj_model)
+      self._chunk_fn = jax.jit(self._make_chunk())
+      self._init_fn = jax.jit(self._make_init())
+    else:
+      self._layout = self._out_layout()
+      self._native_init_fn = jax.jit(self._make_native_init())
+      self._native_step_fn = jax.jit(self._make_native_step())
 
-  # -- pure pieces ----------------------------------------------------------------
+  # -- pure pieces (one episode; vmapped by each backend) ----------------------------
   def _meas(self, row):
     return {
       "quat": row["quat"],
@@ -120,86 +152,103 @@ class Recorder:
       "time": row["time"],
     }
 
-  def _make_init(self):
-    mx, ctl, wcfg, noise = self.mx, self.ctl, self.wcfg, self.noise
+  def _start(self, clean, nkey):
+    """The carry before step 0: the controller's initial state and the sensors of the start."""
+    noise = self.noise
+    ns = sensors.init_noise(noise, jax.random.fold_in(nkey, 0))
+    row, ns = sensors.corrupt(noise, ns, clean, jax.random.fold_in(nkey, 1))
+    row = {
+      **row,
+      "time": jp.zeros(()),
+      "clean_contact": (clean["force"] > noise.contact_threshold_n).astype(jp.float32),
+    }
+    return {
+      "cs": self.ctl.init_state(self.wcfg),
+      "ns": ns,
+      "row": row,
+      "alive": jp.ones((), bool),
+      "n": jp.zeros((), jp.int32),
+    }
 
-    def init_one(d, nkey):
-      clean = sensors.readout(mx, d)
-      ns = sensors.init_noise(noise, jax.random.fold_in(nkey, 0))
-      row, ns = sensors.corrupt(noise, ns, clean, jax.random.fold_in(nkey, 1))
-      row = {
-        **row,
-        "time": jp.zeros(()),
-        "clean_contact": (clean["force"] > noise.contact_threshold_n).astype(jp.float32),
-      }
-      return {
-        "d": d,
-        "cs": ctl.init_state(wcfg),
-        "ns": ns,
-        "row": row,
-        "alive": jp.ones((), bool),
-        "n": jp.zeros((), jp.int32),
-      }
+  def _control(self, carry, command):
+    """Torques of step k and the controller's new state, from the row of step k − 1 (one
+    physics step of sensor latency)."""
+    prev = carry["row"]
+    meas = self._meas(prev)
+    if self.cfg.controller_sensors == "clean":
+      meas = {**meas, "contact": prev["clean_contact"]}
+    return self.ctl.control(self.wcfg, carry["cs"], meas, prev["base_vel"], command)
+
+  def _push(self, k, push_t, push_f):
+    """The horizontal push (3,) on the base during step ``k``, N (world frame)."""
+    t = k.astype(jp.float32) * bm.PHYSICS_DT_S
+    on = (t >= push_t) & (t < push_t + self.cfg.push_seconds)
+    return jp.where(on, push_f, 0.0)
+
+  def _observe(self, carry, cs, k, qpos, qvel, clean, nkey):
+    """Row ``k`` and the carry after step ``k``: ``qpos``/``qvel`` are the state at t_k, ``clean``
+    (:func:`~mjx_envs.biped.sensors.readout`) the sensors MuJoCo computed from it during the step,
+    ``cs`` the controller's state after its call at step ``k``."""
+    cfg, noise = self.cfg, self.noise
+    dt = bm.PHYSICS_DT_S
+    t = k.astype(jp.float32) * dt
+    clean = {
+      **clean,
+      "q": qpos[7:13],
+      "qd": qvel[6:12],
+      "base_pos": qpos[0:3],
+      "base_vel": qvel[0:3],
+      "base_quat": qpos[3:7],
+    }
+    row, ns = sensors.corrupt(noise, carry["ns"], clean, jax.random.fold_in(nkey, k + 2))
+    if cfg.controller_sensors == "clean":
+      row_ctl = {**row, **{key: clean[key] for key in ("quat", "gyro", "q", "qd")}}
+    else:
+      row_ctl = row
+    row_ctl = {
+      **row_ctl,
+      "time": t + dt,
+      "clean_contact": (clean["force"] > noise.contact_threshold_n).astype(jp.float32),
+    }
+    alive = carry["alive"] & ~fallen(qpos)
+    n = carry["n"] + alive.astype(jp.int32)
+    out = {
+      "time": t,
+      "imu/quat": row["quat"],
+      "imu/gyro": row["gyro"],
+      "imu/acc": row["acc"],
+      "joints/q": row["q"],
+      "joints/qd": row["qd"],
+      "contact/flag": row["contact"],
+      "contact/force": row["force"],
+      "truth/base_pos": clean["base_pos"],
+      "truth/base_vel": clean["base_vel"],
+      "truth/base_quat": clean["base_quat"],
+      "truth/foot_pos": clean["foot_pos"],
+    }
+    return {"cs": cs, "ns": ns, "row": row_ctl, "alive": alive, "n": n}, out
+
+  # -- backend "mjx": vmap + lax.scan of mjx.step ---------------------------------------
+  def _make_init(self):
+    mx = self.mx
 
     def init(d, ep):
-      return jax.vmap(init_one)(d, ep["noise_key"])
+      return jax.vmap(lambda d, nkey: {**self._start(sensors.readout(mx, d), nkey), "d": d})(d, ep["noise_key"])
 
     return init
 
   def _make_chunk(self):
-    cfg, mx, ctl, wcfg, noise = self.cfg, self.mx, self.ctl, self.wcfg, self.noise
-    dt = bm.PHYSICS_DT_S
-    clean_ctl = cfg.controller_sensors == "clean"
+    mx, base = self.mx, self.base_body
 
     def step_one(carry, k, friction, command, push_t, push_f, nkey):
       m = mx.replace(geom_friction=mx.geom_friction.at[:, 0].set(friction))
-      d, cs, ns, prev = carry["d"], carry["cs"], carry["ns"], carry["row"]
-      t = k.astype(jp.float32) * dt
-      meas = self._meas(prev)
-      if clean_ctl:
-        meas = {**meas, "contact": prev["clean_contact"]}
-      tau, cs = ctl.control(wcfg, cs, meas, prev["base_vel"], command)
-      on = (t >= push_t) & (t < push_t + cfg.push_seconds)
-      xfrc = d.xfrc_applied.at[1, 0:3].set(jp.where(on, push_f, 0.0))
+      d = carry["d"]
+      tau, cs = self._control(carry, command)
+      xfrc = d.xfrc_applied.at[base, 0:3].set(self._push(k, push_t, push_f))
       d2 = mjx.step(m, d.replace(ctrl=tau, xfrc_applied=xfrc))
-      # row k: state of d (time t) and the sensors MuJoCo computed from it (in d2)
-      clean = sensors.readout(m, d2)
-      clean = {
-        **clean,
-        "q": d.qpos[7:13],
-        "qd": d.qvel[6:12],
-        "base_pos": d.qpos[0:3],
-        "base_vel": d.qvel[0:3],
-        "base_quat": d.qpos[3:7],
-      }
-      row, ns = sensors.corrupt(noise, ns, clean, jax.random.fold_in(nkey, k + 2))
-      if clean_ctl:
-        row_ctl = {**row, **{key: clean[key] for key in ("quat", "gyro", "q", "qd")}}
-      else:
-        row_ctl = row
-      row_ctl = {
-        **row_ctl,
-        "time": t + dt,
-        "clean_contact": (clean["force"] > noise.contact_threshold_n).astype(jp.float32),
-      }
-      alive = carry["alive"] & ~fallen(d.qpos)
-      n = carry["n"] + alive.astype(jp.int32)
-      out = {
-        "time": t,
-        "imu/quat": row["quat"],
-        "imu/gyro": row["gyro"],
-        "imu/acc": row["acc"],
-        "joints/q": row["q"],
-        "joints/qd": row["qd"],
-        "contact/flag": row["contact"],
-        "contact/force": row["force"],
-        "truth/base_pos": clean["base_pos"],
-        "truth/base_vel": clean["base_vel"],
-        "truth/base_quat": clean["base_quat"],
-        "truth/foot_pos": clean["foot_pos"],
-      }
-      new = {"d": d2, "cs": cs, "ns": ns, "row": row_ctl, "alive": alive, "n": n}
-      return new, out
+      # row k: state of d (time t_k) and the sensors MuJoCo computed from it (in d2)
+      new, out = self._observe(carry, cs, k, d.qpos, d.qvel, sensors.readout(m, d2), nkey)
+      return {**new, "d": d2}, out
 
     def chunk(carry, k0, ep):  # -> (carry, out (B, chunk, ...))
       def body(c, k):
@@ -211,6 +260,97 @@ class Recorder:
       return carry, jax.tree_util.tree_map(lambda a: jp.swapaxes(a, 0, 1), out)
 
     return chunk
+
+  def _mjx_chunks(self, ep_np, ep):
+    _, d0 = rollout.initial_data(self.mj_model, ep_np)
+    chunk_fn = lambda c, k0: self._chunk_fn(c, k0, ep)
+    yield from rollout.run_chunks(chunk_fn, self._init_fn(d0, ep), self.n_steps, self.chunk)
+
+  # -- backend "mujoco": native physics, the jitted controller and sensors in between -----
+  # One jitted call per physics step maps (carry, state x_k, sensors of step k) to (carry, row k,
+  # the torques and push of step k + 1), packed into one float32 array per episode:
+  # [tau (nu), push (3), row k (the fields of _out_layout, flattened)].
+  def _out_layout(self):
+    """(name, shape) of each row field, in the packed order."""
+    m = self.mj_model
+
+    def row():
+      frame = native.Frame(jp.zeros(m.nq), jp.zeros(m.nv), jp.zeros(m.nsensordata), jp.zeros((m.nsite, 3)))
+      clean, key = sensors.readout(None, frame), jax.random.PRNGKey(0)
+      carry = self._start(clean, key)
+      return self._observe(carry, carry["cs"], jp.int32(0), frame.qpos, frame.qvel, clean, key)[1]
+
+    return [(name, tuple(a.shape)) for name, a in jax.eval_shape(row).items()]
+
+  def _make_native_init(self):
+    def one(clean, command, push_t, push_f, nkey):
+      carry = self._start(clean, nkey)
+      tau, cs = self._control(carry, command)
+      head = jp.concatenate([tau, self._push(jp.int32(0), push_t, push_f)])
+      return {**carry, "cs": cs}, head
+
+    def init(frame, ep):
+      clean = jax.vmap(lambda f: sensors.readout(None, f))(frame)
+      return jax.vmap(one)(clean, ep["command"], ep["push_time_s"], ep["push_force_n"], ep["noise_key"])
+
+    return init
+
+  def _make_native_step(self):
+    m = self.mj_model
+    fk = native.site_positions(m)
+    nq, nv = m.nq, m.nv
+
+    def one(carry, k, x, sens, command, push_t, push_f, nkey):
+      qpos, qvel = x[:nq], x[nq : nq + nv]
+      frame = native.Frame(qpos=qpos, qvel=qvel, sensordata=sens, site_xpos=fk(qpos))
+      new, out = self._observe(carry, carry["cs"], k, qpos, qvel, sensors.readout(None, frame), nkey)
+      tau, cs = self._control(new, command)
+      push = self._push(k + 1, push_t, push_f)
+      packed = jp.concatenate([tau, push] + [jp.reshape(out[name], (-1,)) for name, _ in self._layout])
+      return {**new, "cs": cs}, packed
+
+    def step(carry, k, x, sens, ep):
+      return jax.vmap(one, in_axes=(0, None, 0, 0, 0, 0, 0, 0))(
+        carry, k, x, sens, ep["command"], ep["push_time_s"], ep["push_force_n"], ep["noise_key"]
+      )
+
+    return step
+
+  def _native_chunks(self, ep_np, ep):
+    m, cfg = self.mj_model, self.cfg
+    s0 = rollout.initial_states(m, ep_np)
+    f32 = np.float32
+    frame0 = native.Frame(*(jp.asarray(s0[k], f32) for k in native.Frame._fields))
+    carry, head = self._native_init_fn(frame0, ep)
+    head = np.asarray(head)
+    layout = self._layout
+    sizes = [int(np.prod(shape)) for _, shape in layout]
+    nu = m.nu
+    x = np.empty((cfg.episodes, m.nq + m.nv), f32)
+    batch = native.NativeBatch(m, ep_np["friction"], cfg.threads)
+    try:
+      batch.set_state(s0["qpos"], s0["qvel"])
+      k0 = 0
+      while k0 < self.n_steps:
+        n_here = min(self.chunk, self.n_steps - k0)
+        rows = np.empty((n_here, cfg.episodes, sum(sizes)), f32)
+        for j in range(n_here):
+          x[:, : m.nq] = batch.qpos
+          x[:, m.nq :] = batch.qvel
+          sens = batch.step(head[:, :nu], self.base_body, head[:, nu : nu + 3])
+          carry, packed = self._native_step_fn(carry, np.int32(k0 + j), x, sens.astype(f32), ep)
+          packed = np.asarray(packed)
+          head = packed[:, : nu + 3]
+          rows[j] = packed[:, nu + 3 :]
+        rows = np.swapaxes(rows, 0, 1)  # (B, n_here, fields)
+        out, a = {}, 0
+        for (name, shape), size in zip(layout, sizes):
+          out[name] = rows[:, :, a : a + size].reshape((cfg.episodes, n_here) + shape)
+          a += size
+        yield k0, n_here, carry, out
+        k0 += n_here
+    finally:
+      batch.close()
 
   # -- impure driver --------------------------------------------------------------
   def run(self, progress: bool = True) -> dict[str, Any]:
@@ -237,8 +377,7 @@ class Recorder:
     }
     names = [f"traj_{i:04d}" for i in range(cfg.episodes)]
     t0 = time.perf_counter()
-    _, d0 = rollout.initial_data(self.mj_model, ep_np)
-    carry = self._init_fn(d0, ep)
+    chunks = self._mjx_chunks(ep_np, ep) if cfg.backend == "mjx" else self._native_chunks(ep_np, ep)
     bar = None
     if progress:
       from tqdm.auto import tqdm
@@ -247,7 +386,7 @@ class Recorder:
         total=self.n_steps * cfg.episodes,
         unit="step",
         unit_scale=True,
-        desc=f"recording {cfg.episodes} × {cfg.seconds:g} s",
+        desc=f"recording {cfg.episodes} × {cfg.seconds:g} s ({cfg.backend})",
         dynamic_ncols=True,
       )
     comp = None if cfg.compression == "none" else cfg.compression
@@ -266,9 +405,7 @@ class Recorder:
             "push_seconds": cfg.push_seconds,
           },
         )
-      chunk_fn = lambda c, k0: self._chunk_fn(c, k0, ep)
       tc = time.perf_counter()
-      chunks = rollout.run_chunks(chunk_fn, carry, self.n_steps, self.chunk)
       for k0, n_here, carry, out in chunks:  # noqa: B007  (the last chunk's carry is read below)
         if compile_s is None:
           compile_s = time.perf_counter() - tc
@@ -283,13 +420,14 @@ class Recorder:
         if bar is not None:
           bar.update(n_here * cfg.episodes)
       n_alive = np.asarray(carry["n"])
-      alive = np.asarray(carry["alive"])
+      # A fall counts within the horizon only (the MJX backend's last chunk may run past it).
+      fell = n_alive < self.n_steps
       for i, name in enumerate(names):
         n = max(1, min(int(n_alive[i]), self.n_steps))
         nj = int(math.ceil(n / je))
         w.truncate(name, n, nj)
         w.set_attrs(
-          name, {"fell": bool(not alive[i]), "fall_time_s": None if alive[i] else n * bm.PHYSICS_DT_S, "n_steps": n}
+          name, {"fell": bool(fell[i]), "fall_time_s": n * bm.PHYSICS_DT_S if fell[i] else None, "n_steps": n}
         )
       wall = time.perf_counter() - t0
       w.set_attrs(None, {"wall_s": wall})
@@ -298,8 +436,9 @@ class Recorder:
     sim_steps = self.n_steps * cfg.episodes
     return {
       "path": cfg.out,
+      "backend": cfg.backend,
       "episodes": cfg.episodes,
-      "fell": int((~alive).sum()),
+      "fell": int(fell.sum()),
       "wall_s": wall,
       "first_chunk_s": compile_s,
       "sim_steps": sim_steps,

@@ -119,12 +119,13 @@ def sample_episodes(cfg: EpisodeConfig) -> dict[str, np.ndarray]:
   }
 
 
-def initial_data(mj_model: mujoco.MjModel, ep: dict[str, np.ndarray]):
-  """``(mjx.Model, batched mjx.Data)`` of the perturbed starts (native ``mj_forward`` per episode).
+def initial_states(mj_model: mujoco.MjModel, ep: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+  """The perturbed starts, float64 NumPy (native ``mj_forward`` per episode, on its own floor friction).
 
   The joints and the base roll/pitch are perturbed, the base is lowered or raised until the lower
-  foot rests on the floor, and the base and joints get small random velocities. Each episode's
-  sensors are computed on its own floor friction.
+  foot rests on the floor, and the base and joints get small random velocities. Keys: ``qpos``
+  (B, nq), ``qvel`` (B, nv), and what the first control call reads: ``sensordata`` (B, nsensordata)
+  and ``site_xpos`` (B, nsite, 3).
   """
   n = ep["joint_noise"].shape[0]
   m = mj_model
@@ -151,18 +152,25 @@ def initial_data(mj_model: mujoco.MjModel, ep: dict[str, np.ndarray]):
       qpos[i], qvel[i], sens[i], sites[i] = d.qpos, d.qvel, d.sensordata, d.site_xpos
   finally:
     m.geom_friction[:, 0] = friction0
+  return {"qpos": qpos, "qvel": qvel, "sensordata": sens, "site_xpos": sites}
+
+
+def initial_data(mj_model: mujoco.MjModel, ep: dict[str, np.ndarray]):
+  """``(mjx.Model, batched mjx.Data)`` of the perturbed starts of :func:`initial_states`."""
+  s = initial_states(mj_model, ep)
+  n = s["qpos"].shape[0]
   # Only the state and what the first control call reads (sensors, site positions) are per
   # episode: mjx.step recomputes the rest (a jitted vmap(mjx.forward) here would be a second
   # long compile of the pipeline).
-  mx = mjx.put_model(m)
+  mx = mjx.put_model(mj_model)
   d0 = mjx.make_data(mx)
   batched = jax.tree.map(lambda x: jp.broadcast_to(x, (n,) + x.shape), d0)
   f32 = jp.float32
   return mx, batched.replace(
-    qpos=jp.asarray(qpos, f32),
-    qvel=jp.asarray(qvel, f32),
-    sensordata=jp.asarray(sens, f32),
-    site_xpos=jp.asarray(sites, f32),
+    qpos=jp.asarray(s["qpos"], f32),
+    qvel=jp.asarray(s["qvel"], f32),
+    sensordata=jp.asarray(s["sensordata"], f32),
+    site_xpos=jp.asarray(s["site_xpos"], f32),
   )
 
 
