@@ -574,7 +574,7 @@ def replay(cfg: ReplayConfig) -> dict:
     + f"{jax.local_device_count()} {jax.default_backend()} device(s){' each' if n_proc > 1 else ''}, "
     f"{os.cpu_count()} cores (shared: noisy)"
   )
-  overall["compile_plus_first_run_s"] = compile_s
+  overall["compile_plus_first_run_s"] = compile_s if n_proc == 1 else dist.all_max(compile_s or 0.0)  # the slowest
   batch0 = first[0]
   result = {
     "data": cfg.data,
