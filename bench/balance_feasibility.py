@@ -32,6 +32,11 @@ whether a violation-free 15 s trajectory exists at all, with three searches:
 A start none of these saves is reported with the best margin any of them
 found (negative: by how much the best trajectory still crosses a limit).
 
+``--run RUN_DIR`` puts a trained policy beside the oracle, on the starts of
+that run's final evaluation: per start index, saved by the oracle / by the
+policy, and the feasible starts the policy loses (docs/balance_ceiling.md);
+``--oracle-cache PATH.json`` keeps the oracle's verdicts between calls.
+
 Starts are drawn exactly as ``train.evaluate.evaluate_policy`` draws them
 (``rollout``: key = PRNGKey(seed), k_start = split(key)[0], one start per
 split(k_start, episodes)). ``train.common.Run.finish`` evaluates with
