@@ -12,7 +12,7 @@ import pytest
 import mjx_envs
 from toolkit import io as run_io
 from train import action_scale as scale_lib
-from train import common, curriculum
+from train import common, curriculum, ppo
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -85,7 +85,9 @@ def test_curriculum_run_folder_reloads_as_a_ppo_policy():
 
   cfg = curriculum.defaults_for("cartpole_balance")
   assert policies.algo_module("curriculum").CONFIG_CLS is curriculum.CurriculumConfig
-  assert cfg.num_timesteps == 600_000 and cfg.level_names() == ("balance_1", "balance_2", "balance_3")
+  # PPO's tuned defaults for the task, the report's levels
+  assert cfg.num_timesteps == ppo.defaults_for("cartpole_balance").num_timesteps
+  assert cfg.level_names() == ("balance_1", "balance_2", "balance_3")
 
 
 def test_feasibility_bench_draws_the_evaluation_starts_and_compares_by_index(capsys):
