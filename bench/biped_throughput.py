@@ -12,12 +12,20 @@ same open-loop torques (``tau_j(t) = 20 N·m · cos(w_j t)``, w_j spread over
 Compile time is excluded for both (one warm-up run); the best of
 ``--repeats`` timed runs is kept, MJX and native taking turns so they see
 the same machine load. ``ratio`` = MJX steps/s ÷ native (all cores) steps/s
-measured in this run. ``--record`` also times the recorder end to end
-(controller, sensor noise, HDF5 writing included) on ``--record-episodes`` ×
-``--record-seconds``.
+measured in this run.
+
+``--record`` then records ``--record-episodes`` × ``--record-seconds`` end to
+end (controller, sensor noise, HDF5 writing included) with each recorder
+backend, ``mjx`` and ``mujoco`` (native), on the same episodes: wall and CPU
+time, the first chunk (which holds the compile), the steady rate of the later
+chunks, the speed ratio measured in the same run, and, for a horizon shorter
+than 20 s, each backend's extrapolation to 20 s (its total plus its steady
+cost per simulated second times the missing seconds: an estimate, printed as
+one); then how far the two files are apart along the episodes.
 
     .venv/bin/python bench/biped_throughput.py
     .venv/bin/python bench/biped_throughput.py --batches 256 1024 --record
+    .venv/bin/python bench/biped_throughput.py --batches 256 --record --record-seconds 20 --record-chunk-seconds 5
 """
 
 from __future__ import annotations
@@ -97,6 +105,120 @@ def best(fn, repeats):
   return min(ts)
 
 
+AGREE_CHANNELS = ("truth/base_pos", "truth/base_vel", "joints/q", "joints/qd", "imu/acc", "contact/force")
+
+
+def agreement(path_a, path_b, rows):
+  """Median over episodes of max |a − b| over the components, at each of ``rows`` (a dict per row),
+  and the fraction of contact flags that agree over both files' common length."""
+  import h5py
+
+  out = {r: {c: [] for c in AGREE_CHANNELS} for r in rows}
+  same, total = 0, 0
+  with h5py.File(path_a, "r") as fa, h5py.File(path_b, "r") as fb:
+    for name in fa["trajectories"]:
+      ga, gb = fa["trajectories"][name], fb["trajectories"][name]
+      for c in AGREE_CHANNELS:
+        x, y = ga[c][()].astype(np.float64), gb[c][()].astype(np.float64)
+        for r in rows:
+          if r < min(len(x), len(y)):
+            out[r][c].append(np.abs(x[r] - y[r]).max())
+      fx, fy = ga["contact/flag"][()], gb["contact/flag"][()]
+      n = min(len(fx), len(fy))
+      same += int((fx[:n] == fy[:n]).sum())
+      total += fx[:n].size
+  med = {r: {c: float(np.median(v)) if v else float("nan") for c, v in d.items()} for r, d in out.items()}
+  return med, same / total
+
+
+def record_side_by_side(episodes, seconds, chunk_seconds, threads, repeats, target_s=20.0):
+  """Record the same episodes (same config and seed) with each backend: one first run (its compile
+  included, whatever the persistent compile cache holds), then ``repeats`` runs of each, the
+  backends taking turns so they see the same machine load; print wall and CPU time, the ratio
+  measured in this run and, for a horizon shorter than ``target_s``, the extrapolation to it (the
+  first run's compile overhead + the best run's cost per simulated second x ``target_s``: an
+  estimate, printed as one). Then how far the two files are apart along the episodes."""
+  import tempfile
+
+  from mjx_envs.biped import record
+
+  def timed(rec):
+    t, c = time.perf_counter(), time.process_time()
+    r = rec.run(progress=False)
+    return time.perf_counter() - t, time.process_time() - c, r
+
+  res = {}
+  with tempfile.TemporaryDirectory() as d:
+    recs = {}
+    for backend in ("mjx", "mujoco"):
+      cfg = record.RecordConfig(
+        episodes=episodes,
+        seconds=seconds,
+        chunk_seconds=chunk_seconds,
+        backend=backend,
+        threads=threads,
+        out=os.path.join(d, f"{backend}.h5"),
+      )
+      t, c = time.perf_counter(), time.process_time()
+      recs[backend] = record.Recorder(cfg)
+      r = timed(recs[backend])[2]
+      res[backend] = {
+        "first": (time.perf_counter() - t, time.process_time() - c),
+        "fell": r["fell"],
+        "path": r["path"],
+        "runs": [],
+      }
+    n_steps = int(round(seconds / bm.PHYSICS_DT_S))
+    rows = sorted({r for r in (0, 1, 10, 100, 1000, 10000, n_steps - 1) if r < n_steps})
+    agree, flags_same = agreement(res["mjx"]["path"], res["mujoco"]["path"], rows)
+    for _ in range(repeats):
+      for backend, rec in recs.items():
+        res[backend]["runs"].append(timed(rec)[:2])
+  for r in res.values():
+    r["best"] = tuple(min(x[i] for x in r["runs"]) for i in (0, 1))
+    scale = target_s / seconds
+    r["est"] = tuple(r["first"][i] - r["best"][i] + r["best"][i] * scale for i in (0, 1))
+  print(f"\nrecording {episodes} x {seconds:g} s, chunks of {chunk_seconds:g} s, native on {threads} threads")
+  est = "measured" if seconds >= target_s else "estimated"
+  head = (
+    ("backend", 8),
+    ("first run wall/CPU s", 21),
+    (f"best of {repeats} wall/CPU s", 21),
+    ("steps/s", 8),
+    ("fell", 5),
+    (f"{episodes}x{target_s:g} s wall/CPU s ({est})", 32),
+  )
+  print(" ".join(f"{h:>{w}}" for h, w in head))
+  for backend, r in res.items():
+    cells = (
+      backend,
+      "{:.1f} / {:.1f}".format(*r["first"]),
+      "{:.1f} / {:.1f}".format(*r["best"]),
+      f"{episodes * n_steps / r['best'][0]:,.0f}",
+      f"{r['fell']}",
+      "{:.0f} / {:.0f}".format(*r["est"]),
+    )
+    print(" ".join(f"{c:>{w}}" for c, (_, w) in zip(cells, head)))
+  m, n = res["mjx"], res["mujoco"]
+  print(
+    f"native ÷ MJX speed, this run: first run {m['first'][0] / n['first'][0]:.2f}x wall "
+    f"({m['first'][1] / n['first'][1]:.2f}x CPU), best run {m['best'][0] / n['best'][0]:.2f}x wall "
+    f"({m['best'][1] / n['best'][1]:.2f}x CPU)"
+  )
+  if seconds < target_s:
+    print(
+      f"extrapolated to {episodes} x {target_s:g} s: {m['est'][0] / n['est'][0]:.2f}x wall, "
+      f"{m['est'][1] / n['est'][1]:.2f}x CPU (an estimate: first run's compile overhead + best run x "
+      f"{target_s / seconds:g})"
+    )
+  print("MJX vs native on the same episodes, median over episodes of max |difference| at time t:")
+  print(f"{'t s':>7} " + " ".join(f"{c:>15}" for c in AGREE_CHANNELS))
+  for r in rows:
+    print(f"{r * bm.PHYSICS_DT_S:>7.3f} " + " ".join(f"{agree[r][c]:>15.2e}" for c in AGREE_CHANNELS))
+  print(f"contact flags equal: {100 * flags_same:.2f} % of samples")
+  return res
+
+
 def main(argv=None):
   p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
   p.add_argument("--batches", type=int, nargs="+", default=[256, 1024])
@@ -104,7 +226,10 @@ def main(argv=None):
   p.add_argument("--repeats", type=int, default=3)
   p.add_argument("--record", action="store_true", help="also time the recorder end to end")
   p.add_argument("--record-episodes", type=int, default=256)
-  p.add_argument("--record-seconds", type=float, default=2.0)
+  p.add_argument("--record-seconds", type=float, default=2.0, help="simulated seconds per episode")
+  p.add_argument("--record-chunk-seconds", type=float, default=0.5, help="seconds per chunk (>= 2 chunks)")
+  p.add_argument("--record-threads", type=int, default=0, help="native backend threads (0 = every core)")
+  p.add_argument("--record-repeats", type=int, default=2, help="timed runs of each backend after the first")
   a = p.parse_args(argv)
   m = bm.load_model()
   cores = os.cpu_count() or 1
@@ -137,20 +262,9 @@ def main(argv=None):
       flush=True,
     )
   if a.record:
-    import tempfile
-
-    from mjx_envs.biped import record
-
-    with tempfile.TemporaryDirectory() as d:
-      cfg = record.RecordConfig(episodes=a.record_episodes, seconds=a.record_seconds, out=os.path.join(d, "x.h5"))
-      t = time.perf_counter()
-      res = record.Recorder(cfg).run(progress=False)
-      wall = time.perf_counter() - t
-      print(
-        f"recorder {a.record_episodes} x {a.record_seconds:g} s: {res['sim_steps']:,} steps in "
-        f"{wall:.1f} s incl. compile ({res['sim_steps'] / wall:,.0f} steps/s; first chunk incl. "
-        f"compile {res['first_chunk_s']:.1f} s; {res['fell']} fell)"
-      )
+    record_side_by_side(
+      a.record_episodes, a.record_seconds, a.record_chunk_seconds, a.record_threads or cores, a.record_repeats
+    )
   return 0
 
 

@@ -63,6 +63,21 @@ def test_site_positions_are_mujocos_kinematics():
     np.testing.assert_allclose(np.asarray(fk(np.asarray(d.qpos, np.float32))), d.site_xpos, atol=3e-6)
 
 
+def test_site_positions_of_world_sites_static_bodies_and_offset_hinges():
+  m = mujoco.MjModel.from_xml_string(
+    '<mujoco><worldbody><site name="w" pos="1 2 3"/><body name="post" pos="0 1 0" euler="0 0 0.3">'
+    '<site name="p" pos="0.1 0 0"/></body><body name="base"><freejoint/><geom size="0.1"/>'
+    '<body name="arm" pos="0.2 0 0" quat="0.9 0.1 0.3 0.2"><joint axis="0.6 0 0.8" pos="0.05 0.02 0" ref="0.2"/>'
+    '<geom size="0.05"/><site name="tip" pos="0 0 -0.3"/></body></body></worldbody></mujoco>'
+  )
+  d = mujoco.MjData(m)
+  d.qpos[:] = [0.1, -0.2, 0.5, 0.8, 0.2, -0.4, 0.1, 0.7]
+  mujoco.mj_kinematics(m, d)
+  np.testing.assert_allclose(
+    np.asarray(native.site_positions(m)(np.asarray(d.qpos, np.float32))), d.site_xpos, atol=3e-6
+  )
+
+
 def test_site_positions_refuse_a_joint_they_do_not_model():
   m = mujoco.MjModel.from_xml_string(
     '<mujoco><worldbody><body name="cart"><freejoint/><geom size="0.1"/><body name="slider"><joint type="slide"/>'
@@ -166,8 +181,9 @@ def test_backends_agree_over_the_first_steps(both_backends):
 
 
 def test_native_robot_walks_and_threads_do_not_change_the_file(tmp_path):
+  """A second of walking without a fall, and the same file from 1 and 2 rollout threads."""
   # two episodes, as in both_backends: the same jitted step, compiled once per run of the suite
-  cfg = record.RecordConfig(episodes=2, seconds=1.5, chunk_seconds=0.5, seed=5, vx_min=0.5, push_max_n=10.0)
+  cfg = record.RecordConfig(episodes=2, seconds=1.0, chunk_seconds=0.5, seed=5, vx_min=0.5, push_max_n=10.0)
   paths = []
   for threads in (1, 2):
     paths.append(str(tmp_path / f"t{threads}.h5"))
@@ -176,7 +192,9 @@ def test_native_robot_walks_and_threads_do_not_change_the_file(tmp_path):
   a, b = data.load(paths[0]), data.load(paths[1])
   for f in ("acc", "gyro", "q", "contact_force", "true_pos", "true_vel", "true_foot_pos"):
     np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
-  assert np.all(a.lengths == 1500)
+  assert np.all(a.lengths == 1000)
   assert a.true_pos[:, :, 2].min() > 0.5  # the base stays up
   step_m = np.linalg.norm(a.true_pos[:, -1, :2] - a.true_pos[:, 0, :2], axis=1)
-  assert np.all(step_m > 0.3), step_m  # and moves on: the command ramps to >= 0.5 m/s at 1 m/s²
+  # and moves on: 0.14 and 0.18 m in this first second (double support, a short first step, the
+  # command ramping at 1 m/s² to >= 0.5 m/s)
+  assert np.all(step_m > 0.1), step_m

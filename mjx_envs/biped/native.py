@@ -43,20 +43,18 @@ class Frame(NamedTuple):
 def site_positions(m: mujoco.MjModel) -> Callable[[jax.Array], jax.Array]:
   """``qpos (nq,) -> site_xpos (nsite, 3)`` (world frame; JAX, jit/vmap-able).
 
-  For models whose first body carries a free joint and every other body at most one hinge
-  (the biped); raises ValueError naming the body otherwise. Equals ``mj_kinematics``'
+  For models whose bodies carry at most one joint each, a hinge or (on a body of the world) a
+  free joint, as the biped's; raises ValueError naming the body otherwise. Equals ``mj_kinematics``'
   ``site_xpos`` to the float precision of ``qpos``.
   """
   free, hinge = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_HINGE)
   joints: list[int | None] = [None] * m.nbody
   for b in range(1, m.nbody):
     n, j0 = int(m.body_jntnum[b]), int(m.body_jntadr[b])
-    name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b)
-    if b == 1:
-      if n != 1 or int(m.jnt_type[j0]) != free or int(m.body_parentid[b]) != 0:
-        raise ValueError(f"site_positions: body {name!r} (the first body) must be a free-floating base")
-    elif n > 1 or (n == 1 and int(m.jnt_type[j0]) != hinge):
-      raise ValueError(f"site_positions: body {name!r} has joints other than one hinge")
+    kind = int(m.jnt_type[j0]) if n == 1 else None
+    if n > 1 or (n == 1 and kind not in (free, hinge)) or (kind == free and int(m.body_parentid[b]) != 0):
+      name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b)
+      raise ValueError(f"site_positions: body {name!r} has joints other than one hinge or one free joint on the world")
     joints[b] = j0 if n == 1 else None
   parent = [int(p) for p in m.body_parentid]
   body_pos = np.asarray(m.body_pos, np.float64)
@@ -69,8 +67,8 @@ def site_positions(m: mujoco.MjModel) -> Callable[[jax.Array], jax.Array]:
   site_pos = np.asarray(m.site_pos, np.float64)
 
   # Scalar components throughout (vectors as 3, rotations as 3x3 nested lists): under vmap every
-  # operation is elementwise over the batch, which XLA:CPU fuses (vmapped 3x3 dots and small
-  # gathers run several times slower).
+  # operation is elementwise over the batch, which XLA:CPU fuses (written with vmapped 3x3 matrix
+  # products the same kinematics ran several times slower).
   def mv(r, v):
     return [r[i][0] * v[0] + r[i][1] * v[1] + r[i][2] * v[2] for i in range(3)]
 
@@ -92,23 +90,27 @@ def site_positions(m: mujoco.MjModel) -> Callable[[jax.Array], jax.Array]:
     return [float(x) for x in v]
 
   def fk(qpos: jax.Array) -> jax.Array:
-    a = qadr[joints[1]]
-    q = qpos[a + 3 : a + 7]
-    q = q / jp.sqrt(jp.sum(q * q))
-    xpos = [None, [qpos[a], qpos[a + 1], qpos[a + 2]]]
-    xmat = [None, rotations.quat_to_mat_components(q[0], q[1], q[2], q[3])]
-    for b in range(2, m.nbody):
-      p = parent[b]
+    eye = [[1.0 if i == j else 0.0 for j in range(3)] for i in range(3)]
+    xpos, xmat = [[0.0, 0.0, 0.0]], [eye]  # the world
+    for b in range(1, m.nbody):
+      p, j = parent[b], joints[b]
+      if j is not None and int(m.jnt_type[j]) == free:
+        a = qadr[j]
+        q = qpos[a + 3 : a + 7]
+        q = q / jp.sqrt(jp.sum(q * q))
+        xpos.append([qpos[a], qpos[a + 1], qpos[a + 2]])
+        xmat.append(rotations.quat_to_mat_components(q[0], q[1], q[2], q[3]))
+        continue
       pos = add(xpos[p], mv(xmat[p], const(body_pos[b])))
       rot = mm(xmat[p], [const(r) for r in body_rot[b]])
-      j = joints[b]
       if j is not None:
         anchor = add(pos, mv(rot, const(jnt_pos[j])))
         rot = mm(rot, hinge(jnt_axis[j], qpos[qadr[j]] - qpos0[qadr[j]]))
         pos = [anchor[i] - d for i, d in enumerate(mv(rot, const(jnt_pos[j])))]
       xpos.append(pos)
       xmat.append(rot)
-    return jp.stack([jp.stack(add(xpos[b], mv(xmat[b], const(site_pos[i])))) for i, b in enumerate(site_body)])
+    sites = [add(xpos[b], mv(xmat[b], const(site_pos[i]))) for i, b in enumerate(site_body)]
+    return jp.stack([jp.stack([jp.asarray(c, qpos.dtype) for c in p]) for p in sites])
 
   return fk
 

@@ -376,7 +376,7 @@ class Recorder:
       "source": "simulation",
     }
     names = [f"traj_{i:04d}" for i in range(cfg.episodes)]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     chunks = self._mjx_chunks(ep_np, ep) if cfg.backend == "mjx" else self._native_chunks(ep_np, ep)
     bar = None
     if progress:
@@ -391,7 +391,7 @@ class Recorder:
       )
     comp = None if cfg.compression == "none" else cfg.compression
     je = cfg.joint_every
-    compile_s = None
+    compile_s = compile_cpu_s = None
     with dataset.Writer(cfg.out, attrs, compression=comp) as w:
       for i, name in enumerate(names):
         w.create(
@@ -405,10 +405,10 @@ class Recorder:
             "push_seconds": cfg.push_seconds,
           },
         )
-      tc = time.perf_counter()
+      tc, cc = time.perf_counter(), time.process_time()
       for k0, n_here, carry, out in chunks:  # noqa: B007  (the last chunk's carry is read below)
         if compile_s is None:
-          compile_s = time.perf_counter() - tc
+          compile_s, compile_cpu_s = time.perf_counter() - tc, time.process_time() - cc
         for i, name in enumerate(names):
           rows = {p: a[i, :n_here] for p, a in out.items()}
           sel = (np.arange(k0, k0 + n_here) % je) == 0
@@ -429,7 +429,7 @@ class Recorder:
         w.set_attrs(
           name, {"fell": bool(fell[i]), "fall_time_s": n * bm.PHYSICS_DT_S if fell[i] else None, "n_steps": n}
         )
-      wall = time.perf_counter() - t0
+      wall, cpu = time.perf_counter() - t0, time.process_time() - c0
       w.set_attrs(None, {"wall_s": wall})
     if bar is not None:
       bar.close()
@@ -440,7 +440,9 @@ class Recorder:
       "episodes": cfg.episodes,
       "fell": int(fell.sum()),
       "wall_s": wall,
+      "cpu_s": cpu,
       "first_chunk_s": compile_s,
+      "first_chunk_cpu_s": compile_cpu_s,
       "sim_steps": sim_steps,
       "sim_steps_per_s": sim_steps / wall,
     }
