@@ -20,9 +20,9 @@ the sensor model as one jitted JAX call in between; ``--backend mjx`` runs the
 same controller and sensor model inside a jitted ``lax.scan`` of
 ``vmap(mjx.step)``. Either way the batch advances in chunks of
 ``--chunk-seconds``; each chunk is copied to the host and appended to the
-file, so memory stays bounded by one chunk. The two agree to solver and
-float32 precision over the first steps and part ways later as any two
-simulators of a walking robot do (docs/biped/recording_backends.md).
+file, so memory stays bounded by one chunk. The two backends' files are
+close, not equal (float32 MJX against float64 MuJoCo; the base positions a
+median 2.6 cm apart after 20 s): docs/biped/recording_backends.md.
 
 Timing convention (see DATASET.md): row k holds the state at t_k = k·dt —
 joint positions/velocities and truth — and the sensors computed from that
