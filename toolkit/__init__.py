@@ -8,6 +8,8 @@
 - :mod:`toolkit.gl` — the one choice of offscreen OpenGL backend (made when this package is imported).
 - :mod:`toolkit.compile_cache` — the one choice of JAX's persistent compilation cache (on by default, made
   when this package is imported; ``MJX_COMPILE_CACHE=off`` turns it off).
+- :mod:`toolkit.distributed` — several processes on JAX's multi-process runtime: launch settings, a bounded
+  start, contiguous shards, exact all-process sums (nothing starts unless asked).
 """
 
 from toolkit import compile_cache as _compile_cache
