@@ -28,6 +28,15 @@ def test_policies_of_one_structure_share_a_program_and_keep_their_own_weights():
     # the first action is this policy's own on the start's observation (its weights, not the first's)
     np.testing.assert_allclose(np.asarray(out["action"][:, 0]), np.asarray(p(s0.obs, None)[0]), atol=1e-6)
   assert not np.allclose(np.asarray(outs[0]["qpos"]), np.asarray(outs[1]["qpos"]))
+  # a longer episode runs as consecutive calls of the same program, continuing where each stopped
+  long = rollout.episodes_fn(env, pols[0], 30, chunk_steps=12)(q0, v0, keys)
+  assert len(rollout._PROGRAMS) == before + 1 and long["qpos"].shape == (3, 30, 2)
+  np.testing.assert_array_equal(long["qpos"][:, :12], np.asarray(outs[0]["qpos"]))  # its first chunk
+  np.testing.assert_array_equal(long["qpos0"], np.asarray(outs[0]["qpos0"]))
+  # across the chunk boundary the motion goes on: each step's displacement ~ dt x its velocity, there as within
+  q, v = long["qpos"], long["qvel"]
+  err = np.abs(q[:, 1:] - q[:, :-1] - env.dt * v[:, 1:]).max(axis=(0, 2))
+  assert err[11] <= 1.5 * np.delete(err, 11).max() + 1e-6
   # another structure (a hidden layer) is another program
   w1, w2 = jnp.ones((n, 4)) * 0.1, jnp.ones((4,)) * 0.2
   deeper = lambda obs, key: (jnp.tanh(jnp.tanh(obs @ w1) @ w2)[..., None], {})

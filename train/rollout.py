@@ -1,10 +1,10 @@
 """Closed-loop episodes of a policy and the upright / hold scorers every algorithm's evaluation uses.
 
 One rollout (:func:`episodes_fn`: jit(vmap) of episodes from given starts, frozen after their
-end) and one definition of "upright" (:func:`upright`: single pole |θ| < 0.2 rad, double pole
-tip height > 0.95 × its maximum), of the final upright streak and of touching the rail, shared
-by :mod:`train.evaluate`, the hold tests of :mod:`train.throw_catch`, :mod:`train.pilco` and
-:mod:`train.cem_swingup`.
+end, longer episodes as consecutive calls of one compiled chunk) and one definition of "upright"
+(:func:`upright`: single pole |θ| < 0.2 rad, double pole tip height > 0.95 × its maximum), of the
+final upright streak and of touching the rail, shared by :mod:`train.evaluate`, the hold tests of
+:mod:`train.throw_catch`, :mod:`train.pilco` and :mod:`train.cem_swingup`.
 
 A policy is ``policy(obs, key) -> (action, extras)``; one with state across control steps
 (a controller that counts its steps, an action held for several steps) also has
@@ -14,7 +14,7 @@ A policy is ``policy(obs, key) -> (action, extras)``; one with state across cont
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -40,7 +40,8 @@ def initial_carry(policy):
   return getattr(policy, "init_carry", jnp.int32(0))
 
 
-# (id(env), the policy step's jaxpr, n_steps) -> (env, jitted program); the env is kept so its id stays its own.
+# (id(env), the policy step's jaxpr, chunk_steps, perturbed) -> (env, _Program); the env is kept so its id stays
+# its own.
 _PROGRAMS: dict[Any, tuple[Any, Any]] = {}
 
 
@@ -65,7 +66,9 @@ def hoisted_step(policy, obs_size: int):
   obs = jax.ShapeDtypeStruct((obs_size,), jnp.float32)
   key = jax.ShapeDtypeStruct((2,), jnp.uint32)
   closed = jax.make_jaxpr(step, return_shape=False)(obs, key, carry0)
-  consts = tuple(closed.consts)
+  # Host copies: weights that live on a device (a trainer's) and weights restored from a checkpoint
+  # would otherwise enter the program with different placements and compile it twice.
+  consts = tuple(np.asarray(c) for c in closed.consts)
   in_tree = jax.tree.structure((obs, key, carry0))
   out_tree = jax.tree.structure(jax.eval_shape(step, obs, key, carry0))
   jaxpr = closed.jaxpr
@@ -80,39 +83,76 @@ def hoisted_step(policy, obs_size: int):
   return step_fn, consts, carry0
 
 
-def episodes_fn(env, policy, n_steps: int, perturbed: bool = False):
+def episodes_fn(env, policy, n_steps: int, perturbed: bool = False, chunk_steps: int | None = None):
   """jit(vmap) of episodes of ``n_steps`` control steps: ``fn(qpos0 (B, nq), qvel0 (B, nv), keys (B,))``.
 
   ``perturbed`` (an env whose state carries a :class:`mjx_envs.cartpole.Perturbation`):
   ``fn(qpos0, qvel0, keys, perturbation)`` with one plant per episode (leading axis B), traced, so
   one program serves every plant (the perturbation table's rows).
 
+  ``chunk_steps`` (default ``n_steps``): the compiled program's length. Longer episodes run as
+  consecutive calls of that one program, each continuing from the states where the last one
+  stopped, and are cut to ``n_steps``; so tests of different lengths (the report's 10 s and 30 s)
+  share one program, and the first ``chunk_steps`` steps of an episode are the same computation
+  whatever its length.
+
   Returns a dict of arrays ``(B, n_steps, ...)`` after each control step (``qpos``, ``qvel``,
   ``action``, ``reward``, ``done``, ``alive``) and ``qpos0 (B, nq)``. Actions are clipped to
   [-1, 1]; an episode that terminates is frozen there (``alive`` goes to 0, rewards stop).
 
-  The compiled program is shared by every policy of the same structure on this env and horizon
-  (:func:`hoisted_step`): evaluating another checkpoint, or another run of the same config,
+  The compiled program is shared by every policy of the same structure on this env and chunk
+  length (:func:`hoisted_step`): evaluating another checkpoint, or another run of the same config,
   does not compile again.
   """
+  n_steps = int(n_steps)
+  chunk = n_steps if chunk_steps is None else int(chunk_steps)
+  if n_steps < 1 or chunk < 1:
+    raise ValueError(f"n_steps={n_steps}, chunk_steps={chunk}: expected integers >= 1")
   step_fn, consts, carry0 = hoisted_step(policy, env.observation_size)
-  ck = (id(env), step_fn.structure_key, int(n_steps), bool(perturbed))
+  ck = (id(env), step_fn.structure_key, chunk, bool(perturbed))
   if ck not in _PROGRAMS:
-    _PROGRAMS[ck] = (env, jax.jit(_episodes_program(env, step_fn, int(n_steps), perturbed)))
+    _PROGRAMS[ck] = (env, _episodes_program(env, step_fn, chunk, perturbed))
   prog = _PROGRAMS[ck][1]
+  n_chunks = -(-n_steps // chunk)
+
+  def run(qpos0, qvel0, keys, *plant):
+    state = prog.blank_state(carry0, qpos0, qvel0, keys, *plant)
+    outs = []
+    for j in range(n_chunks):
+      state, out = prog.run(consts, carry0, np.int32(j), qpos0, qvel0, keys, state, *plant)
+      outs.append(out)
+    if n_chunks == 1 and chunk == n_steps:
+      return outs[0]
+    joined = {k: np.concatenate([np.asarray(o[k]) for o in outs], axis=1)[:, :n_steps] for k in outs[0] if k != "qpos0"}
+    joined["qpos0"] = np.asarray(outs[0]["qpos0"])
+    return joined
+
   if perturbed:
-    return lambda qpos0, qvel0, keys, perturbation: prog(consts, carry0, qpos0, qvel0, keys, perturbation)
-  return lambda qpos0, qvel0, keys: prog(consts, carry0, qpos0, qvel0, keys)
+    return lambda qpos0, qvel0, keys, perturbation: run(qpos0, qvel0, keys, perturbation)
+  return lambda qpos0, qvel0, keys: run(qpos0, qvel0, keys)
 
 
 def _episodes_program(env, step_fn, n_steps: int, perturbed: bool = False):
-  def one(consts, carry0, q0, v0, k, plant=None):
+  """``prog.run(consts, carry0, chunk, q0, v0, keys, state[, plant]) -> (state, out)``: ``n_steps``
+  control steps of every episode, from its start (``chunk`` 0) or from ``state`` (the states the
+  previous chunk returned); ``prog.blank_state(carry0, q0, v0, keys[, plant])`` is the placeholder
+  ``state`` of chunk 0."""
+
+  def start(carry0, q0, v0, k, plant=None):
     if plant is not None:  # the env's own key (sensor noise) apart from the policy's
       s = env.reset_to(q0, v0, perturbation=plant, key=jax.random.fold_in(k, 1))
     elif getattr(env, "perturbable", False):  # its nominal plant, each episode its own noise
       s = env.reset_to(q0, v0, key=jax.random.fold_in(k, 1))
     else:
       s = env.reset_to(q0, v0)
+    return s, jnp.float32(1.0), carry0
+
+  def one(consts, carry0, chunk, q0, v0, k, state, plant=None):
+    first = start(carry0, q0, v0, k, plant)
+    fresh = chunk == 0
+    state = jax.tree.map(lambda a, b: jnp.where(fresh, a, b), first, state)
+    # chunk 0 splits the episode's key as a one-chunk rollout does; later chunks fold their index in
+    k_chunk = jnp.where(fresh, k, jax.random.fold_in(k, chunk))
 
     def body(carry, kk):
       s, alive, c = carry
@@ -130,13 +170,33 @@ def _episodes_program(env, step_fn, n_steps: int, perturbed: bool = False):
       )
       return (s2, alive * (1.0 - s2.done), c), out
 
-    _, out = jax.lax.scan(body, (s, jnp.float32(1.0), carry0), jax.random.split(k, n_steps))
-    out["qpos0"] = s.data.qpos
-    return out
+    state, out = jax.lax.scan(body, state, jax.random.split(k_chunk, n_steps))
+    out["qpos0"] = first[0].data.qpos
+    return state, out
 
-  if perturbed:
-    return jax.vmap(one, in_axes=(None, None, 0, 0, 0, 0))
-  return jax.vmap(one, in_axes=(None, None, 0, 0, 0))
+  axes = (None, None, None, 0, 0, 0, 0) + ((0,) if perturbed else ())
+  start_axes = (None, 0, 0, 0) + ((0,) if perturbed else ())
+  vstart = jax.vmap(start, in_axes=start_axes)
+  blanks: dict[Any, Any] = {}
+
+  def blank_state(carry0, q0, v0, keys, *plant):
+    # host zeros in the layout of the batch's states: no program runs for the placeholder
+    sig = tuple(
+      (np.shape(x), str(getattr(x, "dtype", type(x)))) for x in jax.tree.leaves((carry0, q0, v0, keys, plant))
+    )
+    if sig not in blanks:
+      shapes = jax.eval_shape(vstart, carry0, q0, v0, keys, *plant)
+      blanks[sig] = jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), shapes)
+    return blanks[sig]
+
+  return _Program(jax.jit(jax.vmap(one, in_axes=axes)), blank_state)
+
+
+class _Program(NamedTuple):
+  """A compiled chunk of episodes and the placeholder state its first chunk takes."""
+
+  run: Any
+  blank_state: Any
 
 
 def upright(env, qpos) -> np.ndarray:
