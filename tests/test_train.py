@@ -28,7 +28,8 @@ TINY = dict(
   unroll_length=20,
   num_updates_per_batch=4,
   num_evals=3,
-  num_eval_envs=32,
+  # the periodic evaluation's batch = the final evaluation's episodes: one rollout program for both
+  num_eval_envs=64,
   eval_episodes=64,
   video=False,
   init="balance_1",
@@ -62,10 +63,28 @@ def test_run_folder_is_complete(tiny_run):
   for k in ("success_rate", "episodes", "mean_return", "median_time_to_upright_s", "action_jitter"):
     assert k in ev
   assert ev["episodes"] == 64
+  assert ev["early_stop"] is None  # no stop rule in TINY: it trained num_timesteps
   steps = [s for s, _ in run_io.list_checkpoints(res.run_dir)]
   rows = run_io.read_jsonl(os.path.join(res.run_dir, "metrics.jsonl"))
   assert steps == [r["step"] for r in rows] and len(steps) == cfg.num_evals
+  for r in rows:  # the periodic evaluation is the final evaluation's protocol, on its own starts
+    assert r["eval/episodes"] == cfg.num_eval_envs and 0.0 <= r["eval/success_rate"] <= 1.0
+    assert r["eval_reward"] == r["eval/episode_reward"] and "early_stop" not in r
   assert not [n for n in os.listdir(os.path.join(res.run_dir, "checkpoints")) if n.startswith(".")]
+
+
+def test_periodic_and_final_evaluations_are_one_compiled_program(tiny_run):
+  """Every periodic evaluation (the weights on the trainer's device) and the final one (restored
+  from the checkpoint) ran one compiled rollout."""
+  import mjx_envs
+  from train import rollout
+
+  cfg, res = tiny_run
+  env = mjx_envs.make(cfg.env, init=cfg.init)
+  pol = policies.make_policy("ppo", cfg, env.observation_size, env.action_size, res.params)
+  key = rollout.hoisted_step(pol, env.observation_size)[0].structure_key
+  progs = [prog for k, (_, prog) in rollout._PROGRAMS.items() if k[1] == key]
+  assert len(progs) == 1 and progs[0].run._cache_size() == 1
 
 
 def test_config_json_reloads_to_equal_config(tiny_run):
@@ -118,6 +137,65 @@ def test_resume_keeps_the_step_counter(tiny_run, tmp_path):
   assert r2.eval["checkpoint_step"] == best["step"]
 
 
+def test_stop_rule_ends_training_at_the_first_evaluation_that_meets_it(tiny_run, tmp_path):
+  """Same seed, same run: with a stop rule the fixture's run is cut at the first periodic evaluation
+  whose success reaches the rule, and the run folder says why."""
+  cfg, res = tiny_run
+  rows = run_io.read_jsonl(os.path.join(res.run_dir, "metrics.jsonl"))
+  rate = rows[1]["eval/success_rate"]
+  assert rows[0]["eval/success_rate"] < rate  # the untrained policy does not meet the rule
+  stopped = ppo.train_ppo(dataclasses.replace(cfg, out=str(tmp_path), stop_success_rate=rate), quiet=True)
+  rows2 = run_io.read_jsonl(os.path.join(stopped.run_dir, "metrics.jsonl"))
+  assert [r["step"] for r in rows2] == [r["step"] for r in rows[:2]]
+  assert [r["eval_reward"] for r in rows2] == [r["eval_reward"] for r in rows[:2]]  # the same run, cut
+  assert rows2[-1]["early_stop"] == 1.0
+  assert [s for s, _ in run_io.list_checkpoints(stopped.run_dir)] == [r["step"] for r in rows2]
+  saved = json.load(open(os.path.join(stopped.run_dir, "eval.json")))
+  stop = saved["early_stop"]
+  assert stop["step"] == rows[1]["step"] and stop["success_rate"] == rate and stop["stop_success_rate"] == rate
+  assert stop["num_timesteps"] == cfg.num_timesteps and "success" in stop["reason"]
+  assert saved["last_step"] == rows[1]["step"] and saved["checkpoint_step"] in (0, rows[1]["step"])
+
+
+def test_batched_evaluation_equals_each_test_run_alone(tiny_run):
+  """The final evaluation's one program (tests stacked, run in batches of the periodic evaluation,
+  longer tests as consecutive chunks, tests on the same starts simulated once) scores every test as
+  its own rollout does."""
+  cfg, res = tiny_run
+  import mjx_envs
+
+  env = mjx_envs.make(cfg.env, init=cfg.init)
+  policy = policies.make_policy("ppo", cfg, env.observation_size, env.action_size, res.params)
+  over = {"init": cfg.init}
+  tests = {
+    "long": evaluate.Test("balance_3", 30.0, 7, 40),
+    "short": evaluate.Test("balance_3", 15.0, 7, 40),  # the first half of "long"
+    "other": evaluate.Test("balance_1", 30.0, 8, 40),
+  }
+  # batches of 64 episodes x 15 s (the run's periodic and final evaluation program): 80 rows, padded to 128
+  got = evaluate.evaluate_tests(cfg.env, over, policy, tests, batch=cfg.num_eval_envs, chunk_test="short")
+  alone = {
+    k: evaluate.evaluate_policy(cfg.env, over, policy, episodes=40, init=t.init, seconds=t.seconds, seed=t.seed)
+    for k, t in tests.items()
+    if k != "short"
+  }
+  half = int(round(15.0 / env.dt))
+  ref = alone["long"]
+  short = {k: v if k == "qpos0" else v[:, :half] for k, v in ref["_traj"].items()}
+  alone["short"] = {**evaluate.score(cfg.env, ref["_env"], short), "_traj": short}
+  for k in tests:
+    a, b = got[k], alone[k]
+    np.testing.assert_array_equal(a["_success"], b["_success"])
+    np.testing.assert_allclose(a["_returns"], b["_returns"], rtol=1e-5)
+    np.testing.assert_array_equal(a["_traj"]["qpos0"], b["_traj"]["qpos0"])  # the same starts
+    assert a["_traj"]["qpos"].shape == b["_traj"]["qpos"].shape
+    np.testing.assert_allclose(a["_traj"]["qpos"], b["_traj"]["qpos"], atol=1e-4)
+    for f in ("success_rate", "episodes", "seconds", "rail_rate", "terminated_rate"):
+      assert a[f] == b[f], (k, f)
+  assert got["long"]["seconds"] == 30.0 and got["short"]["seconds"] == 15.0
+  assert 0.0 < got["long"]["success_rate"]  # a policy that balances some: not a trivial agreement
+
+
 def _tiny_argv(**over):
   """TINY as CLI flags: the CLI runs compile the fixture's programs (the persistent cache serves them)."""
   argv = []
@@ -168,6 +246,8 @@ def test_sigkill_loses_at_most_one_interval_and_no_half_checkpoint(tmp_path):
     (["--init", "nowhere"], "init"),
     (["--batch-size", "100", "--num-envs", "256"], "multiple of num_envs"),
     (["--num-timesteps", "ten"], "num-timesteps"),
+    (["--stop-success-rate", "1.5"], "stop_success_rate"),
+    (["--env", "cartpole_swingup_dmc", "--stop-success-rate", "0.9"], "no success rule"),
   ],
 )
 def test_bad_cli_values_fail_fast_with_the_field(argv, field, capsys):

@@ -8,8 +8,10 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, NamedTuple
 
+import jax.numpy as jnp
 import numpy as np
 
+import mjx_envs
 from train import run_config
 
 
@@ -99,6 +101,29 @@ class PPOTrainConfig(ActorCriticConfig):
       network_factory=network_factory(self.policy_hidden, self.value_hidden),
       num_eval_envs=self.num_eval_envs,
     )
+
+
+class UnevaluatedEnv:
+  """``eval_env`` for Brax's PPO trainer when its evaluator never runs (``run_evals=False``).
+
+  Brax builds its evaluator whatever ``run_evals`` says, and that compiles the eval env's reset
+  for ``num_eval_envs`` envs: an MJX program, seconds of XLA for nothing. This env's reset is a
+  placeholder state without physics, so that compile is trivial; everything else is the wrapped
+  env's. Stepping it is an error.
+  """
+
+  def __init__(self, env):
+    self._env = env
+
+  def reset(self, rng):
+    zero = jnp.zeros((), jnp.float32)
+    return mjx_envs.State(zero, jnp.zeros((self._env.observation_size,), jnp.float32), zero, zero)
+
+  def step(self, state, action):
+    raise RuntimeError("UnevaluatedEnv is never stepped: it stands in for Brax's evaluator with run_evals=False")
+
+  def __getattr__(self, name):
+    return getattr(self._env, name)
 
 
 def preprocess_fn(normalize: bool):

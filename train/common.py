@@ -18,6 +18,8 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
+import numpy as np
+
 import mjx_envs
 from toolkit import cli, video
 from toolkit import io as run_io
@@ -25,6 +27,9 @@ from train import evaluate as ev
 from train import plots, policies, run_config
 
 EVAL_DEFAULTS = ev.EVAL_DEFAULTS
+# Seed offsets of the evaluations' starts: the final evaluation (+10 000), the report's tests (+20 000)
+# and the periodic evaluation (+50 000) draw different starts.
+PERIODIC_SEED_OFFSET = 50_000
 
 
 env_overrides = run_config.env_overrides
@@ -62,6 +67,10 @@ class Run:
     self._calls = []
     self._bar = None
     self.compile_s = None
+    # set by evaluate_checkpoint: the periodic evaluation's batch, and its scores awaiting Brax's progress call
+    self._eval_batch = None
+    self._pending: tuple[int, dict[str, float], float, Any] | None = None
+    self.early_stop: dict[str, Any] | None = None
 
   # ---- construction --------------------------------------------------
   @classmethod
@@ -143,7 +152,16 @@ class Run:
     return int(self.cfg.seed) + int(self.start_step)
 
   def progress(self, step: int, metrics: dict[str, Any]) -> None:
+    """Log one evaluation's row (``metrics.jsonl``, the progress bar): Brax's ``progress_fn``.
+
+    With :meth:`evaluate_checkpoint` as the policy callback, the row also holds that evaluation's
+    scores, and a config's ``stop_success_rate`` ends training here (:class:`StopTraining`)."""
+    pending = self._pending if self._pending is not None and self._pending[0] == int(step) else None
     now = time.perf_counter() - self.t0
+    if pending is not None:  # (step, scores, wall time of the scores, params)
+      metrics = {**metrics, **pending[1]}
+      now = pending[2]
+      self._pending = None
     self._calls.append(now)
     abs_step = self.start_step + int(step)
     if len(self._calls) == 3:
@@ -158,9 +176,25 @@ class Run:
         continue
     row["eval_reward"] = row.get("eval/episode_reward", float("nan"))
     row["eval_reward_std"] = row.get("eval/episode_reward_std", float("nan"))
+    stop = getattr(self.cfg, "stop_success_rate", None)
+    stopping = pending is not None and stop is not None and row["eval/success_rate"] >= stop
+    if stopping:
+      row["early_stop"] = 1.0
     if not (self.start_step and step == 0):  # the resume point is already logged
       run_io.append_jsonl(self.metrics_path, row)
     self._update_bar(abs_step, row)
+    if stopping:
+      self.early_stop = {
+        "reason": (
+          f"periodic evaluation at {abs_step:,} steps: success {100 * row['eval/success_rate']:.1f} % of "
+          f"{int(row['eval/episodes'])} evaluation starts >= stop_success_rate {100 * stop:.1f} %"
+        ),
+        "step": abs_step,
+        "success_rate": row["eval/success_rate"],
+        "stop_success_rate": stop,
+        "num_timesteps": self.cfg.num_timesteps,
+      }
+      raise StopTraining(abs_step, pending[3])
 
   def _update_bar(self, abs_step: int, row: dict[str, Any]) -> None:
     if self.quiet:
@@ -190,9 +224,54 @@ class Run:
     del make_policy
     run_io.save_checkpoint(self.run_dir, self.start_step + int(step), params)
 
+  # ---- evaluations ---------------------------------------------------
+  def eval_protocol(self) -> tuple[str | None, float | None]:
+    """(init, seconds) of the final evaluation: the config's, else the task's (``EVAL_DEFAULTS``)."""
+    d_init, d_secs = EVAL_DEFAULTS.get(self.cfg.env, (None, None))
+    return self.cfg.eval_init or d_init, self.cfg.eval_seconds or d_secs
+
+  def periodic_test(self) -> ev.Test:
+    """The periodic evaluation: the final evaluation's protocol on ``num_eval_envs`` starts of their own
+    seed, the same starts at every evaluation (apart from the final evaluation's, which score the result)."""
+    init, secs = self.eval_protocol()
+    return ev.Test(init, secs, int(self.cfg.seed) + PERIODIC_SEED_OFFSET, int(self.cfg.num_eval_envs))
+
+  def evaluate_checkpoint(self, step: int, make_policy, params) -> None:
+    """Brax's ``policy_params_fn`` for a trainer run with ``run_evals=False``: checkpoint ``params``
+    and score them on :meth:`periodic_test`, in the program the final evaluation reuses (one
+    rollout program per run instead of Brax's evaluator and ours). The scores join the row that
+    :meth:`progress` writes for this step; Brax calls no progress at step 0, so that row is written
+    here."""
+    self.checkpoint(step, make_policy, params)
+    if self.start_step and int(step) == 0:  # the resume point: scored and logged before the restart
+      self.progress(0, {})
+      return
+    self._eval_batch = int(self.cfg.num_eval_envs)
+    self._pending = (int(step), *self._periodic_scores(params), params)
+    if int(step) == 0:
+      self.progress(0, {})
+
+  def _periodic_scores(self, params) -> tuple[dict[str, float], float]:
+    """(the ``eval/...`` fields of a row, the wall time at which they were measured) of ``params``."""
+    t = self.periodic_test()
+    policy = policies.make_policy(self.algo, self.cfg, self.env.observation_size, self.env.action_size, params)
+    res = ev.evaluate_tests(self.cfg.env, env_overrides(self.cfg), policy, {"periodic": t}, batch=t.episodes)
+    res = res["periodic"]
+    nan = float(np.mean(~np.isfinite(res["_traj"]["qpos"]).all(axis=(1, 2))))
+    scores = {
+      "eval/episode_reward": res["mean_return"],
+      "eval/episode_reward_std": res["std_return"],
+      "eval/success_rate": float("nan") if res["success_rate"] is None else res["success_rate"],
+      "eval/rail_rate": res["rail_rate"],
+      "eval/terminated_rate": res["terminated_rate"],
+      "eval/episode_end/nan": nan,
+      "eval/episodes": float(t.episodes),
+      "eval/wall_s": res["eval_wall_s"],
+    }
+    return scores, time.perf_counter() - self.t0
+
   # ---- the end -------------------------------------------------------
   def finish(self, params) -> TrainResult:
-
     if self._bar is not None:
       self._bar.close()
     train_wall = self.wall_offset + (time.perf_counter() - self.t0)
@@ -207,13 +286,25 @@ class Run:
       # run folder keeps every evaluation's checkpoint, so score the best.
       params = policies.restore_for(self.algo, run_io.load_checkpoint(ck_path))
     policy = policies.make_policy(self.algo, cfg, env.observation_size, env.action_size, params)
-    d_init, d_secs = EVAL_DEFAULTS.get(cfg.env, (None, None))
-    init = cfg.eval_init or d_init
-    secs = cfg.eval_seconds or d_secs
-    over = env_overrides(cfg)
-    res = ev.evaluate_policy(
-      cfg.env, over, policy, episodes=cfg.eval_episodes, init=init, seconds=secs, seed=cfg.seed + 10_000
+    init, secs = self.eval_protocol()
+    tests = {"main": ev.Test(init, secs, cfg.seed + 10_000, cfg.eval_episodes)}
+    report = env.family == "single" and not ev.is_balance(cfg.env)
+    if report:
+      # The report's three tests (§2.5.1), at the final evaluation's episode count.
+      tests.update(
+        {tag: ev.Test(ini, s, cfg.seed + 20_000, cfg.eval_episodes) for tag, ini, s, _ in ev.REPORT_PROTOCOL}
+      )
+    # One compiled rollout for every test: the periodic evaluation's where it ran (its batch, the final
+    # evaluation's length), longer tests as consecutive chunks of it.
+    scored = ev.evaluate_tests(
+      cfg.env,
+      env_overrides(cfg),
+      policy,
+      tests,
+      batch=self._eval_batch or cfg.eval_episodes,
+      chunk_test="main",
     )
+    res = scored["main"]
     result = ev._public(res)
     result.update(
       env=cfg.env,
@@ -224,26 +315,26 @@ class Run:
       train_wall_s=train_wall,
       compile_s=self.compile_s,
     )
+    if hasattr(cfg, "stop_success_rate"):  # None: trained num_timesteps (no stop rule, or never met)
+      result["early_stop"] = self.early_stop
     protocol = {}
-    if env.family == "single" and not ev.is_balance(cfg.env):
-      # The report's three tests (§2.5.1), at the final evaluation's episode count.
-      for tag, ini, s, rep in ev.REPORT_PROTOCOL:
-        protocol[tag] = ev.evaluate_policy(
-          cfg.env, over, policy, episodes=cfg.eval_episodes, init=ini, seconds=s, seed=cfg.seed + 20_000
-        )
-        result.setdefault("report_protocol", {})[tag] = {**ev._public(protocol[tag]), "report_success_rate": rep}
+    if report:
+      protocol = {tag: scored[tag] for tag, *_ in ev.REPORT_PROTOCOL}
+      result["report_protocol"] = {
+        tag: {**ev._public(protocol[tag]), "report_success_rate": rep} for tag, _, _, rep in ev.REPORT_PROTOCOL
+      }
     if cfg.video:
       result["videos"] = ev.write_videos(res, self.run_dir)
 
       if video.render_available() is None:
-        import numpy as np
-
         # rollout.mp4: from the still start where the task has one.
         one = protocol.get("still_10s", res)
         tr = one["_traj"]
         q = np.concatenate([tr["qpos0"][0][None], tr["qpos"][0]], axis=0)
         result["videos"]["rollout"] = os.path.basename(
-          video.render_qpos(one["_env"].mj_model, q, one["_env"].dt, os.path.join(self.run_dir, "rollout.mp4"))
+          video.render_qpos(
+            ev.video_model(one["_env"].mj_model), q, one["_env"].dt, os.path.join(self.run_dir, "rollout.mp4")
+          )
         )
     run_io.write_json(os.path.join(self.run_dir, "eval.json"), result)
     if not self.quiet:
@@ -254,6 +345,15 @@ class Run:
         f"run folder: {self.run_dir}"
       )
     return TrainResult(self.run_dir, result, params)
+
+
+class StopTraining(Exception):
+  """Raised out of a trainer's progress callback when the run's stop rule is met (Brax's trainers
+  have no stop of their own); ``params`` are that evaluation's, which its checkpoint also holds."""
+
+  def __init__(self, step: int, params):
+    super().__init__(f"stop rule met at {step:,} steps")
+    self.step, self.params = step, params
 
 
 class TrainResult(NamedTuple):

@@ -8,8 +8,10 @@ PPO = {
   # 15 s episodes of level-(3) starts; the eval reward plateaus after ~0.3 M
   # steps (longer runs, gamma 0.99, lr 3e-4 or 128x128 nets: same 87-90 %).
   "cartpole_balance": dict(num_timesteps=600_000),
-  # 100 % of 200 Table 1 starts at 3.3 M steps (eval reward saturates ~1 M).
-  "cartpole_swingup": dict(num_timesteps=3_000_000),
+  # Stops at the first periodic evaluation with every one of its 200 Table 1 starts swung up and
+  # held (1.23 M steps at seed 0; 3 M caps it). Periodic success 99-99.5 % came with 97.5-100 % on
+  # the final evaluation's other starts, 100 % always with 100 % (docs/cartpole_swingup_and_balance.md).
+  "cartpole_swingup": dict(num_timesteps=3_000_000, num_eval_envs=200, stop_success_rate=1.0),
   "cartpole_swingup_robust": dict(num_timesteps=3_000_000),
   # lr 1e-3 collapsed mid-run (eval reward 1070 -> 33); 3e-4 with gamma 0.99 is stable.
   # Training episodes as long as the 30 s test: with the env's 15 s episodes a slow cart

@@ -34,7 +34,7 @@ import argparse
 import os
 import sys
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
@@ -213,6 +213,98 @@ def evaluate_policy(
   return res
 
 
+class Test(NamedTuple):
+  """One test of :func:`evaluate_tests`: ``episodes`` starts drawn from ``init`` (None: the env's)
+  with ``seed``, each ``seconds`` long (None: the env's episode length)."""
+
+  init: str | None
+  seconds: float | None
+  seed: int
+  episodes: int
+
+
+def evaluate_tests(
+  env_name: str,
+  env_overrides: dict[str, Any],
+  policy,
+  tests: dict[str, Test],
+  *,
+  batch: int,
+  chunk_test: str | None = None,
+) -> dict[str, dict[str, Any]]:
+  """:func:`evaluate_policy`'s result for each of ``tests``, all run through one compiled rollout of
+  ``batch`` episodes × the length of test ``chunk_test`` (default: the longest test).
+
+  Each test draws its starts as :func:`evaluate_policy` does (same seed, same starts); the episodes
+  of every test are stacked and run ``batch`` at a time (the last group padded), a test longer
+  than a chunk as consecutive chunks (:func:`train.rollout.episodes_fn`). Tests with the same
+  starts (init, seed, episodes) are simulated once, to the longest of them, and each is scored on
+  its own first ``seconds``: the report's 10 s and 30 s noise tests are one set of episodes.
+  ``eval_wall_s`` of a test is its share, by control steps, of the batched evaluation's wall time.
+  """
+  if not (isinstance(batch, int) and batch >= 1):
+    raise ValueError(f"batch={batch!r}: expected an integer >= 1")
+  if not tests:
+    raise ValueError("tests: expected at least one test")
+  t0 = time.perf_counter()
+  plan = {}  # test name -> (env, n_steps, start set)
+  starts = {}  # (init, seed, episodes) -> [q0, v0, keys, n_steps (the longest test on them)]
+  shared = None
+  for name, t in tests.items():
+    if not (isinstance(t.episodes, int) and t.episodes >= 1):
+      raise ValueError(f"tests[{name!r}].episodes={t.episodes!r}: expected an integer >= 1")
+    n_steps, _ = _horizon(env_name, env_overrides, t.init, t.seconds)
+    shared, env = _env_for(env_name, env_overrides, t.init)
+    ck = (env.config.init, int(t.seed), t.episodes)
+    if ck not in starts:
+      starts[ck] = [*draw_starts(env, jax.random.PRNGKey(t.seed), t.episodes), n_steps]
+    starts[ck][3] = max(starts[ck][3], n_steps)
+    plan[name] = (env, n_steps, ck)
+  if chunk_test is not None and chunk_test not in tests:
+    raise ValueError(f"chunk_test={chunk_test!r}: not one of the tests ({', '.join(tests)})")
+  chunk = max(s[3] for s in starts.values()) if chunk_test is None else plan[chunk_test][1]
+  # shorter episodes first, so that a batch rarely mixes a short test with a long one
+  order = sorted(starts, key=lambda ck: starts[ck][3])
+  q0 = np.concatenate([starts[ck][0] for ck in order])
+  v0 = np.concatenate([starts[ck][1] for ck in order])
+  keys = np.concatenate([np.asarray(starts[ck][2]) for ck in order])
+  row_steps = np.concatenate([np.full(ck[2], starts[ck][3]) for ck in order])
+  first_row = dict(zip(order, np.cumsum([0] + [ck[2] for ck in order[:-1]])))
+  rows: dict[str, list[np.ndarray]] = {}
+  for b0 in range(0, len(q0), batch):
+    idx = np.minimum(np.arange(b0, b0 + batch), len(q0) - 1)  # the last group padded with its last row
+    fn = rollout_lib.episodes_fn(shared, policy, int(row_steps[idx].max()), chunk_steps=chunk)
+    out = jax.tree.map(np.asarray, fn(q0[idx], v0[idx], keys[idx]))
+    n = min(batch, len(q0) - b0)
+    for k, v in out.items():
+      rows.setdefault(k, []).append(v[:n])
+  wall = time.perf_counter() - t0
+  total_steps = sum(t.episodes * plan[name][1] for name, t in tests.items())
+  results = {}
+  for name, t in tests.items():
+    env, n_steps, ck = plan[name]
+    traj = {}
+    for k, parts in rows.items():
+      picked = _rows_of(parts, batch, first_row[ck], t.episodes)
+      traj[k] = np.concatenate(picked if k == "qpos0" else [p[:, :n_steps] for p in picked])
+    res = score(env_name, env, traj)
+    res.update(init=env.config.init, seed=t.seed, eval_wall_s=wall * t.episodes * n_steps / total_steps)
+    res["_traj"] = traj
+    res["_env"] = env
+    results[name] = res
+  return results
+
+
+def _rows_of(parts: list[np.ndarray], batch: int, first: int, count: int) -> list[np.ndarray]:
+  """Rows ``first .. first + count`` of the stacked episodes, from the batches ``parts`` (``batch``
+  rows each, the last one fewer)."""
+  out = []
+  for b in range(first // batch, (first + count - 1) // batch + 1):
+    lo, hi = max(first, b * batch) - b * batch, min(first + count, (b + 1) * batch) - b * batch
+    out.append(parts[b][lo:hi])
+  return out
+
+
 def evaluate_exported(
   env_name: str,
   env_overrides: dict[str, Any],
@@ -332,6 +424,21 @@ def _public(res: dict[str, Any]) -> dict[str, Any]:
   return {k: v for k, v in res.items() if not k.startswith("_")}
 
 
+def video_model(mj_model):
+  """A copy of ``mj_model`` for the videos: no shadow-casting light, no floor reflection.
+
+  With OSMesa (software OpenGL) the shadow and reflection passes are most of a frame's cost
+  (measured: 42 ms of CPU per 320x240 frame with them, 5.5 ms without), which made the run's three
+  videos a larger wait than its final evaluation; the scene looks the same but for a faint shadow.
+  """
+  import copy
+
+  m = copy.deepcopy(mj_model)
+  m.light_castshadow[:] = 0
+  m.mat_reflectance[:] = 0
+  return m
+
+
 def write_videos(res: dict[str, Any], run_dir: str, prefix: str = "episode") -> dict[str, str]:
 
   why = video.render_available()
@@ -339,13 +446,14 @@ def write_videos(res: dict[str, Any], run_dir: str, prefix: str = "episode") -> 
     print(f"[video] skipped: {why}")
     return {}
   env, traj = res["_env"], res["_traj"]
+  model = video_model(env.mj_model)
   rets = res["_returns"]
   order = np.argsort(rets)
   picks = {"median": int(order[len(order) // 2]), "worst": int(order[0])}
   out = {}
   for tag, i in picks.items():
     q = np.concatenate([traj["qpos0"][i][None], traj["qpos"][i]], axis=0)
-    path = video.render_qpos(env.mj_model, q, env.dt, os.path.join(run_dir, f"{prefix}_{tag}.mp4"))
+    path = video.render_qpos(model, q, env.dt, os.path.join(run_dir, f"{prefix}_{tag}.mp4"))
     out[tag] = os.path.basename(path)
   return out
 
@@ -393,7 +501,19 @@ def evaluate_run(
     run = evaluate_exported
     step = int(policy.get("checkpoint_step", step))
     extra = {"policy": os.path.basename(path)}
-  res = run(env_name, overrides, policy, episodes=episodes, init=init, seconds=seconds, seed=seed)
+  if protocol and (env.family != "single" or is_balance(env_name)):
+    raise ValueError(f"--protocol report is the single-pole swing-up protocol; {env_name} is not one")
+  tests = {"main": Test(init, seconds, seed, episodes)}
+  if protocol:
+    tests.update({tag: Test(ini, secs, seed, episodes) for tag, ini, secs, _ in REPORT_PROTOCOL})
+  if backend == "mjx":  # every test through one compiled rollout of the main test's length
+    scored = evaluate_tests(env_name, overrides, policy, tests, batch=episodes, chunk_test="main")
+  else:
+    scored = {
+      name: run(env_name, overrides, policy, episodes=t.episodes, init=t.init, seconds=t.seconds, seed=t.seed)
+      for name, t in tests.items()
+    }
+  res = scored["main"]
   result = _public(res)
   result.update(env=env_name, algo=algo, checkpoint_step=step, backend=backend, **extra)
   if backend == "mujoco":
@@ -404,12 +524,9 @@ def evaluate_run(
       )
       result["onnx"] = {k: _public(r)[k] for k in ("success_rate", "mean_return", "episodes")}
   if protocol:
-    if env.family != "single" or is_balance(env_name):
-      raise ValueError(f"--protocol report is the single-pole swing-up protocol; {env_name} is not one")
-    result["report_protocol"] = {}
-    for tag, ini, secs, report in REPORT_PROTOCOL:
-      r = run(env_name, overrides, policy, episodes=episodes, init=ini, seconds=secs, seed=seed)
-      result["report_protocol"][tag] = {**_public(r), "report_success_rate": report}
+    result["report_protocol"] = {
+      tag: {**_public(scored[tag]), "report_success_rate": report} for tag, _, _, report in REPORT_PROTOCOL
+    }
   if rows is not None:
     table = perturbation_table(
       env_name, overrides, policy, backend=backend, rows=rows, episodes=episodes, init=init, seconds=seconds, seed=seed

@@ -6,6 +6,12 @@ plots, final evaluation); the jitted training epoch is Brax's
 the same command uses several GPUs (or ``--xla_force_host_platform_device_count``
 CPU devices) unchanged.
 
+Periodic evaluations are the final evaluation's protocol (``train.evaluate``: the task's starts
+and length, the deterministic policy) on ``--num-eval-envs`` starts of their own, run by the run
+shell in the one rollout program the final evaluation and the report's tests reuse; each row of
+``metrics.jsonl`` holds its success rate. ``--stop-success-rate R`` ends training at the first
+evaluation whose success reaches R (recorded as ``early_stop`` in ``eval.json`` and the row).
+
 Resume (``--resume RUN_DIR``): the run's ``config.json`` is reloaded and
 training restarts from the last complete checkpoint (observation normaliser,
 policy and value parameters) with the env-step counter where it was. Brax's
@@ -18,8 +24,10 @@ from __future__ import annotations
 import dataclasses
 import sys
 
+import mjx_envs
 from train import brax_ppo, common, run_config
 from train import defaults as per_env
+from train import evaluate as ev
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,9 +37,22 @@ class PPOConfig(brax_ppo.PPOTrainConfig):
   num_timesteps: int = run_config.default("num_timesteps", 8_000_000)
   num_evals: int = run_config.default("num_evals", 17)
   reward_scaling: float = run_config.default("reward_scaling", 0.1)
+  stop_success_rate: float | None = dataclasses.field(
+    default=None,
+    metadata={
+      "help": "stop training at the first periodic evaluation whose success rate on the num_eval_envs "
+      "evaluation starts reaches this, in (0, 1] (None: train num_timesteps)"
+    },
+  )
 
   def validate(self) -> PPOConfig:
     self.validate_ppo()
+    r = self.stop_success_rate
+    if r is not None:
+      if not (isinstance(r, (int, float)) and 0 < r <= 1):
+        raise ValueError(f"stop_success_rate={r!r}: expected in (0, 1] or None")
+      if not ev.has_success_rule(mjx_envs.make(self.env, **run_config.env_overrides(self))):
+        raise ValueError(f"stop_success_rate={r}: {self.env} has no success rule (its measure is the return)")
     return self
 
 
@@ -50,17 +71,23 @@ def train_ppo(cfg: PPOConfig, quiet: bool = False):
   env = run.env
 
   steps_left, num_evals = run.remaining()
-  _, params, _ = ppo.train(
-    environment=env,
-    num_timesteps=steps_left,
-    num_evals=num_evals,
-    episode_length=env.episode_length,
-    seed=run.train_seed(),
-    restore_params=run.restore,
-    progress_fn=run.progress,
-    policy_params_fn=run.checkpoint,
-    **cfg.train_kwargs(),
-  )
+  try:
+    _, params, _ = ppo.train(
+      environment=env,
+      num_timesteps=steps_left,
+      num_evals=num_evals,
+      episode_length=env.episode_length,
+      seed=run.train_seed(),
+      restore_params=run.restore,
+      # the run shell evaluates (Run.evaluate_checkpoint): Brax's evaluator would be one more program
+      run_evals=False,
+      eval_env=brax_ppo.UnevaluatedEnv(env),
+      progress_fn=run.progress,
+      policy_params_fn=run.evaluate_checkpoint,
+      **cfg.train_kwargs(),
+    )
+  except common.StopTraining as stop:
+    params = stop.params
   return run.finish(params)
 
 
