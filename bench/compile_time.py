@@ -1,6 +1,6 @@
 """Cold and warm compile of the main entry points, each a fresh process, in one run.
 
-    python bench/compile_time.py [--only ppo replay evaluate] [--repeats 1]
+    python bench/compile_time.py [--only ppo replay evaluate main] [--repeats 1]
 
 Each job runs twice as a user would type it (``python -m ...``), in a subprocess:
 
@@ -22,7 +22,10 @@ compile dominates):
 * ``ppo``: ``python -m train.ppo --env cartpole_swingup --num-timesteps 1 --num-evals 2 --video
   false`` (the default network, batch, unroll and final evaluation: 200 Table 1 starts, 10 s);
 * ``evaluate``: ``python -m train.evaluate RUN --no-videos`` on the cold PPO run's folder;
-* ``replay``: ``python -m estimator.replay examples/biped_small.h5`` (4 trajectories x 5 s).
+* ``replay``: ``python -m estimator.replay examples/biped_small.h5`` (4 trajectories x 5 s);
+* ``main`` (not in the default set: it trains): the main job as a new user runs it, ``python -m
+  train.ppo --env cartpole_swingup`` on its defaults (``--video`` too), cold only: the whole
+  process's wall, and the compile spans per function (``--spans``).
 """
 
 from __future__ import annotations
@@ -43,8 +46,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 _WRAPPER = r"""
 import atexit, json, runpy, sys
 from jax import monitoring
-out_path, module = sys.argv[1], sys.argv[2]
-sys.argv = [module] + sys.argv[3:]
+out_path, n_spans, module = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+sys.argv = [module] + sys.argv[4:]
 spans = {"trace": [], "lower": [], "backend": []}
 counts = {"compile_requests": 0, "cache_hits": 0, "cache_misses": 0}
 KIND = {
@@ -79,7 +82,10 @@ def dump():
   res["compile_s"] = union([s for v in spans.values() for s in v])
   res["n_backend_compiles"] = len(spans["backend"])
   res.update(counts)
-  res["slowest"] = sorted(named, reverse=True)[:6]
+  per_fun = {}
+  for d, kind, fun in named:
+    per_fun[(kind, fun)] = per_fun.get((kind, fun), 0.0) + d
+  res["slowest"] = sorted(((d, k, f) for (k, f), d in per_fun.items()), reverse=True)[:n_spans]
   with open(out_path, "w") as fh:
     json.dump(res, fh)
 atexit.register(dump)
@@ -87,7 +93,7 @@ runpy.run_module(module, run_name="__main__", alter_sys=True)
 """
 
 
-def run_job(module: str, args: list[str], cache_dir: str, cwd: str) -> dict:
+def run_job(module: str, args: list[str], cache_dir: str, cwd: str, n_spans: int = 6) -> dict:
   """One process of ``python -m module args`` with the persistent cache at ``cache_dir``:
   wall time, exit status and the listener's totals."""
   fd, out = tempfile.mkstemp(suffix=".json")
@@ -96,7 +102,7 @@ def run_job(module: str, args: list[str], cache_dir: str, cwd: str) -> dict:
   env.pop("JAX_COMPILATION_CACHE_DIR", None)
   t0 = time.perf_counter()
   r = subprocess.run(
-    [sys.executable, "-c", _WRAPPER, out, module, *args], cwd=cwd, env=env, capture_output=True, text=True
+    [sys.executable, "-c", _WRAPPER, out, str(n_spans), module, *args], cwd=cwd, env=env, capture_output=True, text=True
   )
   wall = time.perf_counter() - t0
   res = {"wall_s": wall, "returncode": r.returncode}
@@ -121,6 +127,7 @@ def jobs(work: str) -> dict:
       ppo + ["--seed", "1", "--out", os.path.join(work, "warm")],
     ),
     "evaluate": ("train.evaluate", None, None),  # the run folder is known after the PPO job
+    "main": ("train.ppo", ["--env", "cartpole_swingup", "--out", os.path.join(work, "main")], None),
     "replay": (
       "estimator.replay",
       [os.path.join(ROOT, "examples", "biped_small.h5"), "--out", os.path.join(work, "replay_cold")],
@@ -138,7 +145,10 @@ def _run_folder(parent: str) -> str | None:
 
 def main(argv=None):
   ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-  ap.add_argument("--only", nargs="+", default=["ppo", "evaluate", "replay"], choices=["ppo", "evaluate", "replay"])
+  ap.add_argument(
+    "--only", nargs="+", default=["ppo", "evaluate", "replay"], choices=["ppo", "evaluate", "replay", "main"]
+  )
+  ap.add_argument("--spans", type=int, default=6, help="slowest spans printed per process (summed per function)")
   ap.add_argument("--repeats", type=int, default=1, help="cold + warm pairs per job (each cold one in a new cache)")
   ap.add_argument("--json", default=None)
   a = ap.parse_args(argv)
@@ -150,7 +160,7 @@ def main(argv=None):
     work = tempfile.mkdtemp(prefix="compile_time_")
     try:
       table = jobs(work)
-      for name in [n for n in ("ppo", "evaluate", "replay") if n in a.only]:
+      for name in [n for n in ("ppo", "evaluate", "replay", "main") if n in a.only]:
         module, cold_args, warm_args = table[name]
         if name == "evaluate":
           run_dir = _run_folder(os.path.join(work, "cold"))
@@ -162,7 +172,9 @@ def main(argv=None):
         os.makedirs(cache)
         row = {}
         for phase, args in (("cold", cold_args), ("warm", warm_args)):
-          r = run_job(module, args, cache, work)
+          if args is None:
+            continue
+          r = run_job(module, args, cache, work, a.spans)
           row[phase] = r
           status = "ok" if r["returncode"] == 0 else f"FAILED ({r['returncode']}): {r.get('stderr', '')[-600:]}"
           print(
@@ -184,7 +196,7 @@ def main(argv=None):
   print("|---|---:|---:|---:|---:|---:|---:|---:|")
   for name, rows in results.items():
     for row in rows:
-      c, w = row["cold"], row["warm"]
+      c, w = row["cold"], row.get("warm", {"wall_s": float("nan")})
       fmt = lambda r: (
         f"{r.get('compile_s', float('nan')):.1f} s ({r.get('trace_s', float('nan')):.1f} / "
         f"{r.get('lower_s', float('nan')):.1f} / {r.get('backend_s', float('nan')):.1f})"

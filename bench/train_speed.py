@@ -1,9 +1,10 @@
 """Training-speed targets of the training issue, each run as a fresh process.
 
 Every row runs ``python -m train.<algo> --env ENV`` on its default config
-(plus the overrides shown) in a new process, so the wall time includes
-compilation as a user sees it, and reads the run's ``eval.json``.
-Peak memory is the child's maximum resident set size.
+(plus the overrides shown) in a new process with an empty persistent compilation
+cache of its own (``MJX_COMPILE_CACHE=<temp dir>``: a first run on a fresh clone),
+so the wall time includes every compile as a new user sees it, and reads the
+run's ``eval.json``. Peak memory is the child's maximum resident set size.
 
     python bench/train_speed.py                   # every row
     python bench/train_speed.py --only cartpole_swingup
@@ -30,19 +31,34 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
+from typing import NamedTuple
+
+
+class Row(NamedTuple):
+  algo: str
+  env: str
+  extra: list[str]  # CLI args beyond --env, --out, --video false
+  target: str
+  check: Callable[[dict], bool]  # the final evaluation meets the target
+  wall_target_s: float | None
+  # which wall the target is on: "process" (the whole command, final evaluation included, as a
+  # user waits for it) or "training" (eval.json's train_wall_s: training incl. compile)
+  wall_of: str = "training"
+
 
 ROWS = [
-  # (algo, env, extra CLI args, target text, check(eval) -> bool, wall target s)
-  ("ppo", "cartpole_balance", [], "100 % of 200 level-(3) starts, <= 60 s", lambda e: e["success_rate"] >= 1.0, 60),
-  (
+  Row("ppo", "cartpole_balance", [], "100 % of 200 level-(3) starts, <= 60 s", lambda e: e["success_rate"] >= 1.0, 60),
+  Row(
     "ppo",
     "cartpole_swingup",
     [],
-    ">= 99 % of 200 Table 1 starts (10 s), <= 180 s",
+    ">= 99 % of 200 Table 1 starts (10 s), <= 60 s as a whole process",
     lambda e: e["success_rate"] >= 0.99,
-    180,
+    60,
+    "process",
   ),
-  (
+  Row(
     "ppo",
     "double_cartpole_balance",
     [],
@@ -50,9 +66,11 @@ ROWS = [
     lambda e: e["success_rate"] >= 1.0,
     300,
   ),
-  ("ppo", "cartpole_swingup_dmc", [], "episode reward >= 840 / 1000", lambda e: e["mean_return"] >= 840, None),
-  ("sac", "cartpole_balance", [], "learns (success reported beside PPO)", lambda e: e["success_rate"] > 0.5, None),
-  ("sac", "cartpole_swingup_dmc", [], "learns; episode reward >= 840 / 1000", lambda e: e["mean_return"] >= 840, None),
+  Row("ppo", "cartpole_swingup_dmc", [], "episode reward >= 840 / 1000", lambda e: e["mean_return"] >= 840, None),
+  Row("sac", "cartpole_balance", [], "learns (success reported beside PPO)", lambda e: e["success_rate"] > 0.5, None),
+  Row(
+    "sac", "cartpole_swingup_dmc", [], "learns; episode reward >= 840 / 1000", lambda e: e["mean_return"] >= 840, None
+  ),
 ]
 
 
@@ -60,8 +78,10 @@ def run_row(algo, env, extra, out_root):
   out = tempfile.mkdtemp(dir=out_root, prefix=f"{env}-{algo}-")
   cmd = [sys.executable, "-m", f"train.{algo}", "--env", env, "--out", out, "--video", "false", *extra]
   before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+  env_vars = dict(os.environ, MJX_COMPILE_CACHE=tempfile.mkdtemp(dir=out_root, prefix="cache-"))
+  env_vars.pop("JAX_COMPILATION_CACHE_DIR", None)
   t0 = time.perf_counter()
-  p = subprocess.run(cmd, capture_output=True, text=True)
+  p = subprocess.run(cmd, capture_output=True, text=True, env=env_vars)
   wall = time.perf_counter() - t0
   peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
   if p.returncode != 0:
@@ -153,20 +173,22 @@ def main():
     f"{'steps':>10} {'peak GB':>7}  target"
   )
   results = {}
-  for algo, env, extra, target, check, wall_target in ROWS:
+  for row in ROWS:
+    algo, env = row.algo, row.env
     if a.only and env not in a.only:
       continue
     if a.algo and algo != a.algo:
       continue
-    ev, wall, peak_gb, run_dir = run_row(algo, env, extra, out_root)
-    ok = check(ev) and (wall_target is None or ev["train_wall_s"] <= wall_target) and peak_gb <= 4.0
+    ev, wall, peak_gb, run_dir = run_row(algo, env, row.extra, out_root)
+    timed = wall if row.wall_of == "process" else ev["train_wall_s"]
+    ok = row.check(ev) and (row.wall_target_s is None or timed <= row.wall_target_s) and peak_gb <= 4.0
     results[(algo, env)] = (ev, wall, run_dir)
     success = "    n/a " if ev["success_rate"] is None else f"{100 * ev['success_rate']:7.1f}%"  # DMC: no success rule
     print(
       f"{algo:4} {env:24} {success} {ev['mean_return']:8.1f} "
       f"{ev['train_wall_s']:7.1f} {ev['compile_s'] or float('nan'):9.1f} "
-      f"{ev['checkpoint_step']:>10,d} {peak_gb:7.2f}  {target}: {'MET' if ok else 'NOT MET'} "
-      f"(process wall incl. final eval {wall:.0f} s; {run_dir})",
+      f"{ev['checkpoint_step']:>10,d} {peak_gb:7.2f}  {row.target}: {'MET' if ok else 'NOT MET'} "
+      f"(process wall incl. final eval {wall:.1f} s; load average {os.getloadavg()[0]:.1f}; {run_dir})",
       flush=True,
     )
   if a.peer:
