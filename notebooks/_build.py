@@ -59,7 +59,7 @@ print("obs after one step:", np.round(np.asarray(state.obs), 3), "reward", float
 import dataclasses
 from train import ppo
 tiny = dict(num_timesteps=245_760, num_envs=64, batch_size=64, num_minibatches=4, unroll_length=20,
-            num_updates_per_batch=4, num_evals=3, num_eval_envs=32, eval_episodes=64)
+            num_updates_per_batch=4, num_evals=3, num_eval_envs=64, eval_episodes=64)
 if QUICK:  # one training epoch of the same length: the same compiled programs as the tiny run
     tiny.update(num_timesteps=122_880, num_evals=2)
 out = tempfile.mkdtemp(prefix="nb01-")
