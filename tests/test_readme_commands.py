@@ -49,6 +49,7 @@ TINY: dict[str, str] = {
     "--num-timesteps 64 --num-envs 8 --unroll-length 4 --num-evals 2 --num-eval-envs 4 --eval-episodes 4 "
     "--episode-seconds 1 --eval-seconds 6 --policy-hidden 8 --value-hidden 8 --video false"
   ),
+  "python -m train.curriculum": _PPO + " --level-steps 64",
   "python -m train.throw_catch": _PPO
   + " --catcher-steps-per-level 64 --hold-episodes 2 --hold-seconds 6 --hold-min-s 1",
   "python -m train.evaluate": "--episodes 4 --seconds 6 --no-videos",
