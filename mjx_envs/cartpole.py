@@ -286,8 +286,11 @@ class CartPole(MjxEnv):
     self.config = config.validate()
     self.family = config.family()
     self.mj_model = load_mj_model(config)
-    self.mjx_model = mjx.put_model(self.mj_model)
-    self._data0 = mjx.make_data(self.mjx_model)
+    # This process's first device: MJX's default, jax.devices()[0], belongs to process 0 when
+    # several processes share a run (JAX's multi-process runtime), and is not addressable here.
+    device = jax.local_devices()[0]
+    self.mjx_model = mjx.put_model(self.mj_model, device=device)
+    self._data0 = mjx.make_data(self.mjx_model, device=device)
     self._reward_fn = _REWARDS[self.family][config.reward]
     self._init = config.init_spec()
     self.n_joints = self.mj_model.nq

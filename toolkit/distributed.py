@@ -403,3 +403,18 @@ def raise_if_any(error: BaseException | None) -> None:
       raise error
     return
   _raise_first(error, allgather_object(None if error is None else f"{type(error).__name__}: {error}"))
+
+
+def barrier(name: str, timeout_s: float) -> None:
+  """Every process waits here until all have arrived, at most ``timeout_s`` (one process: returns).
+
+  The coordination service's barrier, not a device collective: a collective's first call waits only
+  30 s for its peers (gloo's context set-up), too short for a process that waits while process 0
+  evaluates and writes. ``name`` must be unique per barrier of a run. JAX offers this barrier only on
+  its runtime client (``jax._src.distributed``), which its own multi-process tests use.
+  """
+  if process_count() <= 1:
+    return
+  from jax._src import distributed as jax_distributed
+
+  jax_distributed.global_state.client.wait_at_barrier(name, int(timeout_s * 1000))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import shutil
@@ -98,8 +99,13 @@ def save_checkpoint(run_dir: str, step: int, params: Any) -> str:
   Orbax writes into a temporary folder; only a complete checkpoint is renamed
   into place, so a run killed at any instant leaves either the previous set of
   checkpoints or the new one, never a half-written one.
+
+  The save is this process's alone: in a multi-process run (JAX's runtime) only the writing
+  process calls it, and orbax's default, a save in which every process takes part, would wait for
+  the others forever; there the arrays are saved as NumPy (:func:`load_checkpoint` restores NumPy
+  either way). One process: the same save as orbax's ``PyTreeCheckpointer``.
   """
-  import orbax.checkpoint as ocp
+  import jax
 
   root = os.path.join(os.path.abspath(run_dir), CKPT_DIR)
   os.makedirs(root, exist_ok=True)
@@ -108,9 +114,74 @@ def save_checkpoint(run_dir: str, step: int, params: Any) -> str:
     return final
   tmp = tempfile.mkdtemp(dir=root, prefix=".tmp-")
   shutil.rmtree(tmp)
-  ocp.PyTreeCheckpointer().save(tmp, params)
+  if jax.process_count() > 1:  # orbax refuses this process's own (host-local) arrays there: save them as NumPy
+    params = host_tree(params)
+  _checkpointer().save(tmp, params)
   os.replace(tmp, final)
   return final
+
+
+def _checkpointer():
+  """Orbax's pytree checkpointer acting for this process alone (one process: ``PyTreeCheckpointer``).
+
+  Orbax's default save and restore take every process of a multi-process run through barriers; the
+  run folder is written and read by one process at a time, which would wait there forever.
+  """
+  import jax
+  import orbax.checkpoint as ocp
+
+  me = ocp.options.MultiprocessingOptions(primary_host=jax.process_index(), active_processes={jax.process_index()})
+  return ocp.Checkpointer(ocp.PyTreeCheckpointHandler(multiprocessing_options=me), multiprocessing_options=me)
+
+
+def host_tree(tree: Any) -> Any:
+  """``tree`` as nested dicts and lists of NumPy arrays, keyed as orbax names its leaves (attribute
+  and dict keys as dict keys, sequence positions as list items): what :func:`load_checkpoint` gives
+  back for the original tree. Plain containers because some nodes cast NumPy leaves back to device
+  arrays when rebuilt (Brax's ``UInt64`` counter)."""
+  import jax
+
+  leaves, _ = jax.tree_util.tree_flatten_with_path(tree)
+  if not leaves:
+    return tree
+  root: Any = None
+
+  def key(k):
+    if isinstance(k, jax.tree_util.SequenceKey):
+      return k.idx
+    if isinstance(k, jax.tree_util.DictKey):
+      return k.key
+    if isinstance(k, jax.tree_util.GetAttrKey):
+      return k.name
+    return str(k)
+
+  def container(k):
+    return [] if isinstance(k, jax.tree_util.SequenceKey) else {}
+
+  for path, leaf in leaves:
+    if not path:
+      return np.asarray(leaf)
+    if root is None:
+      root = container(path[0])
+    node = root
+    for k, nxt in itertools.pairwise(path):
+      i = key(k)
+      if isinstance(node, list):
+        while len(node) <= i:
+          node.append(None)
+        if node[i] is None:
+          node[i] = container(nxt)
+        node = node[i]
+      else:
+        node = node.setdefault(i, container(nxt))
+    i = key(path[-1])
+    if isinstance(node, list):
+      while len(node) <= i:
+        node.append(None)
+      node[i] = np.asarray(leaf)
+    else:
+      node[i] = np.asarray(leaf)
+  return root
 
 
 def list_checkpoints(run_dir: str) -> list[tuple[int, str]]:
@@ -134,7 +205,7 @@ def load_checkpoint(path: str) -> Any:
   import orbax.checkpoint as ocp
 
   path = os.path.abspath(path)  # orbax refuses relative paths
-  ckptr = ocp.PyTreeCheckpointer()
+  ckptr = _checkpointer()
   meta = ckptr.metadata(path).item_metadata
   restore_args = __import__("jax").tree.map(lambda _: ocp.RestoreArgs(restore_type=np.ndarray), meta)
   return ckptr.restore(path, ocp.args.PyTreeRestore(restore_args=restore_args), item=None)

@@ -22,6 +22,7 @@ import numpy as np
 
 import mjx_envs
 from toolkit import cli, video
+from toolkit import distributed as dist
 from toolkit import io as run_io
 from train import evaluate as ev
 from train import plots, policies, run_config
@@ -57,12 +58,16 @@ def parse_cli(cls: type, defaults_for: Callable[[str], Any], argv: Sequence[str]
 class Run:
   """One training run's folder and its impure outer loop."""
 
-  def __init__(self, algo: str, cfg, run_dir: str, start_step: int, restore, wall_offset: float, quiet: bool):
+  def __init__(self, algo: str, cfg, run_dir: str | None, start_step: int, restore, wall_offset: float, quiet: bool):
     self.algo, self.cfg, self.run_dir = algo, cfg, run_dir
     self.start_step, self.restore, self.wall_offset = start_step, restore, wall_offset
-    self.quiet = quiet
+    # Process 0 writes the run folder; the other processes of a multi-process run train their env
+    # shard and write nothing (Brax calls the progress and checkpoint callbacks on process 0 only,
+    # except the step-0 checkpoint, which :meth:`checkpoint` skips elsewhere).
+    self.writer = dist.is_writer()
+    self.quiet = quiet or not self.writer
     self.env = mjx_envs.make(cfg.env, **env_overrides(cfg))
-    self.metrics_path = os.path.join(run_dir, "metrics.jsonl")
+    self.metrics_path = os.path.join(run_dir, "metrics.jsonl") if run_dir else None
     self.t0 = time.perf_counter()
     self._calls = []
     self._bar = None
@@ -76,8 +81,17 @@ class Run:
   @classmethod
   def start(cls, algo: str, cfg, quiet: bool = False) -> Run:
     cfg = cfg.validate()
+    start_processes(cfg)
+    if dist.process_count() > 1 and getattr(cfg, "stop_success_rate", None) is not None:
+      # Brax calls the progress callback, where the rule is checked, on process 0 alone: a stop there
+      # would leave the other processes waiting in the next epoch's gradient all-reduce.
+      if dist.is_writer() and not quiet:
+        print(f"stop_success_rate={cfg.stop_success_rate} is off on {dist.process_count()} processes", file=sys.stderr)
+      cfg = dataclasses.replace(cfg, stop_success_rate=None)
     if getattr(cfg, "resume", None):
       return cls._resume(algo, cfg, quiet)
+    if not dist.is_writer():
+      return cls(algo, cfg, None, 0, None, 0.0, quiet)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     # Absolute once, here: orbax (SAC's staging folder, every checkpoint) refuses
     # relative paths, and the default --out is the relative "runs".
@@ -102,18 +116,20 @@ class Run:
     if saved.get("algo") != algo:
       raise ValueError(f"resume={run_dir!r} is a {saved.get('algo')} run, not {algo}")
     saved_cfg = run_config.from_saved(type(cfg), saved["config"])
-    cfg = dataclasses.replace(saved_cfg, resume=run_dir)
+    launch = {k: getattr(cfg, k) for k in dist.LAUNCH_FIELDS if hasattr(cfg, k)}  # this launch's, not saved
+    cfg = dataclasses.replace(saved_cfg, resume=run_dir, **launch)
     ck = run_io.latest_checkpoint(run_dir)
     if ck is None:
       step, restore = 0, None
     else:
       step, restore = ck[0], policies.restore_for(algo, run_io.load_checkpoint(ck[1]))
     rows = [r for r in run_io.read_jsonl(os.path.join(run_dir, "metrics.jsonl")) if r["step"] <= step]
-    tmp = os.path.join(run_dir, "metrics.jsonl.tmp")
-    with open(tmp, "w") as f:
-      for r in rows:
-        f.write(json.dumps(r, sort_keys=True) + "\n")
-    os.replace(tmp, os.path.join(run_dir, "metrics.jsonl"))
+    if dist.is_writer():
+      tmp = os.path.join(run_dir, "metrics.jsonl.tmp")
+      with open(tmp, "w") as f:
+        for r in rows:
+          f.write(json.dumps(r, sort_keys=True) + "\n")
+      os.replace(tmp, os.path.join(run_dir, "metrics.jsonl"))
     wall = rows[-1]["wall_s"] if rows else 0.0
     run = cls(algo, cfg, run_dir, step, restore, wall, quiet)
     if not quiet:
@@ -130,7 +146,9 @@ class Run:
       os.path.join(self.run_dir, "config.json"),
       {
         "algo": self.algo,
-        "config": cli.to_dict(cfg),
+        # how a run was launched is not part of what it is: a resume or an evaluation may use another
+        "config": {k: v for k, v in cli.to_dict(cfg).items() if k not in dist.LAUNCH_FIELDS},
+        "processes": dist.process_count(),
         "env": cfg.env,
         "env_overrides": env_overrides(cfg),
         "env_config": dataclasses.asdict(self.env.config),
@@ -222,7 +240,8 @@ class Run:
 
   def checkpoint(self, step: int, make_policy, params) -> None:
     del make_policy
-    run_io.save_checkpoint(self.run_dir, self.start_step + int(step), params)
+    if self.writer:
+      run_io.save_checkpoint(self.run_dir, self.start_step + int(step), params)
 
   # ---- evaluations ---------------------------------------------------
   def eval_protocol(self) -> tuple[str | None, float | None]:
@@ -272,6 +291,16 @@ class Run:
 
   # ---- the end -------------------------------------------------------
   def finish(self, params) -> TrainResult:
+    """Process 0 evaluates and writes the run folder's end; every process returns when it is done."""
+    if not self.writer:  # wait for process 0's evaluation: no process leaves the runtime early
+      dist.barrier("train.common.Run.finish", FINISH_WAIT_S)
+      return TrainResult(None, {}, params)
+    try:
+      return self._finish(params)
+    finally:
+      dist.barrier("train.common.Run.finish", FINISH_WAIT_S)
+
+  def _finish(self, params) -> TrainResult:
     if self._bar is not None:
       self._bar.close()
     train_wall = self.wall_offset + (time.perf_counter() - self.t0)
@@ -354,6 +383,38 @@ class StopTraining(Exception):
   def __init__(self, step: int, params):
     super().__init__(f"stop rule met at {step:,} steps")
     self.step, self.params = step, params
+
+
+# How long the other processes of a multi-process run wait for process 0's final evaluation.
+FINISH_WAIT_S = 6 * 3600
+
+
+def start_processes(cfg) -> None:
+  """Join a multi-process run when ``cfg``'s launch fields or the environment ask for one
+  (:mod:`toolkit.distributed`: flags, ``JAX_COORDINATOR_ADDRESS``/``JAX_NUM_PROCESSES``/
+  ``JAX_PROCESS_ID``, a SLURM step); before the env puts anything on a device. One process: nothing.
+
+  Brax's PPO and SAC are written for several processes (each steps ``num_envs / processes`` envs,
+  the gradients are averaged over every device of every process, process 0 evaluates). JAX's
+  shard_map-based ``pmap`` returns process-spanning arrays that Brax's metric averaging cannot read
+  (``jnp.mean`` of an array with shards on another process), so a multi-process run keeps the
+  classic ``pmap`` (``jax_pmap_shmap_merge`` off), which returns this process's shards.
+  """
+  if not isinstance(cfg, dist.LaunchConfig):
+    return
+  dist.initialize(dist.resolve(cfg))
+  if dist.process_count() > 1:
+    import jax
+
+    jax.config.update("jax_pmap_shmap_merge", False)
+    n = dist.process_count() * jax.local_device_count()
+    for k in ("num_envs", "num_eval_envs"):
+      v = getattr(cfg, k, None)
+      if v is not None and v % n:
+        raise ValueError(
+          f"{k}={v}: expected a multiple of the {n} devices of the {dist.process_count()} processes "
+          "(each device steps an equal share)"
+        )
 
 
 class TrainResult(NamedTuple):

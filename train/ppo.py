@@ -25,14 +25,16 @@ import dataclasses
 import sys
 
 import mjx_envs
+from toolkit import distributed as dist
 from train import brax_ppo, common, run_config
 from train import defaults as per_env
 from train import evaluate as ev
 
 
 @dataclasses.dataclass(frozen=True)
-class PPOConfig(brax_ppo.PPOTrainConfig):
-  """Brax PPO run. Every field is a CLI flag (``--num-timesteps`` ...)."""
+class PPOConfig(brax_ppo.PPOTrainConfig, dist.LaunchConfig):
+  """Brax PPO run. Every field is a CLI flag (``--num-timesteps`` ...); the launch fields
+  (``--coordinator-address``, ``--num-processes``, ``--process-id``) run it on several processes."""
 
   num_timesteps: int = run_config.default("num_timesteps", 8_000_000)
   num_evals: int = run_config.default("num_evals", 17)

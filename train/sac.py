@@ -18,14 +18,16 @@ import os
 import shutil
 import sys
 
+from toolkit import distributed as dist
 from toolkit import io as run_io
 from train import common, run_config
 from train import defaults as per_env
 
 
 @dataclasses.dataclass(frozen=True)
-class SACConfig(run_config.ReplayConfig):
-  """Brax SAC run. Every field is a CLI flag."""
+class SACConfig(run_config.ReplayConfig, dist.LaunchConfig):
+  """Brax SAC run. Every field is a CLI flag; the launch fields (``--coordinator-address``,
+  ``--num-processes``, ``--process-id``) run it on several processes."""
 
   learning_rate: float = run_config.default("learning_rate", 1e-3, note="actor, critic and temperature")
   max_replay_size: int | None = run_config.default("max_replay_size", None, note="None: the steps left to train")
@@ -62,7 +64,10 @@ def train_sac(cfg: SACConfig, quiet: bool = False):
 
   run = common.Run.start("sac", cfg, quiet=quiet)
   env = run.env
-  staging = os.path.join(run.run_dir, ".staging")
+  # Brax saves the staging checkpoint with orbax's all-process save, but calls it on process 0
+  # alone, which would wait for the other processes forever: a multi-process run has no staging
+  # checkpoints and keeps its final parameters as its one checkpoint (docs/distributed.md).
+  staging = os.path.join(run.run_dir, ".staging") if run.writer and dist.process_count() == 1 else None
 
   def network_factory(observation_size, action_size, preprocess_observations_fn):
     return sac_nets.make_sac_networks(
@@ -74,8 +79,8 @@ def train_sac(cfg: SACConfig, quiet: bool = False):
 
   def progress(step, metrics):
     # Brax saved its checkpoint for `step` just before this call: move it.
-    src = os.path.join(staging, f"{int(step):012d}")
-    if step and os.path.isdir(src):
+    src = os.path.join(staging, f"{int(step):012d}") if staging is not None else None
+    if step and src is not None and os.path.isdir(src):
       dst_root = os.path.join(run.run_dir, run_io.CKPT_DIR)
       os.makedirs(dst_root, exist_ok=True)
       dst = os.path.join(dst_root, f"{run.start_step + int(step):012d}")
@@ -114,7 +119,11 @@ def train_sac(cfg: SACConfig, quiet: bool = False):
     checkpoint_logdir=staging,
     restore_checkpoint_path=restore_path,
   )
-  shutil.rmtree(staging, ignore_errors=True)
+  if staging is not None:
+    shutil.rmtree(staging, ignore_errors=True)
+  elif run.writer:
+    rows = run_io.read_jsonl(run.metrics_path)
+    run.checkpoint((rows[-1]["step"] if rows else cfg.num_timesteps) - run.start_step, None, params)
   return run.finish(params)
 
 

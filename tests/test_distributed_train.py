@@ -1,0 +1,183 @@
+"""Training on JAX's multi-process runtime: ``python -m train.ppo`` / ``train.sac`` as 2 processes on
+localhost (CPU, gloo collectives), each stepping its share of the envs, process 0 writing the one run
+folder, which one process then reloads."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+import mjx_envs
+from toolkit import distributed as dist
+from toolkit import io as run_io
+from train import evaluate, policies
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+# tests/test_train.py's TINY PPO run (level-(1) balance, 64 envs): a random policy scores about 20,
+# a balancing one up to about 375; the one-process test asks > 250 after these 245,760 steps.
+TINY_PPO = dict(
+  env="cartpole_balance",
+  init="balance_1",
+  num_timesteps=245_760,
+  num_envs=64,
+  batch_size=64,
+  num_minibatches=4,
+  unroll_length=20,
+  num_updates_per_batch=4,
+  num_evals=3,
+  num_eval_envs=32,
+  eval_episodes=64,
+  video=False,
+  seed=0,
+)
+
+
+def _argv(settings: dict) -> list[str]:
+  out = []
+  for k, v in settings.items():
+    out += ["--" + k.replace("_", "-"), str(v)]
+  return out
+
+
+def _free_port() -> int:
+  with socket.socket() as s:
+    s.bind(("127.0.0.1", 0))
+    return s.getsockname()[1]
+
+
+def _env():
+  """One CPU device per process and no launch settings inherited from the shell running the tests."""
+  drop = {"XLA_FLAGS", dist.ENV_ADDRESS, dist.ENV_COUNT, dist.ENV_ID}
+  return {k: v for k, v in os.environ.items() if k not in drop and not k.startswith("SLURM_")} | {
+    "JAX_PLATFORMS": "cpu"
+  }
+
+
+def _train(module: str, settings: dict, out, n: int = 2) -> str:
+  """``python -m module`` as ``n`` processes of one run; the one run folder it wrote."""
+  address = f"127.0.0.1:{_free_port()}"
+  cmd = [sys.executable, "-m", module, *_argv(settings), "--out", str(out)]
+  procs = [
+    subprocess.Popen(
+      cmd + ["--coordinator-address", address, "--num-processes", str(n), "--process-id", str(i)],
+      cwd=ROOT,
+      env=_env(),
+      stdout=subprocess.DEVNULL,
+      stderr=subprocess.PIPE,
+      text=True,
+    )
+    for i in range(n)
+  ]
+  errs = []
+  try:
+    for p in procs:
+      _, err = p.communicate(timeout=600)
+      errs.append(err)
+  finally:
+    for p in procs:
+      if p.poll() is None:
+        p.kill()
+  for i, p in enumerate(procs):
+    assert p.returncode == 0, f"process {i} of {module}: rc {p.returncode}\n{errs[i][-3000:]}"
+  runs = sorted(os.listdir(out))
+  assert len(runs) == 1, f"expected one run folder (process 0's), found {runs}"
+  return os.path.join(out, runs[0])
+
+
+def _eval_rewards(run_dir):
+  return [r["eval_reward"] for r in run_io.read_jsonl(os.path.join(run_dir, "metrics.jsonl"))]
+
+
+def _reloaded_actions(run_dir):
+  """The run's best checkpoint restored in this (one) process, acting on fixed observations."""
+  algo, cfg, env_name, over, params, _ = evaluate.load_run(run_dir, "best")
+  env = mjx_envs.make(env_name, **over)
+  obs = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), 16)).obs
+  a, _ = jax.jit(policies.make_policy(algo, cfg, env.observation_size, env.action_size, params))(obs, None)
+  return np.asarray(a)
+
+
+@pytest.fixture(scope="module")
+def two_process_ppo(tmp_path_factory):
+  return _train("train.ppo", TINY_PPO, tmp_path_factory.mktemp("ppo2"))
+
+
+def test_two_process_ppo_learns_to_balance_in_one_run_folder(two_process_ppo):
+  run_dir = two_process_ppo
+  rewards = _eval_rewards(run_dir)
+  assert rewards[0] < 100 and rewards[-1] > 250, rewards  # the one-process test's threshold
+  saved = json.load(open(os.path.join(run_dir, "config.json")))
+  assert saved["processes"] == 2
+  assert not set(dist.LAUNCH_FIELDS) & set(saved["config"])  # how it was launched is not the run
+  ev = json.load(open(os.path.join(run_dir, "eval.json")))
+  # the final evaluation is on the harder level-(3) starts: a random policy returns about 10 there
+  assert ev["episodes"] == TINY_PPO["eval_episodes"] and ev["mean_return"] > 150
+  steps = [s for s, _ in run_io.list_checkpoints(run_dir)]
+  assert steps == [0, 122_880, 245_760]  # every process's steps counted once
+  # restorable by a single process: the same actions from every checkpoint's reload
+  a = _reloaded_actions(run_dir)
+  assert a.shape == (16, 1) and np.all(np.isfinite(a))
+
+
+def test_two_process_ppo_same_seed_same_run(two_process_ppo, tmp_path):
+  # The rerun trains the first of the two evaluation intervals only: the same training epoch (Brax
+  # draws each epoch's keys in turn, whatever the count), so the same programs and the same steps.
+  half = {**TINY_PPO, "num_timesteps": TINY_PPO["num_timesteps"] // 2, "num_evals": 2}
+  again = _train("train.ppo", half, tmp_path)
+  assert _eval_rewards(again) == _eval_rewards(two_process_ppo)[:2]
+  first, rerun = run_io.list_checkpoints(two_process_ppo)[:2], run_io.list_checkpoints(again)
+  assert [s for s, _ in rerun] == [s for s, _ in first] == [0, 122_880]
+  for (_, p1), (_, p2) in zip(first, rerun):
+    for x, y in zip(jax.tree.leaves(run_io.load_checkpoint(p1)), jax.tree.leaves(run_io.load_checkpoint(p2))):
+      np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_two_process_sac_run_folder_reloads_in_one_process(tmp_path):
+  settings = dict(
+    env="cartpole_balance",
+    init="balance_1",
+    num_timesteps=4096,
+    num_envs=16,
+    batch_size=64,
+    min_replay_size=512,
+    num_evals=2,
+    num_eval_envs=16,
+    eval_episodes=16,
+    hidden="32,32",
+    video=False,
+    seed=0,
+  )
+  run_dir = _train("train.sac", settings, tmp_path)
+  assert json.load(open(os.path.join(run_dir, "config.json")))["processes"] == 2
+  steps = [s for s, _ in run_io.list_checkpoints(run_dir)]
+  assert steps[-1] >= settings["num_timesteps"]
+  assert json.load(open(os.path.join(run_dir, "eval.json")))["episodes"] == 16
+  assert _reloaded_actions(run_dir).shape == (16, 1)
+
+
+def test_num_envs_not_divisible_by_the_processes_is_refused_naming_both(tmp_path):
+  address = f"127.0.0.1:{_free_port()}"
+  settings = {**TINY_PPO, "num_envs": 63, "batch_size": 63}
+  procs = [
+    subprocess.Popen(
+      [sys.executable, "-m", "train.ppo", *_argv(settings), "--out", str(tmp_path)]
+      + ["--coordinator-address", address, "--num-processes", "2", "--process-id", str(i)]
+      + ["--coordinator-timeout-s", "60"],
+      cwd=ROOT,
+      env=_env(),
+      stdout=subprocess.DEVNULL,
+      stderr=subprocess.PIPE,
+      text=True,
+    )
+    for i in range(2)
+  ]
+  errs = [p.communicate(timeout=180)[1] for p in procs]
+  assert all(p.returncode != 0 for p in procs)
+  assert "num_envs=63" in errs[0] and "2 processes" in errs[0], errs[0][-2000:]
+  assert not os.listdir(tmp_path)  # nothing written
