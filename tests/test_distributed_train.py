@@ -1,6 +1,6 @@
-"""Training on JAX's multi-process runtime: ``python -m train.ppo`` / ``train.sac`` as 2 processes on
-localhost (CPU, gloo collectives), each stepping its share of the envs, process 0 writing the one run
-folder, which one process then reloads."""
+"""Training on JAX's multi-process runtime: ``python -m train.ppo`` as 2 processes on localhost (CPU,
+gloo collectives), each stepping its share of the envs, process 0 writing the one run folder, which
+one process then reloads; ``train.sac`` refuses several processes with the reason."""
 
 import json
 import os
@@ -138,27 +138,15 @@ def test_two_process_ppo_same_seed_same_run(two_process_ppo, tmp_path):
       np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-def test_two_process_sac_run_folder_reloads_in_one_process(tmp_path):
-  settings = dict(
-    env="cartpole_balance",
-    init="balance_1",
-    num_timesteps=4096,
-    num_envs=16,
-    batch_size=64,
-    min_replay_size=512,
-    num_evals=2,
-    num_eval_envs=16,
-    eval_episodes=16,
-    hidden="32,32",
-    video=False,
-    seed=0,
-  )
-  run_dir = _train("train.sac", settings, tmp_path)
-  assert json.load(open(os.path.join(run_dir, "config.json")))["processes"] == 2
-  steps = [s for s, _ in run_io.list_checkpoints(run_dir)]
-  assert steps[-1] >= settings["num_timesteps"]
-  assert json.load(open(os.path.join(run_dir, "eval.json")))["episodes"] == 16
-  assert _reloaded_actions(run_dir).shape == (16, 1)
+def test_sac_on_several_processes_is_refused_before_it_starts(capsys):
+  from train import sac
+
+  argv = ["--env", "cartpole_balance", "--num-processes", "2", "--process-id", "0"]
+  with pytest.raises(SystemExit) as e:
+    sac.main(argv + ["--coordinator-address", "127.0.0.1:9"])
+  assert e.value.code == 2
+  err = capsys.readouterr().err
+  assert "2 processes" in err and "train.ppo" in err
 
 
 def test_num_envs_not_divisible_by_the_processes_is_refused_naming_both(tmp_path):

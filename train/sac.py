@@ -26,8 +26,7 @@ from train import defaults as per_env
 
 @dataclasses.dataclass(frozen=True)
 class SACConfig(run_config.ReplayConfig, dist.LaunchConfig):
-  """Brax SAC run. Every field is a CLI flag; the launch fields (``--coordinator-address``,
-  ``--num-processes``, ``--process-id``) run it on several processes."""
+  """Brax SAC run. Every field is a CLI flag (the launch fields only to refuse several processes)."""
 
   learning_rate: float = run_config.default("learning_rate", 1e-3, note="actor, critic and temperature")
   max_replay_size: int | None = run_config.default("max_replay_size", None, note="None: the steps left to train")
@@ -43,6 +42,15 @@ class SACConfig(run_config.ReplayConfig, dist.LaunchConfig):
 
   def validate(self) -> SACConfig:
     self.validate_replay()
+    launch = dist.resolve(self)
+    if launch is not None and launch.multi:
+      # Measured with brax 0.14.2 on jax 0.9.2 (2 CPU processes): with JAX's shard_map-based pmap the
+      # replay buffer's size cannot be read from the process-spanning buffer state, and with the
+      # classic pmap both processes wait forever averaging the training metrics. train.ppo runs.
+      raise ValueError(
+        f"{launch.num_processes or 'several'} processes ({launch.source}): train.sac runs as one process; "
+        "Brax's SAC does not run on JAX's multi-process runtime here (docs/distributed.md); use train.ppo"
+      )
     if not (isinstance(self.action_repeat, int) and self.action_repeat >= 1):
       raise ValueError(f"action_repeat={self.action_repeat!r}: expected an integer >= 1")
     if not 0 < self.tau <= 1:
@@ -64,10 +72,7 @@ def train_sac(cfg: SACConfig, quiet: bool = False):
 
   run = common.Run.start("sac", cfg, quiet=quiet)
   env = run.env
-  # Brax saves the staging checkpoint with orbax's all-process save, but calls it on process 0
-  # alone, which would wait for the other processes forever: a multi-process run has no staging
-  # checkpoints and keeps its final parameters as its one checkpoint (docs/distributed.md).
-  staging = os.path.join(run.run_dir, ".staging") if run.writer and dist.process_count() == 1 else None
+  staging = os.path.join(run.run_dir, ".staging")
 
   def network_factory(observation_size, action_size, preprocess_observations_fn):
     return sac_nets.make_sac_networks(
@@ -79,8 +84,8 @@ def train_sac(cfg: SACConfig, quiet: bool = False):
 
   def progress(step, metrics):
     # Brax saved its checkpoint for `step` just before this call: move it.
-    src = os.path.join(staging, f"{int(step):012d}") if staging is not None else None
-    if step and src is not None and os.path.isdir(src):
+    src = os.path.join(staging, f"{int(step):012d}")
+    if step and os.path.isdir(src):
       dst_root = os.path.join(run.run_dir, run_io.CKPT_DIR)
       os.makedirs(dst_root, exist_ok=True)
       dst = os.path.join(dst_root, f"{run.start_step + int(step):012d}")
@@ -119,11 +124,7 @@ def train_sac(cfg: SACConfig, quiet: bool = False):
     checkpoint_logdir=staging,
     restore_checkpoint_path=restore_path,
   )
-  if staging is not None:
-    shutil.rmtree(staging, ignore_errors=True)
-  elif run.writer:
-    rows = run_io.read_jsonl(run.metrics_path)
-    run.checkpoint((rows[-1]["step"] if rows else cfg.num_timesteps) - run.start_step, None, params)
+  shutil.rmtree(staging, ignore_errors=True)
   return run.finish(params)
 
 
