@@ -19,8 +19,8 @@ from train import evaluate, policies
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-# tests/test_train.py's TINY PPO run (level-(1) balance, 64 envs): a random policy scores about 20,
-# a balancing one up to about 375; the one-process test asks > 250 after these 245,760 steps.
+# tests/test_train.py's TINY PPO run (trained on level-(1) starts, 64 envs; evaluated periodically and
+# at the end on the final evaluation's level-(3) starts): the one-process test asks > 250 of about 375.
 TINY_PPO = dict(
   env="cartpole_balance",
   init="balance_1",
@@ -31,7 +31,7 @@ TINY_PPO = dict(
   unroll_length=20,
   num_updates_per_batch=4,
   num_evals=3,
-  num_eval_envs=32,
+  num_eval_envs=64,
   eval_episodes=64,
   video=False,
   seed=0,

@@ -260,15 +260,28 @@ class Run:
     and score them on :meth:`periodic_test`, in the program the final evaluation reuses (one
     rollout program per run instead of Brax's evaluator and ours). The scores join the row that
     :meth:`progress` writes for this step; Brax calls no progress at step 0, so that row is written
-    here."""
-    self.checkpoint(step, make_policy, params)
-    if self.start_step and int(step) == 0:  # the resume point: scored and logged before the restart
-      self.progress(0, {})
+    here.
+
+    Several processes: Brax calls this on every process at step 0 and on process 0 alone after. The
+    others wait for process 0's first evaluation (its compile) at step 0, so that all enter the first
+    training epoch together: on CPU a collective's first call waits at most 30 s for its peers (gloo).
+    Later evaluations reuse the compiled program."""
+    if not self.writer:
+      if int(step) == 0:
+        dist.barrier("train.common.Run.evaluate_checkpoint.0", FINISH_WAIT_S)
       return
-    self._eval_batch = int(self.cfg.num_eval_envs)
-    self._pending = (int(step), *self._periodic_scores(params), params)
-    if int(step) == 0:
-      self.progress(0, {})
+    try:
+      self.checkpoint(step, make_policy, params)
+      if self.start_step and int(step) == 0:  # the resume point: scored and logged before the restart
+        self.progress(0, {})
+        return
+      self._eval_batch = int(self.cfg.num_eval_envs)
+      self._pending = (int(step), *self._periodic_scores(params), params)
+      if int(step) == 0:
+        self.progress(0, {})
+    finally:
+      if int(step) == 0:
+        dist.barrier("train.common.Run.evaluate_checkpoint.0", FINISH_WAIT_S)
 
   def _periodic_scores(self, params) -> tuple[dict[str, float], float]:
     """(the ``eval/...`` fields of a row, the wall time at which they were measured) of ``params``."""
