@@ -24,8 +24,8 @@ import mjx_envs
 from toolkit import cli, video
 from toolkit import distributed as dist
 from toolkit import io as run_io
+from train import brax_ppo, plots, policies, run_config
 from train import evaluate as ev
-from train import plots, policies, run_config
 
 EVAL_DEFAULTS = ev.EVAL_DEFAULTS
 # Seed offsets of the evaluations' starts: the final evaluation (+10 000), the report's tests (+20 000)
@@ -387,6 +387,36 @@ class Run:
         f"run folder: {self.run_dir}"
       )
     return TrainResult(self.run_dir, result, params)
+
+
+def train_brax_ppo(run: Run, train_kwargs: dict[str, Any], **extra) -> TrainResult:
+  """Brax's PPO trainer for the rest of ``run``'s steps, evaluated, checkpointed and stopped by the
+  run shell (:meth:`Run.evaluate_checkpoint`, :meth:`Run.progress`, :class:`StopTraining`); the
+  run's :meth:`Run.finish`. ``train_kwargs``: the config's; ``extra``: more of Brax's arguments
+  (``wrap_env_fn``). The one home of this call for :mod:`train.ppo` and :mod:`train.curriculum`."""
+  from brax.training.agents.ppo import train as ppo
+
+  env = run.env
+  steps_left, num_evals = run.remaining()
+  try:
+    _, params, _ = ppo.train(
+      environment=env,
+      num_timesteps=steps_left,
+      num_evals=num_evals,
+      episode_length=env.episode_length,
+      seed=run.train_seed(),
+      restore_params=run.restore,
+      # the run shell evaluates (Run.evaluate_checkpoint): Brax's evaluator would be one more program
+      run_evals=False,
+      eval_env=brax_ppo.UnevaluatedEnv(env),
+      progress_fn=run.progress,
+      policy_params_fn=run.evaluate_checkpoint,
+      **extra,
+      **train_kwargs,
+    )
+  except StopTraining as stop:
+    params = stop.params
+  return run.finish(params)
 
 
 class StopTraining(Exception):

@@ -139,6 +139,7 @@ def train_levels(cfg: CurriculumConfig, run_dir: str, quiet: bool = True):
       seed=int(cfg.seed) + done,
       restore_params=params,
       run_evals=False,
+      eval_env=brax_ppo.UnevaluatedEnv(env),  # no evaluation here: Brax's evaluator would still compile
       progress_fn=progress,
       wrap_env_fn=scale_lib.wrap_env_fn(float(cfg.action_scale)),
       **cfg.train_kwargs(),
@@ -149,8 +150,6 @@ def train_levels(cfg: CurriculumConfig, run_dir: str, quiet: bool = True):
 
 def train_curriculum(cfg: CurriculumConfig, quiet: bool = False):
   """Run the curriculum per ``cfg``; returns a TrainResult (run_dir, eval, params)."""
-  from brax.training.agents.ppo import train as brax_train
-
   cfg = dataclasses.replace(cfg.validate(), init=cfg.level_names()[-1])
   run = common.Run.start("curriculum", cfg, quiet=quiet)
   cfg = run.cfg  # a resumed run's saved config
@@ -162,25 +161,7 @@ def train_curriculum(cfg: CurriculumConfig, quiet: bool = False):
     run.start_step, run.restore = steps, params
     run.wall_offset += time.perf_counter() - t0
     run.t0 = time.perf_counter()
-  env = run.env
-  steps_left, num_evals = run.remaining()
-  try:
-    _, params, _ = brax_train.train(
-      environment=env,
-      num_timesteps=steps_left,
-      num_evals=num_evals,
-      episode_length=env.episode_length,
-      seed=run.train_seed(),
-      restore_params=run.restore,
-      run_evals=False,
-      progress_fn=run.progress,
-      policy_params_fn=run.evaluate_checkpoint,
-      wrap_env_fn=scale_lib.wrap_env_fn(float(cfg.action_scale)),
-      **cfg.train_kwargs(),
-    )
-  except common.StopTraining as stop:
-    params = stop.params
-  return run.finish(params)
+  return common.train_brax_ppo(run, cfg.train_kwargs(), wrap_env_fn=scale_lib.wrap_env_fn(float(cfg.action_scale)))
 
 
 def main(argv=None) -> int:

@@ -67,30 +67,8 @@ def defaults_for(env: str) -> PPOConfig:
 
 def train_ppo(cfg: PPOConfig, quiet: bool = False):
   """Run PPO per ``cfg``; returns a TrainResult (run_dir, eval, params)."""
-  from brax.training.agents.ppo import train as ppo
-
   run = common.Run.start("ppo", cfg, quiet=quiet)
-  env = run.env
-
-  steps_left, num_evals = run.remaining()
-  try:
-    _, params, _ = ppo.train(
-      environment=env,
-      num_timesteps=steps_left,
-      num_evals=num_evals,
-      episode_length=env.episode_length,
-      seed=run.train_seed(),
-      restore_params=run.restore,
-      # the run shell evaluates (Run.evaluate_checkpoint): Brax's evaluator would be one more program
-      run_evals=False,
-      eval_env=brax_ppo.UnevaluatedEnv(env),
-      progress_fn=run.progress,
-      policy_params_fn=run.evaluate_checkpoint,
-      **cfg.train_kwargs(),
-    )
-  except common.StopTraining as stop:
-    params = stop.params
-  return run.finish(params)
+  return common.train_brax_ppo(run, cfg.train_kwargs())
 
 
 def main(argv=None) -> int:
