@@ -91,6 +91,13 @@ class CartPoleConfig:
   observed_actions: int = 0
   """Append the last this many decided actions, newest first, to the observation
   (<= max_latency_steps): with latency, the actions still queued are part of the state."""
+  observed_states: int = 0
+  """Append the sensed part of the last this many observations (the state as the sensor saw it,
+  noise included; no actions), newest first, after the actions: how the velocities change from
+  one control step to the next under the actions taken shows the plant (damping, masses, gain,
+  latency), which one observation does not. A start has no past: its rows repeat the start's
+  own reading. The observation carries them, so Brax's auto-reset restores them with the first
+  observation. 0: off."""
   obs_noise_std: tuple[float, ...] | None = None
   """Sensor noise: σ per state channel ``(x, θ1[, θ2], ẋ, θ̇1[, θ̇2])`` (m, rad, m/s, rad/s),
   Gaussian, drawn at every control step and added to the state the observation is made of
@@ -181,6 +188,10 @@ class CartPoleConfig:
     return self
 
   def _validate_perturbations(self, fam: str) -> None:
+    if not (isinstance(self.observed_states, int) and not isinstance(self.observed_states, bool)):
+      raise ValueError(f"observed_states={self.observed_states!r}: expected an integer >= 0")
+    if self.observed_states < 0:
+      raise ValueError(f"observed_states={self.observed_states}: expected an integer >= 0")
     for name in ("max_latency_steps", "action_latency_steps", "observed_actions"):
       v = getattr(self, name)
       if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
@@ -218,6 +229,7 @@ class CartPoleConfig:
       self.perturbed
       or self.randomised()
       or self.max_latency_steps > 0
+      or self.observed_states > 0
       or self.obs_noise_std is not None
       or self.action_rate_cost > 0
     )
@@ -405,9 +417,9 @@ class CartPole(MjxEnv):
     hist = xp.concatenate([action[None], queue], axis=0)
     return hist[latency_steps], hist[: queue.shape[0]]
 
-  def observation(self, qpos, qvel, queue=None):
-    """The observation of one state ``qpos, qvel (nq,)`` (NumPy or JAX): see the class doc; with
-    ``observed_actions`` the newest that many actions of ``queue (K, act)`` follow."""
+  def sensed(self, qpos, qvel):
+    """The sensed part of the observation of one state ``qpos, qvel (nq,)`` (NumPy or JAX): the
+    class doc's vector, without the actions and past readings that ``observation`` appends."""
     xp = np if isinstance(qpos, np.ndarray) else jnp
     th = geo.wrap_angle(qpos[1:])
     parts = [qpos[:1], qvel[:1]]
@@ -418,10 +430,40 @@ class CartPole(MjxEnv):
     parts += [xp.stack([xp.sin(t), xp.cos(t)]) for t in th]
     if self.family == "double":
       parts.append(self.tip_height(qpos)[None])
+    return xp.concatenate(parts)
+
+  @property
+  def sensed_size(self) -> int:
+    """Length of :meth:`sensed` (the observation without actions and past readings)."""
+    nq = self.n_joints
+    return int(self.sensed(np.zeros(nq), np.zeros(nq)).shape[0])
+
+  def observation(self, qpos, qvel, queue=None, history=None):
+    """The observation of one state ``qpos, qvel (nq,)`` (NumPy or JAX): :meth:`sensed`, then with
+    ``observed_actions`` the newest that many actions of ``queue (K, act)``, then with
+    ``observed_states`` the past readings ``history (observed_states, sensed_size)``, newest first
+    (None: a start, every row the start's own reading; later ones: :meth:`history_after`)."""
+    xp = np if isinstance(qpos, np.ndarray) else jnp
+    base = self.sensed(qpos, qvel)
+    parts = [base]
     n = self.config.observed_actions
     if n:
-      parts.append(queue[:n].reshape(-1).astype(parts[0].dtype))
+      parts.append(queue[:n].reshape(-1).astype(base.dtype))
+    h = self.config.observed_states
+    if h:
+      if history is None:
+        history = xp.broadcast_to(base[None], (h, base.shape[0]))
+      parts.append(history.reshape(-1).astype(base.dtype))
     return xp.concatenate(parts)
+
+  def history_after(self, obs):
+    """The past readings ``(observed_states, sensed_size)`` of the observation after ``obs
+    (observation_size,)`` (NumPy or JAX): ``obs``'s sensed part, then its own past readings but the
+    oldest."""
+    xp = np if isinstance(obs, np.ndarray) else jnp
+    h, nb = self.config.observed_states, self.sensed_size
+    past = obs[nb + self.config.observed_actions :].reshape(h, nb)
+    return xp.concatenate([obs[None, :nb], past[:-1]], axis=0)
 
   def transition(self, qpos, qvel, ctrl, time_s):
     """``(reward, done)`` of arriving at ``qpos, qvel`` with the motor action ``ctrl (act,)`` at
@@ -558,13 +600,13 @@ class CartPole(MjxEnv):
     obs = self._noisy_obs(data.qpos, data.qvel, info["action_queue"], info["perturbation"], k_noise)
     return State(data, obs, zero, zero, metrics, info)
 
-  def _noisy_obs(self, qpos, qvel, queue, p: Perturbation, key):
+  def _noisy_obs(self, qpos, qvel, queue, p: Perturbation, key, history=None):
     std = self.config.obs_noise_std
     if std is not None:
       n = self.n_joints
       e = jnp.asarray(std, jnp.float32) * p.obs_noise_scale * jax.random.normal(key, (2 * n,), jnp.float32)
       qpos, qvel = qpos + e[:n], qvel + e[n:]
-    return self.observation(qpos, qvel, queue)
+    return self.observation(qpos, qvel, queue, history)
 
   def step(self, state: State, action: jax.Array) -> State:
     action = jnp.asarray(action)
@@ -604,7 +646,9 @@ class CartPole(MjxEnv):
       "rng": rng,
       "episode_key": episode_key,
     }
-    obs_fn = lambda q, v: self._noisy_obs(q, v, queue, p, k_noise)
+    # The past readings ride in the observation (Brax's auto-reset restores the first one's).
+    history = self.history_after(state.obs) if self.config.observed_states else None
+    obs_fn = lambda q, v: self._noisy_obs(q, v, queue, p, k_noise, history)
     out = self._finish(state, data, motor, bad_action, obs_fn, new_info)
     if not self.config.action_rate_cost:
       return out

@@ -11,6 +11,7 @@ import json
 import os
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from brax.training.acme import running_statistics, specs
@@ -187,18 +188,19 @@ def test_latency_observation_and_randomised_plants_in_the_env():
   another key another plant; the default env's state carries nothing of this."""
   assert jax.eval_shape(mjx_envs.make("cartpole_swingup").reset, jax.random.PRNGKey(0)).info == {}
   env = mjx_envs.make("cartpole_swingup_robust")
-  assert env.observation_size == mjx_envs.make("cartpole_swingup").observation_size + 2
-  p = jax.jit(jax.vmap(lambda k: env.reset(k).info["perturbation"]))(jax.random.split(jax.random.PRNGKey(0), 512))
   c = env.config
+  assert env.observation_size == (1 + c.observed_states) * env.sensed_size + c.observed_actions
+  p = jax.jit(jax.vmap(lambda k: env.reset(k).info["perturbation"]))(jax.random.split(jax.random.PRNGKey(0), 512))
   assert np.all(p.mass_scale[:, 0] == 1.0)
   assert c.dr_mass_scale[0] - 1e-6 <= p.mass_scale[:, 1:].min() and p.mass_scale[:, 1:].max() <= c.dr_mass_scale[1]
   assert c.dr_damping_scale[0] - 1e-6 <= p.damping_scale.min() and p.damping_scale.max() <= c.dr_damping_scale[1]
   assert set(np.unique(p.latency_steps)) == {0, 1, 2}
   assert np.abs(p.push_force_n).max() <= c.dr_push_force_n and np.std(p.gain_scale) > 0.02
   obs = env.observation(np.array([0.1, 3.0]), np.array([0.0, 0.5]), np.array([[0.3], [-0.7]]))
-  np.testing.assert_allclose(obs[-2:], [0.3, -0.7])
   plain = mjx_envs.make("cartpole_swingup").observation(np.array([0.1, 3.0]), np.array([0.0, 0.5]))
-  np.testing.assert_allclose(obs[:-2], plain)
+  n = env.sensed_size
+  np.testing.assert_allclose(obs[n : n + 2], [0.3, -0.7])
+  np.testing.assert_allclose(obs[:n], plain)
 
 
 def test_every_episode_draws_its_own_plant_under_brax_auto_reset():
@@ -225,3 +227,49 @@ def test_every_episode_draws_its_own_plant_under_brax_auto_reset():
   assert np.all(gains[0] != gains[5]) and np.all(gains[5] != gains[10])  # a new one per episode
   want = -0.5 * np.array([1.0, 4, 4, 4, 4] * 2 + [1.0, 4])  # (a_t - a_{t-1})^2, 0 before an episode's start
   np.testing.assert_allclose(rate[:, 0], want, rtol=1e-6)
+
+
+def test_observed_states_are_the_past_readings_and_native_mujoco_builds_the_same_observation():
+  """With ``observed_states`` the observation carries the sensed part of the last observations,
+  newest first (a start repeats its own reading), in MJX and in native MuJoCo alike: one fixed
+  policy acting on the whole observation (so a wrong past row changes the actions) gives the same
+  trajectories in both backends, under latency, the damping ×2 plant and a push."""
+  env = mjx_envs.make("cartpole_swingup", max_latency_steps=2, observed_actions=2, observed_states=2)
+  nb = env.sensed_size
+  assert nb == 6 and env.observation_size == nb + 2 + 2 * nb
+  assert mjx_envs.make("cartpole_swingup").observation_size == 6  # off by default
+  w = np.random.default_rng(0).normal(size=env.observation_size) * 0.3
+  act_np = lambda obs: np.tanh(obs @ w)[:, None]
+  B, T = 3, 25
+  q0 = np.array([[0.0, 2.5], [0.2, -1.0], [-0.1, 0.3]])
+  v0 = np.array([[0.5, 1.0], [0.0, -2.0], [0.3, 0.0]])
+  plant = env.nominal_perturbation()
+  p = jax.tree.map(lambda v: np.broadcast_to(np.asarray(v), (B, *np.shape(v))).copy(), plant)
+  p = p.replace(
+    damping_scale=np.full((B, 2), 2.0, np.float32),
+    latency_steps=np.array([0, 1, 2], np.int32),
+    push_force_n=np.array([0.0, 25.0, -25.0], np.float32),
+    push_start_s=np.full(B, 0.4, np.float32),
+    push_seconds=np.full(B, 0.1, np.float32),
+  )
+
+  def mjx_run(q, v, pp):
+    s = env.reset_to(q, v, perturbation=pp)
+
+    def body(s, _):
+      a = jnp.tanh(s.obs @ jnp.asarray(w, jnp.float32))[None]
+      s2 = env.step(s, a)
+      return s2, (s.obs, s2.data.qpos, a)
+
+    return jax.lax.scan(body, s, None, length=T)[1]
+
+  obs, qpos, acts = (np.asarray(x) for x in jax.jit(jax.vmap(mjx_run))(q0, v0, p))
+  # the past readings: at a start the start's own reading, later the previous observations' readings
+  np.testing.assert_allclose(obs[:, 0, nb + 2 :], np.tile(obs[:, 0, :nb], 2), atol=1e-7)
+  np.testing.assert_allclose(obs[:, 5, nb + 2 : 2 * nb + 2], obs[:, 4, :nb], atol=1e-7)
+  np.testing.assert_allclose(obs[:, 5, 2 * nb + 2 :], obs[:, 3, :nb], atol=1e-7)
+  nat = native_eval.episodes(env, act_np, q0, v0, T, perturbation=p)
+  alive = nat["alive"] > 0  # native MuJoCo's episodes are frozen at their end (the rail)
+  assert alive[:, :20].all()
+  np.testing.assert_allclose(nat["action"][:, :, 0][alive], acts[:, :, 0][alive], atol=2e-3)
+  np.testing.assert_allclose(nat["qpos"][alive], qpos[alive], atol=2e-3)

@@ -101,10 +101,15 @@ def episodes(
   rng = np.random.default_rng(seed)
   mid, half = (env.ctrl_range[0] + env.ctrl_range[1]) / 2, (env.ctrl_range[1] - env.ctrl_range[0]) / 2
 
+  last_obs = None  # the previous step's observation, whose readings the next one carries (observed_states)
+
   def observe(q, v):
+    nonlocal last_obs
     e = std * rng.standard_normal((B, 2 * nq))
     q, v = q + e[:, :nq], v + e[:, nq:]
-    return np.stack([env.observation(q[b], v[b], queue[b]) for b in range(B)])
+    hist = [None if last_obs is None else env.history_after(last_obs[b]) for b in range(B)]
+    last_obs = np.stack([env.observation(q[b], v[b], queue[b], hist[b]) for b in range(B)])
+    return last_obs
 
   qpos, qvel = np.empty((B, T, nq)), np.empty((B, T, nq))
   actions, ctrls, times = np.empty((B, T, env.action_size)), np.empty((B, T, env.action_size)), np.empty((B, T))
@@ -115,6 +120,8 @@ def episodes(
   for t in range(T):
     if t % action_repeat == 0:
       held = np.clip(np.asarray(act(observe(q, v)), np.float64).reshape(B, env.action_size), -1.0, 1.0)
+    elif c.observed_states:
+      observe(q, v)  # the env reads its sensors every control step, held action or not
     a = held
     motor = a
     if K:
