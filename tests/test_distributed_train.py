@@ -1,6 +1,6 @@
-"""Training on JAX's multi-process runtime: ``python -m train.ppo`` as 2 processes on localhost (CPU,
-gloo collectives), each stepping its share of the envs, process 0 writing the one run folder, which
-one process then reloads; ``train.sac`` refuses several processes with the reason."""
+"""Training on JAX's multi-process runtime: ``python -m train.ppo`` and ``python -m train.sac`` as 2
+processes on localhost (CPU, gloo collectives), each stepping its share of the envs (SAC: into its own
+replay buffer), process 0 writing the one run folder, which one process then reloads."""
 
 import json
 import os
@@ -41,7 +41,7 @@ TINY_PPO = dict(
 def _argv(settings: dict) -> list[str]:
   out = []
   for k, v in settings.items():
-    out += ["--" + k.replace("_", "-"), str(v)]
+    out += ["--" + k.replace("_", "-"), ",".join(map(str, v)) if isinstance(v, tuple) else str(v)]
   return out
 
 
@@ -138,15 +138,45 @@ def test_two_process_ppo_same_seed_same_run(two_process_ppo, tmp_path):
       np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-def test_sac_on_several_processes_is_refused_before_it_starts(capsys):
-  from train import sac
+# tests/test_train.py's TINY SAC run (SAC_TINY: 64 envs, 32x32 networks, 2,048 prefill transitions,
+# batch 128), two evaluation intervals of 2,048 env steps each instead of 5,120 and 2 s final episodes.
+TINY_SAC = dict(
+  env="cartpole_balance",
+  num_timesteps=6_144,
+  num_envs=64,
+  min_replay_size=2048,
+  batch_size=128,
+  grad_updates_per_step=1,
+  num_evals=3,
+  num_eval_envs=16,
+  eval_episodes=16,
+  eval_seconds=2.0,
+  video=False,
+  hidden=(32, 32),
+  seed=0,
+)
 
-  argv = ["--env", "cartpole_balance", "--num-processes", "2", "--process-id", "0"]
-  with pytest.raises(SystemExit) as e:
-    sac.main(argv + ["--coordinator-address", "127.0.0.1:9"])
-  assert e.value.code == 2
-  err = capsys.readouterr().err
-  assert "2 processes" in err and "train.ppo" in err
+
+def test_two_process_sac_trains_into_one_run_folder_that_one_process_restores(tmp_path):
+  run_dir = _train("train.sac", TINY_SAC, tmp_path)
+  saved = json.load(open(os.path.join(run_dir, "config.json")))
+  assert saved["processes"] == 2 and saved["algo"] == "sac"
+  assert not set(dist.LAUNCH_FIELDS) & set(saved["config"])
+  rows = run_io.read_jsonl(os.path.join(run_dir, "metrics.jsonl"))
+  assert [r["step"] for r in rows] == [0, 4_096, 6_144]  # every process's env steps counted once
+  # it learns: the critic's TD loss falls (the one-process run's 0.28 -> 0.08 over SAC_TINY's
+  # intervals); each process's replay buffer holds its own half of the transitions
+  loss = [r["training/critic_loss"] for r in rows[1:]]
+  assert loss[1] < 0.5 * loss[0], loss
+  assert rows[1]["training/buffer_current_size"] < 4_096 / 2
+  steps = [s for s, _ in run_io.list_checkpoints(run_dir)]
+  assert steps == [4_096, 6_144]
+  assert not os.path.exists(os.path.join(run_dir, ".staging"))
+  ev = json.load(open(os.path.join(run_dir, "eval.json")))
+  assert ev["episodes"] == TINY_SAC["eval_episodes"] and np.isfinite(ev["mean_return"])
+  # restorable by a single process
+  a = _reloaded_actions(run_dir)
+  assert a.shape == (16, 1) and np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1)
 
 
 def test_num_envs_not_divisible_by_the_processes_is_refused_naming_both(tmp_path):

@@ -20,7 +20,7 @@ import sys
 
 from toolkit import distributed as dist
 from toolkit import io as run_io
-from train import common, run_config
+from train import brax_sac, common, run_config
 from train import defaults as per_env
 
 
@@ -42,15 +42,6 @@ class SACConfig(run_config.ReplayConfig, dist.LaunchConfig):
 
   def validate(self) -> SACConfig:
     self.validate_replay()
-    launch = dist.resolve(self)
-    if launch is not None and launch.multi:
-      # Measured with brax 0.14.2 on jax 0.9.2 (2 CPU processes): with JAX's shard_map-based pmap the
-      # replay buffer's size cannot be read from the process-spanning buffer state, and with the
-      # classic pmap both processes wait forever averaging the training metrics. train.ppo runs.
-      raise ValueError(
-        f"{launch.num_processes or 'several'} processes ({launch.source}): train.sac runs as one process; "
-        "Brax's SAC does not run on JAX's multi-process runtime here (docs/distributed.md); use train.ppo"
-      )
     if not (isinstance(self.action_repeat, int) and self.action_repeat >= 1):
       raise ValueError(f"action_repeat={self.action_repeat!r}: expected an integer >= 1")
     if not 0 < self.tau <= 1:
@@ -68,11 +59,10 @@ def defaults_for(env: str) -> SACConfig:
 def train_sac(cfg: SACConfig, quiet: bool = False):
   """Run SAC per ``cfg``; returns a TrainResult (run_dir, eval, params)."""
   from brax.training.agents.sac import networks as sac_nets
-  from brax.training.agents.sac import train as sac
 
   run = common.Run.start("sac", cfg, quiet=quiet)
   env = run.env
-  staging = os.path.join(run.run_dir, ".staging")
+  staging = os.path.join(run.run_dir, ".staging") if run.writer else None
 
   def network_factory(observation_size, action_size, preprocess_observations_fn):
     return sac_nets.make_sac_networks(
@@ -101,7 +91,7 @@ def train_sac(cfg: SACConfig, quiet: bool = False):
   if run.start_step:
     restore_path = run_io.latest_checkpoint(run.run_dir)[1]
   steps_left, num_evals = run.remaining()
-  _, params, _ = sac.train(
+  _, params, _ = brax_sac.train(
     environment=env,
     num_timesteps=steps_left,
     episode_length=env.episode_length,
@@ -124,7 +114,8 @@ def train_sac(cfg: SACConfig, quiet: bool = False):
     checkpoint_logdir=staging,
     restore_checkpoint_path=restore_path,
   )
-  shutil.rmtree(staging, ignore_errors=True)
+  if staging:
+    shutil.rmtree(staging, ignore_errors=True)
   return run.finish(params)
 
 

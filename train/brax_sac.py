@@ -1,0 +1,112 @@
+"""Brax's SAC trainer (``brax.training.agents.sac.train.train``, brax 0.14.2) on one process or on
+JAX's multi-process runtime: what differs from upstream, and why.
+
+**One process**: :func:`train` is upstream's ``train``, called unchanged.
+
+**Several processes.** Upstream is written for several processes (each steps
+``num_envs / processes`` envs into its own replay buffer of ``max_replay_size / devices``
+transitions, the gradients and the observation statistics are averaged over every device of
+every process, process 0 evaluates and checkpoints), and two of its steps hang there (measured
+with 2 CPU processes, gloo collectives, jax 0.9.2; ``py-spy dump`` of each process):
+
+1. **Its checkpoint.** After each training epoch, process 0 alone calls
+   ``brax.training.agents.sac.checkpoint.save`` (``sac/train.py`` line 591), which saves with
+   orbax's ``PyTreeCheckpointer``; orbax's save takes every process through
+   ``sync_global_processes`` (a ``process_allgather``, ``orbax/checkpoint/checkpointer.py``
+   line 260). Process 0 waits there for the others forever, and the others wait forever in the
+   next training epoch's gradient all-reduce for process 0 (their Python stack: ``jnp.mean`` of the
+   epoch's metrics, ``sac/train.py`` line 464, waiting for the epoch's result). Here, during the
+   call, upstream's module sees a ``checkpoint`` whose ``save`` writes the same checkpoint (the
+   orbax pytree and ``sac_network_config.json`` in ``<dir>/<step>``) with this process's own orbax
+   checkpointer (:func:`toolkit.io.save_checkpoint`'s: no other process takes part); its
+   ``load`` and ``network_config`` are upstream's.
+2. **The first collective's 30 s.** Before the replay prefill, process 0 runs the step-0
+   evaluation (compiling Brax's evaluator) while the others enter the prefill's all-reduce. On
+   CPU, the first collective across the processes sets up gloo's context and waits at most 30 s
+   for its peers (``Gloo context initialization failed: DEADLINE_EXCEEDED: GetKeyValue() timed
+   out``); an evaluation compile slower than that ends the run. Once the context is set up, a
+   collective waits for its peers without that bound (measured: 200 s). Here every process first
+   meets at the coordination service's barrier and then takes part in one all-reduce over the
+   devices upstream's ``pmap`` uses, so the context is set up before process 0 evaluates.
+
+Nothing else changes: the same programs, keys, env and replay shards, metrics (``training/...``
+are process 0's local devices' means, as upstream) and step counts (every process's env steps
+counted once).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import types
+from typing import Any
+
+# How long a process waits at the barrier before the first collective for the others to arrive.
+START_WAIT_S = 600
+
+
+def train(**kwargs) -> tuple[Any, Any, Any]:
+  """``brax.training.agents.sac.train.train(**kwargs)``; on several processes with the two
+  changes of this module's docstring. Returns upstream's ``(make_policy, params, metrics)``."""
+  import jax
+  from brax.training.agents.sac import train as sac_train
+
+  if jax.process_count() == 1:
+    return sac_train.train(**kwargs)
+  _set_up_collectives(kwargs.get("max_devices_per_host"))
+  with _process_local_checkpoint(sac_train):
+    return sac_train.train(**kwargs)
+
+
+def _set_up_collectives(max_devices_per_host: int | None) -> None:
+  """Every process arrives, then one all-reduce over the devices upstream pmaps over (this
+  process's first ``max_devices_per_host`` local devices), which sets up gloo's context."""
+  import jax
+  import numpy as np
+
+  from toolkit import distributed as dist
+
+  dist.barrier("train.brax_sac.collectives", START_WAIT_S)
+  n = jax.local_device_count()
+  if max_devices_per_host is not None:
+    n = min(n, max_devices_per_host)
+  ones = jax.device_put_replicated(np.ones((), np.int32), jax.local_devices()[:n])
+  total = int(jax.device_get(jax.pmap(lambda x: jax.lax.psum(x, "i"), "i")(ones))[0])
+  if total != n * jax.process_count():
+    raise RuntimeError(f"all-reduce over the processes' devices gave {total}, expected {n * jax.process_count()}")
+
+
+@contextlib.contextmanager
+def _process_local_checkpoint(sac_train):
+  """Upstream's SAC module sees a ``checkpoint`` whose ``save`` is :func:`save`, for the call."""
+  upstream = sac_train.checkpoint
+  sac_train.checkpoint = types.SimpleNamespace(save=save, load=upstream.load, network_config=upstream.network_config)
+  try:
+    yield
+  finally:
+    sac_train.checkpoint = upstream
+
+
+def save(path, step: int, params, config) -> None:
+  """``brax.training.agents.sac.checkpoint.save`` with this process's own orbax checkpointer: the
+  params (as NumPy, what orbax takes from one process of several) and ``sac_network_config.json``
+  in ``<path>/<step:012d>``."""
+  import os
+
+  from brax.training import checkpoint as brax_checkpoint
+  from brax.training.agents.sac import checkpoint as sac_checkpoint
+  from ml_collections import config_dict
+
+  from toolkit import io as run_io
+
+  ckpt = os.path.join(os.path.abspath(str(path)), f"{int(step):012d}")
+  os.makedirs(os.path.dirname(ckpt), exist_ok=True)
+  run_io._checkpointer().save(ckpt, run_io.host_tree(params), force=True)
+  # upstream's config file, as brax.training.checkpoint.save writes it (functions by their names)
+  d = config.to_dict()
+  kw = d["network_factory_kwargs"]
+  for k in ("activation", *brax_checkpoint._KERNEL_INIT_FN_KEYWORDS):
+    if callable(kw.get(k)):
+      kw[k] = kw[k].__name__
+  d = brax_checkpoint._np_jp_to_python_types(d)
+  with open(os.path.join(ckpt, sac_checkpoint._CONFIG_FNAME), "w") as f:
+    f.write(config_dict.ConfigDict(d).to_json_best_effort())
