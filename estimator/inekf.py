@@ -23,7 +23,8 @@ paper's variable-size, marginalised one; a touch-down overwrites the slot's rows
 shrinks its matrices. Per step, in this order:
 
 1. lift-off (``active & !contact``): the slot leaves the state (marginalised: left dormant);
-2. update with the feet that were already in the state and are still in contact;
+2. update with the feet that were already in the state and are still in contact (and, with
+   ``leg_velocity``, every foot in contact's velocity rows);
 3. touch-down (``contact & !active``): augment, ``d_i = p + R h_i`` with
    ``P[d_i, :] = P[p, :]``, ``P[d_i, d_i] = P[p, p] + R C_i R^T`` (the right-invariant error of
    the new point is the position's, plus the kinematic noise); no update from a new foot;
@@ -52,6 +53,15 @@ isotropic term for what the kinematics do not model: foot size, compliance). The
 independent, so they are applied one after another in the tangent space (the increments add up
 before the single retraction ``X+ = exp(delta) X``): exactly the paper's joint update for the
 stacked rows, with a 3x3 solve per foot instead of a (3k)x(3k) one. ``P+ = P - K S K^T``.
+
+**Leg-odometry velocity rows** (``leg_velocity=True``; off by default, the paper has none): each
+foot in contact also measures the base velocity in the body frame, ``R^T v = -(w x h_i) - J_i qd
++ R^T roll_i`` (the foot at rest, or rolling), the velocity rows of the report's KF. This is a
+right-invariant observation ``Y = X^-1 b`` like the feet's: innovation ``z = R y - v``,
+``H = [0, I, 0, ...]``, noise ``leg_vel_var * w_i I`` with ``w_i`` the contact-force trust factor
+(isotropic, so no rotation); applied after the feet's rows in the same sequential tangent-space
+update. Their correlation with the feet's rows (both from the same encoders) is neglected, as in
+the KF; with bias states the rows use the bias-corrected gyro but no bias columns in H.
 
 **Rolling feet** (``roll_radius_m = r > 0``, as :mod:`estimator.filter`): a spherical foot that
 rolls has a moving centre, ``d_i' = (R w_shank) x (r e_z)``; the contact point is propagated with
@@ -106,7 +116,9 @@ class InEKFParams:
   p0_pos: jax.Array  # m^2
   p0_gyro_bias: jax.Array  # (rad/s)^2
   p0_acc_bias: jax.Array  # (m/s^2)^2
+  leg_vel_var: jax.Array  # (m/s)^2, isotropic noise of each stance foot's leg-odometry velocity (leg_velocity=True)
   bias: bool = flax.struct.field(pytree_node=False, default=False)
+  leg_velocity: bool = flax.struct.field(pytree_node=False, default=False)  # leg-odometry velocity rows (off: paper)
 
   def astype(self, dtype) -> InEKFParams:
     return jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), self)
@@ -129,7 +141,9 @@ FLOAT_FIELDS = (
   "p0_pos",
   "p0_gyro_bias",
   "p0_acc_bias",
+  "leg_vel_var",
 )
+STATIC_FIELDS = ("bias", "leg_velocity")
 
 
 def default_params(**overrides) -> InEKFParams:
@@ -155,13 +169,14 @@ def default_params(**overrides) -> InEKFParams:
     p0_pos=1e-6,
     p0_gyro_bias=2.5e-5,
     p0_acc_bias=1e-3,
+    leg_vel_var=1e-2,
   )
-  bias = bool(overrides.pop("bias", False))
+  static = {k: bool(overrides.pop(k, False)) for k in STATIC_FIELDS}
   kw.update(overrides)
   unknown = sorted(set(kw) - set(FLOAT_FIELDS))
   if unknown:
-    raise ValueError(f"unknown InEKF parameter(s) {unknown}; valid: {sorted(FLOAT_FIELDS) + ['bias']}")
-  return InEKFParams(**{k: np.float32(v) for k, v in kw.items()}, bias=bias)
+    raise ValueError(f"unknown InEKF parameter(s) {unknown}; valid: {sorted(FLOAT_FIELDS + STATIC_FIELDS)}")
+  return InEKFParams(**{k: np.float32(v) for k, v in kw.items()}, **static)
 
 
 PRESETS = {"default": default_params}
@@ -169,7 +184,8 @@ PRESETS = {"default": default_params}
 
 def params_to_dict(params: InEKFParams) -> dict:
   out = {k: float(np.asarray(getattr(params, k))) for k in FLOAT_FIELDS}
-  out["bias"] = bool(params.bias)
+  for k in STATIC_FIELDS:
+    out[k] = bool(getattr(params, k))
   out["filter"] = "inekf"
   return out
 
@@ -294,6 +310,8 @@ class InEKFInputs(NamedTuple):
   foot_cov: jax.Array
   contact: jax.Array
   shank_rate: jax.Array
+  foot_rate: jax.Array | None = None
+  vel_scale: jax.Array | None = None
 
 
 class InEKFEstimates(NamedTuple):
@@ -351,7 +369,8 @@ def make_inputs(params: InEKFParams, batch, dtype=jnp.float32, robot=None) -> In
   )  # (..., N, 3)
   p = params.astype(dtype)
   cov = p.encoder_var * jnp.einsum("...ij,...kj->...ik", J, J) + p.kin_var * jnp.eye(3, dtype=dtype)
-  cov = cov * contact_trust_factor(p, jnp.asarray(batch.contact_force, dtype))[..., None, None]
+  trust = contact_trust_factor(p, jnp.asarray(batch.contact_force, dtype))
+  cov = cov * trust[..., None, None]
   mask = jnp.asarray(batch.mask, bool)
   return InEKFInputs(
     dt_s=jnp.full(mask.shape[:-1], kf.batch_dt(batch), dtype),
@@ -362,6 +381,8 @@ def make_inputs(params: InEKFParams, batch, dtype=jnp.float32, robot=None) -> In
     foot_cov=cov,
     contact=jnp.asarray(batch.contact, dtype) > 0.5,
     shank_rate=gyro[..., None, :] + w_rel,
+    foot_rate=jnp.einsum("...nij,...j->...ni", J, qd) if params.leg_velocity else None,
+    vel_scale=trust if params.leg_velocity else None,
   )
 
 
@@ -405,8 +426,25 @@ def _augment(st: State, new, h, C):
   return st._replace(d=d, P=P, active=st.active | new)
 
 
-def _update(st: State, use, h, C):
-  """Sequential per-foot updates (tangent space), one retraction. Returns state, nis, dof, loglik."""
+def _leg_velocity_world(params: InEKFParams, st: State, gyro, h, foot_rate, shank_rate):
+  """(N, 3, B) each foot's leg-odometry base velocity in the world, ``R (-(w x h_i) - J_i qd) + roll_i``
+  (the foot at rest; ``roll_i`` the rolling sphere's centre velocity, as in :func:`_propagate`)."""
+  R = st.R
+  w = gyro - st.theta[:3]
+  out = []
+  for i in range(h.shape[0]):
+    wxh = jnp.stack([w[1] * h[i][2] - w[2] * h[i][1], w[2] * h[i][0] - w[0] * h[i][2], w[0] * h[i][1] - w[1] * h[i][0]])
+    ws = mv(R, shank_rate[i] - st.theta[:3])
+    roll = params.roll_radius_m * jnp.stack([ws[1], -ws[0], jnp.zeros_like(ws[0])])
+    out.append(roll - mv(R, wxh + foot_rate[i]))
+  return jnp.stack(out)
+
+
+def _update(st: State, use, h, C, vel=None):
+  """Sequential per-foot updates (tangent space), one retraction. Returns state, nis, dof, loglik.
+  ``vel``: (feet used (N, B), their world velocity measurements (N, 3, B), isotropic variances (N, B)) for
+  the leg-odometry rows ``z = v_meas - v``, ``H = [0, I, 0, ...]`` (a right-invariant observation of
+  the body-frame velocity, as the feet's; its noise ``var I`` needs no rotation), or None."""
   R, P = st.R, st.P
   D = P.shape[0]
   n = use.shape[0]
@@ -432,6 +470,24 @@ def _update(st: State, use, h, C):
     q = jnp.sum(y * mv(Sinv, y), 0)
     nis = nis + jnp.where(u, q, 0.0)
     ll = ll + jnp.where(u, -0.5 * (q + jnp.log(jnp.abs(det)) + 3 * np.log(2 * np.pi)), 0.0)
+  dof = 3 * jnp.sum(use, 0).astype(dtype)
+  if vel is not None:
+    vuse, vz, vvar = vel
+    for i in range(n):
+      y = vz[i] - st.v - delta[3:6]
+      PHt = P[:, 3:6]
+      S = PHt[3:6] + vvar[i] * _eye(3, y)
+      S = 0.5 * (S + tr(S))
+      Sinv, det = _inv3_sym(S)
+      u = vuse[i]
+      K = mm(PHt, Sinv * u.astype(dtype))
+      K, y, PHt = jax.lax.optimization_barrier((K, y, PHt))
+      delta = delta + mv(K, y)
+      P = P - mm(K, tr(PHt))
+      q = jnp.sum(y * mv(Sinv, y), 0)
+      nis = nis + jnp.where(u, q, 0.0)
+      ll = ll + jnp.where(u, -0.5 * (q + jnp.log(jnp.abs(det)) + 3 * np.log(2 * np.pi)), 0.0)
+    dof = dof + 3 * jnp.sum(vuse, 0).astype(dtype)
   # retraction X+ = exp(delta) X (SE_{2+N}(3) exponential: Exp(phi) and its left Jacobian G1)
   E, G1, _ = so3_exp_gammas(delta[0:3])
   st = st._replace(
@@ -442,7 +498,6 @@ def _update(st: State, use, h, C):
     theta=st.theta + delta[9 + 3 * n :] if D > 9 + 3 * n else st.theta,
     P=P,
   )
-  dof = 3 * jnp.sum(use, 0).astype(dtype)
   return st, nis, dof, ll
 
 
@@ -542,14 +597,17 @@ def _propagate(params: InEKFParams, st: State, gyro, acc, shank_rate, dt):
 def inekf_step(params: InEKFParams, st: State, inp):
   """One sample (batch-last): marginalise lift-offs, update, augment touch-downs, output, propagate.
   Returns (the prior for the next sample, (the posterior at this sample, nis, dof, loglik))."""
-  valid, gyro, acc, foot, cov, contact, shank, dt = inp
+  valid, gyro, acc, foot, cov, contact, shank, dt = inp[:8]
   keep = st.active & contact
   # lift-off: the slot leaves the state. Its rows and columns are left as they are: a slot that is
   # not measured, not driven by noise and not coupled into the others' dynamics (its noise, bias
   # and roll terms are masked) does not change the other states' marginal, which is the paper's
   # marginalised covariance; a touch-down overwrites the slot's rows and columns (_augment).
   st1 = st._replace(active=keep)
-  st1, nis, dof, ll = _update(st1, keep, foot, cov)
+  vel = None
+  if params.leg_velocity:  # every foot in contact, the new ones too (the rows do not involve d_i)
+    vel = (contact, _leg_velocity_world(params, st1, gyro, foot, inp[8], shank), params.leg_vel_var * inp[9])
+  st1, nis, dof, ll = _update(st1, keep, foot, cov, vel)
   st1 = _augment(st1, contact & ~st1.active, foot, cov)
   st2 = _propagate(params, st1, gyro, acc, shank, dt)
   pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(valid, x, y), a, b)
@@ -602,10 +660,12 @@ def filter_batch(
   return_cov=True,
   remat=False,
   n_init: int = 1,
+  unroll: int = 1,
 ) -> InEKFEstimates:
   """The filter over a batch (inputs (B, T, ...)): one ``lax.scan`` over time of :func:`inekf_step`
   with the batch as every array's trailing axis; outputs (B, T, ...). ``init``: a batch-last
-  :class:`State` (default :func:`initial_state`)."""
+  :class:`State` (default :func:`initial_state`). ``unroll``: ``lax.scan``'s (steps per loop
+  iteration; 2 and 4 cost 1.09x and 1.28x the CPU time of 1 on the 256-trajectory biped batch)."""
   dtype = inputs.gyro.dtype
   params = params.astype(dtype)
   st0 = initial_state(params, inputs, quat0, n_init) if init is None else init
@@ -623,6 +683,10 @@ def filter_batch(
     bl(inputs.shank_rate, 1),
     dt,
   )
+  if params.leg_velocity:
+    if inputs.foot_rate is None:
+      raise ValueError("leg_velocity=True needs InEKFInputs.foot_rate (make_inputs with those params)")
+    xs = xs + (bl(inputs.foot_rate, 1), bl(inputs.vel_scale, 1))
 
   def body(st, inp):
     # the step's inputs copied out of the (T, ...) arrays once: read as fused slices of the whole
@@ -645,7 +709,7 @@ def filter_batch(
 
   if remat:
     body = jax.checkpoint(body)
-  _, ys = jax.lax.scan(body, st0, xs)
+  _, ys = jax.lax.scan(body, st0, xs, unroll=unroll)
   back = lambda a: jnp.moveaxis(a, (0, -1), (1, 0))  # (T, ..., B) -> (B, T, ...)
   ys = {k: back(v) for k, v in ys.items()}
   return InEKFEstimates(
@@ -674,11 +738,11 @@ def first_quat(batch, dtype):
 INIT_TILT_S = 0.25  # s of specific force averaged for the initial tilt when the log has no orientation
 
 
-GROUP = 64  # trajectories per scan: the step's working set (~20 (D, D, GROUP) temporaries) stays in cache
+GROUP = 128  # trajectories per scan: the step's working set (~20 (D, D, GROUP) temporaries) stays in cache
 
 
 @functools.partial(jax.jit, static_argnames=("robot", "dt_s", "dtype", "return_cov", "n_dev", "group"))
-def _run(params, arrays, quat0, robot, dt_s, dtype, return_cov, n_dev=1, group=64):
+def _run(params, arrays, quat0, robot, dt_s, dtype, return_cov, n_dev=1, group=128):
   """:func:`_run_local` on each of ``n_dev`` devices' share of the batch (trajectories are
   independent: no communication)."""
   f = functools.partial(_run_local, robot=robot, dt_s=dt_s, dtype=dtype, return_cov=return_cov, group=group)
@@ -692,8 +756,9 @@ def _run(params, arrays, quat0, robot, dt_s, dtype, return_cov, n_dev=1, group=6
 
 def _run_local(params, arrays, quat0, robot, dt_s, dtype, return_cov, group):
   """Groups of ``GROUP`` trajectories one after another (``lax.map``), each one batch-last scan:
-  measured per trajectory-step, B = 128 cost 0.8x B = 64 and B = 512 2.8x (the covariance
-  temporaries of a larger batch leave the cache)."""
+  measured in CPU time per trajectory-step on the 256-trajectory biped batch, groups of 32, 64
+  and 256 cost 1.22x, 1.10x and 1.03x groups of 128, and B = 512 in one scan 2.8x B = 64 (the
+  covariance temporaries of a larger batch leave the cache)."""
   n_init = max(1, int(round(INIT_TILT_S / dt_s)))
   B = arrays["mask"].shape[0]
 

@@ -78,10 +78,16 @@ def inekf_reference(
   dt: float,
   quat0,
   bias: bool = False,
+  foot_rate=None,
+  vel_scale=None,
 ) -> dict:
   """The filter over one trajectory. ``p``: the float fields of :class:`estimator.inekf.InEKFParams`
   as floats; arrays (T, ...) as :class:`estimator.inekf.InEKFInputs`; ``quat0`` (4,) the initial
-  orientation. Returns per-step posterior ``R`` (T, 3, 3), ``v``, ``p`` (T, 3), ``feet`` (T, N, 3)
+  orientation. ``foot_rate`` (T, N, 3) ``J qd`` and ``vel_scale`` (T, N): the leg-odometry velocity
+  rows (``leg_velocity=True``): each foot in contact measures the body-frame velocity
+  ``R^T v = -(w x h) - J qd + R^T roll`` (a right-invariant observation ``Y = X^-1 b``,
+  ``H = [0, I, 0, ...]``), noise ``leg_vel_var * vel_scale * I``, stacked with the feet's rows.
+  Returns per-step posterior ``R`` (T, 3, 3), ``v``, ``p`` (T, 3), ``feet`` (T, N, 3)
   (a foot not in the state: its kinematic point), ``theta`` (T, 6), ``P_base`` (T, 9, 9),
   ``var`` (T, 9 + 3N (+6)) in slot order (1 for a foot not in the state), ``active`` (T, N),
   ``nis``, ``dof``, ``loglik`` (T,)."""
@@ -116,18 +122,29 @@ def inekf_reference(
       del d[f]
     # update: every foot in the state (all in contact now), stacked
     m = len(feet_in)
+    vfeet = [] if foot_rate is None else [f for f in range(N) if inc[f]]
+    rows = m + len(vfeet)
     nis = ll = 0.0
-    if m:
+    if rows:
       dim = P.shape[0]
-      H = np.zeros((3 * m, dim))
-      Nm = np.zeros((3 * m, 3 * m))
-      Z = np.zeros(3 * m)
+      H = np.zeros((3 * rows, dim))
+      Nm = np.zeros((3 * rows, 3 * rows))
+      Z = np.zeros(3 * rows)
       for j, f in enumerate(feet_in):
         H[3 * j : 3 * j + 3, 6:9] = -np.eye(3)
         H[3 * j : 3 * j + 3, 9 + 3 * j : 12 + 3 * j] = np.eye(3)
         Nm[3 * j : 3 * j + 3, 3 * j : 3 * j + 3] = R @ foot_cov[k, f] @ R.T
         # Z = Pi (X Y - b): Y = (h, 0, 1, [-1 at d_f]), b = (0, 0, 1, [-1 at d_f])
         Z[3 * j : 3 * j + 3] = R @ foot[k, f] + pos - d[f]
+      wb = gyro[k] - theta[:3]
+      for j, f in enumerate(vfeet, m):
+        # Y = (R^T v, -1, 0, ...) = X^-1 b with b = (0, -1, 0, ...): Z = R Y - v
+        ws = R @ (shank_rate[k, f] - theta[:3])
+        roll = p["roll_radius_m"] * np.array([ws[1], -ws[0], 0.0])
+        y_body = -np.cross(wb, foot[k, f]) - foot_rate[k, f] + R.T @ roll
+        H[3 * j : 3 * j + 3, 3:6] = np.eye(3)
+        Nm[3 * j : 3 * j + 3, 3 * j : 3 * j + 3] = p["leg_vel_var"] * vel_scale[k, f] * np.eye(3)
+        Z[3 * j : 3 * j + 3] = R @ y_body - vel
       S = H @ P @ H.T + Nm
       K = P @ H.T @ np.linalg.inv(S)
       delta = K @ Z
@@ -144,8 +161,8 @@ def inekf_reference(
       IKH = np.eye(dim) - K @ H
       P = IKH @ P @ IKH.T + K @ Nm @ K.T
       nis = float(Z @ np.linalg.solve(S, Z))
-      ll = -0.5 * (nis + np.linalg.slogdet(S)[1] + 3 * m * np.log(2 * np.pi))
-    dof = 3.0 * m
+      ll = -0.5 * (nis + np.linalg.slogdet(S)[1] + 3 * rows * np.log(2 * np.pi))
+    dof = 3.0 * rows
     # augment the feet that touched down: d = p + R h; xi_d = xi_p (+ kinematic noise)
     for f in [f for f in range(N) if inc[f] and f not in feet_in]:
       dim = P.shape[0]

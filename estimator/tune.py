@@ -3,7 +3,11 @@
     python -m estimator.tune DATA.h5 [--filter kf|inekf] [--steps 60] [--test-fraction 0.25] [--out DIR]
 
 ``--filter inekf`` tunes the invariant EKF's (:mod:`estimator.inekf`) gyro, accelerometer,
-contact, encoder and kinematic noise the same way, through its scan.
+contact, encoder and kinematic noise the same way, through its scan; ``--inekf-params FILE`` starts
+from a parameter file (e.g. a grid's result) and ``--inekf-fields`` names the float fields tuned
+(any of :data:`estimator.inekf.FLOAT_FIELDS`, each positive, stepped as its log). A step whose loss
+or gradient is not finite ends the InEKF's descent at the last finite parameters (``stopped`` in
+``tune.json``).
 
 The loss is the mean squared velocity error against the ground truth over the valid steps of
 the *training* trajectories; ``jax.grad`` goes through the measurement model and the whole
@@ -25,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import sys
 from collections.abc import Sequence
@@ -58,6 +63,8 @@ class TuneConfig(dist.LaunchConfig):
   data: str  # HDF5 dataset with ground truth
   filter: str = "kf"  # kf (the report's Kalman filter) | inekf (the invariant EKF)
   init: str = "cheetah"  # starting preset (kf): report | cheetah; the InEKF starts from its defaults
+  inekf_params: str | None = None  # inekf: JSON parameter file to start from (its roll_radius_m wins)
+  inekf_fields: str = "gyro_var,acc_var,contact_var,encoder_var,kin_var"  # inekf: comma-separated fields tuned
   roll_radius_m: float = 0.03  # rolling-foot correction used while tuning (0: the report's point foot)
   steps: int = 60  # Adam steps
   lr: float = 0.1  # Adam learning rate on log-variances
@@ -127,10 +134,11 @@ def make_loss(base, batch, remat=True, robot=None):
   return jax.jit(jax.value_and_grad(loss)), theta0, params_of, arrays
 
 
-def make_inekf_loss(base, batch, remat=True, robot=None):
+def make_inekf_loss(base, batch, remat=True, robot=None, fields=TUNED_INEKF):
   """:func:`make_loss` for the InEKF: loss(log_theta, arrays, n_valid=None) = sum |v_est - v_true|^2
   over the valid steps / n_valid (the filter's world is the truth's: the orientation stream's first
-  sample sets its yaw)."""
+  sample sets its yaw). ``fields``: the float fields of :class:`estimator.inekf.InEKFParams`
+  tuned (as their logs; each must be positive in ``base``)."""
   import jax
   import jax.numpy as jnp
 
@@ -142,7 +150,7 @@ def make_inekf_loss(base, batch, remat=True, robot=None):
   q0 = IE.first_quat(batch, jnp.float32)
 
   def params_of(theta):
-    return base.replace(**{k: jnp.exp(theta[k]) for k in TUNED_INEKF})
+    return base.replace(**{k: jnp.exp(theta[k]) for k in fields})
 
   def loss(theta, arrays, n_valid=None):
     p = params_of(theta)
@@ -151,7 +159,12 @@ def make_inekf_loss(base, batch, remat=True, robot=None):
     e = jnp.sum((est.x[..., 3:6] - true_v) ** 2, -1)
     return jnp.sum(jnp.where(mask, e, 0.0)) / (jnp.sum(mask) if n_valid is None else n_valid)
 
-  theta0 = {k: jnp.log(jnp.asarray(getattr(base, k), jnp.float32)) for k in TUNED_INEKF}
+  bad = [k for k in fields if k not in IE.FLOAT_FIELDS or not float(getattr(base, k)) > 0]
+  if bad:
+    raise ValueError(
+      f"--inekf-fields {bad}: each must be a positive float field of the InEKF's parameters {list(IE.FLOAT_FIELDS)}"
+    )
+  theta0 = {k: jnp.log(jnp.asarray(getattr(base, k), jnp.float32)) for k in fields}
   return jax.jit(jax.value_and_grad(loss)), theta0, params_of, arrays
 
 
@@ -203,8 +216,14 @@ def tune(cfg: TuneConfig) -> dict:
   dist.raise_if_any(err)
   inekf = cfg.filter == "inekf"
   if inekf:
-    base = IE.default_params(roll_radius_m=cfg.roll_radius_m)
-    vg, theta, params_of, arrays = make_inekf_loss(base, train)
+    if cfg.inekf_params:
+      with open(cfg.inekf_params) as fh:
+        d = json.load(fh)
+      base = IE.params_from_dict(d.get("params", d))
+    else:
+      base = IE.default_params(roll_radius_m=cfg.roll_radius_m)
+    fields = tuple(f.strip() for f in cfg.inekf_fields.split(",") if f.strip())
+    vg, theta, params_of, arrays = make_inekf_loss(base, train, fields=fields)
   else:
     base = F.PRESETS[cfg.init](roll_radius_m=cfg.roll_radius_m)
     vg, theta, params_of, arrays = make_loss(base, train)
@@ -213,12 +232,21 @@ def tune(cfg: TuneConfig) -> dict:
   opt = optax.adam(cfg.lr)
   state = opt.init(theta)
   history = []
+  stopped = None
+  prev = theta
   for i in range(cfg.steps):
     if n_proc == 1:
       loss, g = vg(theta, arrays, n_valid)
     else:  # each shard's sum over the global step count: summed, the one-process loss and gradient
       parts = dist.gather_checked(lambda th=theta: jax.tree_util.tree_map(np.asarray, vg(th, arrays, n_valid)))
       loss, g = dist.sum_in_order(parts)
+    if inekf and not all(np.all(np.isfinite(np.asarray(a))) for a in [loss, *jax.tree_util.tree_leaves(g)]):
+      stopped = f"step {i}: loss or gradient not finite; the parameters before it are kept"
+      if writes:
+        print(stopped)
+      theta = prev
+      break
+    prev = theta
     upd, state = opt.update(g, state)
     theta = optax.apply_updates(theta, upd)
     history.append(float(loss))
@@ -226,6 +254,8 @@ def tune(cfg: TuneConfig) -> dict:
       print(f"step {i:3d}  train velocity RMSE {np.sqrt(float(loss)):.4f} m/s")
   tuned = params_of(theta)
   tuned = jax.tree_util.tree_map(lambda a: np.float32(a), tuned)
+  if inekf and writes:
+    print("tuned: " + ", ".join(f"{k} {float(getattr(tuned, k)):.4g}" for k in fields))
   candidates = {
     "report": F.report_defaults(),
     "report+roll": F.report_defaults(roll_radius_m=0.03),
@@ -233,7 +263,11 @@ def tune(cfg: TuneConfig) -> dict:
     "cheetah+roll": F.cheetah_defaults(roll_radius_m=0.03),
   }
   if inekf:
+    if not train.meta.get("has_orientation", True):  # the KF needs an orientation stream (replay fills one)
+      candidates = {}
     candidates.update({"inekf": IE.default_params(), "inekf+roll": IE.default_params(roll_radius_m=0.03)})
+    if cfg.inekf_params:
+      candidates["inekf start"] = base
   candidates["tuned"] = tuned
   rows = {}
   for name, p in candidates.items():
@@ -255,6 +289,7 @@ def tune(cfg: TuneConfig) -> dict:
     "train": [names[i] for i in tr],
     "test": [names[i] for i in te],
     "loss_history": history,
+    "stopped": stopped,
     "tuned": pd,
     "comparison": rows,
   }

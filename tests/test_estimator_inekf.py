@@ -47,6 +47,11 @@ def _compare(est, b, rb, params, tol=1e-9):
       trust = np.clip(np.asarray(b.contact_force[i], np.float64) / pd["force_full_n"], 0, 1)
       cov = cov * (1 + (1 - trust) * pd["trust_scale"])[..., None, None]
     g = np.asarray(b.gyro[i], np.float64)
+    vel = {}
+    if params.leg_velocity:  # J qd and the rows' variance factor, by hand
+      J = rl.foot_jacobian_body(q, rb, xp=np)
+      scale = 1 + (1 - trust) * pd["trust_scale"] if pd["force_full_n"] > 0 else np.ones(b.contact[i].shape)
+      vel = dict(foot_rate=np.einsum("tnij,tj->tni", J, qd), vel_scale=scale)
     ref = IR.inekf_reference(
       pd,
       g,
@@ -59,6 +64,7 @@ def _compare(est, b, rb, params, tol=1e-9):
       1e-3,
       np.asarray(b.imu_quat[i, 0], np.float64),
       bias=params.bias,
+      **vel,
     )
     m = np.asarray(b.mask[i])
     x = np.asarray(est.x[i])[m]
@@ -82,12 +88,15 @@ def _compare(est, b, rb, params, tol=1e-9):
   return switches
 
 
-@pytest.mark.parametrize("bias", [False, True])
-def test_jax_scan_equals_the_numpy_reference_on_the_biped(bias):
-  """Padding (three lengths), contact switches, rolling feet; with and without bias states."""
+@pytest.mark.parametrize("bias,leg_velocity", [(False, False), (True, True)])
+def test_jax_scan_equals_the_numpy_reference_on_the_biped(bias, leg_velocity):
+  """Padding (three lengths), contact switches, rolling feet; the paper's filter, and with bias states
+  and the leg-odometry velocity rows (bias states without the rows: the quadruped's test)."""
   b = nr.synthetic_batch(3, 0.7, seed=3, noise=nr.DEFAULT_NOISE, lengths=[700, 500, 650], dtype=np.float64)
   # contact-force trust on: the synthetic walk's force is 147 N in single and 73 N in double support
-  params = I.default_params(bias=bias, roll_radius_m=0.02, force_full_n=100.0, trust_scale=10.0)
+  params = I.default_params(
+    bias=bias, leg_velocity=leg_velocity, leg_vel_var=1e-3, roll_radius_m=0.02, force_full_n=100.0, trust_scale=10.0
+  )
   with jax.enable_x64(True):
     est = I.run_filter(params, b, dtype=jnp.float64, return_cov=True)
     switches = _compare(est, b, rl.biped(), params)
@@ -299,3 +308,8 @@ def test_bad_parameters_and_float64_without_x64_are_refused():
   with pytest.raises(ValueError, match="64-bit JAX"):
     I.run_filter(I.default_params(), b, dtype=jnp.float64)
   assert I.params_from_dict(I.params_to_dict(I.default_params(bias=True, kin_var=2e-6))).bias is True
+  assert I.params_from_dict(I.params_to_dict(I.default_params(leg_velocity=True))).leg_velocity is True
+  from estimator import tune
+
+  with pytest.raises(ValueError, match=r"--inekf-fields \['q_vel', 'roll_radius_m'\]"):  # unknown; 0 in the start
+    tune.make_inekf_loss(I.default_params(), b, fields=("kin_var", "q_vel", "roll_radius_m"))
