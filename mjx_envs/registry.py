@@ -29,8 +29,10 @@ Each task has exactly one default config, here. Why each default:
   table's ×0.5 / ×2 so that its rows are not at the edge), motor gain (×0.85–1.15) and the
   action latency (0, 1 or 2 control steps) are drawn, sensor noise is on (σ as the table's,
   ``train/perturb.py``) and one push (up to ±25 N for 0.1 s on the pole) comes at a random
-  time; the two actions still queued are observed (8 inputs); an action-rate penalty of 0.05
-  per unit² (without it the policy chatters between full forces when the latency is 0).
+  time; the two actions still queued are observed, and the last three readings of the sensed
+  state (``observed_states``: how the velocities change under the actions taken shows the plant;
+  26 inputs); an action-rate penalty of 0.05 per unit². Trained with γ 0.99 and an entropy cost
+  of 0.01 (``train/defaults.py``; γ 0.99 with 0.001 stayed at 0 %).
   Variants tried and their tables: docs/robust_policies.md.
 * ``cartpole_swingup_dmc`` — DeepMind Control Suite's cartpole swing-up as
   it is there: ±1.8 m rail as a joint limit, smooth reward, 10 ms control
@@ -93,6 +95,7 @@ _DEFAULTS: dict[str, CartPoleConfig] = {
     _SWINGUP,
     max_latency_steps=2,
     observed_actions=2,
+    observed_states=3,
     obs_noise_std=(0.005, 0.005, 0.05, 0.1),
     dr_mass_scale=(0.8, 1.2),
     dr_damping_scale=(0.4, 2.5),
