@@ -199,3 +199,26 @@ def test_num_envs_not_divisible_by_the_processes_is_refused_naming_both(tmp_path
   assert all(p.returncode != 0 for p in procs)
   assert "num_envs=63" in errs[0] and "2 processes" in errs[0], errs[0][-2000:]
   assert not os.listdir(tmp_path)  # nothing written
+
+
+def test_sac_restore_gives_brax_parameters_replicated_over_its_devices(tmp_path):
+  """Brax 0.14.2's SAC puts a restored checkpoint's parameters, unreplicated, into its replicated
+  training state (``--resume`` then failed in its step-0 evaluation, on one process too);
+  ``train.brax_sac`` hands it them replicated over the devices it pmaps over."""
+  from brax.training.acme import running_statistics, specs
+  from brax.training.agents.sac import train as sac_train
+
+  from train import brax_sac
+
+  norm = running_statistics.init_state(specs.Array((5,), np.dtype("float32")))
+  policy = {"params": {"w": np.arange(6, dtype=np.float32).reshape(2, 3)}}
+  path = run_io.save_checkpoint(str(tmp_path), 7, (norm, policy))
+  upstream = sac_train.checkpoint
+  devices = jax.local_devices()[:1]
+  with brax_sac._checkpoint_for(sac_train, devices, several=False):
+    assert sac_train.checkpoint.save is upstream.save  # one process: Brax's own save
+    got_norm, got_policy = sac_train.checkpoint.load(path)
+  assert sac_train.checkpoint is upstream
+  assert isinstance(got_norm, running_statistics.RunningStatisticsState)
+  assert got_norm.mean.shape == (1, 5) and got_policy["params"]["w"].shape == (1, 2, 3)
+  np.testing.assert_array_equal(sac_train._unpmap(got_policy)["params"]["w"], policy["params"]["w"])

@@ -1,7 +1,14 @@
 """Brax's SAC trainer (``brax.training.agents.sac.train.train``, brax 0.14.2) on one process or on
 JAX's multi-process runtime: what differs from upstream, and why.
 
-**One process**: :func:`train` is upstream's ``train``, called unchanged.
+**One process**: :func:`train` is upstream's ``train``, called unchanged, except for a restore.
+
+**A restore** (``restore_checkpoint_path``, ``train.sac --resume``). Upstream puts the loaded
+normaliser and policy parameters, unreplicated, into its device-replicated training state
+(``sac/train.py`` lines 494-499), so its step-0 evaluation fails on them (``_unpmap``:
+``'numpy.ndarray' object has no attribute 'addressable_shards'``), on one process as on several.
+Here, during the call, upstream's module sees a ``checkpoint`` whose ``load`` replicates them over
+the devices it pmaps over.
 
 **Several processes.** Upstream is written for several processes (each steps
 ``num_envs / processes`` envs into its own replay buffer of ``max_replay_size / devices``
@@ -15,11 +22,10 @@ with 2 CPU processes, gloo collectives, jax 0.9.2; ``py-spy dump`` of each proce
    ``sync_global_processes`` (a ``process_allgather``, ``orbax/checkpoint/checkpointer.py``
    line 260). Process 0 waits there for the others forever, and the others wait forever in the
    next training epoch's gradient all-reduce for process 0 (their Python stack: ``jnp.mean`` of the
-   epoch's metrics, ``sac/train.py`` line 464, waiting for the epoch's result). Here, during the
-   call, upstream's module sees a ``checkpoint`` whose ``save`` writes the same checkpoint (the
-   orbax pytree and ``sac_network_config.json`` in ``<dir>/<step>``) with this process's own orbax
-   checkpointer (:func:`toolkit.io.save_checkpoint`'s: no other process takes part); its
-   ``load`` and ``network_config`` are upstream's.
+   epoch's metrics, ``sac/train.py`` line 464, waiting for the epoch's result). Here that
+   ``checkpoint``'s ``save`` writes the same checkpoint (the orbax pytree and
+   ``sac_network_config.json`` in ``<dir>/<step>``) with this process's own orbax checkpointer
+   (:func:`toolkit.io.save_checkpoint`'s: no other process takes part).
 2. **The first collective's 30 s.** Before the replay prefill, process 0 runs the step-0
    evaluation (compiling Brax's evaluator) while the others enter the prefill's all-reduce. On
    CPU, the first collective across the processes sets up gloo's context and waits at most 30 s
@@ -45,41 +51,52 @@ START_WAIT_S = 600
 
 
 def train(**kwargs) -> tuple[Any, Any, Any]:
-  """``brax.training.agents.sac.train.train(**kwargs)``; on several processes with the two
-  changes of this module's docstring. Returns upstream's ``(make_policy, params, metrics)``."""
+  """``brax.training.agents.sac.train.train(**kwargs)``, with the changes of this module's docstring:
+  on several processes, and when it restores a checkpoint. Returns upstream's
+  ``(make_policy, params, metrics)``."""
   import jax
   from brax.training.agents.sac import train as sac_train
 
-  if jax.process_count() == 1:
+  several = jax.process_count() > 1
+  if not several and kwargs.get("restore_checkpoint_path") is None:
     return sac_train.train(**kwargs)
-  _set_up_collectives(kwargs.get("max_devices_per_host"))
-  with _process_local_checkpoint(sac_train):
+  devices = jax.local_devices()[: kwargs.get("max_devices_per_host") or jax.local_device_count()]
+  if several:
+    _set_up_collectives(devices)
+  with _checkpoint_for(sac_train, devices, several):
     return sac_train.train(**kwargs)
 
 
-def _set_up_collectives(max_devices_per_host: int | None) -> None:
-  """Every process arrives, then one all-reduce over the devices upstream pmaps over (this
-  process's first ``max_devices_per_host`` local devices), which sets up gloo's context."""
+def _set_up_collectives(devices) -> None:
+  """Every process arrives, then one all-reduce over the devices upstream pmaps over (``devices`` of
+  every process), which sets up gloo's context."""
   import jax
   import numpy as np
 
   from toolkit import distributed as dist
 
   dist.barrier("train.brax_sac.collectives", START_WAIT_S)
-  n = jax.local_device_count()
-  if max_devices_per_host is not None:
-    n = min(n, max_devices_per_host)
-  ones = jax.device_put_replicated(np.ones((), np.int32), jax.local_devices()[:n])
+  ones = jax.device_put_replicated(np.ones((), np.int32), devices)
   total = int(jax.device_get(jax.pmap(lambda x: jax.lax.psum(x, "i"), "i")(ones))[0])
-  if total != n * jax.process_count():
-    raise RuntimeError(f"all-reduce over the processes' devices gave {total}, expected {n * jax.process_count()}")
+  expected = len(devices) * jax.process_count()
+  if total != expected:
+    raise RuntimeError(f"all-reduce over the processes' devices gave {total}, expected {expected}")
 
 
 @contextlib.contextmanager
-def _process_local_checkpoint(sac_train):
-  """Upstream's SAC module sees a ``checkpoint`` whose ``save`` is :func:`save`, for the call."""
+def _checkpoint_for(sac_train, devices, several: bool):
+  """For the call, upstream's SAC module sees a ``checkpoint`` whose ``load`` replicates the
+  restored parameters over ``devices`` and, on several processes, whose ``save`` is :func:`save`."""
+  import jax
+
   upstream = sac_train.checkpoint
-  sac_train.checkpoint = types.SimpleNamespace(save=save, load=upstream.load, network_config=upstream.network_config)
+
+  def load(path):
+    return jax.device_put_replicated(upstream.load(path), devices)
+
+  sac_train.checkpoint = types.SimpleNamespace(
+    save=save if several else upstream.save, load=load, network_config=upstream.network_config
+  )
   try:
     yield
   finally:

@@ -9,6 +9,11 @@ Resume (``--resume RUN_DIR``) restores the observation normaliser and the
 policy and keeps the env-step counter; Brax's SAC does not checkpoint its
 Q networks, optimisers or replay buffer, so those start afresh (the replay
 buffer refills during ``min_replay_size`` steps).
+
+Several processes (``--coordinator-address``, ``--num-processes``, ``--process-id``, as
+:mod:`train.ppo`): each steps its share of ``num_envs`` into its own replay buffer, process 0
+writes the run folder (docs/distributed.md). Brax's SAC runs through :mod:`train.brax_sac`, which
+says what differs from upstream and why.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ from train import defaults as per_env
 
 @dataclasses.dataclass(frozen=True)
 class SACConfig(run_config.ReplayConfig, dist.LaunchConfig):
-  """Brax SAC run. Every field is a CLI flag (the launch fields only to refuse several processes)."""
+  """Brax SAC run. Every field is a CLI flag; the launch fields run it on several processes."""
 
   learning_rate: float = run_config.default("learning_rate", 1e-3, note="actor, critic and temperature")
   max_replay_size: int | None = run_config.default("max_replay_size", None, note="None: the steps left to train")
@@ -61,6 +66,7 @@ def train_sac(cfg: SACConfig, quiet: bool = False):
   from brax.training.agents.sac import networks as sac_nets
 
   run = common.Run.start("sac", cfg, quiet=quiet)
+  cfg = run.cfg  # a resumed run's saved config
   env = run.env
   staging = os.path.join(run.run_dir, ".staging") if run.writer else None
 
