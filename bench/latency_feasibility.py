@@ -12,7 +12,7 @@ starts, ``train.perturb``) is therefore a lower bound on what any controller can
 beside the policy's own row it says whether a shortfall is physics or learning.
 
 ``RUN_DIR``: a run of a task whose observation holds the full state (``cartpole_swingup``:
-x, ẋ, θ, θ̇ and sin/cos θ) and no queued actions, such as the main job's.
+x, ẋ, θ, θ̇ and sin/cos θ) and no queued actions or past readings, such as the main job's.
 """
 
 from __future__ import annotations
@@ -72,8 +72,9 @@ def main(argv=None) -> int:
   algo, _, env_name, over, _, _ = ev.load_run(a.run_dir)
   exported, _ = ev.exported_policy(a.run_dir)
   env0 = mjx_envs.make(env_name, **over)
-  if env0.config.observed_actions or env0.config.obs_noise_std is not None or env0.family != "single":
-    p.error(f"{env_name}: expected a single-pole task observing the full state and no queued actions")
+  c0 = env0.config
+  if c0.observed_actions or c0.observed_states or c0.obs_noise_std is not None or env0.family != "single":
+    p.error(f"{env_name}: expected a single-pole task observing the full state and no queued actions or past readings")
   table_over = {**over, **perturb_lib.table_overrides(env0.config)}
   env = mjx_envs.make(env_name, **table_over)
   secs = env0.config.episode_seconds

@@ -238,6 +238,9 @@ def test_observed_states_are_the_past_readings_and_native_mujoco_builds_the_same
   nb = env.sensed_size
   assert nb == 6 and env.observation_size == nb + 2 + 2 * nb
   assert mjx_envs.make("cartpole_swingup").observation_size == 6  # off by default
+  for bad in (-1, 1.5, True):
+    with pytest.raises(ValueError, match="observed_states"):
+      mjx_envs.make("cartpole_swingup", observed_states=bad)
   w = np.random.default_rng(0).normal(size=env.observation_size) * 0.3
   act_np = lambda obs: np.tanh(obs @ w)[:, None]
   B, T = 3, 25
