@@ -126,8 +126,11 @@ def test_resume_keeps_the_step_counter(tiny_run, tmp_path):
     for r in rows[:2]:
       f.write(json.dumps(r) + "\n")
     f.write('{"step": 9')  # a line cut by the kill
-  resumed = dataclasses.replace(cfg, resume=run_dir, out="ignored")
+  # The command line's training settings give way to the run's saved ones (another network here:
+  # restoring the checkpoint into it would fail).
+  resumed = dataclasses.replace(cfg, resume=run_dir, out="ignored", policy_hidden=(8,), learning_rate=1.0)
   r2 = ppo.train_ppo(resumed, quiet=True)
+  assert json.load(open(os.path.join(run_dir, "config.json")))["config"]["policy_hidden"] == list(cfg.policy_hidden)
   steps = [r["step"] for r in run_io.read_jsonl(os.path.join(run_dir, "metrics.jsonl"))]
   assert steps[:2] == [0, keep_step]
   assert steps == sorted(steps) and steps[-1] >= cfg.num_timesteps

@@ -116,12 +116,12 @@ def save_checkpoint(run_dir: str, step: int, params: Any) -> str:
   shutil.rmtree(tmp)
   if jax.process_count() > 1:  # orbax refuses this process's own (host-local) arrays there: save them as NumPy
     params = host_tree(params)
-  _checkpointer().save(tmp, params)
+  process_checkpointer().save(tmp, params)
   os.replace(tmp, final)
   return final
 
 
-def _checkpointer():
+def process_checkpointer():
   """Orbax's pytree checkpointer acting for this process alone (one process: ``PyTreeCheckpointer``).
 
   Orbax's default save and restore take every process of a multi-process run through barriers; the
@@ -205,7 +205,7 @@ def load_checkpoint(path: str) -> Any:
   import orbax.checkpoint as ocp
 
   path = os.path.abspath(path)  # orbax refuses relative paths
-  ckptr = _checkpointer()
+  ckptr = process_checkpointer()
   meta = ckptr.metadata(path).item_metadata
   restore_args = __import__("jax").tree.map(lambda _: ocp.RestoreArgs(restore_type=np.ndarray), meta)
   return ckptr.restore(path, ocp.args.PyTreeRestore(restore_args=restore_args), item=None)

@@ -26,7 +26,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import mjx_envs
 from train import common, run_config
@@ -111,14 +111,17 @@ def iteration_plan(steps_left: int, num_evals: int, num_envs: int, prefill: int)
   return pre_iters, per
 
 
-def train(algo: str, cfg, agent: Agent, quiet: bool = False):
-  """Run ``agent`` per ``cfg`` in a :class:`common.Run` folder; returns its TrainResult."""
+def train(algo: str, cfg, make_agent: Callable[[Any], Agent], quiet: bool = False):
+  """Run the agent ``make_agent(config)`` per ``cfg`` in a :class:`common.Run` folder; returns its
+  TrainResult. The agent is built from the run's config, which for ``--resume`` is the saved one."""
   import jax
   import jax.numpy as jnp
   from brax.training import acting, replay_buffers, types
   from brax.training.acme import running_statistics, specs
 
   run = common.Run.start(algo, cfg, quiet=quiet)
+  cfg = run.cfg  # a resumed run's saved config
+  agent = make_agent(cfg)
   env = run.env
   obs_size, act_size = env.observation_size, env.action_size
   tenv = mjx_envs.wrap_for_training(env)

@@ -70,6 +70,7 @@ def train_a2c(cfg: A2CConfig, quiet: bool = False):
   from brax.training.agents.ppo import train as ppo
 
   run = common.Run.start("a2c", cfg, quiet=quiet)
+  cfg = run.cfg  # a resumed run's saved config
   env = run.env
 
   steps_left, num_evals = run.remaining()

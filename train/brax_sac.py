@@ -25,7 +25,7 @@ with 2 CPU processes, gloo collectives, jax 0.9.2; ``py-spy dump`` of each proce
    epoch's metrics, ``sac/train.py`` line 464, waiting for the epoch's result). Here that
    ``checkpoint``'s ``save`` writes the same checkpoint (the orbax pytree and
    ``sac_network_config.json`` in ``<dir>/<step>``) with this process's own orbax checkpointer
-   (:func:`toolkit.io.save_checkpoint`'s: no other process takes part).
+   (:func:`toolkit.io.process_checkpointer`: no other process takes part).
 2. **The first collective's 30 s.** Before the replay prefill, process 0 runs the step-0
    evaluation (compiling Brax's evaluator) while the others enter the prefill's all-reduce. On
    CPU, the first collective across the processes sets up gloo's context and waits at most 30 s
@@ -117,7 +117,7 @@ def save(path, step: int, params, config) -> None:
 
   ckpt = os.path.join(os.path.abspath(str(path)), f"{int(step):012d}")
   os.makedirs(os.path.dirname(ckpt), exist_ok=True)
-  run_io._checkpointer().save(ckpt, run_io.host_tree(params), force=True)
+  run_io.process_checkpointer().save(ckpt, run_io.host_tree(params), force=True)
   # upstream's config file, as brax.training.checkpoint.save writes it (functions by their names)
   d = config.to_dict()
   kw = d["network_factory_kwargs"]

@@ -164,7 +164,7 @@ def make_agent(cfg) -> op.Agent:
 
 def train_ddpg(cfg: DDPGConfig, quiet: bool = False):
   """Run DDPG per ``cfg``; returns a TrainResult (run_dir, eval, params)."""
-  return op.train("ddpg", cfg, make_agent(cfg), quiet=quiet)
+  return op.train("ddpg", cfg, make_agent, quiet=quiet)
 
 
 def main(argv=None) -> int:

@@ -184,7 +184,7 @@ def make_agent(cfg) -> op.Agent:
 
 def train_dqn(cfg: DQNConfig, quiet: bool = False):
   """Run DQN per ``cfg``; returns a TrainResult (run_dir, eval, params)."""
-  return op.train("dqn", cfg, make_agent(cfg), quiet=quiet)
+  return op.train("dqn", cfg, make_agent, quiet=quiet)
 
 
 def main(argv=None) -> int:

@@ -68,7 +68,7 @@ def defaults_for(env: str) -> PPOConfig:
 def train_ppo(cfg: PPOConfig, quiet: bool = False):
   """Run PPO per ``cfg``; returns a TrainResult (run_dir, eval, params)."""
   run = common.Run.start("ppo", cfg, quiet=quiet)
-  return common.train_brax_ppo(run, cfg.train_kwargs())
+  return common.train_brax_ppo(run, run.cfg.train_kwargs())  # a resumed run trains on its saved config
 
 
 def main(argv=None) -> int:
