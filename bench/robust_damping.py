@@ -18,13 +18,13 @@ import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-import mjx_envs  # noqa: E402
-from mjx_envs import geometry as geo  # noqa: E402
-from train import evaluate as ev  # noqa: E402
-from train import perturb as perturb_lib  # noqa: E402
-from train import policies  # noqa: E402
+import mjx_envs
+from mjx_envs import geometry as geo
+from train import evaluate as ev
+from train import perturb as perturb_lib
+from train import policies
 
 # (label, damping factor per joint (slider, hinge))
 SPLITS = (

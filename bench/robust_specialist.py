@@ -29,10 +29,10 @@ import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from mjx_envs import registry  # noqa: E402
-from train import evaluate as ev  # noqa: E402
-from train import policies, ppo  # noqa: E402
-from train import perturb as perturb_lib  # noqa: E402
+from mjx_envs import registry
+from train import evaluate as ev
+from train import perturb as perturb_lib
+from train import policies, ppo
 
 NAME = "cartpole_swingup_specialist"
 
@@ -74,9 +74,13 @@ def main(argv=None) -> int:
     gain_scale=own.gain_scale * a.gain,
     latency_steps=own.latency_steps + a.latency,
   )
-  print(f"{NAME}: damping ×{a.damping:g}, gain ×{a.gain:g}, latency {a.latency}; run {run_dir} (best at {step:,} steps)")
+  print(
+    f"{NAME}: damping ×{a.damping:g}, gain ×{a.gain:g}, latency {a.latency}; run {run_dir} (best at {step:,} steps)"
+  )
   table = ev.perturbation_table(env_name, over, pol, rows=["nominal", "damping_x0.5", "damping_x2", "latency_2"])
-  r = ev.evaluate_policy(env_name, {**over, **perturb_lib.table_overrides(env.config)}, pol, episodes=200, seed=0, perturbation=own)
+  r = ev.evaluate_policy(
+    env_name, {**over, **perturb_lib.table_overrides(env.config)}, pol, episodes=200, seed=0, perturbation=own
+  )
   print(f"  its own plant: success {100 * r['success_rate']:.1f} % (rail {100 * r['rail_rate']:.1f} %)")
   for name, row in table.items():
     print(f"  {name}: success {100 * row['success_rate']:.1f} % (rail {100 * row['rail_rate']:.1f} %)")

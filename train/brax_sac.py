@@ -46,6 +46,9 @@ import contextlib
 import types
 from typing import Any
 
+from toolkit import distributed as dist
+from toolkit import io as run_io
+
 # How long a process waits at the barrier before the first collective for the others to arrive.
 START_WAIT_S = 600
 
@@ -72,8 +75,6 @@ def _set_up_collectives(devices) -> None:
   every process), which sets up gloo's context."""
   import jax
   import numpy as np
-
-  from toolkit import distributed as dist
 
   dist.barrier("train.brax_sac.collectives", START_WAIT_S)
   ones = jax.device_put_replicated(np.ones((), np.int32), devices)
@@ -112,8 +113,6 @@ def save(path, step: int, params, config) -> None:
   from brax.training import checkpoint as brax_checkpoint
   from brax.training.agents.sac import checkpoint as sac_checkpoint
   from ml_collections import config_dict
-
-  from toolkit import io as run_io
 
   ckpt = os.path.join(os.path.abspath(str(path)), f"{int(step):012d}")
   os.makedirs(os.path.dirname(ckpt), exist_ok=True)

@@ -16,9 +16,7 @@ PPO = {
   # cost of 0.01 (γ 0.99 alone: 0 % at 6 M steps; γ 0.97: latency 2 at 84-94 %); its periodic
   # evaluation (128 randomised plants) first reaches 100 % at 4.5 M steps at seed 0, where the stop
   # rule ends it (docs/robust_policies.md).
-  "cartpole_swingup_robust": dict(
-    num_timesteps=6_000_000, discounting=0.99, entropy_cost=1e-2, stop_success_rate=1.0
-  ),
+  "cartpole_swingup_robust": dict(num_timesteps=6_000_000, discounting=0.99, entropy_cost=1e-2, stop_success_rate=1.0),
   # lr 1e-3 collapsed mid-run (eval reward 1070 -> 33); 3e-4 with gamma 0.99 is stable.
   # Training episodes as long as the 30 s test: with the env's 15 s episodes a slow cart
   # drift is never penalised and 1 % of the 30 s tests ran into the rail (99.0-99.5 %);
