@@ -444,6 +444,23 @@ def _leg_velocity_world(params: InEKFParams, st: State, gyro, h, foot_rate, shan
   return jnp.stack(out)
 
 
+def _rows(P, delta, nis, ll, y, PHt, S, u):
+  """One 3-row update in the tangent space: innovation ``y`` (3, B), ``P H^T`` (D, 3, B), its
+  innovation covariance ``S`` (3, 3, B); ``u`` (B,) masks it (zero gain, no NIS or likelihood) where
+  the rows are not used. Returns the new P, the accumulated correction, NIS and log-likelihood."""
+  S = 0.5 * (S + tr(S))
+  Sinv, det = _inv3_sym(S)
+  K = mm(PHt, Sinv * u.astype(P.dtype))
+  # materialise the gain: fused into the (D, D) downdate below, XLA recomputes it per element
+  K, y, PHt = jax.lax.optimization_barrier((K, y, PHt))
+  delta = delta + mv(K, y)
+  P = P - mm(K, tr(PHt))
+  q = jnp.sum(y * mv(Sinv, y), 0)
+  nis = nis + jnp.where(u, q, 0.0)
+  ll = ll + jnp.where(u, -0.5 * (q + jnp.log(jnp.abs(det)) + 3 * np.log(2 * np.pi)), 0.0)
+  return P, delta, nis, ll
+
+
 def _update(st: State, use, h, C, vel=None):
   """Sequential per-foot updates (tangent space), one retraction. Returns state, nis, dof, loglik.
   ``vel``: (feet used (N, B), their world velocity measurements (N, 3, B), isotropic variances (N, B)) for
@@ -463,17 +480,7 @@ def _update(st: State, use, h, C, vel=None):
     y = z - (delta[sl] - delta[6:9])
     PHt = P[:, sl] - P[:, 6:9]  # (D, 3, B)
     S = PHt[sl] - PHt[6:9] + mm(mm(R, C[i]), tr(R))
-    S = 0.5 * (S + tr(S))
-    Sinv, det = _inv3_sym(S)
-    u = use[i]
-    K = mm(PHt, Sinv * u.astype(dtype))  # zero gain for a foot not used
-    # materialise the gain: fused into the (D, D) downdate below, XLA recomputes it per element
-    K, y, PHt = jax.lax.optimization_barrier((K, y, PHt))
-    delta = delta + mv(K, y)
-    P = P - mm(K, tr(PHt))
-    q = jnp.sum(y * mv(Sinv, y), 0)
-    nis = nis + jnp.where(u, q, 0.0)
-    ll = ll + jnp.where(u, -0.5 * (q + jnp.log(jnp.abs(det)) + 3 * np.log(2 * np.pi)), 0.0)
+    P, delta, nis, ll = _rows(P, delta, nis, ll, y, PHt, S, use[i])
   dof = 3 * jnp.sum(use, 0).astype(dtype)
   if vel is not None:
     vuse, vz, vvar = vel
@@ -481,16 +488,7 @@ def _update(st: State, use, h, C, vel=None):
       y = vz[i] - st.v - delta[3:6]
       PHt = P[:, 3:6]
       S = PHt[3:6] + vvar[i] * _eye(3, y)
-      S = 0.5 * (S + tr(S))
-      Sinv, det = _inv3_sym(S)
-      u = vuse[i]
-      K = mm(PHt, Sinv * u.astype(dtype))
-      K, y, PHt = jax.lax.optimization_barrier((K, y, PHt))
-      delta = delta + mv(K, y)
-      P = P - mm(K, tr(PHt))
-      q = jnp.sum(y * mv(Sinv, y), 0)
-      nis = nis + jnp.where(u, q, 0.0)
-      ll = ll + jnp.where(u, -0.5 * (q + jnp.log(jnp.abs(det)) + 3 * np.log(2 * np.pi)), 0.0)
+      P, delta, nis, ll = _rows(P, delta, nis, ll, y, PHt, S, vuse[i])
     dof = dof + 3 * jnp.sum(vuse, 0).astype(dtype)
   # retraction X+ = exp(delta) X (SE_{2+N}(3) exponential: Exp(phi) and its left Jacobian G1)
   E, G1, _ = so3_exp_gammas(delta[0:3])
