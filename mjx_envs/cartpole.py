@@ -188,15 +188,11 @@ class CartPoleConfig:
     return self
 
   def _validate_perturbations(self, fam: str) -> None:
-    if not (isinstance(self.observed_states, int) and not isinstance(self.observed_states, bool)):
-      raise ValueError(f"observed_states={self.observed_states!r}: expected an integer >= 0")
-    if self.observed_states < 0:
-      raise ValueError(f"observed_states={self.observed_states}: expected an integer >= 0")
-    for name in ("max_latency_steps", "action_latency_steps", "observed_actions"):
+    for name in ("observed_states", "max_latency_steps", "action_latency_steps", "observed_actions"):
       v = getattr(self, name)
       if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
         raise ValueError(f"{name}={v!r}: expected an integer >= 0")
-      if name != "max_latency_steps" and v > self.max_latency_steps:
+      if name in ("action_latency_steps", "observed_actions") and v > self.max_latency_steps:
         raise ValueError(f"{name}={v}: expected <= max_latency_steps={self.max_latency_steps} (the queue's length)")
     if self.dr_latency and self.max_latency_steps == 0:
       raise ValueError("dr_latency: needs max_latency_steps >= 1 (the longest latency drawn)")
